@@ -1,0 +1,90 @@
+"""Controlled Gaussian Process Dynamical Model (CGPDM) in PyTorch.
+
+Amadio et al., "Controlled Gaussian Process Dynamical Models with Application to Robotic
+Cloth Manipulation" (the paper, Sec. 2.2–2.3). ``from cgpdm import CGPDM``.
+
+Glossary (symbols, shapes; rows are time steps, sequences concatenated)
+------------------------------------------------------------------------
+============  =====================  ===========================================================
+symbol        shape                  meaning
+============  =====================  ===========================================================
+P             —                      number of training sequences, p = 1 … P
+N_p, N        —                      length of sequence p; N = Σ N_p
+D             —                      observation dimension (cloth: 3 × number of mesh nodes)
+d             —                      latent dimension (``latent_dim``)
+E             —                      control dimension (E = 0: plain GPDM, ``Us=None``)
+Y             [N, D]                 observations, centred by ``Y_mean`` [D] inside the GPs
+X             [N, d]                 latent states (optimised; init: PCA of Y)
+U             [N, E]                 controls; row t of sequence p drives x_t → x_{t+1}
+Δ             [N − P, d]             latent steps x_{t+1} − x_t, never across sequences
+X̃             [N − P, d + E]         dynamics inputs x̃_t = [x_t; u_t] for the same t as Δ
+W_y           diag(w_y), w_y [D]     per-output scales: output j has variance k_y / w_{y,j}²
+W_x           diag(w_x), w_x [d]     per-latent scales (advanced: trained; naive: I)
+K_y           [N, N]                 k_y(X, X), noise on the diagonal
+K_x           [N − P, N − P]         k_x(X̃, X̃), noise on the diagonal
+Λ_y⁻¹         diag(λ_y⁻²), λ_y [d]   ARD lengthscales of k_y (the paper's "λ_{y,D}" is a typo
+                                     for d: one lengthscale per latent dimension)
+Λ_x⁻¹         diag(λ_x⁻²), λ_x [d+E] ARD lengthscales of k_x
+Φ             diag(φ²), φ [d+E+1]    linear-kernel weights over [x̃; 1] (last: bias)
+σ_y, σ_x      scalars                noise standard deviations (advanced)
+β₁, β₂        scalars                naive k_y: SE precision, noise precision
+α₁ … α₄       scalars                naive k_x: SE amplitude, SE precision, linear variance,
+                                     noise precision
+λ (balance)   scalar                 objective L_y + λ·L_x; "auto" = D/d
+B, T          —                      batch size and horizon of a rollout (T controls, T+1 states)
+============  =====================  ===========================================================
+
+Kernels (δ = Kronecker delta of training indices; see :mod:`cgpdm.kernels`)
+--------------------------------------------------------------------------
+* naive:    k_y′ = exp(−β₁/2 ‖x − x′‖²) + β₂⁻¹ δ;
+            k_x′ = α₁ exp(−α₂/2 ‖x̃ − x̃′‖²) + α₃ x̃ᵀx̃′ + α₄⁻¹ δ;   W_x = I.
+* advanced: k_y = exp(−‖x − x′‖²_{Λ_y⁻¹}) + σ_y² δ;
+            k_x = exp(−‖x̃ − x̃′‖²_{Λ_x⁻¹}) + [x̃ᵀ, 1] Φ [x̃′ᵀ, 1]ᵀ + σ_x² δ;   W_x trained.
+  The ARD lengthscale follows the paper (no ½): exp(−Σ (Δ_i/λ_i)²), i.e. λ = √2·ℓ for
+  the usual exp(−r²/2ℓ²).
+
+Trainable hyperparameters: advanced θ_y = [w_y (D), λ_y (d), σ_y] (D + d + 1),
+θ_x = [w_x (d), λ_x (d+E), φ (d+E+1), σ_x]; naive θ_y = [w_y (D), β₁, β₂] (D + 2),
+θ_x = [α₁, α₂, α₃, α₄] (4). The paper lists λ_{x,1…d} in θ_x but defines d + E of them;
+the count here is d + E. All are stored as logarithms.
+
+Objective (exactly the paper's equations, plus the balance λ)
+--------------------------------------------------------------
+L_y = D/2 ln|K_y| + ½ tr(K_y⁻¹ Y W_y² Yᵀ) − N ln|W_y|
+L_x = d/2 ln|K_x| + ½ tr(K_x⁻¹ Δ W_x² Δᵀ) − (N − P) ln|W_x|
+L   = L_y + λ L_x, minimised over X and all hyperparameters with L-BFGS (strong Wolfe).
+The authors' public code subtracts 2N·Σ ln w instead of N·ln|W| = N·Σ ln w; this library
+follows the equations. Output columns that are constant in the training data (e.g. a held
+cloth corner that never moves along one axis) carry no likelihood: they are excluded from
+L_y (D counts the others) and predicted exactly at their constant value, variance 0.
+
+Prediction
+----------
+decode:   y* ~ N(μ_y(x*), v_y(x*) W_y⁻²),  μ_y = Y_mean + Yᵀ K_y⁻¹ k_y,
+          v_y = k_y(x*, x*) − k_yᵀ K_y⁻¹ k_y, with k_y(x*, x*) including the noise σ_y².
+dynamics: x*⁺ ~ N(x* + Δᵀ K_x⁻¹ k_x, v_x(x̃*) W_x⁻²), v_x likewise including σ_x².
+Cross-covariances k_y, k_x contain no noise term.
+"""
+
+from __future__ import annotations
+
+from cgpdm.kernels import Kernel, Linear, Scale, SquaredExponential, Sum, WhiteNoise
+from cgpdm.linalg import CholeskyError
+from cgpdm.metrics import mean_node_distance, prediction_error, rmse
+from cgpdm.model import CGPDM
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "CGPDM",
+    "CholeskyError",
+    "Kernel",
+    "Linear",
+    "Scale",
+    "SquaredExponential",
+    "Sum",
+    "WhiteNoise",
+    "mean_node_distance",
+    "prediction_error",
+    "rmse",
+]

@@ -1,0 +1,854 @@
+"""The Controlled Gaussian Process Dynamical Model (symbols: see the :mod:`cgpdm` glossary)."""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm.auto import tqdm
+
+from cgpdm import linalg
+from cgpdm.kernels import Kernel, Linear, Scale, SquaredExponential, WhiteNoise
+from cgpdm.metrics import prediction_error
+from cgpdm.serialization import read_payload, write_payload
+
+__all__ = ["CGPDM"]
+
+ArrayLike = np.ndarray | torch.Tensor
+STRUCTURES = ("naive", "advanced")
+_CONSTANT_OUTPUT_RTOL = 1e-9  # output columns with std below this × max std carry no signal
+_DECODE_CHUNK_ELEMENTS = 1 << 22  # rows × N per decoding chunk (≈ 32 MB of kernel in float64)
+
+
+@dataclass
+class _TrainingData:
+    """Concatenated training sequences (torch, on the model's device)."""
+
+    Y: torch.Tensor  # [N, D] raw observations
+    U: torch.Tensor  # [N, E] controls, row t of a sequence drives t -> t + 1; last row unused
+    lengths: list[int]  # N_p per sequence
+
+
+class CGPDM(nn.Module):
+    """Controlled GPDM: latent map ``y = g(x) + n_y`` and dynamics ``x⁺ − x = h(x, u) + n_x``.
+
+    Args:
+        latent_dim: ``d``, the latent dimension.
+        structure: ``"advanced"`` (ARD kernels with linear+bias term, trainable ``W_x``) or
+            ``"naive"`` (isotropic GPDM kernels, ``W_x = I``); see :mod:`cgpdm` for the kernels.
+        balance: ``λ`` in the training objective ``L_y + λ·L_x``; ``"auto"`` means ``λ = D/d``
+            (Wang, Fleet & Hertzmann 2008, with ``D`` the number of non-constant outputs);
+            ``1.0`` is the paper's unbalanced MAP objective.
+        seed: seeds the generator used by :meth:`rollout` sampling when no ``seed`` is given.
+        device: torch device for all tensors (``"cpu"``, ``"cuda"``, ...).
+        dtype: floating dtype of the GP math (float64 recommended).
+    """
+
+    def __init__(
+        self,
+        latent_dim: int = 3,
+        structure: str = "advanced",
+        balance: float | str = "auto",
+        seed: int = 0,
+        device: str | torch.device = "cpu",
+        dtype: torch.dtype = torch.float64,
+    ) -> None:
+        super().__init__()
+        if isinstance(latent_dim, bool) or not isinstance(latent_dim, (int, np.integer)) or latent_dim < 1:
+            raise ValueError(f"latent_dim must be a positive int, got {latent_dim!r}")
+        if structure not in STRUCTURES:
+            raise ValueError(f"structure must be one of {STRUCTURES}, got {structure!r}")
+        if balance != "auto" and not (
+            isinstance(balance, (int, float)) and math.isfinite(balance) and balance > 0
+        ):
+            raise ValueError(f"balance must be 'auto' or a positive finite float, got {balance!r}")
+        if dtype not in (torch.float32, torch.float64):
+            raise ValueError(f"dtype must be torch.float32 or torch.float64, got {dtype!r}")
+        self.latent_dim = int(latent_dim)
+        self.structure = structure
+        self.balance = balance
+        self.seed = int(seed)
+        self.device = torch.device(device)
+        self.dtype = dtype
+        self._generator = torch.Generator(device=self.device).manual_seed(self.seed)
+        self.loss_history: list[float] = []
+        self.validation_history: list[tuple[int, float]] = []
+        self.n_loss_evaluations = 0
+        self._fitted = False
+
+    # ------------------------------------------------------------------ properties
+
+    @property
+    def observation_dim(self) -> int:
+        """``D``."""
+        self._require_data()
+        return self._data.Y.shape[1]
+
+    @property
+    def control_dim(self) -> int:
+        """``E`` (0 for plain GPDM)."""
+        self._require_data()
+        return self._data.U.shape[1]
+
+    @property
+    def sequence_lengths(self) -> list[int]:
+        """``[N_1, …, N_P]`` of the training sequences."""
+        self._require_data()
+        return list(self._data.lengths)
+
+    @property
+    def latent_trajectories(self) -> list[np.ndarray]:
+        """Training latent states per sequence, a list of [N_p, d] numpy arrays."""
+        self._require_data()
+        X = self.X.detach().cpu().numpy()
+        return [X[s:e].copy() for s, e in self._bounds()]
+
+    @property
+    def x0(self) -> np.ndarray:
+        """[d] mean of the training sequences' initial latent states (numpy)."""
+        return self._x0_tensor().cpu().numpy()
+
+    @property
+    def Y_mean(self) -> np.ndarray:
+        """[D] training mean subtracted from ``Y`` before the zero-mean GPs (numpy)."""
+        self._require_data()
+        return self._Y_mean.cpu().numpy()
+
+    @property
+    def balance_value(self) -> float:
+        """The numeric ``λ`` used in ``L_y + λ·L_x``."""
+        self._require_data()
+        if self.balance == "auto":
+            return float(self._active.sum().item()) / self.latent_dim
+        return float(self.balance)
+
+    # ------------------------------------------------------------------ fitting
+
+    def fit(
+        self,
+        Ys: Sequence[ArrayLike],
+        Us: Sequence[ArrayLike] | None = None,
+        *,
+        max_iter: int = 200,
+        tol: float = 1e-9,
+        validation: tuple[Sequence[ArrayLike], Sequence[ArrayLike] | None] | None = None,
+        validation_every: int = 10,
+        validation_metric: str = "auto",
+        patience: int | None = None,
+        callback: Callable[[int, CGPDM], Any] | None = None,
+        progress: bool = True,
+        history_size: int = 100,
+    ) -> CGPDM:
+        """Initialise ``X`` by PCA and minimise ``L_y + λ·L_x`` with L-BFGS (strong Wolfe).
+
+        Args:
+            Ys: ``P`` observation sequences, each [N_p, D] (N_p ≥ 2; lengths may differ).
+            Us: ``P`` control sequences, each [N_p − 1, E] or [N_p, E] (last row unused);
+                ``None`` for plain GPDM (E = 0).
+            max_iter: L-BFGS iterations (0: initialise only).
+            tol: stop when the relative objective decrease of an iteration is ≤ ``tol``.
+            validation: optional ``(Ys_val, Us_val)``; every ``validation_every`` iterations
+                the open-loop prediction error (``validation_metric``, see
+                :func:`cgpdm.metrics.prediction_error`) from :attr:`x0` is recorded in
+                :attr:`validation_history` and the best parameters are restored at the end.
+            patience: with ``validation``, stop after this many checks without improvement
+                (``None``: run to ``max_iter``/``tol`` and keep the best).
+            callback: ``callback(iteration, model)`` after each iteration (caches are fresh).
+            progress: show a tqdm bar with the loss.
+            history_size: L-BFGS memory.
+
+        Returns:
+            ``self``.
+        """
+        if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 0:
+            raise ValueError(f"max_iter must be a non-negative int, got {max_iter!r}")
+        if not (isinstance(tol, (int, float)) and tol >= 0):
+            raise ValueError(f"tol must be a non-negative float, got {tol!r}")
+        if validation_every < 1:
+            raise ValueError(f"validation_every must be ≥ 1, got {validation_every!r}")
+        data = self._prepare_training_data(Ys, Us)
+        val = None
+        if validation is not None:
+            if not (isinstance(validation, (tuple, list)) and len(validation) == 2):
+                raise ValueError("validation must be a pair (Ys_val, Us_val)")
+            val = self._prepare_sequences(validation[0], validation[1], "validation Ys", "validation Us",
+                                          expect_D=data.Y.shape[1], expect_E=data.U.shape[1])
+        self._initialise(data)
+        self.loss_history = []
+        self.validation_history = []
+        self.n_loss_evaluations = 0
+        self._refresh_cache()
+        if max_iter > 0:
+            self._optimise(max_iter, tol, val, validation_every, validation_metric, patience, callback,
+                           progress, history_size)
+        self._refresh_cache()
+        return self
+
+    def _optimise(self, max_iter, tol, val, validation_every, metric, patience, callback, progress,
+                  history_size) -> None:
+        params = [p for p in self.parameters() if p.requires_grad]
+        optimizer = torch.optim.LBFGS(params, lr=1.0, max_iter=1, max_eval=25, history_size=history_size,
+                                      tolerance_grad=0.0, tolerance_change=0.0, line_search_fn="strong_wolfe")
+        closure = self._make_cached_closure(params)
+        best = (math.inf, None)
+        checks_without_gain = 0
+        previous = float(closure())
+        self.loss_history.append(previous)
+        bar = tqdm(total=max_iter, desc=f"CGPDM fit ({self.structure})", disable=not progress, leave=False)
+        try:
+            for iteration in range(1, max_iter + 1):
+                optimizer.step(closure)
+                current = float(closure())
+                self.loss_history.append(current)
+                bar.update(1)
+                bar.set_postfix(loss=f"{current:.6g}")
+                if callback is not None or (val is not None and iteration % validation_every == 0):
+                    self._refresh_cache()
+                if val is not None and iteration % validation_every == 0:
+                    error = self._validation_error(val, metric)
+                    self.validation_history.append((iteration, error))
+                    if error < best[0]:
+                        best = (error, {k: v.detach().clone() for k, v in self.state_dict().items()})
+                        checks_without_gain = 0
+                    else:
+                        checks_without_gain += 1
+                if callback is not None:
+                    callback(iteration, self)
+                converged = previous - current <= tol * max(abs(previous), abs(current), 1.0)
+                previous = current
+                if converged or (patience is not None and checks_without_gain >= patience):
+                    break
+        finally:
+            bar.close()
+        if val is not None:
+            error = self._validation_error(val, metric) if not self.validation_history or \
+                self.validation_history[-1][0] != len(self.loss_history) - 1 else math.inf
+            if error < best[0] or best[1] is None:
+                best = (error, None)
+            if best[1] is not None:
+                self.load_state_dict(best[1])
+
+    def _make_cached_closure(self, params: list[nn.Parameter]) -> Callable[[], torch.Tensor]:
+        """Objective closure that reuses the last evaluation when the parameters have not moved
+        (L-BFGS re-evaluates the accepted line-search point at the start of each step)."""
+        cache: dict[str, Any] = {}
+
+        def closure() -> torch.Tensor:
+            key = [p.detach() for p in params]
+            if cache and all(torch.equal(a, b) for a, b in zip(key, cache["params"])):
+                for p, g in zip(params, cache["grads"]):
+                    p.grad = g.clone()
+                return cache["loss"]
+            for p in params:
+                p.grad = None
+            L_y, L_x = self.loss_terms()
+            loss = L_y + self.balance_value * L_x
+            loss.backward()
+            self.n_loss_evaluations += 1
+            cache.update(params=[k.clone() for k in key], grads=[p.grad.clone() for p in params],
+                         loss=loss.detach())
+            return loss.detach()
+
+        return closure
+
+    def loss_terms(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(L_y, L_x)`` at the current parameters, exactly the paper's equations (no balance):
+
+        ``L_y = D/2·ln|K_y| + ½·tr(K_y⁻¹ Y W_y² Yᵀ) − N·ln|W_y|`` (Y centred by :attr:`Y_mean`),
+        ``L_x = d/2·ln|K_x| + ½·tr(K_x⁻¹ Δ W_x² Δᵀ) − (N − P)·ln|W_x|``.
+
+        The authors' public code subtracts ``2N·Σ ln w`` instead of ``N·ln|W| = N·Σ ln w``;
+        this follows the equations. Constant output columns are excluded (``D`` counts the
+        others). Differentiable w.r.t. ``X`` and all raw hyperparameters.
+        """
+        self._require_data()
+        X = self.X
+        log_w_y = self.log_w_y[self._active]
+        Yw = self._Yc[:, self._active] * log_w_y.exp()
+        L_y = (linalg.gaussian_energy(self.kernel_y(X), Yw, Yw.shape[1], "K_y")
+               - X.shape[0] * log_w_y.sum())
+        X_in = X[self._in_idx]
+        Delta = X[self._out_idx] - X_in
+        K_x = self.kernel_x(torch.cat([X_in, self._U_in], dim=1))
+        log_w_x = self._log_w_x()
+        L_x = (linalg.gaussian_energy(K_x, Delta * log_w_x.exp(), self.latent_dim, "K_x")
+               - Delta.shape[0] * log_w_x.sum())
+        return L_y, L_x
+
+    def loss(self) -> torch.Tensor:
+        """The optimised objective ``L_y + λ·L_x`` (scalar, differentiable)."""
+        L_y, L_x = self.loss_terms()
+        return L_y + self.balance_value * L_x
+
+    # ------------------------------------------------------------------ hyperparameters
+
+    def hyperparameters(self) -> dict[str, torch.Tensor]:
+        """Natural-scale hyperparameters under the paper's names (detached tensors).
+
+        advanced: ``w_y`` [D], ``lambda_y`` [d], ``sigma_y``, ``w_x`` [d], ``lambda_x`` [d+E],
+        ``phi`` [d+E+1], ``sigma_x``; naive: ``w_y`` [D], ``beta1``, ``beta2``, ``alpha1``,
+        ``alpha2``, ``alpha3``, ``alpha4`` (``W_x = I`` is fixed).
+        """
+        self._require_data()
+        ky, kx = self.kernel_y.kernels, self.kernel_x.kernels
+        out: dict[str, torch.Tensor] = {"w_y": self.log_w_y.exp()}
+        if self.structure == "advanced":
+            out.update(lambda_y=ky[0].lengthscale, sigma_y=ky[1].variance.sqrt(), w_x=self.log_w_x.exp(),
+                       lambda_x=kx[0].lengthscale, phi=kx[1].phi, sigma_x=kx[2].variance.sqrt())
+        else:
+            out.update(beta1=ky[0].precision, beta2=1.0 / ky[1].variance, alpha1=kx[0].variance,
+                       alpha2=kx[0].base.precision, alpha3=kx[1].variance, alpha4=1.0 / kx[2].variance)
+        return {k: v.detach().clone() for k, v in out.items()}
+
+    def n_hyperparameters(self) -> tuple[int, int]:
+        """``(len θ_y, len θ_x)``: trainable hyperparameter counts (latent states excluded).
+
+        advanced: ``θ_y = D + d + 1``, ``θ_x = d + (d+E) + (d+E+1) + 1``; naive: ``D + 2``, ``4``.
+        """
+        self._require_data()
+        theta_y = self.log_w_y.numel() + self.kernel_y.n_hyperparameters()
+        theta_x = self.kernel_x.n_hyperparameters()
+        if self.structure == "advanced":
+            theta_x += self.log_w_x.numel()
+        return theta_y, theta_x
+
+    # ------------------------------------------------------------------ prediction
+
+    @torch.no_grad()
+    def dynamics(self, x: ArrayLike, u: ArrayLike | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """One batched dynamics step ``p(x⁺ | x, u) = N(μ_x, v_x·W_x⁻²)``.
+
+        Args:
+            x: [B, d] latent states.
+            u: [B, E] controls (``None`` or [B, 0] when E = 0).
+
+        Returns:
+            ``(mean [B, d], var [B, d])`` torch tensors; ``mean = x + k_xᵀ K_x⁻¹ Δ`` and
+            ``var = v_x / w_x²`` with ``v_x = k_x(x̃, x̃) − k_xᵀ K_x⁻¹ k_x`` including σ_x².
+        """
+        self._require_fitted()
+        x = self._as_matrix(x, "x", self.latent_dim)
+        u = self._controls_for(u, x.shape[0])
+        x_tilde = torch.cat([x, u], dim=1)
+        k = self.kernel_x.cross(x_tilde, self._X_tilde_train)  # [B, N − P]
+        mean = x + k @ self._alpha_x
+        v = self.kernel_x.diag(x_tilde) - linalg.solve_lower(self._L_x, k.T).square().sum(0)
+        return mean, v.clamp_min(0.0)[:, None] * torch.exp(-2.0 * self._log_w_x().detach())
+
+    @torch.no_grad()
+    def decode(self, X: ArrayLike) -> tuple[torch.Tensor, torch.Tensor]:
+        """Latent map ``p(y | x) = N(μ_y, v_y·W_y⁻²)`` for a batch of latent states.
+
+        Args:
+            X: [B, d] latent states.
+
+        Returns:
+            ``(mean [B, D], var [B, D])`` torch tensors; the mean includes :attr:`Y_mean`;
+            ``v_y = k_y(x, x) − k_yᵀ K_y⁻¹ k_y`` includes the noise σ_y² (β₂⁻¹); constant
+            output columns have mean = their training value and var = 0.
+        """
+        self._require_fitted()
+        X = self._as_matrix(X, "X", self.latent_dim)
+        k = self.kernel_y.cross(X, self.X.detach())
+        mean = self._Y_mean + k @ self._alpha_y
+        v = self.kernel_y.diag(X) - linalg.solve_lower(self._L_y, k.T).square().sum(0)
+        var = v.clamp_min(0.0)[:, None] * torch.exp(-2.0 * self.log_w_y.detach())
+        return mean, var * self._active
+
+    def predict(self, U: ArrayLike, return_var: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+        """Open-loop mean prediction from :attr:`x0` under controls ``U``.
+
+        Args:
+            U: [T, E] controls (a [T, 0] array when E = 0).
+            return_var: also return the decoder variance ``v_y·W_y⁻²`` along the mean latent
+                trajectory (latent uncertainty is not propagated; use :meth:`rollout` with
+                ``n_samples`` for that).
+
+        Returns:
+            ``Y_hat`` [T + 1, D] (numpy), and ``Y_var`` [T + 1, D] if ``return_var``.
+        """
+        self._require_fitted()
+        U_t = self._as_tensor(U, "U")
+        if U_t.ndim != 2 or U_t.shape[1] != self.control_dim:
+            raise ValueError(f"U must have shape [T, E={self.control_dim}], got {tuple(U_t.shape)}")
+        X = self._rollout_latent(self._x0_tensor()[None], U_t[None], sample=False, generator=None)[0]
+        mean, var = self.decode(X)
+        if return_var:
+            return mean.cpu().numpy(), var.cpu().numpy()
+        return mean.cpu().numpy()
+
+    def rollout(
+        self,
+        U: ArrayLike,
+        x0: ArrayLike | None = None,
+        n_samples: int | None = None,
+        seed: int | None = None,
+        return_Y: bool = True,
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """Batched open-loop trajectories (vectorised over the batch, one loop over time).
+
+        Args:
+            U: [B, T, E] controls.
+            x0: initial latent state, [d] (shared) or [B, d]; default :attr:`x0`.
+            n_samples: ``None`` for mean propagation ``x_{t+1} = μ_x(x_t, u_t)``; an int ``S``
+                draws ``x_{t+1} ~ N(μ_x, v_x·W_x⁻²)`` for ``S`` samples per control sequence.
+            seed: seed for the samples (``None``: the model's generator, seeded at construction).
+            return_Y: decode the latent trajectories (``False`` skips it: latent-only, faster).
+
+        Returns:
+            ``(X, Y)`` numpy arrays. Mean propagation: ``X`` [B, T+1, d], ``Y`` [B, T+1, D].
+            Sampling: ``X`` [B, S, T+1, d], ``Y`` [B, S, T+1, D]. ``Y`` is the decoder mean at
+            each latent state (no observation noise added); ``None`` if not ``return_Y``.
+        """
+        self._require_fitted()
+        U_t = self._as_tensor(U, "U")
+        if U_t.ndim != 3 or U_t.shape[2] != self.control_dim:
+            raise ValueError(f"U must have shape [B, T, E={self.control_dim}], got {tuple(U_t.shape)}")
+        B, T = U_t.shape[0], U_t.shape[1]
+        X0 = self._initial_states(x0, B)
+        if n_samples is None:
+            X = self._rollout_latent(X0, U_t, sample=False, generator=None)
+            lead: tuple[int, ...] = (B,)
+        else:
+            if isinstance(n_samples, bool) or not isinstance(n_samples, (int, np.integer)) or n_samples < 1:
+                raise ValueError(f"n_samples must be None or a positive int, got {n_samples!r}")
+            generator = self._generator if seed is None else \
+                torch.Generator(device=self.device).manual_seed(int(seed))
+            X = self._rollout_latent(X0.repeat_interleave(n_samples, 0), U_t.repeat_interleave(n_samples, 0),
+                                     sample=True, generator=generator)
+            lead = (B, int(n_samples))
+        Y = self._decode_mean(X.reshape(-1, self.latent_dim)).reshape(*lead, T + 1, -1) if return_Y else None
+        X_np = X.reshape(*lead, T + 1, self.latent_dim).cpu().numpy()
+        return X_np, (Y.cpu().numpy() if Y is not None else None)
+
+    @torch.no_grad()
+    def _rollout_latent(self, X0: torch.Tensor, U: torch.Tensor, sample: bool,
+                        generator: torch.Generator | None) -> torch.Tensor:
+        """[M, d], [M, T, E] -> latent trajectories [M, T + 1, d] (torch)."""
+        M, T = U.shape[0], U.shape[1]
+        out = X0.new_empty(M, T + 1, self.latent_dim)
+        out[:, 0] = X0
+        x = X0
+        for t in range(T):
+            if sample:
+                mean, var = self.dynamics(x, U[:, t])
+                noise = torch.randn(mean.shape, generator=generator, dtype=self.dtype, device=self.device)
+                x = mean + var.sqrt() * noise
+            else:
+                x = self._dynamics_mean(x, U[:, t])
+            out[:, t + 1] = x
+        return out
+
+    def _dynamics_mean(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        x_tilde = torch.cat([x, u], dim=1)
+        return x + self.kernel_x.cross(x_tilde, self._X_tilde_train) @ self._alpha_x
+
+    @torch.no_grad()
+    def _decode_mean(self, X: torch.Tensor) -> torch.Tensor:
+        """[n, d] -> decoder mean [n, D], in chunks to bound the kernel's memory."""
+        chunk = max(1, _DECODE_CHUNK_ELEMENTS // max(1, self.X.shape[0]))
+        X_train = self.X.detach()
+        parts = [self._Y_mean + self.kernel_y.cross(X[i:i + chunk], X_train) @ self._alpha_y
+                 for i in range(0, X.shape[0], chunk)]
+        return torch.cat(parts, dim=0) if parts else X.new_empty(0, self._Y_mean.shape[0])
+
+    # ------------------------------------------------------------------ encoding
+
+    def encode(
+        self,
+        Y: ArrayLike,
+        x_prior: ArrayLike | None = None,
+        prior_var: float | ArrayLike | None = None,
+        max_iter: int = 100,
+    ) -> torch.Tensor:
+        """Latent states of observations: ``argmax_x ln p(y | x) [+ ln N(x; x_prior, prior_var)]``.
+
+        ``ln p(y | x)`` is the GP predictive density of :meth:`decode` (mean and variance both
+        depend on ``x``). Each row is an independent problem, solved jointly by a vectorised
+        BFGS with per-row Armijo backtracking, warm-started from the training latent whose
+        training observation is nearest to ``y`` in the ``W_y``-weighted norm (or from
+        ``x_prior`` when that scores better).
+
+        Args:
+            Y: [B, D] observations.
+            x_prior: optional [B, d] prior means (e.g. the dynamics prediction).
+            prior_var: prior variance, a float or [B, d] (e.g. the dynamics variance);
+                default: the per-dimension variance of the training steps Δ.
+            max_iter: BFGS iterations.
+
+        Returns:
+            [B, d] torch tensor.
+        """
+        self._require_fitted()
+        Y_t = self._as_matrix(Y, "Y", self.observation_dim)
+        B = Y_t.shape[0]
+        prior = None
+        if x_prior is not None:
+            mu = self._as_matrix(x_prior, "x_prior", self.latent_dim)
+            if mu.shape[0] != B:
+                raise ValueError(f"x_prior must have {B} rows like Y, got {mu.shape[0]}")
+            if prior_var is None:
+                var = self._Delta_train.var(0, unbiased=False).clamp_min(1e-12).expand(B, -1)
+            else:
+                var = self._as_tensor(prior_var, "prior_var").expand(B, self.latent_dim)
+                if not bool((var > 0).all()):
+                    raise ValueError("prior_var must be positive")
+            prior = (mu, var)
+        elif prior_var is not None:
+            raise ValueError("prior_var given without x_prior")
+        objective = _EncodeObjective(self, Y_t, prior)
+        x_init = self._nearest_training_latent(Y_t)
+        if prior is not None:
+            with torch.no_grad():
+                better = objective(prior[0]) < objective(x_init)
+            x_init = torch.where(better[:, None], prior[0], x_init)
+        return _batched_bfgs(objective, x_init, max_iter=max_iter)
+
+    @torch.no_grad()
+    def _nearest_training_latent(self, Y: torch.Tensor) -> torch.Tensor:
+        w = self.log_w_y.detach().exp() * self._active
+        dist = torch.cdist((Y - self._Y_mean) * w, self._Yc * w)
+        return self.X.detach()[dist.argmin(dim=1)].clone()
+
+    # ------------------------------------------------------------------ persistence
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write the fitted model to one file, atomically (see :mod:`cgpdm.serialization`)."""
+        self._require_fitted()
+        from cgpdm import __version__
+
+        tensors = {f"param.{k}": v.detach().cpu() for k, v in self.state_dict().items()}
+        tensors.update({f"cache.{k}": getattr(self, f"_{k}").detach().cpu() for k in _CACHE_KEYS})
+        tensors.update({"data.Y": self._data.Y.cpu(), "data.U": self._data.U.cpu(),
+                        "data.lengths": torch.tensor(self._data.lengths, dtype=torch.int64)})
+        config = {"latent_dim": self.latent_dim, "structure": self.structure,
+                  "balance": self.balance, "seed": self.seed, "dtype": str(self.dtype).removeprefix("torch.")}
+        history = {"loss_history": [float(v) for v in self.loss_history],
+                   "validation_history": [[int(i), float(e)] for i, e in self.validation_history],
+                   "n_loss_evaluations": int(self.n_loss_evaluations)}
+        write_payload(path, {"library_version": __version__, "config": config, "tensors": tensors,
+                             "history": history})
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, device: str | torch.device = "cpu") -> CGPDM:
+        """Read a model written by :meth:`save`; it predicts bit-identically (cached factors are stored).
+
+        Raises:
+            ValueError: corrupt, truncated, foreign or inconsistent file.
+        """
+        body = read_payload(path)
+        try:
+            config, tensors = body["config"], body["tensors"]
+            dtype = {"float32": torch.float32, "float64": torch.float64}[config["dtype"]]
+            model = cls(latent_dim=config["latent_dim"], structure=config["structure"],
+                        balance=config["balance"], seed=config["seed"], device=device, dtype=dtype)
+            data = _TrainingData(Y=tensors["data.Y"].to(model.device), U=tensors["data.U"].to(model.device),
+                                 lengths=[int(n) for n in tensors["data.lengths"].tolist()])
+            model._initialise(data)
+            state = {k.removeprefix("param."): v for k, v in tensors.items() if k.startswith("param.")}
+            model.load_state_dict(state, strict=True)
+            for key in _CACHE_KEYS:
+                cached = tensors[f"cache.{key}"].to(model.device)
+                if cached.shape != getattr(model, f"_{key}").shape:
+                    raise ValueError(f"cached tensor {key!r} has shape {tuple(cached.shape)}")
+                setattr(model, f"_{key}", cached)
+            history = body["history"]
+            model.loss_history = [float(v) for v in history["loss_history"]]
+            model.validation_history = [(int(i), float(e)) for i, e in history["validation_history"]]
+            model.n_loss_evaluations = int(history["n_loss_evaluations"])
+        except ValueError as exc:
+            raise ValueError(f"{str(path)!r} is an inconsistent CGPDM model file: {exc}") from exc
+        except (KeyError, TypeError, RuntimeError, AttributeError) as exc:
+            raise ValueError(f"{str(path)!r} is an inconsistent CGPDM model file: "
+                             f"{type(exc).__name__}: {exc}") from exc
+        model._fitted = True
+        return model
+
+    # ------------------------------------------------------------------ internals: data
+
+    def _prepare_training_data(self, Ys, Us) -> _TrainingData:
+        Y_list, U_list = self._prepare_sequences(Ys, Us, "Ys", "Us")
+        D = Y_list[0].shape[1]
+        if self.latent_dim > D:
+            raise ValueError(f"latent_dim = {self.latent_dim} exceeds the observation dimension D = {D}")
+        return _TrainingData(Y=torch.cat(Y_list), U=torch.cat(U_list), lengths=[y.shape[0] for y in Y_list])
+
+    def _prepare_sequences(self, Ys, Us, y_name: str, u_name: str, expect_D: int | None = None,
+                           expect_E: int | None = None) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """Validate ragged sequences -> (Y list [N_p, D], U list [N_p, E]; U's last row zero-padded)."""
+        if isinstance(Ys, (np.ndarray, torch.Tensor)) and np.ndim(Ys) == 2:
+            raise ValueError(f"{y_name} must be a list of [N_p, D] arrays; got one 2-D array (wrap it in a list)")
+        if not isinstance(Ys, (Sequence, np.ndarray, torch.Tensor)) or isinstance(Ys, str) or len(Ys) == 0:
+            raise ValueError(f"{y_name} must be a non-empty list of [N_p, D] arrays")
+        if Us is not None and (isinstance(Us, str) or len(Us) != len(Ys)):
+            raise ValueError(f"{u_name} must be None or a list with one array per sequence "
+                             f"({len(Ys)}), got {len(Us) if not isinstance(Us, str) else Us!r}")
+        Y_list, U_list = [], []
+        for p in range(len(Ys)):
+            Y = self._as_tensor(Ys[p], f"{y_name}[{p}]")
+            if Y.ndim != 2:
+                raise ValueError(f"{y_name}[{p}] must be 2-D [N_p, D], got shape {tuple(Y.shape)}")
+            if Y.shape[0] < 2:
+                raise ValueError(f"{y_name}[{p}] has {Y.shape[0]} time steps; each sequence needs at least 2")
+            D = expect_D if expect_D is not None else Y_list[0].shape[1] if Y_list else Y.shape[1]
+            if Y.shape[1] != D or D == 0:
+                raise ValueError(f"{y_name}[{p}] has D = {Y.shape[1]} columns, expected {D}"
+                                 + (" (as in the training data)" if expect_D is not None else f" (as {y_name}[0])"))
+            N_p = Y.shape[0]
+            if Us is None:
+                if expect_E:
+                    raise ValueError(f"{u_name} is None but the model has E = {expect_E} controls")
+                U = Y.new_zeros(N_p, 0)
+            else:
+                U = self._as_tensor(Us[p], f"{u_name}[{p}]")
+                if U.ndim != 2:
+                    raise ValueError(f"{u_name}[{p}] must be 2-D [N_p - 1, E] or [N_p, E], got shape {tuple(U.shape)}")
+                if U.shape[0] not in (N_p - 1, N_p):
+                    raise ValueError(f"{u_name}[{p}] has {U.shape[0]} rows but {y_name}[{p}] has N_p = {N_p}; "
+                                     f"expected {N_p - 1} or {N_p}")
+                E = expect_E if expect_E is not None else U_list[0].shape[1] if U_list else U.shape[1]
+                if U.shape[1] != E:
+                    raise ValueError(f"{u_name}[{p}] has E = {U.shape[1]} columns, expected {E}")
+                if U.shape[0] == N_p - 1:
+                    U = torch.cat([U, U.new_zeros(1, U.shape[1])])
+            Y_list.append(Y)
+            U_list.append(U)
+        return Y_list, U_list
+
+    def _as_tensor(self, value: ArrayLike | float, name: str) -> torch.Tensor:
+        try:
+            tensor = torch.as_tensor(value, dtype=self.dtype, device=self.device)
+        except (TypeError, ValueError, RuntimeError) as exc:
+            raise TypeError(f"{name} must be a numeric array, got {type(value).__name__}") from exc
+        if not bool(torch.isfinite(tensor).all()):
+            raise ValueError(f"{name} contains NaN or inf")
+        return tensor
+
+    def _as_matrix(self, value: ArrayLike, name: str, columns: int) -> torch.Tensor:
+        tensor = self._as_tensor(value, name)
+        if tensor.ndim != 2 or tensor.shape[1] != columns:
+            raise ValueError(f"{name} must have shape [B, {columns}], got {tuple(tensor.shape)}")
+        return tensor
+
+    def _controls_for(self, u: ArrayLike | None, B: int) -> torch.Tensor:
+        if u is None:
+            if self.control_dim:
+                raise ValueError(f"u is required: the model has E = {self.control_dim} controls")
+            return torch.zeros(B, 0, dtype=self.dtype, device=self.device)
+        u = self._as_matrix(u, "u", self.control_dim)
+        if u.shape[0] != B:
+            raise ValueError(f"u must have {B} rows like x, got {u.shape[0]}")
+        return u
+
+    def _initial_states(self, x0: ArrayLike | None, B: int) -> torch.Tensor:
+        if x0 is None:
+            return self._x0_tensor().expand(B, -1).clone()
+        x0_t = self._as_tensor(x0, "x0")
+        if x0_t.shape == (self.latent_dim,):
+            return x0_t.expand(B, -1).clone()
+        if x0_t.shape != (B, self.latent_dim):
+            raise ValueError(f"x0 must have shape [d={self.latent_dim}] or [B={B}, d], got {tuple(x0_t.shape)}")
+        return x0_t
+
+    def _bounds(self) -> list[tuple[int, int]]:
+        ends = np.cumsum(self._data.lengths).tolist()
+        return list(zip([0] + ends[:-1], ends))
+
+    def _x0_tensor(self) -> torch.Tensor:
+        self._require_data()
+        starts = torch.tensor([s for s, _ in self._bounds()], device=self.device)
+        return self.X.detach()[starts].mean(0)
+
+    def _require_data(self) -> None:
+        if not hasattr(self, "_data"):
+            raise RuntimeError("the model has no training data yet: call fit(Ys, Us) first")
+
+    def _require_fitted(self) -> None:
+        if not self._fitted:
+            raise RuntimeError("the model is not fitted yet: call fit(Ys, Us) first")
+
+    # ------------------------------------------------------------------ internals: initialisation
+
+    def _initialise(self, data: _TrainingData) -> None:
+        """Store the data, PCA-initialise X and set up kernels and hyperparameters."""
+        self._data = data
+        d, N, D, E = self.latent_dim, data.Y.shape[0], data.Y.shape[1], data.U.shape[1]
+        in_idx = [t for (s, e) in self._bounds() for t in range(s, e - 1)]
+        self._in_idx = torch.tensor(in_idx, dtype=torch.long, device=self.device)
+        self._out_idx = self._in_idx + 1
+        self._U_in = data.U[self._in_idx]
+        self._Y_mean = data.Y.mean(0)
+        self._Yc = data.Y - self._Y_mean
+        std = self._Yc.std(0, unbiased=False)
+        self._active = std > _CONSTANT_OUTPUT_RTOL * std.max()
+        if not bool(self._active.any()):
+            raise ValueError("Ys are constant: every output column has zero variance")
+        X = _pca_init(self._Yc, d)
+        self.X = nn.Parameter(X)
+        w_y = torch.where(self._active, 1.0 / std.clamp_min(torch.finfo(self.dtype).tiny), torch.ones_like(std))
+        self.log_w_y = nn.Parameter(torch.log(w_y))
+        Delta = X[self._out_idx] - X[self._in_idx]
+        X_tilde = torch.cat([X[self._in_idx], self._U_in], dim=1)
+        col_std = X_tilde.std(0, unbiased=False)
+        col_std = torch.where(col_std > 0, col_std, torch.ones_like(col_std))
+        if self.structure == "advanced":
+            # λ = √2·std of each input column: unit lengthscale in the ½ convention per column.
+            self.kernel_y = SquaredExponential(d, ard=True, lengthscale=math.sqrt(2.0) * col_std[:d].cpu()) \
+                + WhiteNoise(variance=1e-2)
+            self.kernel_x = SquaredExponential(d + E, ard=True, lengthscale=math.sqrt(2.0) * col_std.cpu()) \
+                + Linear(d + E, ard=True, bias=True, phi=0.3 * torch.cat([1.0 / col_std, col_std.new_ones(1)]).cpu()) \
+                + WhiteNoise(variance=1e-2)
+            delta_std = Delta.std(0, unbiased=False).clamp_min(1e-12)
+            self.log_w_x = nn.Parameter(torch.log(1.0 / delta_std))
+        else:
+            delta_var = float(Delta.square().mean())
+            mean_sq_norm = float(X_tilde.square().sum(1).mean())
+            self.kernel_y = SquaredExponential(d, ard=False, precision=1.0) + WhiteNoise(variance=1e-2)
+            self.kernel_x = Scale(SquaredExponential(d + E, ard=False, precision=1.0), variance=delta_var) \
+                + Linear(d + E, ard=False, bias=False, variance=0.1 * delta_var / mean_sq_norm) \
+                + WhiteNoise(variance=1e-2 * delta_var)
+        self.kernel_y.to(device=self.device, dtype=self.dtype)
+        self.kernel_x.to(device=self.device, dtype=self.dtype)
+
+    def _log_w_x(self) -> torch.Tensor:
+        if self.structure == "advanced":
+            return self.log_w_x
+        return torch.zeros(self.latent_dim, dtype=self.dtype, device=self.device)
+
+    @torch.no_grad()
+    def _refresh_cache(self) -> None:
+        """Factorise K_y, K_x once and cache α = K⁻¹·targets for all predictions."""
+        X = self.X.detach()
+        self._L_y = linalg.cholesky(self.kernel_y(X), "K_y")
+        self._alpha_y = linalg.cholesky_solve(self._L_y, self._Yc)
+        X_in = X[self._in_idx]
+        self._Delta_train = X[self._out_idx] - X_in
+        self._X_tilde_train = torch.cat([X_in, self._U_in], dim=1)
+        self._L_x = linalg.cholesky(self.kernel_x(self._X_tilde_train), "K_x")
+        self._alpha_x = linalg.cholesky_solve(self._L_x, self._Delta_train)
+        self._fitted = True
+
+    def _validation_error(self, val: tuple[list[torch.Tensor], list[torch.Tensor]], metric: str) -> float:
+        """Open-loop error on validation sequences (padded to a common horizon, one batched rollout)."""
+        Y_list, U_list = val
+        T = max(y.shape[0] for y in Y_list) - 1
+        U = torch.zeros(len(U_list), T, self.control_dim, dtype=self.dtype, device=self.device)
+        for i, u in enumerate(U_list):
+            U[i, : u.shape[0] - 1] = u[:-1]
+        _, Y_hat = self.rollout(U)
+        true = np.concatenate([y.cpu().numpy() for y in Y_list])
+        pred = np.concatenate([Y_hat[i, : y.shape[0]] for i, y in enumerate(Y_list)])
+        return prediction_error(true, pred, metric)
+
+
+_CACHE_KEYS = ("L_y", "alpha_y", "L_x", "alpha_x", "Delta_train", "X_tilde_train")
+
+
+def _pca_init(Yc: torch.Tensor, d: int) -> torch.Tensor:
+    """First ``d`` principal-component scores of centred ``Yc`` [N, D], scaled so the first has
+    unit standard deviation (relative PCA geometry kept); each axis' sign makes its largest-
+    magnitude loading positive (deterministic)."""
+    _, S, Vh = torch.linalg.svd(Yc, full_matrices=False)
+    V = Vh[:d].T  # [D, d]
+    pivot = V.abs().argmax(0)
+    signs = torch.sign(V[pivot, torch.arange(d, device=V.device)])
+    V = V * torch.where(signs == 0, torch.ones_like(signs), signs)
+    scores = Yc @ V
+    scale = scores[:, 0].std(unbiased=False).clamp_min(torch.finfo(Yc.dtype).tiny)
+    return (scores / scale).contiguous()
+
+
+class _EncodeObjective:
+    """Per-row negative log posterior ``−ln p(y_b | x_b) − ln N(x_b; μ_b, Σ_b)`` (constants dropped)."""
+
+    def __init__(self, model: CGPDM, Y: torch.Tensor, prior: tuple[torch.Tensor, torch.Tensor] | None):
+        self.model = model
+        active = model._active
+        self.w = model.log_w_y.detach().exp()[active]
+        self.Yc = (Y - model._Y_mean)[:, active]
+        self.alpha = model._alpha_y[:, active]
+        self.n_out = int(active.sum())
+        self.prior = prior
+        self.X_train = model.X.detach()
+
+    def __call__(self, x: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
+        """x [B', d] (rows ``rows`` of the batch, default all) -> objective [B']."""
+        m = self.model
+        k = m.kernel_y.cross(x, self.X_train)
+        mean = k @ self.alpha
+        v = (m.kernel_y.diag(x) - linalg.solve_lower(m._L_y, k.T).square().sum(0)).clamp_min(1e-300)
+        Yc = self.Yc if rows is None else self.Yc[rows]
+        f = 0.5 * ((Yc - mean) * self.w).square().sum(1) / v + 0.5 * self.n_out * torch.log(v)
+        if self.prior is not None:
+            mu, var = self.prior if rows is None else (self.prior[0][rows], self.prior[1][rows])
+            f = f + 0.5 * ((x - mu).square() / var).sum(1)
+        return f
+
+
+def _value_and_grad(f: _EncodeObjective, x: torch.Tensor, rows: torch.Tensor | None = None):
+    with torch.enable_grad():
+        x = x.detach().requires_grad_(True)
+        value = f(x, rows)
+        (grad,) = torch.autograd.grad(value.sum(), x)  # rows are independent: ∂Σf/∂x_b = ∇f_b
+    return value.detach(), grad
+
+
+def _batched_bfgs(f: _EncodeObjective, x: torch.Tensor, max_iter: int = 100, gtol: float = 1e-9,
+                  max_backtracks: int = 30) -> torch.Tensor:
+    """Minimise independent objectives ``f(x)[b]`` over rows ``x[b]`` [B, d] with dense BFGS per row
+    (d is small) and per-row Armijo backtracking; all rows are evaluated in one batch."""
+    B, d = x.shape
+    eye = torch.eye(d, dtype=x.dtype, device=x.device)
+    H = eye.repeat(B, 1, 1)
+    fx, g = _value_and_grad(f, x)
+    first = torch.ones(B, dtype=torch.bool, device=x.device)
+    active = g.abs().amax(1) > gtol * (1.0 + fx.abs())
+    for _ in range(max_iter):
+        if not bool(active.any()):
+            break
+        rows = active.nonzero().squeeze(1)
+        xa, fa, ga, Ha = x[rows], fx[rows], g[rows], H[rows]
+        p = -(Ha @ ga[:, :, None]).squeeze(2)
+        slope = (p * ga).sum(1)
+        uphill = slope >= 0
+        p = torch.where(uphill[:, None], -ga, p)
+        slope = torch.where(uphill, -(ga * ga).sum(1), slope)
+        # First step of a row: at most unit length in latent units (the gradient's scale is arbitrary).
+        step = torch.where(first[rows], torch.clamp(1.0 / p.norm(dim=1).clamp_min(1e-300), max=1.0),
+                           torch.ones_like(fa))
+        accepted = torch.zeros_like(uphill)
+        x_new, f_new = xa.clone(), fa.clone()
+        for _ in range(max_backtracks):
+            todo = (~accepted).nonzero().squeeze(1)
+            trial = xa[todo] + step[todo, None] * p[todo]
+            with torch.no_grad():
+                f_trial = f(trial, rows[todo])
+            ok = torch.isfinite(f_trial) & (f_trial <= fa[todo] + 1e-4 * step[todo] * slope[todo])
+            x_new[todo[ok]], f_new[todo[ok]] = trial[ok], f_trial[ok]
+            accepted[todo[ok]] = True
+            if bool(accepted.all()):
+                break
+            step[todo[~ok]] *= 0.5
+        _, g_new = _value_and_grad(f, x_new, rows)
+        s, y = x_new - xa, g_new - ga
+        sy = (s * y).sum(1)
+        good = accepted & (sy > 1e-12 * s.norm(dim=1) * y.norm(dim=1))
+        # Nocedal & Wright (6.20): scale H before the first update, then the BFGS update.
+        Ha = torch.where((first[rows] & good)[:, None, None],
+                         (sy / (y * y).sum(1).clamp_min(1e-300))[:, None, None] * eye, Ha)
+        rho = 1.0 / torch.where(good, sy, torch.ones_like(sy))
+        left = eye - rho[:, None, None] * s[:, :, None] * y[:, None, :]
+        H_upd = left @ Ha @ left.transpose(1, 2) + rho[:, None, None] * s[:, :, None] * s[:, None, :]
+        Ha = torch.where(good[:, None, None], H_upd, Ha)
+        x[rows], fx[rows], g[rows], H[rows] = x_new, f_new, g_new, Ha
+        first[rows] = first[rows] & ~good
+        still = accepted & (g_new.abs().amax(1) > gtol * (1.0 + f_new.abs())) & \
+            ((fa - f_new).abs() > 1e-15 * (1.0 + fa.abs()))
+        active[rows] = still
+    return x.detach()

@@ -1,0 +1,56 @@
+"""cloth_gym: a PyBullet hanging cloth as a simulator and as Gymnasium environments.
+
+Importing the package registers
+
+- ``cloth_gym/ClothDynamics-v0`` -> :class:`ClothDynamicsEnv` (no task, reward 0, data collection)
+- ``cloth_gym/ClothTransport-v0`` -> :class:`ClothTransportEnv` (goal-conditioned anti-sway transport)
+
+Both count their own episode length (kwarg ``episode_steps``, default 100 = 5 s at 20 Hz),
+so no ``TimeLimit`` is registered.
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+from cloth_gym.controls import (
+    OscillationParams,
+    OscillationPolicy,
+    oscillation_controls,
+    sample_oscillation_params,
+)
+from cloth_gym.envs import ClothDynamicsEnv, ClothEnv, ClothTransportEnv, ResetNeededError
+from cloth_gym.sim import ClothConfig, ClothSim
+from cloth_gym.tasks import TransportTask, mean_node_distance, translate_mesh
+
+ENV_IDS = {
+    "cloth_gym/ClothDynamics-v0": "cloth_gym.envs:ClothDynamicsEnv",
+    "cloth_gym/ClothTransport-v0": "cloth_gym.envs:ClothTransportEnv",
+}
+
+
+def _register_envs() -> None:
+    """Register the envs once; re-importing (e.g. in vector-env workers) is a no-op."""
+    for env_id, entry_point in ENV_IDS.items():
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point=entry_point)
+
+
+_register_envs()
+
+__all__ = [
+    "ENV_IDS",
+    "ClothConfig",
+    "ClothDynamicsEnv",
+    "ClothEnv",
+    "ClothSim",
+    "ClothTransportEnv",
+    "OscillationParams",
+    "OscillationPolicy",
+    "ResetNeededError",
+    "TransportTask",
+    "mean_node_distance",
+    "oscillation_controls",
+    "sample_oscillation_params",
+    "translate_mesh",
+]

@@ -1,0 +1,316 @@
+"""Cloth trajectory datasets: the in-memory container and its compressed ``.npz`` format.
+
+Trajectory convention
+---------------------
+A trajectory has N = n_steps + 1 states y_0 … y_{N-1} (y_0 = the rest configuration at
+reset) and N control rows u_0 … u_{N-1}: u_t drives y_t → y_{t+1}, so the last row
+u_{N-1} is never applied (it is kept so that Y and U have the same number of rows, as in
+the authors' CSV release). States are flattened meshes, D = 3·n_side² coordinates in
+meters, node-major (x, y, z of node 0, then node 1, …); node k is row k // n_side counted
+from the free (bottom) edge, column k % n_side along +X. Controls are per-step
+end-effector deltas in meters: E = 2 (ΔY, ΔZ) for data we collect, E = 3 (ΔX, ΔY, ΔZ) as
+stored in the authors' CSV files (see :func:`select_yz`).
+
+``.npz`` schema (format version 1), one file per oscillation range R
+--------------------------------------------------------------------
+=================  ==================  ====================================================
+key                shape / dtype       meaning
+=================  ==================  ====================================================
+format_version     () int64            1
+Y                  [P, N, D] float64   meshes, m
+U                  [P, N, E] float64   end-effector deltas per control step, m
+gamma              [P] float64         inclination γ of u_0, rad (NaN if unknown)
+f_y, f_z           [P] float64         oscillation frequencies, Hz (NaN if unknown)
+unstable           [P] bool            the simulator went numerically unstable; the rows
+                                       after that step repeat the last finite mesh
+range_deg          () float64          oscillation range R, degrees
+seed               () int64            base seed of the collection (-1 if unknown)
+config_json        () str              JSON: cloth config and collection settings
+=================  ==================  ====================================================
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import zipfile
+import zlib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cloth_gym.data.atomic import atomic_open
+
+FORMAT_VERSION = 1
+_ARRAY_KEYS = ("Y", "U", "gamma", "f_y", "f_z", "unstable")
+_SCALAR_KEYS = ("format_version", "range_deg", "seed", "config_json")
+NPZ_KEYS = _SCALAR_KEYS + _ARRAY_KEYS
+
+
+@dataclass(frozen=True, eq=False)
+class ClothDataset:
+    """P trajectories of one oscillation range (see the module docstring for conventions).
+
+    Attributes:
+        Y: [P, N, D] float64 meshes, m (D = 3·n_side²).
+        U: [P, N, E] float64 controls, m per control step (E = 2: ΔY, ΔZ; E = 3: ΔX, ΔY, ΔZ).
+        gamma, f_y, f_z: [P] float64 oscillation parameters (rad, Hz, Hz); NaN if unknown.
+        unstable: [P] bool, True where the simulator went unstable.
+        range_deg: oscillation range R, degrees.
+        seed: base seed of the collection, or None if unknown (imported data).
+        config: JSON-serialisable description (cloth config, collection settings, source).
+    """
+
+    Y: np.ndarray
+    U: np.ndarray
+    gamma: np.ndarray
+    f_y: np.ndarray
+    f_z: np.ndarray
+    unstable: np.ndarray
+    range_deg: float
+    seed: int | None = None
+    config: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        problem = _shape_problem(self.Y, self.U, self.gamma, self.f_y, self.f_z, self.unstable)
+        if problem:
+            raise ValueError(f"ClothDataset: {problem}")
+        if not np.isfinite(self.range_deg) or self.range_deg < 0:
+            raise ValueError(f"ClothDataset: range_deg must be finite and >= 0 degrees, got {self.range_deg!r}")
+
+    @property
+    def n_trajectories(self) -> int:
+        """P."""
+        return self.Y.shape[0]
+
+    @property
+    def n_states(self) -> int:
+        """N (= number of control steps + 1)."""
+        return self.Y.shape[1]
+
+    @property
+    def n_side(self) -> int:
+        """Nodes per cloth side (8 for the paper's 8×8 mesh)."""
+        return n_side_from_dim(self.Y.shape[2])
+
+    @property
+    def control_dim(self) -> int:
+        """E."""
+        return self.U.shape[2]
+
+    @property
+    def params(self) -> np.ndarray:
+        """[P, 3] (γ rad, f_Y Hz, f_Z Hz), the layout of ``OscillationParams.as_array``."""
+        return np.stack([self.gamma, self.f_y, self.f_z], axis=1)
+
+    def meshes(self) -> np.ndarray:
+        """Y as [P, N, n_nodes, 3] (a view)."""
+        return self.Y.reshape(self.n_trajectories, self.n_states, -1, 3)
+
+    def subset(self, indices: np.ndarray | list[int] | slice) -> ClothDataset:
+        """The trajectories at ``indices`` (integer indices, a boolean mask [P] or a slice)."""
+        pick = np.arange(self.n_trajectories)[indices]
+        return replace(
+            self, Y=self.Y[pick], U=self.U[pick], gamma=self.gamma[pick],
+            f_y=self.f_y[pick], f_z=self.f_z[pick], unstable=self.unstable[pick],
+        )
+
+    def stable(self) -> ClothDataset:
+        """The trajectories during which the simulator stayed stable."""
+        return self.subset(~self.unstable)
+
+    def with_yz_controls(self) -> ClothDataset:
+        """This dataset with E = 2 controls (ΔY, ΔZ); see :func:`select_yz`."""
+        return replace(self, U=select_yz(self.U))
+
+
+def select_yz(U: np.ndarray) -> np.ndarray:
+    """(ΔY, ΔZ) controls [..., 2] from controls [..., 2] (returned as is) or [..., 3] (ΔX, ΔY, ΔZ).
+
+    Raises ValueError if ΔX is not identically zero: the paper's oscillations lie in the
+    Y–Z plane, and dropping a non-zero ΔX would silently change the data.
+    """
+    U = np.asarray(U)
+    if U.ndim == 0 or U.shape[-1] not in (2, 3):
+        raise ValueError(f"U must have a last axis of 2 (ΔY, ΔZ) or 3 (ΔX, ΔY, ΔZ), got shape {U.shape}")
+    if U.shape[-1] == 2:
+        return U
+    if np.any(U[..., 0] != 0):
+        raise ValueError(f"U has non-zero ΔX (max |ΔX| = {np.max(np.abs(U[..., 0])):.3g} m); cannot reduce to (ΔY, ΔZ)")
+    return U[..., 1:]
+
+
+def n_side_from_dim(dim: int) -> int:
+    """n_side such that dim = 3·n_side² (ValueError otherwise)."""
+    n_side = int(round(np.sqrt(dim / 3)))
+    if dim <= 0 or 3 * n_side * n_side != dim:
+        raise ValueError(f"mesh dimension must be 3·n_side² (e.g. 192 for 8×8 nodes), got {dim}")
+    return n_side
+
+
+def format_range(range_deg: float) -> str:
+    """R as it appears in file names: ``30`` for 30.0, ``22.5`` for 22.5."""
+    return f"{float(range_deg):g}"
+
+
+def npz_filename(range_deg: float, n_side: int = 8) -> str:
+    """File name of the ``.npz`` of range R, matching the CSV folder name: ``8x8_rng_swing_30_deg.npz``."""
+    return f"{n_side}x{n_side}_rng_swing_{format_range(range_deg)}_deg.npz"
+
+
+def save_dataset(dataset: ClothDataset, path: str | os.PathLike) -> Path:
+    """Write ``dataset`` as a compressed ``.npz`` (schema in the module docstring), atomically."""
+    path = Path(path)
+    if path.suffix != ".npz":
+        raise ValueError(f"path must end with .npz, got {str(path)!r}")
+    arrays = {
+        "format_version": np.int64(FORMAT_VERSION),
+        "Y": dataset.Y.astype(np.float64, copy=False),
+        "U": dataset.U.astype(np.float64, copy=False),
+        "gamma": dataset.gamma.astype(np.float64, copy=False),
+        "f_y": dataset.f_y.astype(np.float64, copy=False),
+        "f_z": dataset.f_z.astype(np.float64, copy=False),
+        "unstable": dataset.unstable.astype(bool, copy=False),
+        "range_deg": np.float64(dataset.range_deg),
+        "seed": np.int64(-1 if dataset.seed is None else dataset.seed),
+        "config_json": np.array(json.dumps(dataset.config, sort_keys=True)),
+    }
+    with atomic_open(path, "wb") as handle:
+        np.savez_compressed(handle, **arrays)
+    return path
+
+
+def load_dataset(path: str | os.PathLike) -> ClothDataset:
+    """Read a ``.npz`` written by :func:`save_dataset`, validating keys, shapes and values.
+
+    Raises FileNotFoundError if ``path`` does not exist and ValueError naming the file and
+    the problem if it is not a readable ``.npz`` of this format (corrupt, foreign keys,
+    wrong shapes or dtypes, non-finite meshes or controls, unknown format version).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no dataset file at {str(path)!r}")
+    try:
+        npz = np.load(path, allow_pickle=False)
+        if not isinstance(npz, np.lib.npyio.NpzFile):
+            raise ValueError(f"holds a single {type(npz).__name__}, not an .npz archive of named arrays")
+        with npz:
+            raw = {key: npz[key] for key in NPZ_KEYS if key in npz.files}
+            present = sorted(npz.files)
+    except (zipfile.BadZipFile, zlib.error, OSError, EOFError, ValueError) as error:
+        raise ValueError(f"{path}: not a readable .npz file ({error})") from error
+    missing = [key for key in NPZ_KEYS if key not in raw]
+    if missing:
+        raise ValueError(f"{path}: not a cloth dataset, missing keys {missing} (has {present})")
+    return _dataset_from_arrays(raw, path)
+
+
+def _dataset_from_arrays(raw: dict[str, np.ndarray], path: Path) -> ClothDataset:
+    version = raw["format_version"]
+    if version.shape != () or not np.issubdtype(version.dtype, np.integer) or int(version) != FORMAT_VERSION:
+        shown = version.tolist() if version.size == 1 else f"of shape {version.shape}"
+        raise ValueError(f"{path}: format_version {shown} is not supported (expected {FORMAT_VERSION})")
+    for key in ("range_deg", "seed", "config_json"):
+        if raw[key].shape != ():
+            raise ValueError(f"{path}: {key} must be a scalar, got shape {raw[key].shape}")
+    if not np.issubdtype(raw["unstable"].dtype, np.bool_):
+        raise ValueError(f"{path}: unstable must be bool, got {raw['unstable'].dtype}")
+    for key in ("Y", "U", "gamma", "f_y", "f_z"):
+        if not np.issubdtype(raw[key].dtype, np.floating):
+            raise ValueError(f"{path}: {key} must be floating point, got {raw[key].dtype}")
+    try:
+        config = json.loads(str(raw["config_json"]))
+    except json.JSONDecodeError as error:
+        raise ValueError(f"{path}: config_json is not valid JSON ({error})") from error
+    seed = int(raw["seed"])
+    try:
+        return ClothDataset(
+            Y=raw["Y"], U=raw["U"], gamma=raw["gamma"], f_y=raw["f_y"], f_z=raw["f_z"],
+            unstable=raw["unstable"], range_deg=float(raw["range_deg"]),
+            seed=None if seed < 0 else seed, config=config,
+        )
+    except ValueError as error:
+        raise ValueError(f"{path}: {str(error).removeprefix('ClothDataset: ')}") from error
+
+
+def _shape_problem(
+    Y: np.ndarray, U: np.ndarray, gamma: np.ndarray, f_y: np.ndarray, f_z: np.ndarray, unstable: np.ndarray
+) -> str | None:
+    """A description of what is wrong with the arrays of a dataset, or None."""
+    if not isinstance(Y, np.ndarray) or Y.ndim != 3:
+        return f"Y must be an array [P, N, D], got shape {getattr(Y, 'shape', type(Y).__name__)}"
+    P, N, D = Y.shape
+    if P < 1 or N < 1:
+        return f"Y must hold at least one trajectory with one state, got shape {Y.shape}"
+    try:
+        n_side_from_dim(D)
+    except ValueError as error:
+        return f"Y: {error}"
+    if not isinstance(U, np.ndarray) or U.ndim != 3 or U.shape[:2] != (P, N) or U.shape[2] not in (2, 3):
+        return f"U must be an array [P={P}, N={N}, E in (2, 3)], got shape {getattr(U, 'shape', type(U).__name__)}"
+    for name, values in (("gamma", gamma), ("f_y", f_y), ("f_z", f_z), ("unstable", unstable)):
+        if not isinstance(values, np.ndarray) or values.shape != (P,):
+            return f"{name} must be an array [P={P}], got shape {getattr(values, 'shape', type(values).__name__)}"
+    if unstable.dtype != np.bool_:
+        return f"unstable must be a bool array, got dtype {unstable.dtype}"
+    for name, values in (("Y", Y), ("U", U)):
+        if not np.all(np.isfinite(values)):
+            return f"{name} contains non-finite values"
+    return None
+
+
+def response_statistics(Y: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-trajectory swing statistics of meshes Y [P, N, D] (as in /shared/calibration.md).
+
+    Returns a dict of [P] arrays, meters:
+        ``travel_y``, ``travel_z``: peak-to-peak range over time of the mean Y / Z of the
+        bottom (free) edge, nodes 0 … n_side-1;
+        ``rise``: largest increase over time of (bottom-edge mean Z − top-edge mean Z)
+        relative to its value at t = 0 (how far the free edge swings up towards the hands).
+    """
+    Y = np.asarray(Y, dtype=np.float64)
+    if Y.ndim != 3:
+        raise ValueError(f"Y must be [P, N, D], got shape {Y.shape}")
+    n_side = n_side_from_dim(Y.shape[2])
+    nodes = Y.reshape(Y.shape[0], Y.shape[1], -1, 3)
+    bottom = nodes[:, :, :n_side].mean(axis=2)
+    top = nodes[:, :, -n_side:].mean(axis=2)
+    gap_z = bottom[..., 2] - top[..., 2]
+    return {
+        "travel_y": np.ptp(bottom[..., 1], axis=1),
+        "travel_z": np.ptp(bottom[..., 2], axis=1),
+        "rise": np.max(gap_z - gap_z[:, :1], axis=1),
+    }
+
+
+def load_dataset_dir(directory: str | os.PathLike) -> dict[float, ClothDataset]:
+    """Every ``*_rng_swing_*_deg.npz`` directly in ``directory`` (see :func:`npz_filename`), keyed by R (sorted)."""
+    directory = Path(directory)
+    if not directory.is_dir():
+        raise FileNotFoundError(f"no dataset folder at {str(directory)!r}")
+    datasets = [load_dataset(path) for path in sorted(directory.glob("*_rng_swing_*_deg.npz"))]
+    if not datasets:
+        raise ValueError(f"{directory} holds no dataset files named like '8x8_rng_swing_30_deg.npz'")
+    by_range = {ds.range_deg: ds for ds in datasets}
+    if len(by_range) != len(datasets):
+        raise ValueError(f"{directory} holds several dataset files for the same range")
+    return dict(sorted(by_range.items()))
+
+
+def summary_markdown(datasets: dict[float, ClothDataset], wall_times_s: dict[float, float] | None = None) -> str:
+    """Markdown table per range: P, (wall time), unstable count, mean ± std of the swing statistics, m."""
+    header = ["R [deg]", "P"] + (["wall time [s]"] if wall_times_s else []) + [
+        "unstable", "bottom-edge travel Y [m]", "bottom-edge travel Z [m]", "rise [m]"
+    ]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for range_deg, dataset in datasets.items():
+        stats = response_statistics(dataset.Y)
+        cells = [format_range(range_deg), str(dataset.n_trajectories)]
+        if wall_times_s:
+            cells.append(f"{wall_times_s[range_deg]:.1f}")
+        cells.append(str(int(dataset.unstable.sum())))
+        cells += [f"{stats[key].mean():.2f} ± {stats[key].std():.2f}" for key in ("travel_y", "travel_z", "rise")]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)

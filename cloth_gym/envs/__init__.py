@@ -1,0 +1,21 @@
+"""Gymnasium environments on the PyBullet cloth (see :mod:`cloth_gym.envs.cloth_env`)."""
+
+from __future__ import annotations
+
+from cloth_gym.envs.cloth_env import (
+    DEFAULT_EPISODE_STEPS,
+    DEFAULT_MAX_DELTA,
+    ClothDynamicsEnv,
+    ClothEnv,
+    ResetNeededError,
+)
+from cloth_gym.envs.transport_env import ClothTransportEnv
+
+__all__ = [
+    "DEFAULT_EPISODE_STEPS",
+    "DEFAULT_MAX_DELTA",
+    "ClothDynamicsEnv",
+    "ClothEnv",
+    "ClothTransportEnv",
+    "ResetNeededError",
+]

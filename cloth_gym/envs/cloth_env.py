@@ -1,0 +1,261 @@
+"""Gymnasium environments around :class:`cloth_gym.sim.ClothSim`.
+
+Action: ``Box(-max_delta, max_delta, (E,), float32)``, the displacement of the held edge
+(both end-effectors together) over one control period, meters: (ΔY, ΔZ) for
+``action_dims="yz"`` (E = 2, ΔX = 0) or (ΔX, ΔY, ΔZ) for ``"xyz"`` (E = 3). Out-of-range
+components are clipped to ±max_delta; a wrong shape or a non-finite value raises ValueError.
+
+Observation: the 64 node positions, node-major flat (x, y, z of node 0, then node 1, ...),
+D = 192, meters, float32. Node k is row ``k // 8`` from the free (bottom) edge, column
+``k % 8`` along +X; Z is up.
+
+Episodes last ``episode_steps`` control steps (default 100 = 5 s at 20 Hz) and then end with
+``truncated=True``; the env counts steps itself, so no ``TimeLimit`` wrapper is registered
+(``gym.make(..., max_episode_steps=n)`` would add an *outer* limit the env does not know
+about: set the length with ``episode_steps=n`` instead). If the cloth goes numerically
+unstable the episode is truncated early with ``info["sim_unstable"] = True``; the observation
+then holds the last finite mesh, clipped into the observation box, never NaN.
+
+``info`` on every reset/step: ``ee_position`` [3] float32 (midpoint of the held edge, m),
+``time`` (s since reset), ``sim_unstable`` (bool).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from cloth_gym.sim import ClothConfig, ClothSim
+
+DEFAULT_EPISODE_STEPS = 100  # control steps: 5 s at 20 Hz, the paper's trajectory length
+DEFAULT_MAX_DELTA = 0.1  # m per control step, the released data's scale
+ACTION_DIMS = {"yz": (1, 2), "xyz": (0, 1, 2)}  # which of (X, Y, Z) an action moves
+
+
+class ResetNeededError(gym.error.ResetNeeded, RuntimeError):
+    """``step`` called before ``reset`` or after the episode ended."""
+
+
+class ClothEnv(gym.Env):
+    """Common machinery: one :class:`ClothSim`, action checking, episode bookkeeping, rendering.
+
+    Args:
+        config: cloth and physics parameters; None for the defaults.
+        episode_steps: control steps per episode (truncation after the last one).
+        action_dims: ``"yz"`` -> actions (ΔY, ΔZ); ``"xyz"`` -> (ΔX, ΔY, ΔZ).
+        max_delta: bound of each action component, m per control step (larger values are clipped).
+        render_mode: None or ``"rgb_array"`` (offscreen TinyRenderer frame from ``render()``).
+        render_size: (width, height) of rendered frames, pixels.
+
+    Subclasses define the observation space and the task through the ``_task_*`` hooks.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
+    supported_options: frozenset[str] = frozenset()
+
+    def __init__(
+        self,
+        config: ClothConfig | None = None,
+        episode_steps: int = DEFAULT_EPISODE_STEPS,
+        action_dims: str = "yz",
+        max_delta: float = DEFAULT_MAX_DELTA,
+        render_mode: str | None = None,
+        render_size: tuple[int, int] = (320, 240),
+    ) -> None:
+        _check_init_args(config, episode_steps, action_dims, max_delta, render_mode, render_size)
+        self.episode_steps = int(episode_steps)
+        self.action_dims = action_dims
+        self.max_delta = float(max_delta)
+        self.render_mode = render_mode
+        self.render_size = (int(render_size[0]), int(render_size[1]))
+        self.sim = ClothSim(config)
+        self.config = self.sim.config
+        self.metadata = {**type(self).metadata, "render_fps": self.config.control_hz}
+        self._moved_axes = ACTION_DIMS[action_dims]
+        self.action_space = spaces.Box(
+            -self.max_delta, self.max_delta, shape=(len(self._moved_axes),), dtype=np.float32
+        )
+        self._mesh_low, self._mesh_high = self._mesh_bounds(self._extra_travel())
+        self.mesh_space = spaces.Box(
+            self._mesh_low.astype(np.float32), self._mesh_high.astype(np.float32), dtype=np.float32
+        )
+        self._steps = 0
+        self._episode_over = True
+
+    # ----------------------------------------------------------------- Gym API
+    def reset(
+        self, *, seed: int | None = None, options: Mapping[str, Any] | None = None
+    ) -> tuple[Any, dict[str, Any]]:
+        """Cloth back at rest, held edge at ``config.initial_ee_position``, time 0."""
+        super().reset(seed=seed)
+        options = self._check_options(options)
+        self.sim.reset()
+        self._steps = 0
+        self._episode_over = False
+        self._task_reset(options)
+        mesh, _ = self._observe_mesh()
+        return self._task_observation(mesh), self._info(mesh, unstable=False, final=False)
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        """Move the held edge by the (clipped) ``action`` over one control period."""
+        if self._episode_over:
+            raise ResetNeededError(
+                "call reset() before step(): the episode has not started or has ended (truncated)"
+            )
+        self.sim.step(self._action_to_delta(action))
+        self._steps += 1
+        mesh, escaped = self._observe_mesh()
+        unstable = bool(self.sim.unstable or escaped)
+        truncated = unstable or self._steps >= self.episode_steps
+        self._episode_over = truncated
+        reward = self._task_reward(mesh)
+        info = self._info(mesh, unstable=unstable, final=truncated)
+        return self._task_observation(mesh), reward, False, truncated, info
+
+    def render(self) -> np.ndarray | None:
+        """RGB frame uint8 [H, W, 3] for ``render_mode="rgb_array"``; None without a render mode."""
+        if self.render_mode is None:
+            return None
+        width, height = self.render_size
+        return self.sim.render(width=width, height=height)
+
+    def close(self) -> None:
+        """Free the physics client; idempotent."""
+        self.sim.close()
+        super().close()
+
+    # ----------------------------------------------------------------- helpers
+    @property
+    def dt(self) -> float:
+        """Control period, s."""
+        return 1.0 / self.config.control_hz
+
+    @property
+    def elapsed_steps(self) -> int:
+        """Control steps taken in the current episode."""
+        return self._steps
+
+    def _action_to_delta(self, action: Any) -> np.ndarray:
+        """Validated, clipped action [E] -> (ΔX, ΔY, ΔZ) [3] float64, meters."""
+        try:
+            arr = np.asarray(action, dtype=np.float64)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"action must be numeric with shape {self.action_space.shape}, got {action!r}") from err
+        if arr.shape != self.action_space.shape:
+            raise ValueError(
+                f"action must have shape {self.action_space.shape} ({self.action_dims}), got {arr.shape}"
+            )
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"action must be finite, got {arr.tolist()}")
+        delta = np.zeros(3)
+        delta[list(self._moved_axes)] = np.clip(arr, -self.max_delta, self.max_delta)
+        return delta
+
+    def _observe_mesh(self) -> tuple[np.ndarray, bool]:
+        """(flat mesh [3N] float32 clipped into the observation box, whether clipping was needed)."""
+        mesh = self.sim.mesh.reshape(-1)
+        finite = bool(np.all(np.isfinite(mesh)))
+        clipped = np.clip(np.nan_to_num(mesh), self._mesh_low, self._mesh_high)
+        escaped = not finite or bool(np.any(clipped != mesh))
+        return clipped.astype(np.float32), escaped
+
+    def _mesh_bounds(self, extra_travel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per-coordinate bounds [3N] float64 (exactly float32-representable) of any sane mesh.
+
+        The hands travel at most ``episode_steps * max_delta`` per moved axis; a node farther than
+        ``config.instability_distance`` side lengths from them makes the sim unstable, so a stable
+        mesh always lies inside. ``extra_travel`` [3] widens the box (e.g. goal offsets).
+        """
+        travel = np.zeros(3)
+        travel[list(self._moved_axes)] = self.episode_steps * self.max_delta
+        reach = self.config.instability_distance * self.config.side_length
+        half = np.maximum(travel, extra_travel) + reach
+        centre = np.asarray(self.config.initial_ee_position, dtype=np.float64)
+        n_nodes = self.sim.n_nodes
+        low = np.tile(centre - half, n_nodes).astype(np.float32).astype(np.float64)
+        high = np.tile(centre + half, n_nodes).astype(np.float32).astype(np.float64)
+        return low, high
+
+    def _check_options(self, options: Mapping[str, Any] | None) -> dict[str, Any]:
+        if options is None:
+            return {}
+        if not isinstance(options, Mapping):
+            raise TypeError(f"options must be a mapping or None, got {type(options).__name__}")
+        unknown = sorted(set(options) - self.supported_options)
+        if unknown:
+            supported = sorted(self.supported_options) or "none"
+            raise ValueError(f"unknown reset option(s) {unknown}; supported options: {supported}")
+        return dict(options)
+
+    def _info(self, mesh: np.ndarray, unstable: bool, final: bool) -> dict[str, Any]:
+        info = {
+            "ee_position": self.sim.ee_position.astype(np.float32),
+            "time": float(self.sim.time),
+            "sim_unstable": unstable,
+        }
+        info.update(self._task_info(mesh, unstable=unstable, final=final))
+        return info
+
+    # ----------------------------------------------------------------- task hooks
+    def _extra_travel(self) -> np.ndarray:
+        """[3] extra half-width (m) of the observation box beyond the hands' reach."""
+        return np.zeros(3)
+
+    def _task_reset(self, options: dict[str, Any]) -> None:
+        """Set up the task at reset (``options`` already checked against ``supported_options``)."""
+
+    def _task_observation(self, mesh: np.ndarray) -> Any:
+        raise NotImplementedError
+
+    def _task_reward(self, mesh: np.ndarray) -> float:
+        raise NotImplementedError
+
+    def _task_info(self, mesh: np.ndarray, unstable: bool, final: bool) -> dict[str, Any]:
+        return {}
+
+
+class ClothDynamicsEnv(ClothEnv):
+    """The paper's data-collection setting: no task, reward 0.0, observation = flat mesh [192].
+
+    Registered as ``cloth_gym/ClothDynamics-v0``; kwargs as :class:`ClothEnv`.
+    """
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.observation_space = self.mesh_space
+
+    def _task_observation(self, mesh: np.ndarray) -> np.ndarray:
+        return mesh
+
+    def _task_reward(self, mesh: np.ndarray) -> float:
+        return 0.0
+
+
+def _check_init_args(
+    config: Any, episode_steps: Any, action_dims: Any, max_delta: Any, render_mode: Any, render_size: Any
+) -> None:
+    """Raise ValueError/TypeError naming the first bad constructor argument."""
+    if config is not None and not isinstance(config, ClothConfig):
+        raise TypeError(f"config must be a ClothConfig or None, got {type(config).__name__}")
+    if isinstance(episode_steps, bool) or not isinstance(episode_steps, (int, np.integer)) or episode_steps < 1:
+        raise ValueError(f"episode_steps must be an integer >= 1 (control steps), got {episode_steps!r}")
+    if action_dims not in ACTION_DIMS:
+        raise ValueError(f"action_dims must be one of {sorted(ACTION_DIMS)}, got {action_dims!r}")
+    if isinstance(max_delta, bool) or not isinstance(max_delta, (int, float, np.number)) or not (
+        np.isfinite(max_delta) and max_delta > 0
+    ):
+        raise ValueError(f"max_delta must be a finite distance > 0 m per control step, got {max_delta!r}")
+    if render_mode is not None and render_mode not in ClothEnv.metadata["render_modes"]:
+        raise ValueError(
+            f"render_mode must be None or one of {ClothEnv.metadata['render_modes']}, got {render_mode!r}"
+        )
+    if (
+        not isinstance(render_size, (tuple, list))
+        or len(render_size) != 2
+        or not all(isinstance(s, (int, np.integer)) and not isinstance(s, bool) and s > 0 for s in render_size)
+    ):
+        raise ValueError(f"render_size must be two positive integers (width, height) in pixels, got {render_size!r}")

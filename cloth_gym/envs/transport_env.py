@@ -1,0 +1,89 @@
+"""Goal-conditioned anti-sway transport (Gymnasium-Robotics goal convention).
+
+At reset a goal offset (ΔY, ΔZ) of the held edge is drawn by ``task.sample_goal_offset``
+(uniform in ±``task.goal_range``, default ±0.3 m) from the env's seeded ``np_random``, or
+given as ``reset(options={"goal_offset": (dy, dz)})``. The goal mesh is the rest mesh
+translated by that offset: the cloth at rest hanging from the displaced hands.
+
+Observation ``Dict``: ``observation`` and ``achieved_goal`` = current flat mesh [192],
+``desired_goal`` = goal mesh [192]; all float32, meters. Reward per step = − mean node
+distance (m) between achieved and desired goal, recomputable in batch with
+:meth:`ClothTransportEnv.compute_reward` (what hindsight relabelling needs). The episode is
+never terminated early by reaching the goal: the cloth must also stay there.
+
+Extra ``info``: ``distance`` (m, = −reward), ``goal_offset`` [2] float32, and ``is_success``:
+False on every step but the last of the episode; on the last step True iff the distance is
+below ``task.success_threshold`` (default 0.02 m) and the simulation stayed stable.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from cloth_gym.envs.cloth_env import ClothEnv
+from cloth_gym.tasks import TransportTask
+
+try:
+    import torch
+except ImportError:  # pragma: no cover
+    torch = None  # type: ignore[assignment]
+
+
+class ClothTransportEnv(ClothEnv):
+    """Bring the hanging cloth to rest at a goal offset of the held edge.
+
+    Registered as ``cloth_gym/ClothTransport-v0``. ``task`` is a :class:`TransportTask`
+    (goal range, success threshold); the other kwargs are those of :class:`ClothEnv`.
+    """
+
+    supported_options = frozenset({"goal_offset"})
+
+    def __init__(self, task: TransportTask | None = None, **kwargs: Any) -> None:
+        if task is not None and not isinstance(task, TransportTask):
+            raise TypeError(f"task must be a TransportTask or None, got {type(task).__name__}")
+        self.task = task if task is not None else TransportTask()
+        super().__init__(**kwargs)
+        self.observation_space = spaces.Dict(
+            {"observation": self.mesh_space, "achieved_goal": self.mesh_space, "desired_goal": self.mesh_space}
+        )
+        self.goal_offset = np.zeros(2)
+        self.goal = self._goal_for(self.goal_offset)
+
+    def compute_reward(self, achieved_goal: Any, desired_goal: Any, info: Any = None) -> Any:
+        """− mean node distance [...] for meshes [..., 192] (any leading batch axes); ``info`` unused.
+
+        numpy in, float64 numpy out; torch tensors pass through differentiably.
+        """
+        if torch is not None and isinstance(achieved_goal, torch.Tensor):
+            return self.task.reward(achieved_goal, desired_goal)
+        return self.task.reward(np.asarray(achieved_goal, dtype=np.float64), np.asarray(desired_goal, dtype=np.float64))
+
+    def _extra_travel(self) -> np.ndarray:
+        return np.array([0.0, *self.task.goal_range])
+
+    def _goal_for(self, offset: np.ndarray) -> np.ndarray:
+        return self.task.goal_mesh(self.sim.rest_mesh, offset).reshape(-1).astype(np.float32)
+
+    def _task_reset(self, options: dict[str, Any]) -> None:
+        if "goal_offset" in options:
+            self.goal_offset = self.task.check_goal_offset(options["goal_offset"])
+        else:
+            self.goal_offset = self.task.sample_goal_offset(self.np_random)
+        self.goal = self._goal_for(self.goal_offset)
+
+    def _task_observation(self, mesh: np.ndarray) -> dict[str, np.ndarray]:
+        return {"observation": mesh, "achieved_goal": mesh.copy(), "desired_goal": self.goal.copy()}
+
+    def _task_reward(self, mesh: np.ndarray) -> float:
+        return float(self.compute_reward(mesh, self.goal))
+
+    def _task_info(self, mesh: np.ndarray, unstable: bool, final: bool) -> dict[str, Any]:
+        distance = float(self.task.distance(mesh.astype(np.float64), self.goal.astype(np.float64)))
+        return {
+            "distance": distance,
+            "goal_offset": self.goal_offset.astype(np.float32),
+            "is_success": bool(final and not unstable and distance < self.task.success_threshold),
+        }

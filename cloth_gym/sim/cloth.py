@@ -1,0 +1,281 @@
+"""PyBullet cloth held at two corners by kinematic end-effectors (no Gymnasium here)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+import weakref
+from typing import ClassVar
+
+import numpy as np
+import pybullet as p
+from pybullet_utils import bullet_client
+
+from cloth_gym.sim.config import ClothConfig
+from cloth_gym.sim.mesh import grid_positions, grid_triangles, held_nodes, match_nodes, write_obj
+
+_NODE_MATCH_TOLERANCE = 1e-4  # m; PyBullet stores the OBJ vertices in single precision
+_IDENTITY_QUATERNION = (0.0, 0.0, 0.0, 1.0)
+_PRIMING_DT = 1e-9  # s; a step this short moves nodes by ~1e-17 m
+_EE_MARKER_RADIUS = 0.03  # m, visual only
+_EE_MARKER_RGBA = (0.85, 0.2, 0.2, 1.0)
+
+
+class ClothSim:
+    """One square cloth in its own DIRECT PyBullet client.
+
+    The held corners (top-row ends) are anchored to two mass-0 end-effector bodies that
+    are moved kinematically (``resetBasePositionAndOrientation`` every physics step),
+    keeping their distance and orientation. Meshes are [n_nodes, 3] float64 in meters, node
+    k in row ``k // n_side`` counted from the free (bottom) edge, column ``k % n_side``
+    along +X; Z up, the cloth hangs in the X–Z plane.
+
+    The rest shape is settled once per configuration and process (class-level cache) and
+    restored on ``reset()`` by rebuilding the world and placing the nodes there with zero
+    velocity, so reset costs a few milliseconds and is bit-for-bit repeatable.
+    """
+
+    _rest_cache: ClassVar[dict[ClothConfig, np.ndarray]] = {}
+
+    def __init__(self, config: ClothConfig | None = None) -> None:
+        if config is None:
+            config = ClothConfig()
+        if not isinstance(config, ClothConfig):
+            raise TypeError(f"config must be a ClothConfig or None, got {type(config).__name__}")
+        self.config = config
+        self.n_nodes = config.n_nodes
+        self.held_nodes: tuple[int, int] = held_nodes(config.n_side)
+        half = config.side_length / 2
+        self._ee_offsets = np.array([[-half, 0.0, 0.0], [half, 0.0, 0.0]])
+        self._initial_ee = np.asarray(config.initial_ee_position, dtype=np.float64)
+        self._flat_mesh = grid_positions(config.n_side, config.side_length) + self._initial_ee
+
+        self._workdir = tempfile.mkdtemp(prefix="cloth_sim_")
+        self._obj_path = os.path.join(self._workdir, "cloth.obj")
+        write_obj(self._obj_path, grid_positions(config.n_side, config.side_length),
+                  grid_triangles(config.n_side))
+        self._client: bullet_client.BulletClient | None = bullet_client.BulletClient(p.DIRECT)
+        self._finalizer = weakref.finalize(self, shutil.rmtree, self._workdir, ignore_errors=True)
+
+        self._perm: np.ndarray | None = None  # documented node k -> PyBullet node perm[k]
+        self._rest_mesh = self._settled_rest_mesh()
+        self.reset()
+
+    # ------------------------------------------------------------------ public API
+    @property
+    def rest_mesh(self) -> np.ndarray:
+        """[n_nodes, 3] the cloth at rest at reset (held edge at ``initial_ee_position``), m."""
+        return self._rest_mesh.copy()
+
+    @property
+    def mesh(self) -> np.ndarray:
+        """[n_nodes, 3] current node positions in documented order, m (a copy)."""
+        return self._mesh.copy()
+
+    @property
+    def ee_positions(self) -> np.ndarray:
+        """[2, 3] positions of the two end-effectors (held corners), m."""
+        return self._ee + self._ee_offsets
+
+    @property
+    def ee_position(self) -> np.ndarray:
+        """[3] midpoint of the held edge, m."""
+        return self._ee.copy()
+
+    @property
+    def time(self) -> float:
+        """Simulated time since reset, s."""
+        return self._n_steps / self.config.control_hz
+
+    @property
+    def unstable(self) -> bool:
+        """True once a step produced non-finite or exploding nodes (until the next reset)."""
+        return self._unstable
+
+    def reset(self) -> np.ndarray:
+        """Back to the settled initial configuration, time 0. Returns the mesh [n_nodes, 3]."""
+        self._require_open()
+        self._build_world(self._rest_mesh)
+        self._ee = self._initial_ee.copy()
+        self._n_steps = 0
+        self._unstable = False
+        self._mesh = self._read_mesh()
+        return self._mesh.copy()
+
+    def step(self, delta: np.ndarray) -> np.ndarray:
+        """Move both end-effectors by ``delta`` [3] = (ΔX, ΔY, ΔZ) m over one control period.
+
+        The hands move linearly over the ``config.substeps`` physics steps. Returns the
+        mesh [n_nodes, 3]; on instability returns the last finite mesh and sets
+        ``unstable`` (stepping again then raises RuntimeError until ``reset()``).
+        """
+        self._require_open()
+        if self._unstable:
+            raise RuntimeError("the simulation went unstable; call reset() before stepping again")
+        delta = _as_delta(delta)
+        start = self._ee
+        substeps = self.config.substeps
+        client = self._client
+        for i in range(1, substeps + 1):
+            ee = start + delta * (i / substeps)
+            for body, offset in zip(self._ee_bodies, self._ee_offsets):
+                client.resetBasePositionAndOrientation(body, (ee + offset).tolist(), _IDENTITY_QUATERNION)
+            client.stepSimulation()
+        self._ee = start + delta
+        self._n_steps += 1
+        mesh = self._read_mesh()
+        if self._is_sound(mesh):
+            self._mesh = mesh
+        else:
+            self._unstable = True
+        return self._mesh.copy()
+
+    def render(self, width: int = 320, height: int = 240) -> np.ndarray:
+        """Offscreen TinyRenderer image of the scene, uint8 [height, width, 3]."""
+        self._require_open()
+        for name, value in (("width", width), ("height", height)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f"{name} must be a positive integer number of pixels, got {value!r}")
+        length = self.config.side_length
+        target = self._initial_ee - np.array([0.0, 0.0, 0.5 * length])
+        view = self._client.computeViewMatrixFromYawPitchRoll(
+            cameraTargetPosition=target.tolist(), distance=3.2 * length, yaw=55.0, pitch=-15.0,
+            roll=0.0, upAxisIndex=2)
+        projection = self._client.computeProjectionMatrixFOV(
+            fov=60.0, aspect=width / height, nearVal=0.05, farVal=50.0 * length)
+        _, _, rgba, _, _ = self._client.getCameraImage(
+            int(width), int(height), viewMatrix=view, projectionMatrix=projection,
+            renderer=p.ER_TINY_RENDERER, shadow=0)
+        return np.asarray(rgba, dtype=np.uint8).reshape(int(height), int(width), 4)[:, :, :3].copy()
+
+    def close(self) -> None:
+        """Free the physics client and temporary files. Safe to call more than once."""
+        if self._client is not None:
+            self._client.disconnect()
+            self._client = None
+        self._finalizer()
+
+    @property
+    def closed(self) -> bool:
+        return self._client is None
+
+    def __enter__(self) -> ClothSim:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ internals
+    def _require_open(self) -> None:
+        if self._client is None:
+            raise RuntimeError("this ClothSim is closed")
+
+    def _settled_rest_mesh(self) -> np.ndarray:
+        """Hang the cloth still until it stops moving (once per config and process).
+
+        Starts from a slightly bowed shape and steps with the hands still until no node
+        moves more than ``settle_tolerance`` over one control period, or ``settle_time``.
+        """
+        cached = self._rest_cache.get(self.config)
+        if cached is not None:
+            return cached
+        cfg = self.config
+        self._build_world(self._bowed_mesh())
+        previous = self._read_mesh()
+        for _ in range(int(np.ceil(cfg.settle_time * cfg.control_hz))):
+            for _ in range(cfg.substeps):
+                self._client.stepSimulation()
+            rest = self._read_mesh()
+            if not self._is_sound(rest, ee=self._initial_ee):
+                raise RuntimeError(
+                    f"the cloth went unstable while settling; this configuration is not simulable: {cfg}")
+            motion = np.abs(rest - previous).max()
+            previous = rest
+            if motion < cfg.settle_tolerance:
+                break
+        rest.setflags(write=False)
+        self._rest_cache[cfg] = rest
+        return rest
+
+    def _bowed_mesh(self) -> np.ndarray:
+        """Flat cloth with a small Y bow growing towards the free edge (corners and top row at Y = 0)."""
+        local = self._flat_mesh - self._initial_ee
+        depth = -local[:, 2] / self.config.side_length
+        bow = self.config.initial_bow * depth * np.cos(np.pi * local[:, 0] / self.config.side_length)
+        return self._flat_mesh + np.stack([np.zeros_like(bow), bow, np.zeros_like(bow)], axis=1)
+
+    def _build_world(self, node_positions: np.ndarray) -> None:
+        """Fresh deformable world: cloth with nodes at ``node_positions`` (documented order),
+        zero velocity, corners anchored to the end-effectors at the initial position."""
+        cfg, client = self.config, self._client
+        client.resetSimulation(p.RESET_USE_DEFORMABLE_WORLD)
+        client.setGravity(0.0, 0.0, -cfg.gravity)
+        client.setTimeStep(cfg.physics_dt)
+        client.setPhysicsEngineParameter(
+            numSolverIterations=cfg.solver_iterations, numSubSteps=0, deterministicOverlappingPairs=1)
+        self._cloth = client.loadSoftBody(
+            self._obj_path,
+            basePosition=self._initial_ee.tolist(),
+            baseOrientation=_IDENTITY_QUATERNION,
+            scale=1.0,
+            mass=cfg.mass,
+            useMassSpring=1,
+            useBendingSprings=int(cfg.bending_stiffness > 0),
+            useNeoHookean=0,
+            springElasticStiffness=cfg.elastic_stiffness,
+            springDampingStiffness=cfg.damping_stiffness,
+            springDampingAllDirections=int(cfg.damping_all_directions),
+            springBendingStiffness=cfg.bending_stiffness,
+            useSelfCollision=int(cfg.use_self_collision),
+            useFaceContact=int(cfg.use_face_contact),
+            frictionCoeff=cfg.friction,
+            collisionMargin=cfg.collision_margin,
+        )
+        client.changeDynamics(self._cloth, -1, activationState=p.ACTIVATION_STATE_DISABLE_SLEEPING)
+        if self._perm is None:
+            self._perm = match_nodes(self._read_raw(), self._flat_mesh, _NODE_MATCH_TOLERANCE)
+        # PyBullet fixes the links' rest lengths from the node positions at the first step,
+        # so take one negligible step while the cloth is still flat, then place the nodes.
+        client.setTimeStep(_PRIMING_DT)
+        client.stepSimulation()
+        client.setTimeStep(cfg.physics_dt)
+        raw = np.empty_like(node_positions)
+        raw[self._perm] = node_positions
+        client.resetMeshData(self._cloth, raw.tolist())
+
+        marker = client.createVisualShape(p.GEOM_SPHERE, radius=_EE_MARKER_RADIUS, rgbaColor=_EE_MARKER_RGBA)
+        self._ee_bodies = []
+        for node, offset in zip(self.held_nodes, self._ee_offsets):
+            body = client.createMultiBody(
+                baseMass=0.0, baseVisualShapeIndex=marker,
+                basePosition=(self._initial_ee + offset).tolist())
+            client.createSoftBodyAnchor(self._cloth, int(self._perm[node]), body, -1)
+            self._ee_bodies.append(body)
+
+    def _read_raw(self) -> np.ndarray:
+        _, positions = self._client.getMeshData(self._cloth, -1, flags=p.MESH_DATA_SIMULATION_MESH)
+        return np.asarray(positions, dtype=np.float64)
+
+    def _read_mesh(self) -> np.ndarray:
+        return self._read_raw()[self._perm]
+
+    def _is_sound(self, mesh: np.ndarray, ee: np.ndarray | None = None) -> bool:
+        """Finite and no node farther than ``instability_distance`` side lengths from the held edge."""
+        if mesh.shape != (self.n_nodes, 3) or not np.isfinite(mesh).all():
+            return False
+        centre = self._ee if ee is None else ee
+        reach = np.sqrt(((mesh - centre) ** 2).sum(axis=1)).max()
+        return bool(reach <= self.config.instability_distance * self.config.side_length)
+
+
+def _as_delta(delta: object) -> np.ndarray:
+    try:
+        array = np.asarray(delta, dtype=np.float64)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"delta must be a numeric array of shape (3,) in meters, got {delta!r}") from error
+    if array.shape != (3,):
+        raise ValueError(f"delta must have shape (3,) = (ΔX, ΔY, ΔZ) in meters, got shape {array.shape}")
+    if not np.isfinite(array).all():
+        raise ValueError(f"delta must be finite, got {array.tolist()}")
+    return array

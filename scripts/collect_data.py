@@ -1,0 +1,92 @@
+"""Collect the paper's oscillation datasets (one compressed .npz per range, optionally the authors' CSV layout).
+
+Example (the paper's setting: 4 ranges × 50 trajectories × 100 steps):
+
+    python scripts/collect_data.py --ranges 30 60 90 120 --n-traj 50 --seed 0 --out-dir data --csv
+
+Writes ``{out-dir}/8x8_rng_swing_{R}_deg.npz`` per range (and, with --csv, the folders
+``{out-dir}/8x8_rng_swing_{R}_deg/``, replacing an earlier export there), prints a Markdown
+summary table and saves it as ``{out-dir}/collection_summary.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from cloth_gym.data import (
+    PAPER_N_STEPS,
+    PAPER_N_TRAJECTORIES,
+    PAPER_RANGES_DEG,
+    atomic_open,
+    collect_dataset,
+    export_csv,
+    npz_filename,
+    save_dataset,
+    summary_markdown,
+)
+
+# Mean over the 51 trajectories per range of the authors' release (shared/calibration.md), m.
+AUTHORS_REFERENCE = {30.0: (1.08, 0.48, 0.39), 60.0: (1.08, 0.57, 0.42), 90.0: (1.07, 0.75, 0.46), 120.0: (0.95, 0.92, 0.44)}
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--ranges", type=float, nargs="+", default=list(PAPER_RANGES_DEG), help="oscillation ranges R, degrees")
+    parser.add_argument("--n-traj", type=int, default=PAPER_N_TRAJECTORIES, help="trajectories per range")
+    parser.add_argument("--n-steps", type=int, default=PAPER_N_STEPS, help="control steps per trajectory (20 Hz)")
+    parser.add_argument("--seed", type=int, default=0, help="base seed")
+    parser.add_argument("--out-dir", type=Path, default=Path("data"), help="output folder")
+    parser.add_argument("--workers", type=int, default=None, help="processes (default: all CPUs)")
+    parser.add_argument("--csv", action="store_true", help="also export the authors' CSV layout")
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    return parser.parse_args(argv)
+
+
+def collect_and_save(args: argparse.Namespace) -> tuple[dict, dict[float, float], list[Path]]:
+    """Collect each range, save it; returns ({R: dataset}, {R: wall time s}, written paths)."""
+    datasets, wall_times, written = {}, {}, []
+    for range_deg in args.ranges:
+        start = time.perf_counter()
+        dataset = collect_dataset(
+            range_deg, args.n_traj, args.seed, n_steps=args.n_steps, workers=args.workers, progress=not args.no_progress
+        )
+        wall_times[dataset.range_deg] = time.perf_counter() - start
+        datasets[dataset.range_deg] = dataset
+        written.append(save_dataset(dataset, args.out_dir / npz_filename(range_deg, dataset.n_side)))
+        if args.csv:
+            written.append(export_csv(dataset, args.out_dir, overwrite=True))
+    return datasets, wall_times, written
+
+
+def reference_table(ranges: list[float]) -> str:
+    rows = [f"| {r:g} | 51 | {y:.2f} | {z:.2f} | {rise:.2f} |" for r, (y, z, rise) in AUTHORS_REFERENCE.items() if r in ranges]
+    if not rows:
+        return ""
+    header = "| R [deg] | P | bottom-edge travel Y [m] | bottom-edge travel Z [m] | rise [m] |\n|---|---|---|---|---|"
+    return "Authors' release, for comparison (shared/calibration.md):\n\n" + header + "\n" + "\n".join(rows)
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(argv)
+    start = time.perf_counter()
+    datasets, wall_times, written = collect_and_save(args)
+    total = time.perf_counter() - start
+    report = "\n\n".join(
+        part for part in (
+            summary_markdown(datasets, wall_times),
+            f"Total wall time: {total:.1f} s ({sum(d.n_trajectories for d in datasets.values())} trajectories "
+            f"× {args.n_steps} steps, workers = {args.workers or 'all CPUs'}, seed = {args.seed}).",
+            reference_table(list(datasets)),
+        ) if part
+    )
+    print(report)
+    summary_path = args.out_dir / "collection_summary.md"
+    with atomic_open(summary_path, "w") as handle:
+        handle.write(report + "\n")
+    print("\nWrote:\n" + "\n".join(f"  {path}" for path in written + [summary_path]))
+
+
+if __name__ == "__main__":
+    main()

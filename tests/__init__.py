@@ -1,0 +1,1 @@
+"""Test suite; a package so tests and scripts can share ``tests.synthetic``."""
