@@ -52,6 +52,11 @@ class Kernel(nn.Module):
         """``k(x, x)`` [N] per row of ``X``, noise included."""
         raise NotImplementedError
 
+    def cross_matmul(self, X1: torch.Tensor, X2: torch.Tensor, M: torch.Tensor) -> torch.Tensor:
+        """``K(X1, X2) @ M`` [N1, m] for ``M`` [N2, m]; kernels with structure override it
+        (e.g. :class:`Linear` multiplies through its features and never forms ``K``)."""
+        return self.cross(X1, X2) @ M
+
     def __add__(self, other: Kernel) -> Sum:
         if not isinstance(other, Kernel):
             return NotImplemented
@@ -64,13 +69,15 @@ class Kernel(nn.Module):
         return sum(p.numel() for p in self.parameters() if p.requires_grad)
 
 
-def _neg_squared_distance(A: torch.Tensor, B: torch.Tensor) -> torch.Tensor:
-    """Pairwise −‖a − b‖² [N1, N2] as 2aᵀb − ‖a‖² − ‖b‖² (one broadcast add and one addmm).
+def _se_cross(A: torch.Tensor, B: torch.Tensor) -> torch.Tensor:
+    """``exp(−‖a − b‖²)`` [N1, N2] for pre-scaled inputs, as ``exp(2aᵀb − ‖a‖² − ‖b‖²)``.
 
-    Rounding can leave entries ~1e-16 above 0 on coincident points; exp() of them is
-    harmless, so no clamp (which would cost a pass in the forward and backward)."""
-    norms = A.square().sum(-1)[:, None] + B.square().sum(-1)[None, :]
-    return torch.addmm(norms, A, B.T, beta=-1.0, alpha=2.0)
+    Built in place (one broadcast subtraction, one ``addmm_``, one ``exp_``): the kernel
+    matrix is the largest tensor of every rollout step, so each saved pass counts. Rounding
+    can leave exponents ~1e-16 above 0 on coincident points; that is harmless, so no clamp.
+    """
+    K = (-A.square().sum(-1))[:, None] - B.square().sum(-1)[None, :]
+    return K.addmm_(A, B.T, alpha=2.0).exp_()
 
 
 class SquaredExponential(Kernel):
@@ -122,7 +129,7 @@ class SquaredExponential(Kernel):
         return X * torch.exp(0.5 * self.log_precision - 0.5 * math.log(2.0))
 
     def cross(self, X1: torch.Tensor, X2: torch.Tensor) -> torch.Tensor:
-        return torch.exp(_neg_squared_distance(self._scaled(X1), self._scaled(X2)))
+        return _se_cross(self._scaled(X1), self._scaled(X2))
 
     def diag(self, X: torch.Tensor) -> torch.Tensor:
         return X.new_ones(X.shape[0])
@@ -188,6 +195,9 @@ class Linear(Kernel):
     def diag(self, X: torch.Tensor) -> torch.Tensor:
         return self._features(X).square().sum(-1)
 
+    def cross_matmul(self, X1: torch.Tensor, X2: torch.Tensor, M: torch.Tensor) -> torch.Tensor:
+        return self._features(X1) @ (self._features(X2).T @ M)
+
 
 class WhiteNoise(Kernel):
     """``σ² δ_ij`` — Kronecker delta of training indices (``log_variance`` = ln σ²).
@@ -214,6 +224,9 @@ class WhiteNoise(Kernel):
     def diag(self, X: torch.Tensor) -> torch.Tensor:
         return self.variance.expand(X.shape[0]).to(X)
 
+    def cross_matmul(self, X1: torch.Tensor, X2: torch.Tensor, M: torch.Tensor) -> torch.Tensor:
+        return X1.new_zeros(X1.shape[0], M.shape[1])
+
 
 class Scale(Kernel):
     """``s · k(x, x′)`` with a trainable amplitude ``s`` (``log_variance``); the naive α₁."""
@@ -235,6 +248,9 @@ class Scale(Kernel):
 
     def diag(self, X: torch.Tensor) -> torch.Tensor:
         return self.variance * self.base.diag(X)
+
+    def cross_matmul(self, X1: torch.Tensor, X2: torch.Tensor, M: torch.Tensor) -> torch.Tensor:
+        return self.variance * self.base.cross_matmul(X1, X2, M)
 
 
 class Sum(Kernel):
@@ -273,6 +289,15 @@ class Sum(Kernel):
 
     def diag(self, X: torch.Tensor) -> torch.Tensor:
         return sum(k.diag(X) for k in self.kernels)  # type: ignore[return-value]
+
+    def cross_matmul(self, X1: torch.Tensor, X2: torch.Tensor, M: torch.Tensor) -> torch.Tensor:
+        parts = [k.cross_matmul(X1, X2, M) for k in self.kernels if not isinstance(k, WhiteNoise)]
+        if not parts:
+            return X1.new_zeros(X1.shape[0], M.shape[1])
+        out = parts[0]
+        for part in parts[1:]:
+            out = out + part
+        return out
 
     def __getitem__(self, index: int) -> Kernel:
         return self.kernels[index]

@@ -23,7 +23,7 @@ __all__ = ["CGPDM"]
 ArrayLike = np.ndarray | torch.Tensor
 STRUCTURES = ("naive", "advanced")
 _CONSTANT_OUTPUT_RTOL = 1e-9  # output columns with std below this × max std carry no signal
-_DECODE_CHUNK_ELEMENTS = 1 << 22  # rows × N per decoding chunk (≈ 32 MB of kernel in float64)
+_DECODE_CHUNK_ELEMENTS = 1 << 20  # rows × N per decoding chunk (≈ 8 MB of kernel in float64)
 
 
 @dataclass
@@ -227,10 +227,13 @@ class CGPDM(nn.Module):
         finally:
             bar.close()
         if val is not None:
-            error = self._validation_error(val, metric) if not self.validation_history or \
-                self.validation_history[-1][0] != len(self.loss_history) - 1 else math.inf
-            if error < best[0] or best[1] is None:
-                best = (error, None)
+            last_iteration = len(self.loss_history) - 1
+            if not self.validation_history or self.validation_history[-1][0] != last_iteration:
+                self._refresh_cache()
+                error = self._validation_error(val, metric)
+                self.validation_history.append((last_iteration, error))
+                if error < best[0]:
+                    best = (error, None)  # the final parameters are the best: keep them
             if best[1] is not None:
                 self.load_state_dict(best[1])
 
@@ -285,6 +288,10 @@ class CGPDM(nn.Module):
         """The optimised objective ``L_y + λ·L_x`` (scalar, differentiable)."""
         L_y, L_x = self.loss_terms()
         return L_y + self.balance_value * L_x
+
+    def forward(self) -> torch.Tensor:
+        """``model()`` is :meth:`loss` (so ``torch.func.functional_call`` can evaluate it)."""
+        return self.loss()
 
     # ------------------------------------------------------------------ hyperparameters
 
@@ -447,14 +454,14 @@ class CGPDM(nn.Module):
 
     def _dynamics_mean(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         x_tilde = torch.cat([x, u], dim=1)
-        return x + self.kernel_x.cross(x_tilde, self._X_tilde_train) @ self._alpha_x
+        return x + self.kernel_x.cross_matmul(x_tilde, self._X_tilde_train, self._alpha_x)
 
     @torch.no_grad()
     def _decode_mean(self, X: torch.Tensor) -> torch.Tensor:
         """[n, d] -> decoder mean [n, D], in chunks to bound the kernel's memory."""
         chunk = max(1, _DECODE_CHUNK_ELEMENTS // max(1, self.X.shape[0]))
         X_train = self.X.detach()
-        parts = [self._Y_mean + self.kernel_y.cross(X[i:i + chunk], X_train) @ self._alpha_y
+        parts = [self._Y_mean + self.kernel_y.cross_matmul(X[i:i + chunk], X_train, self._alpha_y)
                  for i in range(0, X.shape[0], chunk)]
         return torch.cat(parts, dim=0) if parts else X.new_empty(0, self._Y_mean.shape[0])
 
@@ -465,6 +472,7 @@ class CGPDM(nn.Module):
         Y: ArrayLike,
         x_prior: ArrayLike | None = None,
         prior_var: float | ArrayLike | None = None,
+        use_variance: bool = True,
         max_iter: int = 100,
     ) -> torch.Tensor:
         """Latent states of observations: ``argmax_x ln p(y | x) [+ ln N(x; x_prior, prior_var)]``.
@@ -480,6 +488,10 @@ class CGPDM(nn.Module):
             x_prior: optional [B, d] prior means (e.g. the dynamics prediction).
             prior_var: prior variance, a float or [B, d] (e.g. the dynamics variance);
                 default: the per-dimension variance of the training steps Δ.
+            use_variance: ``True`` maximises the full predictive density (its ``D/2·ln v_y(x)``
+                term pulls ``x`` towards the training latents, where the GP is confident);
+                ``False`` treats ``v_y`` as constant, i.e. minimises ``‖(y − μ_y(x)) W_y‖²``
+                (then ``encode(decode(x)) = x`` wherever the latent map is injective).
             max_iter: BFGS iterations.
 
         Returns:
@@ -502,7 +514,7 @@ class CGPDM(nn.Module):
             prior = (mu, var)
         elif prior_var is not None:
             raise ValueError("prior_var given without x_prior")
-        objective = _EncodeObjective(self, Y_t, prior)
+        objective = _EncodeObjective(self, Y_t, prior, use_variance)
         x_init = self._nearest_training_latent(Y_t)
         if prior is not None:
             with torch.no_grad():
@@ -553,9 +565,10 @@ class CGPDM(nn.Module):
             model._initialise(data)
             state = {k.removeprefix("param."): v for k, v in tensors.items() if k.startswith("param.")}
             model.load_state_dict(state, strict=True)
+            expected = model._cache_shapes()
             for key in _CACHE_KEYS:
                 cached = tensors[f"cache.{key}"].to(model.device)
-                if cached.shape != getattr(model, f"_{key}").shape:
+                if cached.shape != expected[key]:
                     raise ValueError(f"cached tensor {key!r} has shape {tuple(cached.shape)}")
                 setattr(model, f"_{key}", cached)
             history = body["history"]
@@ -716,6 +729,12 @@ class CGPDM(nn.Module):
         self.kernel_y.to(device=self.device, dtype=self.dtype)
         self.kernel_x.to(device=self.device, dtype=self.dtype)
 
+    def _cache_shapes(self) -> dict[str, tuple[int, ...]]:
+        N, D = self._data.Y.shape
+        M, d, E = self._in_idx.numel(), self.latent_dim, self._data.U.shape[1]
+        return {"L_y": (N, N), "alpha_y": (N, D), "L_x": (M, M), "alpha_x": (M, d),
+                "Delta_train": (M, d), "X_tilde_train": (M, d + E)}
+
     def _log_w_x(self) -> torch.Tensor:
         if self.structure == "advanced":
             return self.log_w_x
@@ -767,8 +786,10 @@ def _pca_init(Yc: torch.Tensor, d: int) -> torch.Tensor:
 class _EncodeObjective:
     """Per-row negative log posterior ``−ln p(y_b | x_b) − ln N(x_b; μ_b, Σ_b)`` (constants dropped)."""
 
-    def __init__(self, model: CGPDM, Y: torch.Tensor, prior: tuple[torch.Tensor, torch.Tensor] | None):
+    def __init__(self, model: CGPDM, Y: torch.Tensor, prior: tuple[torch.Tensor, torch.Tensor] | None,
+                 use_variance: bool = True):
         self.model = model
+        self.use_variance = bool(use_variance)
         active = model._active
         self.w = model.log_w_y.detach().exp()[active]
         self.Yc = (Y - model._Y_mean)[:, active]
@@ -776,15 +797,21 @@ class _EncodeObjective:
         self.n_out = int(active.sum())
         self.prior = prior
         self.X_train = model.X.detach()
+        x = self.X_train[:1]  # σ_y²: the variance of an observation given a noise-free latent map
+        self.noise_var = (model.kernel_y.diag(x) - model.kernel_y.cross(x, x).diagonal())[0]
 
     def __call__(self, x: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
         """x [B', d] (rows ``rows`` of the batch, default all) -> objective [B']."""
         m = self.model
         k = m.kernel_y.cross(x, self.X_train)
         mean = k @ self.alpha
-        v = (m.kernel_y.diag(x) - linalg.solve_lower(m._L_y, k.T).square().sum(0)).clamp_min(1e-300)
         Yc = self.Yc if rows is None else self.Yc[rows]
-        f = 0.5 * ((Yc - mean) * self.w).square().sum(1) / v + 0.5 * self.n_out * torch.log(v)
+        residual = 0.5 * ((Yc - mean) * self.w).square().sum(1)
+        if self.use_variance:
+            v = (m.kernel_y.diag(x) - linalg.solve_lower(m._L_y, k.T).square().sum(0)).clamp_min(1e-300)
+            f = residual / v + 0.5 * self.n_out * torch.log(v)
+        else:
+            f = residual / self.noise_var
         if self.prior is not None:
             mu, var = self.prior if rows is None else (self.prior[0][rows], self.prior[1][rows])
             f = f + 0.5 * ((x - mu).square() / var).sum(1)

@@ -186,6 +186,20 @@ def cloth_sequences(
     return list(dataset.Y), list(dataset.U)
 
 
+def benchmark_sequences(
+    n_sequences: int, seed: int, cloth: bool = False, n_steps: int = 100
+) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
+    """D = 192 sequences for the benchmark scripts: (Ys, Us, Ys_clean).
+
+    ``cloth``: PyBullet cloth at R = 90° (:func:`cloth_sequences`; noise-free, so Ys_clean is Ys);
+    otherwise the lifted pendulum (:func:`lifted_cloth_sequences`).
+    """
+    if cloth:
+        Ys, Us = cloth_sequences(n_sequences, seed=seed, n_steps=n_steps)
+        return Ys, Us, Ys
+    return lifted_cloth_sequences(n_sequences, n_steps, seed)
+
+
 class PCALinearBaseline:
     """PCA to ``latent_dim`` + least-squares linear dynamics x_{t+1} − x_t = A x_t + B u_t + c.
 

@@ -359,17 +359,16 @@ def test_rollout_follows_the_trajectory_convention():
 
 
 def test_collection_flags_unstable_trajectories_and_keeps_meshes_finite(tmp_path):
-    # Stiff undamped springs on a feather-light cloth at 240 Hz: the explicit integrator blows up.
+    # Stiff undamped springs on a feather-light, unsettled cloth at 240 Hz: the explicit integrator blows up.
     exploding = ClothConfig(
-        mass=1e-4, elastic_stiffness=1e7, damping_stiffness=0.0, bending_stiffness=1e7, settle_time=1 / 240
+        mass=1e-4, elastic_stiffness=1e7, damping_stiffness=0.0, bending_stiffness=1e7, physics_hz=240.0, settle_time=0.0
     )
     dataset = collect_datasets([60.0], n_trajectories=2, seed=0, n_steps=30, config=exploding, workers=1, progress=False)[60.0]
     assert dataset.unstable.all()
     assert np.all(np.isfinite(dataset.Y))
-    assert np.array_equal(dataset.Y[:, -1], dataset.Y[:, -2])  # rows after the blow-up hold the last finite mesh
+    np.testing.assert_array_equal(dataset.Y[:, -1], dataset.Y[:, -2])  # rows after the blow-up hold the last finite mesh
     loaded = load_dataset(save_dataset(dataset, tmp_path / "unstable.npz"))
-    assert loaded.unstable.all()
-    assert loaded.config["cloth"]["elastic_stiffness"] == 1e7
+    assert loaded.unstable.all() and loaded.config["cloth"]["elastic_stiffness"] == 1e7
 
 
 # --- frame plots -------------------------------------------------------------------------------

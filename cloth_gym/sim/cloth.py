@@ -56,6 +56,7 @@ class ClothSim:
         write_obj(self._obj_path, grid_positions(config.n_side, config.side_length),
                   grid_triangles(config.n_side))
         self._client: bullet_client.BulletClient | None = bullet_client.BulletClient(p.DIRECT)
+        self._client_id: int = self._client._client
         self._finalizer = weakref.finalize(self, shutil.rmtree, self._workdir, ignore_errors=True)
 
         self._perm: np.ndarray | None = None  # documented node k -> PyBullet node perm[k]
@@ -160,6 +161,11 @@ class ClothSim:
     def closed(self) -> bool:
         return self._client is None
 
+    @property
+    def client_id(self) -> int:
+        """Id of the PyBullet physics client this instance owns (or owned, once closed)."""
+        return self._client_id
+
     def __enter__(self) -> ClothSim:
         return self
 
@@ -181,8 +187,8 @@ class ClothSim:
         if cached is not None:
             return cached
         cfg = self.config
-        self._build_world(self._bowed_mesh())
-        previous = self._read_mesh()
+        self._build_world(self._bowed_mesh() if cfg.settle_time > 0 else self._flat_mesh)
+        previous = rest = self._read_mesh()
         for _ in range(int(np.ceil(cfg.settle_time * cfg.control_hz))):
             for _ in range(cfg.substeps):
                 self._client.stepSimulation()

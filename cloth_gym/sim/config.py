@@ -39,7 +39,8 @@ class ClothConfig:
         initial_bow: Y offset, m, of the free-edge centre in the shape the cloth starts
             settling from; breaks the X–Z symmetry so the cloth settles into its natural,
             gently buckled rest shape instead of an unstable perfectly flat one.
-        settle_time: longest simulated time, s, the cloth hangs still before time 0 to reach rest.
+        settle_time: longest simulated time, s, the cloth hangs still before time 0 to reach
+            rest; 0 skips settling (the cloth then starts flat and unsettled).
         settle_tolerance: settling stops once no node moves more than this over one
             control period, m.
         instability_distance: a node farther than this many side lengths from the held-edge
@@ -50,14 +51,14 @@ class ClothConfig:
     side_length: float = 1.0
     mass: float = 0.3
     elastic_stiffness: float = 500.0
-    damping_stiffness: float = 0.015
+    damping_stiffness: float = 0.012
     damping_all_directions: bool = True
     bending_stiffness: float = 200.0
     friction: float = 0.5
     collision_margin: float = 0.02
     use_self_collision: bool = False
     use_face_contact: bool = False
-    physics_hz: float = 480.0
+    physics_hz: float = 600.0
     control_hz: float = 20.0
     solver_iterations: int = 50
     gravity: float = 9.81
@@ -101,9 +102,9 @@ class ClothConfig:
         _check_int(self, "n_side", minimum=2)
         _check_int(self, "solver_iterations", minimum=1)
         for name in ("side_length", "mass", "elastic_stiffness", "collision_margin",
-                     "control_hz", "settle_time", "settle_tolerance"):
+                     "control_hz", "settle_tolerance"):
             _check_float(self, name, positive=True)
-        for name in ("damping_stiffness", "bending_stiffness", "friction", "gravity"):
+        for name in ("damping_stiffness", "bending_stiffness", "friction", "gravity", "settle_time"):
             _check_float(self, name, positive=False)
         _check_float(self, "initial_bow", positive=False, allow_negative=True)
         _check_float(self, "physics_hz", positive=True)

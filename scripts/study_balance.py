@@ -1,0 +1,235 @@
+"""Evidence for the CGPDM fit defaults: open-loop error on held-out control sequences vs. L-BFGS
+iterations, for the objective balance λ in L_y + λ·L_x (λ = 1: the paper; "auto": λ = D/d) and
+for validation early stopping, both structures, several training sets.
+
+Each run fits on ``--n-train`` sequences drawn (per seed) from a pool, with ``--n-val`` other pool
+sequences as the validation set of ``fit(validation=...)`` (checked every ``--val-every``
+iterations, best parameters kept), and scores open-loop predictions from ``model.x0`` on
+``--n-test`` fixed test sequences (mean node distance, m) every ``--eval-every`` iterations via the
+fit callback. One fit therefore gives the final-iteration error, the best error along the way
+(an oracle) and the early-stopped error (the model ``fit`` returns).
+
+    python scripts/study_balance.py            # lifted pendulum "cloth" (D = 192), ~10 min on 1 core
+    python scripts/study_balance.py --cloth    # PyBullet cloth, R = 90° (collects ~40 trajectories first)
+
+Writes docs/balance_study.png and docs/balance_study.csv (atomically) and prints a Markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from cgpdm import CGPDM, mean_node_distance  # noqa: E402
+from cloth_gym.data.atomic import atomic_open  # noqa: E402
+from tests.synthetic import PCALinearBaseline, benchmark_sequences, open_loop_error  # noqa: E402
+
+STRUCTURES = ("advanced", "naive")
+
+
+@dataclass
+class Run:
+    """One fit: structure, balance label, seed, and the error curve along the iterations."""
+
+    structure: str
+    balance: str
+    seed: int
+    iterations: list[int] = field(default_factory=list)
+    losses: list[float] = field(default_factory=list)
+    test_errors: list[float] = field(default_factory=list)
+    validation: dict[int, float] = field(default_factory=dict)
+    early_stopped_error: float = math.nan
+    early_stop_iteration: int = 0
+    fit_seconds: float = math.nan
+
+    @property
+    def final_error(self) -> float:
+        return self.test_errors[-1]
+
+    @property
+    def best(self) -> tuple[float, int]:
+        i = int(np.argmin(self.test_errors))
+        return self.test_errors[i], self.iterations[i]
+
+
+def parse_args() -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--cloth", action="store_true", help="use PyBullet cloth data (R = 90°) instead of the lifted pendulum")
+    parser.add_argument("--seeds", type=int, default=3, help="training sets (seeds 0..n-1)")
+    parser.add_argument("--n-train", type=int, default=10)
+    parser.add_argument("--n-val", type=int, default=2)
+    parser.add_argument("--n-test", type=int, default=10)
+    parser.add_argument("--pool", type=int, default=30, help="sequences the training/validation sets are drawn from")
+    parser.add_argument("--max-iter", type=int, default=300)
+    parser.add_argument("--eval-every", type=int, default=10)
+    parser.add_argument("--val-every", type=int, default=10)
+    parser.add_argument("--balances", nargs="+", default=["1", "sqrt", "auto"],
+                        help="λ values: numbers, 'sqrt' (√(D/d)) or 'auto' (D/d)")
+    parser.add_argument("--structures", nargs="+", default=list(STRUCTURES), choices=STRUCTURES)
+    parser.add_argument("--latent-dim", type=int, default=3)
+    parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument("--out-dir", type=Path, default=Path(__file__).resolve().parents[1] / "docs")
+    parser.add_argument("--stem", default="balance_study", help="output file stem in --out-dir")
+    return parser.parse_args()
+
+
+def balance_value(label: str, D: int, d: int) -> float | str:
+    """'auto' stays symbolic (the model resolves it with its active D); 'sqrt' = √(D/d); else a float."""
+    if label == "auto":
+        return "auto"
+    if label == "sqrt":
+        return math.sqrt(D / d)
+    return float(label)
+
+
+def run_one(structure: str, label: str, seed: int, train, val, test, args: argparse.Namespace) -> Run:
+    (Ys, Us), (Ys_val, Us_val), (U_test, Y_test) = train, val, test
+    run = Run(structure, label, seed)
+
+    def callback(iteration: int, model: CGPDM) -> None:
+        if iteration % args.eval_every == 0:
+            run.iterations.append(iteration)
+            run.losses.append(model.loss_history[-1])
+            run.test_errors.append(batched_error(model, U_test, Y_test))
+
+    model = CGPDM(args.latent_dim, structure, balance=balance_value(label, Ys[0].shape[1], args.latent_dim), seed=seed)
+    start = time.perf_counter()
+    model.fit(Ys, Us, max_iter=args.max_iter, validation=(Ys_val, Us_val), validation_every=args.val_every,
+              callback=callback, progress=False)
+    run.fit_seconds = time.perf_counter() - start
+    if not run.iterations or run.iterations[-1] != len(model.loss_history) - 1:  # stopped by tol between evals
+        run.iterations.append(len(model.loss_history) - 1)
+        run.losses.append(model.loss_history[-1])
+        run.test_errors.append(run.test_errors[-1] if run.test_errors else math.nan)
+    run.validation = dict(model.validation_history)
+    run.early_stopped_error = batched_error(model, U_test, Y_test)
+    run.early_stop_iteration = min(run.validation, key=run.validation.get) if run.validation else 0
+    return run
+
+
+def batched_error(model: CGPDM, U: np.ndarray, Y_true: np.ndarray) -> float:
+    """Mean node distance [m] of one batched open-loop rollout U [B, T, E] against Y_true [B, T+1, D]."""
+    _, Y_hat = model.rollout(U)
+    return mean_node_distance(Y_true, Y_hat)
+
+
+def split(args: argparse.Namespace, seed: int, pool):
+    """Training and validation sets for ``seed``: disjoint random draws from the pool."""
+    Ys, Us, _ = pool
+    order = np.random.default_rng(seed).permutation(len(Ys))
+    train_idx, val_idx = order[: args.n_train], order[args.n_train: args.n_train + args.n_val]
+    return ([Ys[i] for i in train_idx], [Us[i] for i in train_idx]), \
+        ([Ys[i] for i in val_idx], [Us[i] for i in val_idx])
+
+
+def mean_std(values: list[float], fmt: str = "{:.4f}") -> str:
+    return f"{fmt.format(np.mean(values))} ± {fmt.format(np.std(values))}"
+
+
+def markdown_table(runs: list[Run], baseline: dict[int, float], source: str, args: argparse.Namespace) -> str:
+    lines = [
+        f"Open-loop test error (mean node distance, m; mean ± std over {args.seeds} training sets of "
+        f"{args.n_train} sequences; {args.n_test} test sequences; {source}; max_iter = {args.max_iter}, "
+        f"validation on {args.n_val} extra sequences every {args.val_every} iterations)",
+        "",
+        "| structure | λ | final error | best error (oracle) | iteration of best | early-stopped error | "
+        "early-stop iteration | fit time [s] |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for structure in args.structures:
+        for label in args.balances:
+            group = [r for r in runs if r.structure == structure and r.balance == label]
+            if not group:
+                continue
+            lines.append(
+                f"| {structure} | {label} | {mean_std([r.final_error for r in group])} | "
+                f"{mean_std([r.best[0] for r in group])} | {np.mean([r.best[1] for r in group]):.0f} | "
+                f"{mean_std([r.early_stopped_error for r in group])} | "
+                f"{np.mean([r.early_stop_iteration for r in group]):.0f} | {np.mean([r.fit_seconds for r in group]):.1f} |"
+            )
+    lines.append(f"| PCA + linear baseline | — | {mean_std(list(baseline.values()))} | — | — | — | — | — |")
+    return "\n".join(lines)
+
+
+def write_csv(runs: list[Run], path: Path) -> None:
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(["structure", "balance", "seed", "iteration", "loss", "test_error_m", "validation_error_m"])
+    for r in runs:
+        for it, loss, err in zip(r.iterations, r.losses, r.test_errors):
+            writer.writerow([r.structure, r.balance, r.seed, it, f"{loss:.10g}", f"{err:.6g}",
+                             f"{r.validation[it]:.6g}" if it in r.validation else ""])
+    with atomic_open(path, "w") as handle:
+        handle.write(buffer.getvalue())
+
+
+def plot(runs: list[Run], baseline: dict[int, float], source: str, args: argparse.Namespace, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(args.structures), figsize=(6 * len(args.structures), 4.2), squeeze=False,
+                             sharey=True)
+    for ax, structure in zip(axes[0], args.structures):
+        for label in args.balances:
+            group = [r for r in runs if r.structure == structure and r.balance == label]
+            if not group:
+                continue
+            length = min(len(r.test_errors) for r in group)
+            its = np.array(group[0].iterations[:length])
+            curves = np.array([r.test_errors[:length] for r in group])
+            (line,) = ax.plot(its, curves.mean(0), label=f"λ = {label}")
+            ax.fill_between(its, curves.min(0), curves.max(0), color=line.get_color(), alpha=0.2)
+            stops = [(r.early_stop_iteration, r.early_stopped_error) for r in group]
+            ax.scatter(*zip(*stops), color=line.get_color(), marker="v", s=25, zorder=3)
+        ax.axhline(np.mean(list(baseline.values())), color="k", ls="--", lw=1, label="PCA + linear")
+        ax.set(title=f"{structure} CGPDM", xlabel="L-BFGS iteration", yscale="log")
+        ax.grid(alpha=0.3)
+    axes[0, 0].set_ylabel("open-loop test error [m]")
+    axes[0, 0].legend(fontsize=8)
+    fig.suptitle(f"{source}: mean (line), min–max over {args.seeds} training sets (band), early stop (▼)", fontsize=9)
+    fig.tight_layout()
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=120)
+    plt.close(fig)
+    with atomic_open(path, "wb") as handle:
+        handle.write(buffer.getvalue())
+
+
+def main() -> None:
+    args = parse_args()
+    torch.set_num_threads(args.threads)
+    source = "PyBullet cloth, R = 90°" if args.cloth else "lifted pendulum (D = 192)"
+    pool = benchmark_sequences(args.pool, seed=1, cloth=args.cloth)
+    _, U_test_list, Y_test_list = benchmark_sequences(args.n_test, seed=2, cloth=args.cloth)
+    T = len(Y_test_list[0]) - 1
+    test = (np.stack([u[:T] for u in U_test_list]), np.stack(Y_test_list))
+    runs, baseline = [], {}
+    jobs = [(s, label, seed) for seed in range(args.seeds) for s in args.structures for label in args.balances]
+    for structure, label, seed in tqdm(jobs, desc="balance study", unit="fit"):
+        train, val = split(args, seed, pool)
+        if seed not in baseline:
+            base = PCALinearBaseline(args.latent_dim).fit(*train)
+            baseline[seed] = open_loop_error(base.predict, list(test[1]), list(test[0]), mean_node_distance)
+        runs.append(run_one(structure, label, seed, train, val, test, args))
+    print(markdown_table(runs, baseline, source, args))
+    write_csv(runs, args.out_dir / f"{args.stem}.csv")
+    plot(runs, baseline, source, args, args.out_dir / f"{args.stem}.png")
+    print(f"\nwrote {args.out_dir / (args.stem + '.csv')} and {args.out_dir / (args.stem + '.png')}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,271 @@
+"""Tests of the simulator core ``cloth_gym.sim`` (no Gymnasium involved)."""
+
+from __future__ import annotations
+
+import dataclasses
+import glob
+import os
+import tempfile
+
+import numpy as np
+import pybullet as p
+import pytest
+
+from cloth_gym.controls import oscillation_controls, sample_oscillation_params
+from cloth_gym.sim import ClothConfig, ClothSim, edge_strain, grid_positions, held_nodes, structural_edges
+from cloth_gym.sim.mesh import grid_triangles, match_nodes
+
+# Tolerances, from the strain measured at the defaults over 12 oscillation-law trajectories
+# (R = 30…120°, A = 0.1 m per step): max 8.3 % (the jolt of the first 0.1 m step on the
+# corner link), 99th percentile ≤ 1.7 %, mean |strain| ≤ 0.15 %. Margins ≈ 2×.
+MAX_STRAIN = 0.15
+P99_STRAIN = 0.03
+MEAN_STRAIN = 0.005
+# Node speeds 5 s after the hands stop were ≤ 0.012 m/s (peaks while moving: 2–4 m/s).
+REST_SPEED = 0.03  # m/s
+CORNER_TRACKING = 1e-3  # m (issue requirement)
+
+
+def oscillation_deltas(range_deg: float, seed: int, n_steps: int = 100) -> np.ndarray:
+    """(ΔX, ΔY, ΔZ) [n_steps, 3] from the paper's oscillation law, A = 0.1 m per step."""
+    params = sample_oscillation_params(np.random.default_rng(seed), range_deg)
+    controls = oscillation_controls(params, n_steps)
+    return np.concatenate([np.zeros((n_steps, 1)), controls], axis=1)
+
+
+@pytest.fixture(scope="module")
+def sim():
+    cloth = ClothSim()
+    yield cloth
+    cloth.close()
+
+
+# ---------------------------------------------------------------------- geometry / order
+def test_grid_order_and_topology():
+    grid = grid_positions(8, 1.0)
+    assert grid.shape == (64, 3)
+    rows, cols = np.divmod(np.arange(64), 8)
+    np.testing.assert_allclose(grid[:, 0], -0.5 + cols / 7)
+    np.testing.assert_allclose(grid[:, 2], -1.0 + rows / 7)
+    assert held_nodes(8) == (56, 63)
+    assert len(grid_triangles(8)) == 2 * 49
+    assert len(structural_edges(8)) == 2 * 8 * 7
+
+
+def test_match_nodes_recovers_any_engine_order():
+    expected = grid_positions(5, 1.0)
+    shuffle = np.random.default_rng(0).permutation(len(expected))
+    engine_order = expected[shuffle] + 1e-6  # as if the engine renumbered and rounded the nodes
+    perm = match_nodes(engine_order, expected, tolerance=1e-4)
+    np.testing.assert_allclose(engine_order[perm], expected, atol=1e-5)
+    with pytest.raises(RuntimeError, match="cannot map"):
+        match_nodes(engine_order + 0.05, expected, tolerance=1e-4)
+
+
+def test_reset_mesh_follows_documented_layout(sim):
+    mesh = sim.reset()
+    assert mesh.shape == (64, 3) and mesh.dtype == np.float64
+    assert sim.n_nodes == 64 and sim.held_nodes == (56, 63)
+    np.testing.assert_array_equal(mesh, sim.rest_mesh)
+    top = np.asarray(sim.config.initial_ee_position)
+    np.testing.assert_allclose(sim.ee_position, top)
+    np.testing.assert_allclose(mesh[[56, 63]], sim.ee_positions, atol=1e-9)
+    np.testing.assert_allclose(sim.ee_positions, top + [[-0.5, 0, 0], [0.5, 0, 0]])
+    # Every node sits near its grid place: column along +X, row counted up from the free edge.
+    expected = grid_positions(8, 1.0) + top
+    assert np.abs(mesh - expected)[:, [0, 2]].max() < 0.03  # gravity sag of a few mm..cm
+    assert np.abs(mesh[:, 1] - top[1]).max() < 0.05  # a gentle bow out of the X–Z plane
+    assert np.all(np.diff(mesh.reshape(8, 8, 3)[:, :, 0], axis=1) > 0.1)  # columns along +X
+    assert np.all(np.diff(mesh.reshape(8, 8, 3)[:, :, 2], axis=0) > 0.1)  # rows upwards
+    bottom_to_top = mesh[:8, 2].mean() - mesh[56:, 2].mean()
+    assert -1.03 < bottom_to_top < -0.98  # hangs its full length, no visible stretch
+    assert sim.time == 0.0 and not sim.unstable
+
+
+def test_small_cloth_uses_its_own_layout():
+    config = ClothConfig(n_side=4, side_length=0.6, initial_ee_position=(0.2, -0.1, 2.0))
+    with ClothSim(config) as small:
+        assert small.held_nodes == (12, 15) and small.n_nodes == 16
+        mesh = small.mesh
+        np.testing.assert_allclose(mesh[[12, 15]], [[-0.1, -0.1, 2.0], [0.5, -0.1, 2.0]], atol=1e-9)
+        assert np.abs(mesh - (grid_positions(4, 0.6) + [0.2, -0.1, 2.0]))[:, [0, 2]].max() < 0.03
+
+
+# ---------------------------------------------------------------------- physics
+def test_initial_configuration_is_at_rest(sim):
+    start = sim.reset()
+    for _ in range(20):  # 1 s with the hands still
+        mesh = sim.step(np.zeros(3))
+    assert np.abs(mesh - start).max() < 1e-3
+    assert sim.time == pytest.approx(1.0)
+
+
+def test_corners_track_end_effectors(sim):
+    deltas = oscillation_deltas(120, seed=3)
+    sim.reset()
+    start = sim.ee_position
+    worst = 0.0
+    for delta in deltas:
+        mesh = sim.step(delta)
+        worst = max(worst, np.linalg.norm(mesh[[56, 63]] - sim.ee_positions, axis=1).max())
+    assert worst < CORNER_TRACKING
+    np.testing.assert_allclose(sim.ee_position, start + deltas.sum(axis=0), atol=1e-12)
+    np.testing.assert_allclose(sim.ee_positions[1] - sim.ee_positions[0], [1.0, 0.0, 0.0], atol=1e-12)
+    # The regime of the authors' data: the held edge travels on the order of a meter.
+    assert np.ptp(np.cumsum(deltas[:, 1])) > 0.8
+
+
+@pytest.mark.parametrize("range_deg,seed", [(30, 0), (120, 1)])
+def test_edges_stay_near_rest_length(sim, range_deg, seed):
+    sim.reset()
+    meshes = np.array([sim.step(delta) for delta in oscillation_deltas(range_deg, seed)])
+    strain = np.abs(edge_strain(meshes, 8, 1.0))
+    assert strain.max() < MAX_STRAIN
+    assert np.quantile(strain, 0.99) < P99_STRAIN
+    assert strain.mean() < MEAN_STRAIN
+    # ...and it really moved: the free edge swings, it does not just hang.
+    assert np.ptp(meshes[:, :8, 1].mean(axis=1)) > 0.5
+
+
+def test_cloth_comes_to_rest_and_wakes_up(sim):
+    sim.reset()
+    for delta in oscillation_deltas(90, seed=5):
+        sim.step(delta)
+    previous = sim.mesh
+    for _ in range(100):  # 5 s of stillness
+        mesh = sim.step(np.zeros(3))
+        speed = np.linalg.norm(mesh - previous, axis=1).max() * sim.config.control_hz
+        previous = mesh
+    assert speed < REST_SPEED
+    # Sleeping is disabled: a resting cloth still follows the hands at once.
+    sim.step(np.array([0.0, 0.05, 0.0]))
+    for _ in range(5):
+        moved = sim.step(np.zeros(3))
+    free = np.setdiff1d(np.arange(64), sim.held_nodes)
+    assert np.mean(moved[free, 1] - mesh[free, 1]) > 0.02
+
+
+def test_same_actions_give_identical_meshes_across_instances():
+    deltas = oscillation_deltas(60, seed=7, n_steps=30)
+    first, second = ClothSim(), ClothSim()
+    try:
+        run_a = np.array([first.step(d) for d in deltas])
+        run_b = np.array([second.step(d) for d in deltas])
+        first.reset()
+        run_c = np.array([first.step(d) for d in deltas])
+    finally:
+        first.close()
+        second.close()
+    np.testing.assert_array_equal(run_a, run_b)
+    np.testing.assert_array_equal(run_a, run_c)
+
+
+# ---------------------------------------------------------------------- faults
+def test_instability_is_detected_and_never_returns_nan():
+    # Absurdly stiff springs at the lowest physics rate, started flat: explodes at once.
+    config = ClothConfig(physics_hz=240.0, elastic_stiffness=1e4, settle_time=0.0)
+    with ClothSim(config) as cloth:
+        before = cloth.mesh
+        after = cloth.step(np.array([0.0, 0.1, 0.0]))
+        assert cloth.unstable
+        assert np.isfinite(after).all() and np.isfinite(cloth.mesh).all()
+        np.testing.assert_array_equal(after, before)  # the last sound mesh
+        with pytest.raises(RuntimeError, match="unstable"):
+            cloth.step(np.zeros(3))
+        cloth.reset()
+        assert not cloth.unstable and cloth.time == 0.0
+
+
+def test_unsimulable_config_fails_while_settling():
+    with pytest.raises(RuntimeError, match="settling"):
+        ClothSim(ClothConfig(physics_hz=240.0, elastic_stiffness=1e4, settle_time=1.0))
+
+
+@pytest.mark.parametrize("delta", [np.zeros(2), np.zeros((1, 3)), [0.0, np.nan, 0.0], [0.0, 0.0, np.inf], "up"])
+def test_bad_delta_is_rejected(sim, delta):
+    sim.reset()
+    with pytest.raises(ValueError, match="delta"):
+        sim.step(delta)
+
+
+@pytest.mark.parametrize(
+    "field,value",
+    [
+        ("n_side", 1), ("n_side", 8.0), ("n_side", True), ("side_length", 0.0),
+        ("mass", -0.3), ("mass", 0.0), ("mass", float("nan")), ("mass", "heavy"),
+        ("elastic_stiffness", 0.0), ("damping_stiffness", -1.0), ("bending_stiffness", -5.0),
+        ("friction", -0.1), ("collision_margin", 0.0), ("physics_hz", 120.0), ("physics_hz", 250.0),
+        ("control_hz", 0.0), ("solver_iterations", 0), ("gravity", -9.81),
+        ("damping_all_directions", 1), ("use_self_collision", "no"),
+        ("initial_ee_position", (0.0, 0.0)), ("initial_ee_position", (0.0, float("nan"), 1.0)),
+        ("settle_time", -1.0), ("settle_tolerance", 0.0), ("instability_distance", 1.0),
+    ],
+)
+def test_bad_config_value_names_the_field(field, value):
+    with pytest.raises(ValueError, match=field):
+        ClothConfig(**{field: value})
+
+
+def test_config_is_hashable_and_derives_substeps():
+    config = ClothConfig(initial_ee_position=[0, 0, 1])  # a list is stored as a tuple
+    assert config.initial_ee_position == (0.0, 0.0, 1.0)
+    assert hash(config) == hash(dataclasses.replace(config))
+    assert ClothConfig(physics_hz=240.0, control_hz=20.0).substeps == 12
+    assert ClothConfig().substeps * ClothConfig().control_dt == pytest.approx(1 / 20 * ClothConfig().substeps)
+    with pytest.raises(TypeError, match="ClothConfig"):
+        ClothSim({"mass": 0.3})
+
+
+def test_close_is_idempotent_and_final():
+    cloth = ClothSim()
+    cloth.close()
+    cloth.close()
+    assert cloth.closed
+    with pytest.raises(RuntimeError, match="closed"):
+        cloth.step(np.zeros(3))
+
+
+def test_render_returns_rgb_image_showing_the_cloth(sim):
+    sim.reset()
+    image = sim.render(width=96, height=72)
+    assert image.shape == (72, 96, 3) and image.dtype == np.uint8
+    background = image[0, 0]
+    covered = np.any(image != background, axis=2).mean()
+    assert 0.01 < covered < 0.9  # the cloth occupies part of the frame
+    sim.step(np.array([0.0, 0.1, 0.0]))
+    assert not np.array_equal(sim.render(width=96, height=72), image)
+    with pytest.raises(ValueError, match="width"):
+        sim.render(width=0)
+
+
+# ---------------------------------------------------------------------- resources
+def _rss_kib() -> int:
+    with open("/proc/self/status") as status:
+        for line in status:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    raise RuntimeError("no VmRSS in /proc/self/status")
+
+
+@pytest.mark.slow
+def test_thousand_create_step_close_cycles_leak_nothing():
+    def cycle() -> ClothSim:
+        cloth = ClothSim()
+        cloth.step(np.array([0.0, 0.05, 0.0]))
+        cloth.close()
+        return cloth
+
+    for _ in range(50):  # warm-up: caches, allocator pools
+        cycle()
+    temp_dirs = len(glob.glob(os.path.join(tempfile.gettempdir(), "cloth_sim_*")))
+    rss_before = _rss_kib()
+    client_ids = []
+    for _ in range(1000):
+        cloth = cycle()
+        client_ids.append(cloth.client_id)
+    growth_mib = (_rss_kib() - rss_before) / 1024
+    assert growth_mib < 20, f"RSS grew by {growth_mib:.1f} MiB over 1000 cycles"
+    assert max(client_ids) < 16, "physics client slots are not being freed"
+    assert all(p.getConnectionInfo(physicsClientId=i)["isConnected"] == 0 for i in set(client_ids))
+    assert len(glob.glob(os.path.join(tempfile.gettempdir(), "cloth_sim_*"))) == temp_dirs
+
