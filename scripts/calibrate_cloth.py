@@ -2,9 +2,10 @@
 
 Prints a Markdown table per oscillation range R: bottom-edge travel (peak-to-peak of the
 mean position of the bottom row) in Y and Z, the largest rise of the bottom edge relative
-to the top edge, and the edge strain (structural links, length / rest − 1), ours vs the
-authors' (from /work/shared/calibration.md). Also prints the node speed left 3 s after
-the hands stop.
+to the top edge, ours vs the authors' (from /work/shared/calibration.md), with the held
+edge's own Y travel (the same control law drives both), the edge strain (structural
+links, length / rest − 1; max and 99th percentile: worst trajectory, mean: average) and
+the largest node speed left 3 s after the hands stop.
 
     python scripts/calibrate_cloth.py --trajectories 5 --seed 0
     python scripts/calibrate_cloth.py --set damping_stiffness=0.02 --set physics_hz=480
@@ -65,14 +66,16 @@ def calibrate(config: ClothConfig, n_trajectories: int, seed: int) -> list[dict[
                 controls = oscillation_controls(params, N_STEPS, dt=config.control_dt)
                 meshes, rest_speed, unstable = run_trajectory(sim, controls)
                 strain = edge_strain(meshes[1:], config.n_side, config.side_length)
+                held_travel_y = np.ptp(meshes[:, -config.n_side:, 1].mean(axis=1))
                 stats.append((*bottom_edge_response(meshes, config.n_side), strain.max(),
-                              np.abs(strain).mean(), rest_speed, float(unstable)))
+                              np.abs(strain).mean(), rest_speed, float(unstable),
+                              np.quantile(np.abs(strain), 0.99), held_travel_y))
                 progress.update()
             mean = np.nanmean(np.asarray(stats), axis=0)
             worst = np.nanmax(np.asarray(stats), axis=0)
             rows.append(dict(range_deg=range_deg, travel_y=mean[0], travel_z=mean[1], rise=mean[2],
                              strain_max=worst[3], strain_mean=mean[4], rest_speed=worst[5],
-                             unstable=mean[6]))
+                             unstable=mean[6], strain_p99=worst[7], held_travel_y=mean[8]))
         progress.close()
     finally:
         sim.close()
@@ -81,15 +84,15 @@ def calibrate(config: ClothConfig, n_trajectories: int, seed: int) -> list[dict[
 
 def markdown_table(rows: list[dict[str, float]]) -> str:
     lines = [
-        "| R | travel Y ours / authors | travel Z ours / authors | max rise ours / authors "
-        "| max edge strain | mean abs strain | node speed 3 s after stop (m/s) | unstable |",
-        "|---|---|---|---|---|---|---|---|",
+        "| R | held-edge travel Y | travel Y ours / authors | travel Z ours / authors | max rise ours / authors "
+        "| max edge strain | 99th pct. strain | mean abs strain | node speed 3 s after stop (m/s) | unstable |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in rows:
         ref_y, ref_z, ref_rise = AUTHORS_RESPONSE[row["range_deg"]]
         lines.append(
-            f"| {row['range_deg']}° | {row['travel_y']:.2f} / {ref_y:.2f} | {row['travel_z']:.2f} / {ref_z:.2f} "
-            f"| {row['rise']:.2f} / {ref_rise:.2f} | {100 * row['strain_max']:.1f} % "
+            f"| {row['range_deg']}° | {row['held_travel_y']:.2f} | {row['travel_y']:.2f} / {ref_y:.2f} | {row['travel_z']:.2f} / {ref_z:.2f} "
+            f"| {row['rise']:.2f} / {ref_rise:.2f} | {100 * row['strain_max']:.1f} % | {100 * row['strain_p99']:.1f} % "
             f"| {100 * row['strain_mean']:.2f} % | {row['rest_speed']:.3f} | {100 * row['unstable']:.0f} % |"
         )
     return "\n".join(lines)

@@ -176,9 +176,12 @@ def test_instability_is_detected_and_never_returns_nan():
         assert not cloth.unstable and cloth.time == 0.0
 
 
-def test_unsimulable_config_fails_while_settling():
+def test_unsimulable_config_fails_while_settling_and_cleans_up():
+    pattern = os.path.join(tempfile.gettempdir(), "cloth_sim_*")
+    temp_dirs = len(glob.glob(pattern))
     with pytest.raises(RuntimeError, match="settling"):
         ClothSim(ClothConfig(physics_hz=240.0, elastic_stiffness=1e4, settle_time=1.0))
+    assert len(glob.glob(pattern)) == temp_dirs
 
 
 @pytest.mark.parametrize("delta", [np.zeros(2), np.zeros((1, 3)), [0.0, np.nan, 0.0], [0.0, 0.0, np.inf], "up"])
@@ -264,7 +267,7 @@ def test_thousand_create_step_close_cycles_leak_nothing():
         cloth = cycle()
         client_ids.append(cloth.client_id)
     growth_mib = (_rss_kib() - rss_before) / 1024
-    assert growth_mib < 20, f"RSS grew by {growth_mib:.1f} MiB over 1000 cycles"
+    assert growth_mib < 8, f"RSS grew by {growth_mib:.1f} MiB over 1000 cycles"
     assert max(client_ids) < 16, "physics client slots are not being freed"
     assert all(p.getConnectionInfo(physicsClientId=i)["isConnected"] == 0 for i in set(client_ids))
     assert len(glob.glob(os.path.join(tempfile.gettempdir(), "cloth_sim_*"))) == temp_dirs

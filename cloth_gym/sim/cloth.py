@@ -6,7 +6,7 @@ import os
 import shutil
 import tempfile
 import weakref
-from typing import ClassVar
+from typing import ClassVar, NamedTuple
 
 import numpy as np
 import pybullet as p
@@ -20,6 +20,13 @@ _IDENTITY_QUATERNION = (0.0, 0.0, 0.0, 1.0)
 _PRIMING_DT = 1e-9  # s; a step this short moves nodes by ~1e-17 m
 _EE_MARKER_RADIUS = 0.03  # m, visual only
 _EE_MARKER_RGBA = (0.85, 0.2, 0.2, 1.0)
+_CLOTH_RGBA = (0.25, 0.45, 0.8, 1.0)
+
+
+class BulletHandles(NamedTuple):
+    client: bullet_client.BulletClient
+    cloth_id: int
+    ee_body_ids: tuple[int, int]
 
 
 class ClothSim:
@@ -36,7 +43,9 @@ class ClothSim:
     velocity, so reset costs a few milliseconds and is bit-for-bit repeatable.
     """
 
-    _rest_cache: ClassVar[dict[ClothConfig, np.ndarray]] = {}
+    # config -> (rest mesh [n_nodes, 3] in documented order, the same in PyBullet order as
+    # the exact tuple object handed to resetMeshData; see _engine_positions).
+    _rest_cache: ClassVar[dict[ClothConfig, tuple[np.ndarray, tuple]]] = {}
 
     def __init__(self, config: ClothConfig | None = None) -> None:
         if config is None:
@@ -59,9 +68,13 @@ class ClothSim:
         self._client_id: int = self._client._client
         self._finalizer = weakref.finalize(self, shutil.rmtree, self._workdir, ignore_errors=True)
 
-        self._perm: np.ndarray | None = None  # documented node k -> PyBullet node perm[k]
-        self._rest_mesh = self._settled_rest_mesh()
-        self.reset()
+        try:
+            self._perm = self._engine_node_order()  # documented node k -> PyBullet node perm[k]
+            self._rest_mesh, self._rest_engine_positions = self._settled_rest_mesh()
+            self.reset()
+        except BaseException:
+            self.close()
+            raise
 
     # ------------------------------------------------------------------ public API
     @property
@@ -97,7 +110,7 @@ class ClothSim:
     def reset(self) -> np.ndarray:
         """Back to the settled initial configuration, time 0. Returns the mesh [n_nodes, 3]."""
         self._require_open()
-        self._build_world(self._rest_mesh)
+        self._build_world(self._rest_engine_positions)
         self._ee = self._initial_ee.copy()
         self._n_steps = 0
         self._unstable = False
@@ -141,7 +154,7 @@ class ClothSim:
         length = self.config.side_length
         target = self._initial_ee - np.array([0.0, 0.0, 0.5 * length])
         view = self._client.computeViewMatrixFromYawPitchRoll(
-            cameraTargetPosition=target.tolist(), distance=3.2 * length, yaw=55.0, pitch=-15.0,
+            cameraTargetPosition=target.tolist(), distance=2.6 * length, yaw=60.0, pitch=-15.0,
             roll=0.0, upAxisIndex=2)
         projection = self._client.computeProjectionMatrixFOV(
             fov=60.0, aspect=width / height, nearVal=0.05, farVal=50.0 * length)
@@ -162,6 +175,13 @@ class ClothSim:
         return self._client is None
 
     @property
+    def bullet_handles(self) -> BulletHandles:
+        """Low-level PyBullet handles (client, cloth id, end-effector body ids) for benchmarks
+        and debugging; changing the world through them voids this class's guarantees."""
+        self._require_open()
+        return BulletHandles(self._client, self._cloth, tuple(self._ee_bodies))
+
+    @property
     def client_id(self) -> int:
         """Id of the PyBullet physics client this instance owns (or owned, once closed)."""
         return self._client_id
@@ -177,21 +197,26 @@ class ClothSim:
         if self._client is None:
             raise RuntimeError("this ClothSim is closed")
 
-    def _settled_rest_mesh(self) -> np.ndarray:
+    def _settled_rest_mesh(self) -> tuple[np.ndarray, tuple]:
         """Hang the cloth still until it stops moving (once per config and process).
 
         Starts from a slightly bowed shape and steps with the hands still until no node
-        moves more than ``settle_tolerance`` over one control period, or ``settle_time``.
+        moves more than ``settle_tolerance`` over one control period, or for ``settle_time``
+        (rounded to physics steps).
         """
         cached = self._rest_cache.get(self.config)
         if cached is not None:
             return cached
         cfg = self.config
-        self._build_world(self._bowed_mesh() if cfg.settle_time > 0 else self._flat_mesh)
+        start = self._bowed_mesh() if cfg.settle_time > 0 else self._flat_mesh
+        self._build_world(self._engine_positions(start))
         previous = rest = self._read_mesh()
-        for _ in range(int(np.ceil(cfg.settle_time * cfg.control_hz))):
-            for _ in range(cfg.substeps):
+        remaining = int(round(cfg.settle_time * cfg.physics_hz))  # physics steps
+        while remaining > 0:
+            chunk = min(cfg.substeps, remaining)  # check once per control period
+            for _ in range(chunk):
                 self._client.stepSimulation()
+            remaining -= chunk
             rest = self._read_mesh()
             if not self._is_sound(rest, ee=self._initial_ee):
                 raise RuntimeError(
@@ -201,8 +226,8 @@ class ClothSim:
             if motion < cfg.settle_tolerance:
                 break
         rest.setflags(write=False)
-        self._rest_cache[cfg] = rest
-        return rest
+        self._rest_cache[cfg] = (rest, self._engine_positions(rest))
+        return self._rest_cache[cfg]
 
     def _bowed_mesh(self) -> np.ndarray:
         """Flat cloth with a small Y bow growing towards the free edge (corners and top row at Y = 0)."""
@@ -211,15 +236,19 @@ class ClothSim:
         bow = self.config.initial_bow * depth * np.cos(np.pi * local[:, 0] / self.config.side_length)
         return self._flat_mesh + np.stack([np.zeros_like(bow), bow, np.zeros_like(bow)], axis=1)
 
-    def _build_world(self, node_positions: np.ndarray) -> None:
-        """Fresh deformable world: cloth with nodes at ``node_positions`` (documented order),
-        zero velocity, corners anchored to the end-effectors at the initial position."""
+    def _build_world(self, engine_positions: tuple | None) -> None:
+        """Fresh deformable world: cloth with nodes at ``engine_positions`` (PyBullet order,
+        from ``_engine_positions``), zero velocity, corners anchored to the end-effectors at
+        the initial position. ``None``: only load the flat cloth (no anchors)."""
         cfg, client = self.config, self._client
         client.resetSimulation(p.RESET_USE_DEFORMABLE_WORLD)
         client.setGravity(0.0, 0.0, -cfg.gravity)
         client.setTimeStep(cfg.physics_dt)
+        # File caching off: PyBullet's cache is process-wide and would keep every
+        # instance's (uniquely named) OBJ forever, ~6 KiB per ClothSim.
         client.setPhysicsEngineParameter(
-            numSolverIterations=cfg.solver_iterations, numSubSteps=0, deterministicOverlappingPairs=1)
+            numSolverIterations=cfg.solver_iterations, numSubSteps=0, deterministicOverlappingPairs=1,
+            enableFileCaching=0)
         self._cloth = client.loadSoftBody(
             self._obj_path,
             basePosition=self._initial_ee.tolist(),
@@ -239,16 +268,15 @@ class ClothSim:
             collisionMargin=cfg.collision_margin,
         )
         client.changeDynamics(self._cloth, -1, activationState=p.ACTIVATION_STATE_DISABLE_SLEEPING)
-        if self._perm is None:
-            self._perm = match_nodes(self._read_raw(), self._flat_mesh, _NODE_MATCH_TOLERANCE)
+        client.changeVisualShape(self._cloth, -1, rgbaColor=_CLOTH_RGBA, flags=p.VISUAL_SHAPE_DOUBLE_SIDED)
+        if engine_positions is None:
+            return
         # PyBullet fixes the links' rest lengths from the node positions at the first step,
         # so take one negligible step while the cloth is still flat, then place the nodes.
         client.setTimeStep(_PRIMING_DT)
         client.stepSimulation()
         client.setTimeStep(cfg.physics_dt)
-        raw = np.empty_like(node_positions)
-        raw[self._perm] = node_positions
-        client.resetMeshData(self._cloth, raw.tolist())
+        client.resetMeshData(self._cloth, engine_positions)
 
         marker = client.createVisualShape(p.GEOM_SPHERE, radius=_EE_MARKER_RADIUS, rgbaColor=_EE_MARKER_RGBA)
         self._ee_bodies = []
@@ -258,6 +286,22 @@ class ClothSim:
                 basePosition=(self._initial_ee + offset).tolist())
             client.createSoftBodyAnchor(self._cloth, int(self._perm[node]), body, -1)
             self._ee_bodies.append(body)
+
+    def _engine_positions(self, mesh: np.ndarray) -> tuple:
+        """``mesh`` [n_nodes, 3] (documented order) as a tuple of rows in PyBullet's node order.
+
+        PyBullet 3.2.7's resetMeshData leaks a reference to its argument and to every row, so
+        each distinct argument would be leaked (~10 KiB); resets therefore reuse one cached
+        object per configuration.
+        """
+        raw = np.empty_like(mesh)
+        raw[self._perm] = mesh
+        return tuple(tuple(row) for row in raw.tolist())
+
+    def _engine_node_order(self) -> np.ndarray:
+        """Map documented nodes to PyBullet nodes by position on a freshly loaded flat cloth."""
+        self._build_world(None)
+        return match_nodes(self._read_raw(), self._flat_mesh, _NODE_MATCH_TOLERANCE)
 
     def _read_raw(self) -> np.ndarray:
         _, positions = self._client.getMeshData(self._cloth, -1, flags=p.MESH_DATA_SIMULATION_MESH)

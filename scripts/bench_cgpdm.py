@@ -1,0 +1,284 @@
+"""Benchmark the CGPDM: fit cost for P = 5, 10, 20 sequences of N = 101 (D = 192, d = 3), batched
+open-loop rollout throughput (B = 1 and 1024, T = 100; latent only and decoding every step),
+``encode`` accuracy and time, and peak memory. Prints Markdown tables with the issue's targets.
+
+    python scripts/bench_cgpdm.py                 # lifted pendulum "cloth" (D = 192, E = 1), 1 thread
+    python scripts/bench_cgpdm.py --cloth         # PyBullet cloth, R = 90°, E = 2 (collects data first)
+    python scripts/bench_cgpdm.py --threads 2 --sizes 10
+
+Every case runs in a fresh subprocess so that its peak resident memory (``ru_maxrss``, which also
+sees torch's allocations) can be reported; "peak RSS Δ" is the growth during the measured work
+over the process's peak after imports and data loading. Timings are wall clock, best of
+``--repeats`` for rollouts/encoding; on a shared machine they are noisy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+TARGET_FIT_10_S = 30.0
+TARGET_ROLLOUT_LATENT_S = 0.5
+TARGET_ROLLOUT_DECODE_S = 3.0
+ROLLOUT_MODEL_P = 10
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--cloth", action="store_true", help="PyBullet cloth data (R = 90°) instead of the lifted pendulum")
+    parser.add_argument("--threads", type=int, default=1, help="torch / OpenMP threads per case (default 1 core)")
+    parser.add_argument("--sizes", type=int, nargs="+", default=[5, 10, 20], help="numbers of training sequences P")
+    parser.add_argument("--structure", default="advanced", choices=["advanced", "naive"])
+    parser.add_argument("--balance", default=None, help="λ (float or 'auto'); default: the model's default")
+    parser.add_argument("--max-iter", type=int, default=None, help="L-BFGS iterations; default: fit's default")
+    parser.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 1024])
+    parser.add_argument("--horizon", type=int, default=100, help="rollout steps T")
+    parser.add_argument("--n-test", type=int, default=5, help="held-out sequences (prediction / encode accuracy)")
+    parser.add_argument("--repeats", type=int, default=3, help="timed repeats of rollouts and encoding (best kept)")
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--case", help=argparse.SUPPRESS)  # internal: run one case in this process
+    parser.add_argument("--workdir", type=Path, help=argparse.SUPPRESS)
+    return parser.parse_args(argv)
+
+
+# ---------------------------------------------------------------------------- cases (subprocess side)
+
+
+def _rss_mb() -> float:
+    """Peak resident set size of this process so far, MB (Linux reports KiB)."""
+    scale = 1 / 1024 if sys.platform != "darwin" else 1 / 2**20
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * scale
+
+
+def _sync(device: str) -> None:
+    import torch
+
+    if device.startswith("cuda"):
+        torch.cuda.synchronize()
+
+
+def _load_data(workdir: Path) -> dict[str, list[np.ndarray]]:
+    with np.load(workdir / "data.npz") as npz:
+        return {key: list(npz[key]) for key in npz.files}
+
+
+def _model_kwargs(args: argparse.Namespace) -> dict:
+    kwargs = {"structure": args.structure, "seed": args.seed, "device": args.device}
+    if args.balance is not None:
+        kwargs["balance"] = args.balance if args.balance == "auto" else float(args.balance)
+    return kwargs
+
+
+def case_fit(args: argparse.Namespace, P: int) -> dict:
+    from cgpdm import CGPDM, mean_node_distance
+    from tests.synthetic import open_loop_error
+
+    data = _load_data(args.workdir)
+    Ys, Us = data["Y_train"][:P], data["U_train"][:P]
+    model = CGPDM(3, **_model_kwargs(args))
+    fit_kwargs = {} if args.max_iter is None else {"max_iter": args.max_iter}
+    rss_before = _rss_mb()
+    start = time.perf_counter()
+    model.fit(Ys, Us, progress=False, **fit_kwargs)
+    _sync(args.device)
+    fit_s = time.perf_counter() - start
+    rss_peak = _rss_mb()
+    per_eval = []
+    for _ in range(3):
+        model.zero_grad()
+        start = time.perf_counter()
+        model.loss().backward()
+        _sync(args.device)
+        per_eval.append(time.perf_counter() - start)
+    error = open_loop_error(model.predict, data["Y_test"], data["U_test"], mean_node_distance)
+    if P == ROLLOUT_MODEL_P:
+        model.save(args.workdir / "model.pt")
+    return {"P": P, "N": int(sum(len(y) for y in Ys)), "fit_s": fit_s, "iterations": len(model.loss_history) - 1,
+            "evals": model.n_loss_evaluations, "eval_s": min(per_eval), "final_loss": model.loss_history[-1],
+            "test_error": error, "rss_delta_mb": rss_peak - rss_before, "rss_peak_mb": rss_peak}
+
+
+def case_rollout(args: argparse.Namespace, B: int) -> dict:
+    from cgpdm import CGPDM
+
+    data = _load_data(args.workdir)
+    model = CGPDM.load(args.workdir / "model.pt", device=args.device)
+    rng = np.random.default_rng(args.seed)
+    pool = np.stack([u[: args.horizon] for u in data["U_test"]])  # [n_test, T, E]
+    U = pool[rng.integers(len(pool), size=B)] * rng.uniform(0.8, 1.2, size=(B, 1, 1))
+    model.rollout(U[:, :2])  # warm-up (allocator, kernels)
+    rss_before = _rss_mb()
+    result = {"B": B, "T": args.horizon}
+    for key, return_Y in (("latent_s", False), ("decode_s", True)):
+        times = []
+        for _ in range(args.repeats):
+            start = time.perf_counter()
+            model.rollout(U, return_Y=return_Y)
+            _sync(args.device)
+            times.append(time.perf_counter() - start)
+        result[key] = min(times)
+    result["rss_delta_mb"] = _rss_mb() - rss_before
+    return result
+
+
+def case_encode(args: argparse.Namespace) -> dict:
+    from cgpdm import CGPDM, mean_node_distance
+
+    data = _load_data(args.workdir)
+    model = CGPDM.load(args.workdir / "model.pt", device=args.device)
+    Y = np.concatenate(data["Y_test"])  # held-out meshes [M, D]
+    times = []
+    for _ in range(args.repeats):
+        start = time.perf_counter()
+        X = model.encode(Y)
+        _sync(args.device)
+        times.append(time.perf_counter() - start)
+    Y_back = model.decode(X)[0].cpu().numpy()
+    # Latent points a user meets: the model's own open-loop predictions for held-out controls.
+    T = len(data["Y_test"][0]) - 1
+    X_pred, _ = model.rollout(np.stack([u[:T] for u in data["U_test"]]), return_Y=False)
+    X_pred = X_pred.reshape(-1, model.latent_dim)
+    X_round = model.encode(model.decode(X_pred)[0]).cpu().numpy()
+    latent_scale = np.concatenate(model.latent_trajectories).std(0).mean()
+    pca_error = _pca_reconstruction_error(np.concatenate(data["Y_train"][:ROLLOUT_MODEL_P]), Y, model.latent_dim)
+    return {"M": len(Y), "encode_s": min(times), "decode_encode_error": mean_node_distance(Y, Y_back),
+            "pca_error": pca_error, "roundtrip_rms": float(np.sqrt(np.mean((X_round - X_pred) ** 2))),
+            "latent_std": float(latent_scale)}
+
+
+def _pca_reconstruction_error(Y_train: np.ndarray, Y: np.ndarray, d: int) -> float:
+    """Reference for decode(encode(y)): mean node distance of a rank-d PCA reconstruction of Y."""
+    from cgpdm import mean_node_distance
+
+    mean = Y_train.mean(0)
+    _, _, vt = np.linalg.svd(Y_train - mean, full_matrices=False)
+    V = vt[:d]
+    return mean_node_distance(Y, (Y - mean) @ V.T @ V + mean)
+
+
+def run_case(args: argparse.Namespace) -> None:
+    import torch
+
+    torch.set_num_threads(args.threads)
+    kind, _, value = args.case.partition(":")
+    if kind == "fit":
+        result = case_fit(args, int(value))
+    elif kind == "rollout":
+        result = case_rollout(args, int(value))
+    else:
+        result = case_encode(args)
+    print("RESULT " + json.dumps(result))
+
+
+# ---------------------------------------------------------------------------- driver
+
+
+def spawn(args: argparse.Namespace, case: str, workdir: Path) -> dict:
+    """Run one case in a fresh interpreter with the thread limits set before torch loads."""
+    forwarded = ["--threads", str(args.threads), "--structure", args.structure, "--horizon", str(args.horizon),
+                 "--repeats", str(args.repeats), "--device", args.device, "--seed", str(args.seed)]
+    if args.balance is not None:
+        forwarded += ["--balance", args.balance]
+    if args.max_iter is not None:
+        forwarded += ["--max-iter", str(args.max_iter)]
+    env = dict(os.environ, OMP_NUM_THREADS=str(args.threads), MKL_NUM_THREADS=str(args.threads))
+    proc = subprocess.run([sys.executable, __file__, "--case", case, "--workdir", str(workdir), *forwarded],
+                          capture_output=True, text=True, env=env, cwd=REPO)
+    lines = [line for line in proc.stdout.splitlines() if line.startswith("RESULT ")]
+    if proc.returncode != 0 or not lines:
+        raise RuntimeError(f"benchmark case {case} failed:\n{proc.stderr[-3000:]}")
+    return json.loads(lines[-1].removeprefix("RESULT "))
+
+
+def write_data(args: argparse.Namespace, workdir: Path) -> str:
+    from tests.synthetic import benchmark_sequences
+
+    n_train = max(args.sizes + [ROLLOUT_MODEL_P])
+    Ys, Us, _ = benchmark_sequences(n_train, seed=args.seed, cloth=args.cloth)
+    Yt, Ut, Yt_clean = benchmark_sequences(args.n_test, seed=args.seed + 1000, cloth=args.cloth)
+    np.savez(workdir / "data.npz", Y_train=np.stack(Ys), U_train=np.stack(Us), Y_test=np.stack(Yt_clean),
+             U_test=np.stack(Ut))
+    return (f"PyBullet cloth (cloth_gym default config), R = 90°, A = 0.1 m, E = {Us[0].shape[1]}" if args.cloth
+            else "lifted pendulum (tests.synthetic.SheetEmbedding, noise 2 mm), E = 1")
+
+
+def _status(ok: bool) -> str:
+    return "✅" if ok else "❌"
+
+
+def report(args: argparse.Namespace, source: str, fits: list[dict], rollouts: list[dict], enc: dict | None) -> str:
+    import torch
+
+    lines = [f"## CGPDM benchmark ({args.structure} structure, d = 3, D = 192)", "",
+             f"Data: {source}; N_p = {args.horizon + 1} per sequence. Device: {args.device}, "
+             f"{args.threads} thread(s); torch {torch.__version__}, {platform.processor() or platform.machine()}.", "",
+             "| P | N | fit wall [s] | iterations | loss evals | loss+grad [ms] | final loss | "
+             "open-loop test error [m] | peak RSS [MB] (Δ during fit) | target |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in fits:
+        target = f"≤ {TARGET_FIT_10_S:.0f} s {_status(r['fit_s'] <= TARGET_FIT_10_S)}" if r["P"] == 10 else ""
+        lines.append(f"| {r['P']} | {r['N']} | {r['fit_s']:.1f} | {r['iterations']} | {r['evals']} | "
+                     f"{1e3 * r['eval_s']:.1f} | {r['final_loss']:.6g} | {r['test_error']:.4f} | "
+                     f"{r['rss_peak_mb']:.0f} ({r['rss_delta_mb']:+.0f}) | {target} |")
+    lines += ["", f"Open-loop rollouts (model fitted on P = {ROLLOUT_MODEL_P}), T = {args.horizon} steps, mean propagation:", "",
+              "| B | latent only [s] | trajectories/s | with decoding every step [s] | trajectories/s | "
+              "peak RSS Δ [MB] | target (B = 1024) |",
+              "|---|---|---|---|---|---|---|"]
+    for r in rollouts:
+        target = ""
+        if r["B"] == 1024:
+            target = (f"latent ≤ {TARGET_ROLLOUT_LATENT_S} s {_status(r['latent_s'] <= TARGET_ROLLOUT_LATENT_S)}, "
+                      f"decoded ≤ {TARGET_ROLLOUT_DECODE_S:.0f} s {_status(r['decode_s'] <= TARGET_ROLLOUT_DECODE_S)}")
+        lines.append(f"| {r['B']} | {r['latent_s']:.4f} | {r['B'] / r['latent_s']:.0f} | {r['decode_s']:.4f} | "
+                     f"{r['B'] / r['decode_s']:.0f} | {r['rss_delta_mb']:.0f} | {target} |")
+    if enc is not None:
+        lines += ["", f"`encode` on {enc['M']} held-out meshes (model fitted on P = {ROLLOUT_MODEL_P}):", "",
+                  "| time [s] | ms per mesh | decode(encode(y)) error [m] | rank-3 PCA reconstruction [m] | "
+                  "RMS(encode(decode(x)) − x) | latent std |",
+                  "|---|---|---|---|---|---|",
+                  f"| {enc['encode_s']:.3f} | {1e3 * enc['encode_s'] / enc['M']:.2f} | "
+                  f"{enc['decode_encode_error']:.4f} | {enc['pca_error']:.4f} | {enc['roundtrip_rms']:.2e} | "
+                  f"{enc['latent_std']:.3f} |",
+                  "", "x: the model's open-loop latent predictions for the held-out controls; "
+                  "errors are mean node distances."]
+    return "\n".join(lines)
+
+
+def main() -> None:
+    args = parse_args()
+    if args.case:
+        run_case(args)
+        return
+    from tqdm.auto import tqdm
+
+    cases = [f"fit:{P}" for P in args.sizes]
+    if ROLLOUT_MODEL_P not in args.sizes:
+        cases.insert(0, f"fit:{ROLLOUT_MODEL_P}")
+    cases += [f"rollout:{B}" for B in args.batch_sizes] + ["encode"]
+    with tempfile.TemporaryDirectory(prefix="bench_cgpdm_") as tmp:
+        workdir = Path(tmp)
+        source = write_data(args, workdir)
+        results = {}
+        for case in tqdm(cases, desc="benchmark cases", unit="case"):
+            results[case] = spawn(args, case, workdir)
+    fits = [results[f"fit:{P}"] for P in args.sizes]
+    rollouts = [results[f"rollout:{B}"] for B in args.batch_sizes]
+    print(report(args, source, fits, rollouts, results["encode"]))
+
+
+if __name__ == "__main__":
+    main()

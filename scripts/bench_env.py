@@ -1,0 +1,184 @@
+"""Control steps per second: raw PyBullet vs ClothSim vs the Gymnasium env vs vector envs.
+
+Prints a Markdown table. Every row drives the same cloth (default ClothConfig) with the
+paper's oscillation law (R = 90°, A = 0.1 m per step):
+
+- raw PyBullet: per control step ``substeps`` × (move both anchor bodies +
+  stepSimulation) and one getMeshData — the floor any wrapper must pay;
+- ClothSim.step, with a reset every 100 steps (one episode);
+- ``gym.make("cloth_gym/ClothDynamics-v0")`` (episodes of 100 steps, resets included);
+- SyncVectorEnv / AsyncVectorEnv with 2 and 4 envs (total and per-env rates).
+
+"time/step vs raw" is the time per control step relative to the raw row (the overhead ratio).
+Wall-clock rates depend on what else runs on the machine; the CPU-time column (this
+process only, so not for AsyncVectorEnv) is less sensitive to that.
+
+    python scripts/bench_env.py --steps 2000 --seed 0
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Callable
+
+import numpy as np
+import pybullet
+from tqdm import tqdm
+
+from cloth_gym.controls import oscillation_controls, sample_oscillation_params
+from cloth_gym.sim import ClothConfig, ClothSim
+
+EPISODE_STEPS = 100
+ENV_ID = "cloth_gym/ClothDynamics-v0"
+
+
+def episode_controls(seed: int, config: ClothConfig) -> np.ndarray:
+    """(ΔY, ΔZ) [EPISODE_STEPS, 2] of one oscillation-law trajectory."""
+    params = sample_oscillation_params(np.random.default_rng(seed), 90.0)
+    return oscillation_controls(params, EPISODE_STEPS, dt=config.control_dt)
+
+
+def timed(run: Callable[[], int]) -> tuple[float, float, int]:
+    """(wall s, this process's CPU s, env steps done) of ``run()``."""
+    wall, cpu = time.perf_counter(), time.process_time()
+    n = run()
+    return time.perf_counter() - wall, time.process_time() - cpu, n
+
+
+def bench_raw(n_steps: int, controls: np.ndarray) -> tuple[float, float, int]:
+    sim = ClothSim()
+    client, cloth_id, bodies = sim.bullet_handles
+    substeps, offsets = sim.config.substeps, (-0.5 * sim.config.side_length, 0.5 * sim.config.side_length)
+    start = sim.ee_position
+
+    def run() -> int:
+        ee = start.copy()
+        for t in tqdm(range(n_steps), desc="raw pybullet", leave=False):
+            delta = np.array([0.0, *controls[t % EPISODE_STEPS]])
+            for i in range(1, substeps + 1):
+                point = ee + delta * (i / substeps)
+                for body, dx in zip(bodies, offsets):
+                    client.resetBasePositionAndOrientation(
+                        body, (point[0] + dx, point[1], point[2]), (0.0, 0.0, 0.0, 1.0))
+                client.stepSimulation()
+            ee = ee + delta
+            client.getMeshData(cloth_id, -1, flags=pybullet.MESH_DATA_SIMULATION_MESH)
+        return n_steps
+
+    try:
+        return timed(run)
+    finally:
+        sim.close()
+
+
+def bench_sim(n_steps: int, controls: np.ndarray) -> tuple[float, float, int]:
+    sim = ClothSim()
+
+    def run() -> int:
+        for t in tqdm(range(n_steps), desc="ClothSim", leave=False):
+            if t % EPISODE_STEPS == 0:
+                sim.reset()
+            sim.step(np.array([0.0, *controls[t % EPISODE_STEPS]]))
+        return n_steps
+
+    try:
+        return timed(run)
+    finally:
+        sim.close()
+
+
+def bench_env(n_steps: int, controls: np.ndarray, seed: int) -> tuple[float, float, int]:
+    import gymnasium as gym
+
+    import cloth_gym  # noqa: F401  (registers the envs)
+
+    env = gym.make(ENV_ID)
+    env.reset(seed=seed)
+
+    def run() -> int:
+        for t in tqdm(range(n_steps), desc="gym env", leave=False):
+            _, _, terminated, truncated, _ = env.step(controls[t % EPISODE_STEPS].astype(np.float32))
+            if terminated or truncated:
+                env.reset()
+        return n_steps
+
+    try:
+        return timed(run)
+    finally:
+        env.close()
+
+
+def bench_vector(kind: str, n_envs: int, n_steps: int, controls: np.ndarray, seed: int) -> tuple[float, float, int]:
+    import gymnasium as gym
+
+    import cloth_gym  # noqa: F401
+
+    vector_class = gym.vector.SyncVectorEnv if kind == "sync" else gym.vector.AsyncVectorEnv
+    envs = vector_class([lambda: gym.make(ENV_ID) for _ in range(n_envs)])
+    envs.reset(seed=seed)
+    n_vector_steps = max(1, n_steps // n_envs)
+
+    def run() -> int:
+        for t in tqdm(range(n_vector_steps), desc=f"{kind} x{n_envs}", leave=False):
+            action = np.repeat(controls[t % EPISODE_STEPS][None].astype(np.float32), n_envs, axis=0)
+            envs.step(action)  # autoreset: truncated envs restart on their next step
+        return n_vector_steps * n_envs
+
+    try:
+        return timed(run)
+    finally:
+        envs.close()
+
+
+def markdown_row(name: str, n_envs: int, result: tuple[float, float, int], raw: tuple[float, float, int],
+                 cpu_valid: bool = True) -> str:
+    """One table row; ratios are time per control step relative to the raw row."""
+    wall, cpu, n = result
+    rate = n / wall
+    wall_ratio = (wall / n) / (raw[0] / raw[2])
+    if cpu_valid and cpu > 0:
+        cpu_cells = f"{n / cpu:.0f} | {(cpu / n) / (raw[1] / raw[2]):.2f}×"
+    else:
+        cpu_cells = "n/a (workers) | n/a"
+    return f"| {name} | {n_envs} | {rate:.0f} | {rate / n_envs:.0f} | {wall_ratio:.2f}× | {cpu_cells} |"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--steps", type=int, default=2000, help="control steps per row (default 2000)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the oscillation parameters and env resets")
+    args = parser.parse_args()
+    if args.steps < EPISODE_STEPS:
+        raise ValueError(f"--steps must be >= {EPISODE_STEPS}, got {args.steps}")
+    config = ClothConfig()
+    controls = episode_controls(args.seed, config)
+
+    raw = bench_raw(args.steps, controls)
+    rows = [markdown_row("raw PyBullet (substeps + anchors + getMeshData)", 1, raw, raw),
+            markdown_row("ClothSim.step (+ reset every 100)", 1, bench_sim(args.steps, controls), raw)]
+    notes = []
+    try:
+        import cloth_gym  # noqa: F401
+    except ImportError as error:
+        notes.append(f"Gymnasium rows skipped: `import cloth_gym` failed ({error}).")
+    else:
+        rows.append(markdown_row(f'gym.make("{ENV_ID}")', 1, bench_env(args.steps, controls, args.seed), raw))
+        for kind in ("sync", "async"):
+            for n_envs in (2, 4):
+                result = bench_vector(kind, n_envs, args.steps, controls, args.seed)
+                name = "SyncVectorEnv" if kind == "sync" else "AsyncVectorEnv"
+                rows.append(markdown_row(name, n_envs, result, raw, cpu_valid=kind == "sync"))
+
+    print(f"\nDefault ClothConfig: physics {config.physics_hz:g} Hz, control {config.control_hz:g} Hz "
+          f"({config.substeps} substeps), {config.n_nodes} nodes; {args.steps} control steps per row.\n")
+    print("| mode | envs | steps/s total (wall) | steps/s per env (wall) | time/step vs raw (wall) "
+          "| steps/s (CPU time) | time/step vs raw (CPU) |")
+    print("|---|---|---|---|---|---|---|")
+    print("\n".join(rows))
+    for note in notes:
+        print(f"\n{note}")
+
+
+if __name__ == "__main__":
+    main()
