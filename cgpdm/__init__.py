@@ -64,6 +64,14 @@ decode:   y* ~ N(μ_y(x*), v_y(x*) W_y⁻²),  μ_y = Y_mean + Yᵀ K_y⁻¹ k_y
           v_y = k_y(x*, x*) − k_yᵀ K_y⁻¹ k_y, with k_y(x*, x*) including the noise σ_y².
 dynamics: x*⁺ ~ N(x* + Δᵀ K_x⁻¹ k_x, v_x(x̃*) W_x⁻²), v_x likewise including σ_x².
 Cross-covariances k_y, k_x contain no noise term.
+rollout:  mean propagation x_{t+1} = μ_x(x_t, u_t), or samples x_{t+1} ~ N(μ_x, v_x W_x⁻²).
+encode:   argmin_x ½‖(y − μ_y(x)) W_y‖²/σ_y² (+ optional Gaussian prior on x), batched BFGS.
+
+Usage
+-----
+>>> model = CGPDM(latent_dim=3, structure="advanced", seed=0).fit(Ys, Us)   # doctest: +SKIP
+>>> Y_hat = model.predict(U)                       # [T, E] -> [T + 1, D]   # doctest: +SKIP
+>>> X, Y = model.rollout(U_batch)                  # [B, T, E] -> [B, T+1, d], [B, T+1, D]  # doctest: +SKIP
 """
 
 from __future__ import annotations

@@ -250,10 +250,21 @@ class CGPDM(nn.Module):
                 return cache["loss"]
             for p in params:
                 p.grad = None
-            L_y, L_x = self.loss_terms()
+            self.n_loss_evaluations += 1
+            try:
+                L_y, L_x = self.loss_terms()
+            except linalg.CholeskyError:
+                if not cache:
+                    raise  # the starting point itself is invalid
+                # A line-search trial so far out that a kernel matrix is numerically singular:
+                # report a much worse (finite: torch's cubic interpolation breaks on inf) value so
+                # that the strong-Wolfe search backtracks.
+                for p in params:
+                    p.grad = torch.zeros_like(p)
+                last = cache["loss"]
+                return last + 1e3 * (1.0 + last.abs())
             loss = L_y + self.balance_value * L_x
             loss.backward()
-            self.n_loss_evaluations += 1
             cache.update(params=[k.clone() for k in key], grads=[p.grad.clone() for p in params],
                          loss=loss.detach())
             return loss.detach()
@@ -473,6 +484,7 @@ class CGPDM(nn.Module):
         x_prior: ArrayLike | None = None,
         prior_var: float | ArrayLike | None = None,
         use_variance: bool = False,
+        n_starts: int = 1,
         max_iter: int = 100,
     ) -> torch.Tensor:
         """Latent states of observations: ``argmin_x ½‖(y − μ_y(x)) W_y‖²/σ_y² [− ln N(x; x_prior, prior_var)]``.
@@ -481,9 +493,8 @@ class CGPDM(nn.Module):
         (the GP mean as the latent map, its noise level as the likelihood width), optionally
         with a Gaussian prior, e.g. the dynamics prediction from the previous step. Each row is
         an independent problem, solved jointly by a vectorised BFGS with per-row Armijo
-        backtracking, warm-started from the training latent whose training observation is
-        nearest to ``y`` in the ``W_y``-weighted norm (or from ``x_prior`` when that scores
-        better).
+        backtracking from several warm starts (training latents whose observations are nearest
+        to ``y`` in the ``W_y``-weighted norm, and ``x_prior``); the best optimum is kept.
 
         Args:
             Y: [B, D] observations.
@@ -496,6 +507,11 @@ class CGPDM(nn.Module):
                 moving away from the training latents, where ``v_y`` grows, and the
                 encoding runs off towards the mean pose. (On held-out noisy pendulum
                 meshes, D = 60: decode(encode(y)) RMSE 0.052 with it vs 0.011 without.)
+            n_starts: warm starts per row from the training data: the latent of the nearest
+                training observation in each of the ``n_starts`` nearest training sequences.
+                Two more starts are always used: a least-squares linear encoding of ``y`` and
+                ``x_prior`` if given. The best optimum is returned; each start costs one more
+                optimisation, and more starts help only for observations far from the data.
             max_iter: BFGS iterations.
 
         Returns:
@@ -522,19 +538,29 @@ class CGPDM(nn.Module):
             prior = (mu, var)
         elif prior_var is not None:
             raise ValueError("prior_var given without x_prior")
-        objective = _EncodeObjective(self, Y_t, prior, use_variance)
-        x_init = self._nearest_training_latent(Y_t)
+        starts = self._warm_starts(Y_t, n_starts)  # [B, K, d]
         if prior is not None:
-            with torch.no_grad():
-                better = objective(prior[0]) < objective(x_init)
-            x_init = torch.where(better[:, None], prior[0], x_init)
-        return _batched_bfgs(objective, x_init, max_iter=max_iter)
+            starts = torch.cat([prior[0][:, None], starts], dim=1)
+        K = starts.shape[1]
+        repeated = None if prior is None else (prior[0].repeat_interleave(K, 0), prior[1].repeat_interleave(K, 0))
+        objective = _EncodeObjective(self, Y_t.repeat_interleave(K, 0), repeated, use_variance)
+        X_all = _batched_bfgs(objective, starts.reshape(B * K, self.latent_dim), max_iter=max_iter)
+        with torch.no_grad():
+            best = objective(X_all).reshape(B, K).argmin(dim=1)
+        return X_all.reshape(B, K, self.latent_dim)[torch.arange(B, device=self.device), best]
 
     @torch.no_grad()
-    def _nearest_training_latent(self, Y: torch.Tensor) -> torch.Tensor:
+    def _warm_starts(self, Y: torch.Tensor, n_starts: int) -> torch.Tensor:
+        """[B, K, d] training latents whose observations are nearest to each row of ``Y``
+        (``W_y``-weighted), at most one per training sequence so that the starts are diverse."""
         w = self.log_w_y.detach().exp() * self._active
-        dist = torch.cdist((Y - self._Y_mean) * w, self._Yc * w)
-        return self.X.detach()[dist.argmin(dim=1)].clone()
+        dist = torch.cdist((Y - self._Y_mean) * w, self._Yc * w)  # [B, N]
+        best_per_seq = torch.stack([dist[:, s:e].argmin(dim=1) + s for s, e in self._bounds()], dim=1)
+        seq_dist = dist.gather(1, best_per_seq)  # [B, P]
+        K = min(n_starts, seq_dist.shape[1])
+        order = seq_dist.topk(K, dim=1, largest=False).indices
+        linear = ((Y - self._Y_mean) @ self._linear_encoder)[:, None]  # reaches off-manifold latents
+        return torch.cat([linear, self.X.detach()[best_per_seq.gather(1, order)]], dim=1)
 
     # ------------------------------------------------------------------ persistence
 
@@ -728,8 +754,8 @@ class CGPDM(nn.Module):
             delta_std = Delta.std(0, unbiased=False).clamp_min(1e-12)
             self.log_w_x = nn.Parameter(torch.log(1.0 / delta_std))
         else:
-            delta_var = float(Delta.square().mean())
-            mean_sq_norm = float(X_tilde.square().sum(1).mean())
+            delta_var = max(float(Delta.square().mean()), 1e-12)
+            mean_sq_norm = max(float(X_tilde.square().sum(1).mean()), 1e-12)
             self.kernel_y = SquaredExponential(d, ard=False, precision=1.0) + WhiteNoise(variance=1e-2)
             self.kernel_x = Scale(SquaredExponential(d + E, ard=False, precision=1.0), variance=delta_var) \
                 + Linear(d + E, ard=False, bias=False, variance=0.1 * delta_var / mean_sq_norm) \
@@ -741,7 +767,7 @@ class CGPDM(nn.Module):
         N, D = self._data.Y.shape
         M, d, E = self._in_idx.numel(), self.latent_dim, self._data.U.shape[1]
         return {"L_y": (N, N), "alpha_y": (N, D), "L_x": (M, M), "alpha_x": (M, d),
-                "Delta_train": (M, d), "X_tilde_train": (M, d + E)}
+                "Delta_train": (M, d), "X_tilde_train": (M, d + E), "linear_encoder": (D, d)}
 
     def _log_w_x(self) -> torch.Tensor:
         if self.structure == "advanced":
@@ -759,6 +785,8 @@ class CGPDM(nn.Module):
         self._X_tilde_train = torch.cat([X_in, self._U_in], dim=1)
         self._L_x = linalg.cholesky(self.kernel_x(self._X_tilde_train), "K_x")
         self._alpha_x = linalg.cholesky_solve(self._L_x, self._Delta_train)
+        # Least-squares linear map Y_c -> X: one of encode's warm starts.
+        self._linear_encoder = torch.linalg.lstsq(self._Yc, X).solution
         self._fitted = True
 
     def _validation_error(self, val: tuple[list[torch.Tensor], list[torch.Tensor]], metric: str) -> float:
@@ -774,7 +802,7 @@ class CGPDM(nn.Module):
         return prediction_error(true, pred, metric)
 
 
-_CACHE_KEYS = ("L_y", "alpha_y", "L_x", "alpha_x", "Delta_train", "X_tilde_train")
+_CACHE_KEYS = ("L_y", "alpha_y", "L_x", "alpha_x", "Delta_train", "X_tilde_train", "linear_encoder")
 
 
 def _pca_init(Yc: torch.Tensor, d: int) -> torch.Tensor:

@@ -283,6 +283,27 @@ def test_callback_and_validation_early_stopping(data) -> None:
         pytest.approx(best, rel=1e-9)
 
 
+def test_fit_backtracks_from_a_singular_line_search_trial(data) -> None:
+    """A trial point whose kernel matrix cannot be factorised counts as +inf, not as a crash."""
+    from cgpdm import CholeskyError
+
+    Ys, Us = data
+    m = CGPDM(latent_dim=LATENT)
+    calls = {"n": 0}
+    exact = m.loss_terms
+
+    def flaky_loss_terms():
+        calls["n"] += 1
+        if calls["n"] in (2, 3):
+            raise CholeskyError("K_y is not positive definite (simulated)")
+        return exact()
+
+    m.loss_terms = flaky_loss_terms
+    m.fit(Ys, Us, max_iter=5, progress=False)
+    hist = np.array(m.loss_history)
+    assert calls["n"] > 4 and np.isfinite(hist).all() and hist[-1] < hist[0]
+
+
 def test_naive_structure_fits_and_predicts(data) -> None:
     Ys, Us = data
     m = CGPDM(latent_dim=LATENT, structure="naive").fit(Ys, Us, max_iter=10, progress=False)
