@@ -1,9 +1,12 @@
 """Quickstart: the project's main job, end to end, in about a minute on 2 cores.
 
-For now it
-1. collects a small oscillation dataset with the PyBullet cloth (2 ranges × 4 trajectories
+It
+1. collects a small oscillation dataset with the PyBullet cloth (2 ranges × 8 trajectories
    × 100 steps at 20 Hz) and saves it as .npz files and in the authors' CSV layout;
-2. saves a PNG strip of true cloth frames from one oscillation.
+2. saves a PNG strip of true cloth frames from one oscillation;
+3. fits an advanced CGPDM (d = 3) on 6 trajectories of the R = 30° range, predicts the
+   2 held-out trajectories open loop from their control sequences alone, prints the
+   paper's error (mean node distance, m) and saves the model and a true-vs-predicted strip.
 
     python scripts/quickstart.py            # writes under outputs/quickstart/
     python scripts/quickstart.py --docs     # also refreshes the README figure docs/cloth_frames.png
@@ -25,10 +28,12 @@ from cloth_gym.data import (
     summary_markdown,
 )
 from cloth_gym.plotting import plot_mesh_frames
+from cgpdm import CGPDM, mean_node_distance
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 QUICKSTART_RANGES_DEG = (30.0, 90.0)
-QUICKSTART_N_TRAJECTORIES = 4
+QUICKSTART_N_TRAJECTORIES = 8
+N_TRAIN = 6  # of the R = 30° trajectories; the rest are held out
 N_FRAMES = 9
 
 
@@ -63,6 +68,26 @@ def save_cloth_frames(dataset: ClothDataset, path: Path, index: int = 0) -> Path
     return plot_mesh_frames(dataset.Y[index], times, path, title=title, dt=dt)
 
 
+def fit_and_predict(dataset: ClothDataset, out_dir: Path, seed: int) -> list[Path]:
+    """Fit a CGPDM on the first N_TRAIN trajectories, predict the others open loop."""
+    model = CGPDM(latent_dim=3, structure="advanced", seed=seed)
+    model.fit(list(dataset.Y[:N_TRAIN]), list(dataset.U[:N_TRAIN]))
+    print(f"\nCGPDM fitted on {N_TRAIN} trajectories (R = {dataset.range_deg:g}°): "
+          f"{len(model.loss_history)} L-BFGS iterations, final loss {model.loss_history[-1]:.1f}")
+    print("\n| held-out trajectory | mean node distance (m) |\n|---|---|")
+    for index in range(N_TRAIN, dataset.n_trajectories):
+        Y_hat = model.predict(dataset.U[index, :-1])
+        print(f"| {index} | {mean_node_distance(dataset.Y[index], Y_hat):.3f} |")
+    model_path = out_dir / "cgpdm_r30.pt"
+    model.save(model_path)
+    times = np.linspace(0, dataset.n_states - 1, N_FRAMES).round().astype(int)
+    frames_path = plot_mesh_frames(
+        dataset.Y[N_TRAIN], times, out_dir / "cgpdm_prediction.png", predicted=Y_hat,
+        title=f"Held-out trajectory {N_TRAIN}: true (top) vs CGPDM open-loop prediction (bottom)",
+    )
+    return [model_path, frames_path]
+
+
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     datasets, written = collect_small_dataset(args.out_dir, args.seed, args.workers)
@@ -71,6 +96,7 @@ def main(argv: list[str] | None = None) -> None:
     written.append(save_cloth_frames(showcase, args.out_dir / "cloth_frames.png"))
     if args.docs:
         written.append(save_cloth_frames(showcase, REPO_ROOT / "docs" / "cloth_frames.png"))
+    written += fit_and_predict(datasets[min(datasets)], args.out_dir, args.seed)
     print("\nWrote:\n" + "\n".join(f"  {path}" for path in written))
 
 
