@@ -136,6 +136,8 @@ def case_rollout(args: argparse.Namespace, B: int) -> dict:
 
 
 def case_encode(args: argparse.Namespace) -> dict:
+    import torch
+
     from cgpdm import CGPDM, mean_node_distance
 
     data = _load_data(args.workdir)
@@ -148,16 +150,22 @@ def case_encode(args: argparse.Namespace) -> dict:
         _sync(args.device)
         times.append(time.perf_counter() - start)
     Y_back = model.decode(X)[0].cpu().numpy()
-    # Latent points a user meets: the model's own open-loop predictions for held-out controls.
+    # Round trips at held-out latents: encodings of held-out meshes, and the model's own open-loop
+    # predictions for held-out controls (these may leave the training latents' support).
     T = len(data["Y_test"][0]) - 1
     X_pred, _ = model.rollout(np.stack([u[:T] for u in data["U_test"]]), return_Y=False)
-    X_pred = X_pred.reshape(-1, model.latent_dim)
-    X_round = model.encode(model.decode(X_pred)[0]).cpu().numpy()
-    latent_scale = np.concatenate(model.latent_trajectories).std(0).mean()
-    pca_error = _pca_reconstruction_error(np.concatenate(data["Y_train"][:ROLLOUT_MODEL_P]), Y, model.latent_dim)
+    roundtrip = {}
+    for key, X_at in (("encoded", X), ("predicted", X_pred.reshape(-1, model.latent_dim))):
+        X_at = torch.as_tensor(X_at)
+        X_round = model.encode(model.decode(X_at)[0])
+        roundtrip[key] = float((X_round - X_at).square().mean().sqrt())
+    Y_train = np.concatenate(data["Y_train"][:ROLLOUT_MODEL_P])
+    nearest = Y_train[torch.cdist(torch.as_tensor(Y), torch.as_tensor(Y_train)).argmin(1).numpy()]
     return {"M": len(Y), "encode_s": min(times), "decode_encode_error": mean_node_distance(Y, Y_back),
-            "pca_error": pca_error, "roundtrip_rms": float(np.sqrt(np.mean((X_round - X_pred) ** 2))),
-            "latent_std": float(latent_scale)}
+            "pca_error": _pca_reconstruction_error(Y_train, Y, model.latent_dim),
+            "nearest_error": mean_node_distance(Y, nearest), "roundtrip_encoded": roundtrip["encoded"],
+            "roundtrip_predicted": roundtrip["predicted"],
+            "latent_std": float(np.concatenate(model.latent_trajectories).std(0).mean())}
 
 
 def _pca_reconstruction_error(Y_train: np.ndarray, Y: np.ndarray, d: int) -> float:
@@ -248,13 +256,14 @@ def report(args: argparse.Namespace, source: str, fits: list[dict], rollouts: li
     if enc is not None:
         lines += ["", f"`encode` on {enc['M']} held-out meshes (model fitted on P = {ROLLOUT_MODEL_P}):", "",
                   "| time [s] | ms per mesh | decode(encode(y)) error [m] | rank-3 PCA reconstruction [m] | "
-                  "RMS(encode(decode(x)) − x) | latent std |",
-                  "|---|---|---|---|---|---|",
+                  "nearest training mesh [m] | RMS(encode(decode(x)) − x), x = encode(y) | same, x = predicted | "
+                  "latent std |",
+                  "|---|---|---|---|---|---|---|---|",
                   f"| {enc['encode_s']:.3f} | {1e3 * enc['encode_s'] / enc['M']:.2f} | "
-                  f"{enc['decode_encode_error']:.4f} | {enc['pca_error']:.4f} | {enc['roundtrip_rms']:.2e} | "
-                  f"{enc['latent_std']:.3f} |",
-                  "", "x: the model's open-loop latent predictions for the held-out controls; "
-                  "errors are mean node distances."]
+                  f"{enc['decode_encode_error']:.4f} | {enc['pca_error']:.4f} | {enc['nearest_error']:.4f} | "
+                  f"{enc['roundtrip_encoded']:.2e} | {enc['roundtrip_predicted']:.2e} | {enc['latent_std']:.3f} |",
+                  "", "y: held-out meshes; x = predicted: the model's open-loop latent predictions for the held-out "
+                  "controls; errors are mean node distances."]
     return "\n".join(lines)
 
 

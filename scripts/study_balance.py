@@ -82,6 +82,7 @@ def parse_args() -> argparse.Namespace:
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--out-dir", type=Path, default=Path(__file__).resolve().parents[1] / "docs")
     parser.add_argument("--stem", default="balance_study", help="output file stem in --out-dir")
+    parser.add_argument("--data-cache", type=Path, help="reuse (or create) this .npz of pool and test sequences")
     return parser.parse_args()
 
 
@@ -209,12 +210,29 @@ def plot(runs: list[Run], baseline: dict[int, float], source: str, args: argpars
         handle.write(buffer.getvalue())
 
 
+def load_sequences(args: argparse.Namespace):
+    """(pool, test) sequence triples (Ys, Us, Ys_clean), generated with fixed seeds 1 and 2."""
+    meta = np.array([int(args.cloth), args.pool, args.n_test])
+    if args.data_cache is not None and args.data_cache.exists():
+        with np.load(args.data_cache) as npz:
+            if not np.array_equal(npz["meta"], meta):
+                raise ValueError(f"--data-cache {args.data_cache} holds (cloth, pool, n_test) = {npz['meta'].tolist()}, "
+                                 f"not {meta.tolist()}")
+            return tuple(tuple(list(npz[f"{part}_{key}"]) for key in ("Y", "U", "Y_clean")) for part in ("pool", "test"))
+    parts = benchmark_sequences(args.pool, seed=1, cloth=args.cloth), benchmark_sequences(args.n_test, seed=2, cloth=args.cloth)
+    if args.data_cache is not None:
+        arrays = {f"{part}_{key}": np.stack(seqs) for part, triple in zip(("pool", "test"), parts)
+                  for key, seqs in zip(("Y", "U", "Y_clean"), triple)}
+        with atomic_open(args.data_cache, "wb") as handle:
+            np.savez(handle, meta=meta, **arrays)
+    return parts
+
+
 def main() -> None:
     args = parse_args()
     torch.set_num_threads(args.threads)
     source = "PyBullet cloth, R = 90°" if args.cloth else "lifted pendulum (D = 192)"
-    pool = benchmark_sequences(args.pool, seed=1, cloth=args.cloth)
-    _, U_test_list, Y_test_list = benchmark_sequences(args.n_test, seed=2, cloth=args.cloth)
+    pool, (_, U_test_list, Y_test_list) = load_sequences(args)
     T = len(Y_test_list[0]) - 1
     test = (np.stack([u[:T] for u in U_test_list]), np.stack(Y_test_list))
     runs, baseline = [], {}

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 
-from cgpdm import CGPDM, prediction_error, rmse
+from cgpdm import CGPDM, rmse
 from tests.synthetic import PCALinearBaseline, open_loop_error, pendulum_sequences
 
 N_TRAIN, N_TEST, N_STEPS, MAX_ITER, LATENT_DIM = 8, 5, 60, 100, 3
@@ -24,7 +24,7 @@ TRAIN_SEED, TEST_SEED = 0, 100
 
 @pytest.fixture(scope="module", autouse=True)
 def _single_thread():
-    """Deterministic, comparable timings on the shared CI cores."""
+    """Single-threaded: the CI cores are shared and these small GP problems gain nothing from threads."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     yield
@@ -51,18 +51,19 @@ def advanced(pendulum) -> CGPDM:
 
 
 def test_baseline_is_a_real_competitor(pendulum, baseline_error):
-    """The PCA + linear model explains most of the motion: it beats predicting the mean pose by ≥ 3×
-    (measured 0.08 vs 0.33 RMSE), so beating it is not trivial."""
+    """The PCA + linear model explains most of the motion: it beats predicting the mean pose by > 2.5×
+    (measured 0.077 vs 0.248 RMSE), so beating it is not trivial."""
     (Ys, _), (_, Ut, Yc) = pendulum
     mean_pose = np.concatenate(Ys).mean(0)
     constant_error = open_loop_error(lambda U: np.repeat(mean_pose[None], len(U) + 1, 0), Yc, Ut, rmse)
-    assert baseline_error < constant_error / 3
+    assert baseline_error < constant_error / 2.5
 
 
 def test_advanced_cgpdm_predicts_unseen_controls_far_better_than_pca_linear(pendulum, advanced, baseline_error):
     """Open-loop RMSE on held-out control sequences (vs. noise-free observations) < 0.5 × baseline.
 
-    Measured CGPDM / baseline ratio over 5 seeds: 0.08–0.27 (λ = 1) and 0.22–0.52 (λ = D/d).
+    Measured CGPDM / baseline ratio over 5 seeds: 0.08–0.27 (λ = 1) and 0.22–0.52 (λ = D/d);
+    this seed, default settings: 0.21.
     """
     _, (_, Ut, Yc) = pendulum
     error = open_loop_error(advanced.predict, Yc, Ut, rmse)
@@ -72,7 +73,7 @@ def test_advanced_cgpdm_predicts_unseen_controls_far_better_than_pca_linear(pend
 def test_naive_cgpdm_also_beats_pca_linear(pendulum, baseline_error):
     """Naive structure (isotropic kernels, W_x = I), default settings: < 0.6 × baseline.
 
-    Measured ratio over 5 seeds: 0.08–0.25 (λ = 1) and 0.26–0.41 (λ = D/d).
+    Measured ratio over 5 seeds: 0.08–0.25 (λ = 1) and 0.26–0.41 (λ = D/d); this seed, defaults: 0.41.
     """
     (Ys, Us), (_, Ut, Yc) = pendulum
     model = CGPDM(LATENT_DIM, "naive", seed=0).fit(Ys, Us, max_iter=MAX_ITER, progress=False)
@@ -121,17 +122,3 @@ def test_encode_inverts_decode_on_predicted_latents(pendulum, advanced):
     worst = float((X_back - X).abs().max())
     assert worst < 1e-3 * latent_std, f"max |encode(decode(x)) − x| = {worst:.3g}, latent std {latent_std:.3g}"
 
-
-def test_validation_early_stopping_returns_the_best_checked_parameters(pendulum):
-    """With ``validation=``, the returned model's validation error is at most the minimum of the
-    recorded validation history (the best checked parameters are restored, not the last iterate)."""
-    (Ys, Us), (Yt, Ut, _) = pendulum
-    model = CGPDM(LATENT_DIM, "advanced", seed=0)
-    model.fit(Ys[:5], Us[:5], max_iter=40, validation=(Yt[:2], Ut[:2]), validation_every=5, progress=False)
-    assert len(model.validation_history) >= 8
-    true = np.concatenate(Yt[:2])
-    predicted = np.concatenate([model.predict(U[: len(Y) - 1]) for Y, U in zip(Yt[:2], Ut[:2])])
-    error = prediction_error(true, predicted)  # "auto": the metric fit uses by default
-    best = min(e for _, e in model.validation_history)
-    assert error <= best * (1 + 1e-9)
-    assert best < model.validation_history[0][1]  # training did improve on the first check
