@@ -31,6 +31,9 @@ K_x           [N − P, N − P]         k_x(X̃, X̃), noise on the diagonal
 α₁ … α₄       scalars                naive k_x: SE amplitude, SE precision, linear variance,
                                      noise precision
 λ (balance)   scalar                 objective L_y + λ·L_x; "auto" = D/d
+r, s          scalars                optional dynamics noise floor σ_x² ≥ r·s (naive: α₄⁻¹ ≥ r·s),
+                                     ``dynamics_noise_floor = r``; s = geometric mean over j of
+                                     mean_t (Δ_tj w_x,j)², the whitened step second moment
 B, T          —                      batch size and horizon of a rollout (T controls, T+1 states)
 ============  =====================  ===========================================================
 
@@ -54,7 +57,13 @@ L_y = D/2 ln|K_y| + ½ tr(K_y⁻¹ Y W_y² Yᵀ) − N ln|W_y|
 L_x = d/2 ln|K_x| + ½ tr(K_x⁻¹ Δ W_x² Δᵀ) − (N − P) ln|W_x|
 L   = L_y + λ L_x, minimised over X and all hyperparameters with L-BFGS (strong Wolfe).
 The authors' public code subtracts 2N·Σ ln w instead of N·ln|W| = N·Σ ln w; this library
-follows the equations. Output columns that are constant in the training data (e.g. a held
+follows the equations. The option ``dynamics_noise_floor = r`` reparameterises the dynamics
+noise as σ_x² = r·s(X, W_x) + exp(raw) (naive: α₄⁻¹ likewise, W_x = I), a lower bound that
+stops the dynamics GP from interpolating its training transitions; L_y, L_x keep the
+equations above at that σ_x² and L has no extra term. Default ``"auto"``: r = 0.3 for naive
+(better held-out open-loop error on cloth and pendulum), no floor for advanced (no gain on
+cloth); ``None`` is the paper's model (evidence: ``CGPDM`` docstring). The paper's exact fit
+is ``balance=1.0, dynamics_noise_floor=None``. Output columns that are constant in the training data (e.g. a held
 cloth corner that never moves along one axis) carry no likelihood: they are excluded from
 L_y (D counts the others) and predicted exactly at their constant value, variance 0.
 

@@ -200,20 +200,32 @@ class Linear(Kernel):
 
 
 class WhiteNoise(Kernel):
-    """``σ² δ_ij`` — Kronecker delta of training indices (``log_variance`` = ln σ²).
+    """``σ² δ_ij`` — Kronecker delta of training indices.
 
     Contributes to :meth:`train_cov` and :meth:`diag` only; cross-covariances are zero.
     The naive kernels' ``β₂⁻¹`` / ``α₄⁻¹`` and the advanced ``σ_y²`` / ``σ_x²`` are all this
-    variance.
+    variance. Parameterised as ``σ² = floor + exp(log_variance)``: with the default
+    ``floor = 0`` ``log_variance`` is ln σ²; a positive ``floor`` is a hard lower bound on
+    σ² (not a trained parameter; :class:`cgpdm.CGPDM` may set it to a scalar tensor that
+    depends on other parameters, see its ``dynamics_noise_floor``).
+
+    Args:
+        variance: initial σ² (must exceed ``floor``).
+        floor: lower bound of σ² (≥ 0).
     """
 
-    def __init__(self, variance: float = 1e-2) -> None:
+    def __init__(self, variance: float = 1e-2, floor: float = 0.0) -> None:
         super().__init__()
-        self.log_variance = _log_param(variance, ())
+        if not (isinstance(floor, (int, float)) and math.isfinite(floor) and floor >= 0):
+            raise ValueError(f"floor must be a non-negative finite float, got {floor!r}")
+        if not float(variance) > floor:
+            raise ValueError(f"variance must be positive and exceed floor = {floor}, got {variance!r}")
+        self.floor = float(floor)
+        self.log_variance = _log_param(float(variance) - self.floor, ())
 
     @property
     def variance(self) -> torch.Tensor:
-        return self.log_variance.exp()
+        return self.log_variance.exp() + self.floor
 
     def train_cov(self, X: torch.Tensor) -> torch.Tensor:
         return torch.diag_embed(self.variance.expand(X.shape[0]).to(X))

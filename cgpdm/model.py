@@ -23,6 +23,9 @@ __all__ = ["CGPDM"]
 ArrayLike = np.ndarray | torch.Tensor
 STRUCTURES = ("naive", "advanced")
 _CONSTANT_OUTPUT_RTOL = 1e-9  # output columns with std below this × max std carry no signal
+# dynamics_noise_floor="auto": chosen on PyBullet cloth and the D = 60 pendulum (CGPDM docstring).
+_AUTO_NOISE_FLOOR: dict[str, float | None] = {"naive": 0.3, "advanced": None}
+_ENCODE_CANDIDATES = 8  # nearest training latents scored by encode's objective for its best start
 _DECODE_CHUNK_ELEMENTS = 1 << 20  # rows × N per decoding chunk (≈ 8 MB of kernel in float64)
 
 
@@ -45,6 +48,25 @@ class CGPDM(nn.Module):
         balance: ``λ`` in the training objective ``L_y + λ·L_x``; ``"auto"`` means ``λ = D/d``
             (Wang, Fleet & Hertzmann 2008, with ``D`` the number of non-constant outputs);
             ``1.0`` is the paper's unbalanced MAP objective.
+        dynamics_noise_floor: ``r``, a lower bound on the dynamics noise relative to the size
+            of the (whitened) latent steps: ``σ_x² ≥ r·s`` (naive: ``α₄⁻¹ ≥ r·s``) with
+            ``s = (Π_j mean_t (Δ_tj·w_x,j)²)^{1/d}``, the geometric mean over latent dimensions
+            of the second moment of the GP targets ``Δ·W_x`` (naive: ``W_x = I``). Implemented
+            as the reparameterisation ``σ_x² = r·s(X, W_x) + exp(raw)``, differentiable in
+            ``X`` and ``W_x`` (a fixed absolute floor is defeated: the fit inflates ``W_x``
+            by 10–50× and the floor becomes negligible). The objective stays ``L_y + λ·L_x``
+            (no extra term); only the noise parameterisation changes. Without a floor the
+            dynamics GP can interpolate the training transitions (σ_x → 0) and generalise
+            poorly to unseen controls. ``None``: no bound, the paper's model; with
+            ``balance=1.0`` the paper's exact objective. ``"auto"`` (default): ``r = 0.3`` for
+            naive, ``None`` for advanced. Evidence (final open-loop error after 150 L-BFGS
+            iterations, mean over 3 training sets; PyBullet cloth R = 90°, P = 10 × 101, mean
+            node distance, PCA + linear 0.133 m): naive, λ = D/d: 0.565 m without, 0.373 m with
+            r = 0.3 (better on each set); naive, λ = 1: 0.461 → 0.386 (r = 0.3), 0.523 (r = 1);
+            advanced, λ = D/d: 0.228 without, 0.227 (r = 1), 0.220 (r = 3), 0.249 (r = 10,
+            2 sets), i.e. no gain. D = 60 pendulum (learning-test protocol, 3 sets),
+            CGPDM / PCA + linear RMSE: naive 0.355 → 0.227 (r = 0.3); advanced 0.379 →
+            0.295 (r = 1), 0.430 (r = 3). Advanced stays unbounded since the cloth gain is nil.
         seed: seeds the generator used by :meth:`rollout` sampling when no ``seed`` is given.
         device: torch device for all tensors (``"cpu"``, ``"cuda"``, ...).
         dtype: floating dtype of the GP math (float64 recommended).
@@ -55,6 +77,7 @@ class CGPDM(nn.Module):
         latent_dim: int = 3,
         structure: str = "advanced",
         balance: float | str = "auto",
+        dynamics_noise_floor: float | str | None = "auto",
         seed: int = 0,
         device: str | torch.device = "cpu",
         dtype: torch.dtype = torch.float64,
@@ -68,11 +91,19 @@ class CGPDM(nn.Module):
             isinstance(balance, (int, float)) and math.isfinite(balance) and balance > 0
         ):
             raise ValueError(f"balance must be 'auto' or a positive finite float, got {balance!r}")
+        if dynamics_noise_floor not in (None, "auto") and (
+            isinstance(dynamics_noise_floor, bool) or not isinstance(dynamics_noise_floor, (int, float))
+            or not math.isfinite(dynamics_noise_floor) or dynamics_noise_floor < 0
+        ):
+            raise ValueError(f"dynamics_noise_floor must be None, 'auto' or a non-negative finite float, "
+                             f"got {dynamics_noise_floor!r}")
         if dtype not in (torch.float32, torch.float64):
             raise ValueError(f"dtype must be torch.float32 or torch.float64, got {dtype!r}")
         self.latent_dim = int(latent_dim)
         self.structure = structure
         self.balance = balance
+        self.dynamics_noise_floor = dynamics_noise_floor if dynamics_noise_floor in (None, "auto") \
+            else float(dynamics_noise_floor)
         self.seed = int(seed)
         self.device = torch.device(device)
         self.dtype = dtype
@@ -127,6 +158,13 @@ class CGPDM(nn.Module):
         if self.balance == "auto":
             return float(self._active.sum().item()) / self.latent_dim
         return float(self.balance)
+
+    @property
+    def dynamics_noise_floor_value(self) -> float | None:
+        """The numeric ``r`` of ``dynamics_noise_floor`` (``"auto"``: naive 0.3, advanced ``None``)."""
+        if self.dynamics_noise_floor == "auto":
+            return _AUTO_NOISE_FLOOR[self.structure]
+        return self.dynamics_noise_floor
 
     # ------------------------------------------------------------------ fitting
 
@@ -289,8 +327,9 @@ class CGPDM(nn.Module):
                - X.shape[0] * log_w_y.sum())
         X_in = X[self._in_idx]
         Delta = X[self._out_idx] - X_in
-        K_x = self.kernel_x(torch.cat([X_in, self._U_in], dim=1))
         log_w_x = self._log_w_x()
+        self._update_noise_floor(Delta, log_w_x)
+        K_x = self.kernel_x(torch.cat([X_in, self._U_in], dim=1))
         L_x = (linalg.gaussian_energy(K_x, Delta * log_w_x.exp(), self.latent_dim, "K_x")
                - Delta.shape[0] * log_w_x.sum())
         return L_y, L_x
@@ -509,9 +548,11 @@ class CGPDM(nn.Module):
                 meshes, D = 60: decode(encode(y)) RMSE 0.052 with it vs 0.011 without.)
             n_starts: warm starts per row from the training data: the latent of the nearest
                 training observation in each of the ``n_starts`` nearest training sequences.
-                Two more starts are always used: a least-squares linear encoding of ``y`` and
-                ``x_prior`` if given. The best optimum is returned; each start costs one more
-                optimisation, and more starts help only for observations far from the data.
+                More starts are always used: a least-squares linear encoding of ``y``, the
+                best-scoring (by this objective) of the latents of the 8 nearest training
+                observations, and ``x_prior`` if given. The best optimum is returned; each
+                start costs one more optimisation, and more starts help only for observations
+                far from the data.
             max_iter: BFGS iterations.
 
         Returns:
@@ -538,7 +579,13 @@ class CGPDM(nn.Module):
             prior = (mu, var)
         elif prior_var is not None:
             raise ValueError("prior_var given without x_prior")
-        starts = self._warm_starts(Y_t, n_starts)  # [B, K, d]
+        starts, candidates = self._warm_starts(Y_t, n_starts)  # [B, K, d], [B, k, d]
+        k = candidates.shape[1]
+        scorer = _EncodeObjective(self, Y_t.repeat_interleave(k, 0), None if prior is None else
+                                  (prior[0].repeat_interleave(k, 0), prior[1].repeat_interleave(k, 0)), use_variance)
+        with torch.no_grad():
+            scored = scorer(candidates.reshape(B * k, self.latent_dim)).reshape(B, k).argmin(dim=1)
+        starts = torch.cat([candidates[torch.arange(B, device=self.device), scored][:, None], starts], dim=1)
         if prior is not None:
             starts = torch.cat([prior[0][:, None], starts], dim=1)
         K = starts.shape[1]
@@ -550,9 +597,13 @@ class CGPDM(nn.Module):
         return X_all.reshape(B, K, self.latent_dim)[torch.arange(B, device=self.device), best]
 
     @torch.no_grad()
-    def _warm_starts(self, Y: torch.Tensor, n_starts: int) -> torch.Tensor:
-        """[B, K, d] training latents whose observations are nearest to each row of ``Y``
-        (``W_y``-weighted), at most one per training sequence so that the starts are diverse."""
+    def _warm_starts(self, Y: torch.Tensor, n_starts: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(starts [B, K, d], candidates [B, k, d])``: the starts are the linear encoding and the
+        training latents whose observations are nearest to each row of ``Y`` (``W_y``-weighted),
+        at most one per training sequence so that they are diverse; the candidates are the latents
+        of the ``k = _ENCODE_CANDIDATES`` nearest training observations overall, for
+        :meth:`encode` to score with its objective (the nearest in ``Y`` is not always the best
+        start: a local minimum on ~1 % of held-out meshes)."""
         w = self.log_w_y.detach().exp() * self._active
         dist = torch.cdist((Y - self._Y_mean) * w, self._Yc * w)  # [B, N]
         best_per_seq = torch.stack([dist[:, s:e].argmin(dim=1) + s for s, e in self._bounds()], dim=1)
@@ -560,7 +611,9 @@ class CGPDM(nn.Module):
         K = min(n_starts, seq_dist.shape[1])
         order = seq_dist.topk(K, dim=1, largest=False).indices
         linear = ((Y - self._Y_mean) @ self._linear_encoder)[:, None]  # reaches off-manifold latents
-        return torch.cat([linear, self.X.detach()[best_per_seq.gather(1, order)]], dim=1)
+        nearest = dist.topk(min(_ENCODE_CANDIDATES, dist.shape[1]), dim=1, largest=False).indices
+        X_train = self.X.detach()
+        return torch.cat([linear, X_train[best_per_seq.gather(1, order)]], dim=1), X_train[nearest]
 
     # ------------------------------------------------------------------ persistence
 
@@ -574,7 +627,8 @@ class CGPDM(nn.Module):
         tensors.update({"data.Y": self._data.Y.cpu(), "data.U": self._data.U.cpu(),
                         "data.lengths": torch.tensor(self._data.lengths, dtype=torch.int64)})
         config = {"latent_dim": self.latent_dim, "structure": self.structure,
-                  "balance": self.balance, "seed": self.seed, "dtype": str(self.dtype).removeprefix("torch.")}
+                  "balance": self.balance, "dynamics_noise_floor": self.dynamics_noise_floor,
+                  "seed": self.seed, "dtype": str(self.dtype).removeprefix("torch.")}
         history = {"loss_history": [float(v) for v in self.loss_history],
                    "validation_history": [[int(i), float(e)] for i, e in self.validation_history],
                    "n_loss_evaluations": int(self.n_loss_evaluations)}
@@ -593,12 +647,15 @@ class CGPDM(nn.Module):
             config, tensors = body["config"], body["tensors"]
             dtype = {"float32": torch.float32, "float64": torch.float64}[config["dtype"]]
             model = cls(latent_dim=config["latent_dim"], structure=config["structure"],
-                        balance=config["balance"], seed=config["seed"], device=device, dtype=dtype)
+                        balance=config["balance"], dynamics_noise_floor=config.get("dynamics_noise_floor"),
+                        seed=config["seed"], device=device, dtype=dtype)
             data = _TrainingData(Y=tensors["data.Y"].to(model.device), U=tensors["data.U"].to(model.device),
                                  lengths=[int(n) for n in tensors["data.lengths"].tolist()])
             model._initialise(data)
             state = {k.removeprefix("param."): v for k, v in tensors.items() if k.startswith("param.")}
             model.load_state_dict(state, strict=True)
+            model._update_noise_floor(model.X.detach()[model._out_idx] - model.X.detach()[model._in_idx],
+                                      model._log_w_x().detach())
             expected = model._cache_shapes()
             for key in _CACHE_KEYS:
                 cached = tensors[f"cache.{key}"].to(model.device)
@@ -744,13 +801,14 @@ class CGPDM(nn.Module):
         X_tilde = torch.cat([X[self._in_idx], self._U_in], dim=1)
         col_std = X_tilde.std(0, unbiased=False)
         col_std = torch.where(col_std > 0, col_std, torch.ones_like(col_std))
+        floor = self.dynamics_noise_floor_value or 0.0  # × s at initialisation (1 after whitening); updated
         if self.structure == "advanced":
             # λ = √2·std of each input column: unit lengthscale in the ½ convention per column.
             self.kernel_y = SquaredExponential(d, ard=True, lengthscale=math.sqrt(2.0) * col_std[:d].cpu()) \
                 + WhiteNoise(variance=1e-2)
             self.kernel_x = SquaredExponential(d + E, ard=True, lengthscale=math.sqrt(2.0) * col_std.cpu()) \
                 + Linear(d + E, ard=True, bias=True, phi=0.3 * torch.cat([1.0 / col_std, col_std.new_ones(1)]).cpu()) \
-                + WhiteNoise(variance=1e-2)
+                + WhiteNoise(variance=floor + 1e-2, floor=floor)
             delta_std = Delta.std(0, unbiased=False).clamp_min(1e-12)
             self.log_w_x = nn.Parameter(torch.log(1.0 / delta_std))
         else:
@@ -759,7 +817,9 @@ class CGPDM(nn.Module):
             self.kernel_y = SquaredExponential(d, ard=False, precision=1.0) + WhiteNoise(variance=1e-2)
             self.kernel_x = Scale(SquaredExponential(d + E, ard=False, precision=1.0), variance=delta_var) \
                 + Linear(d + E, ard=False, bias=False, variance=0.1 * delta_var / mean_sq_norm) \
-                + WhiteNoise(variance=1e-2 * delta_var)
+                + WhiteNoise(variance=(floor + 1e-2) * delta_var, floor=floor * delta_var)
+        if self.dynamics_noise_floor_value is not None:
+            self._update_noise_floor(Delta, self._log_w_x().detach())
         self.kernel_y.to(device=self.device, dtype=self.dtype)
         self.kernel_x.to(device=self.device, dtype=self.dtype)
 
@@ -768,6 +828,14 @@ class CGPDM(nn.Module):
         M, d, E = self._in_idx.numel(), self.latent_dim, self._data.U.shape[1]
         return {"L_y": (N, N), "alpha_y": (N, D), "L_x": (M, M), "alpha_x": (M, d),
                 "Delta_train": (M, d), "X_tilde_train": (M, d + E), "linear_encoder": (D, d)}
+
+    def _update_noise_floor(self, Delta: torch.Tensor, log_w_x: torch.Tensor) -> None:
+        """Set the dynamics noise floor ``r·s`` (see ``dynamics_noise_floor``) from the steps
+        Δ [N − P, d] and ``ln w_x`` [d]; a no-op without a floor."""
+        if self.dynamics_noise_floor_value is None:
+            return
+        second_moment = (Delta * log_w_x.exp()).square().mean(0).clamp_min(torch.finfo(self.dtype).tiny)
+        self.kernel_x.kernels[-1].floor = self.dynamics_noise_floor_value * second_moment.log().mean().exp()
 
     def _log_w_x(self) -> torch.Tensor:
         if self.structure == "advanced":
@@ -782,6 +850,7 @@ class CGPDM(nn.Module):
         self._alpha_y = linalg.cholesky_solve(self._L_y, self._Yc)
         X_in = X[self._in_idx]
         self._Delta_train = X[self._out_idx] - X_in
+        self._update_noise_floor(self._Delta_train, self._log_w_x().detach())
         self._X_tilde_train = torch.cat([X_in, self._U_in], dim=1)
         self._L_x = linalg.cholesky(self.kernel_x(self._X_tilde_train), "K_x")
         self._alpha_x = linalg.cholesky_solve(self._L_x, self._Delta_train)

@@ -38,10 +38,10 @@ def _random_data(lengths: list[int], D: int, E: int, seed: int):
     return Ys, Us
 
 
-def _randomised_model(structure: str, lengths: list[int], E: int = E, seed: int = 0) -> CGPDM:
+def _randomised_model(structure: str, lengths: list[int], E: int = E, seed: int = 0, **options) -> CGPDM:
     """A model with random X and random hyperparameters (not just the initialisation)."""
     Ys, Us = _random_data(lengths, D, E, seed)
-    model = CGPDM(latent_dim=d, structure=structure, seed=seed).fit(Ys, Us, max_iter=0, progress=False)
+    model = CGPDM(latent_dim=d, structure=structure, seed=seed, **options).fit(Ys, Us, max_iter=0, progress=False)
     gen = torch.Generator().manual_seed(seed + 1)
     with torch.no_grad():
         for name, p in model.named_parameters():
@@ -121,8 +121,9 @@ def _ref_losses(model: CGPDM, Ys, Us) -> tuple[torch.Tensor, torch.Tensor]:
 
 @pytest.mark.parametrize("structure", ["advanced", "naive"])
 @pytest.mark.parametrize("P", [1, 2, 3])
-def test_loss_equals_dense_paper_equations(structure: str, P: int) -> None:
-    model = _randomised_model(structure, LENGTHS[P], seed=P)
+@pytest.mark.parametrize("floor", [None, "auto"])
+def test_loss_equals_dense_paper_equations(structure: str, P: int, floor: str | None) -> None:
+    model = _randomised_model(structure, LENGTHS[P], seed=P, dynamics_noise_floor=floor)
     Ys, Us = _random_data(LENGTHS[P], D, E, P)
     L_y, L_x = (t.detach() for t in model.loss_terms())
     ref_y, ref_x = _ref_losses(model, Ys, Us)
@@ -143,16 +144,19 @@ def test_loss_plain_gpdm_without_controls(structure: str) -> None:
     assert float(L_x) == pytest.approx(float(ref_x), rel=1e-10)
 
 
-def test_balance_one_is_the_paper_objective() -> None:
+@pytest.mark.parametrize("structure", ["advanced", "naive"])
+def test_balance_one_is_the_paper_objective(structure: str) -> None:
     Ys, Us = _random_data(LENGTHS[2], D, E, 3)
-    model = CGPDM(latent_dim=d, balance=1.0).fit(Ys, Us, max_iter=0, progress=False)
+    model = CGPDM(latent_dim=d, structure=structure, balance=1.0, dynamics_noise_floor=None).fit(
+        Ys, Us, max_iter=0, progress=False)
     L_y, L_x = (t.detach() for t in model.loss_terms())
     assert float(model.loss().detach()) == pytest.approx(float(L_y + L_x), rel=1e-14)
 
 
 @pytest.mark.parametrize("structure", ["advanced", "naive"])
-def test_gradcheck_loss_wrt_latents_and_raw_hyperparameters(structure: str) -> None:
-    model = _randomised_model(structure, [4, 5], E=1, seed=11)
+@pytest.mark.parametrize("floor", [None, 0.5])
+def test_gradcheck_loss_wrt_latents_and_raw_hyperparameters(structure: str, floor: float | None) -> None:
+    model = _randomised_model(structure, [4, 5], E=1, seed=11, dynamics_noise_floor=floor)
     names = [n for n, p in model.named_parameters() if p.requires_grad]
     assert "X" in names and len(names) >= 5
     start = tuple(p.detach().clone().requires_grad_(True) for n, p in model.named_parameters() if p.requires_grad)
@@ -161,6 +165,33 @@ def test_gradcheck_loss_wrt_latents_and_raw_hyperparameters(structure: str) -> N
         return torch.func.functional_call(model, dict(zip(names, values)), ())
 
     assert torch.autograd.gradcheck(objective, start, eps=1e-6, atol=1e-6, rtol=1e-5)
+
+
+@pytest.mark.parametrize("structure", ["advanced", "naive"])
+def test_dynamics_noise_floor_is_its_formula_and_keeps_the_paper_equations(structure: str) -> None:
+    r = 0.7
+    model = _randomised_model(structure, LENGTHS[3], seed=5, dynamics_noise_floor=r)
+    Ys, Us = _random_data(LENGTHS[3], D, E, 5)
+    hp = model.hyperparameters()
+    _, _, Delta, _ = _ref_sequences(model, Ys, Us)
+    w_x = hp["w_x"] if structure == "advanced" else torch.ones(d)
+    # s = geometric mean over latent dimensions of mean_t (Δ_tj w_x,j)²
+    s = math.prod(float(((Delta[:, j] * w_x[j]) ** 2).mean()) for j in range(d)) ** (1 / d)
+    raw = float(model.kernel_x.kernels[-1].log_variance.detach().exp())
+    assert float(_noise(hp, structure, "x")) == pytest.approx(r * s + raw, rel=1e-12)
+    # The floor only reparameterises the noise: L_y, L_x are still the paper's equations at the
+    # resulting σ_x², and the objective is still L_y + λ·L_x (no extra term).
+    L_y, L_x = (t.detach() for t in model.loss_terms())
+    ref_y, ref_x = _ref_losses(model, Ys, Us)
+    assert float(L_x) == pytest.approx(float(ref_x), rel=1e-10)
+    assert float(model.loss().detach()) == pytest.approx(float(ref_y + D / d * ref_x), rel=1e-10)
+
+
+def test_without_noise_floor_the_noise_is_the_plain_log_parameter() -> None:
+    model = _randomised_model("naive", LENGTHS[2], seed=4, dynamics_noise_floor=None)
+    assert model.dynamics_noise_floor_value is None
+    noise = model.kernel_x.kernels[-1]
+    assert torch.equal(noise.variance, noise.log_variance.exp())  # σ_x² = exp(raw) exactly: the paper's model
 
 
 @pytest.mark.parametrize("E_dim", [0, 3])

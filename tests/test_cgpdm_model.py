@@ -189,6 +189,9 @@ def test_invalid_training_data_errors_name_the_sequence(data) -> None:
         CGPDM(structure="fancy")
     with pytest.raises(ValueError, match="balance"):
         CGPDM(balance=-1.0)
+    for bad in (-0.1, float("nan"), "high", True):
+        with pytest.raises(ValueError, match="dynamics_noise_floor"):
+            CGPDM(dynamics_noise_floor=bad)
     with pytest.raises(RuntimeError, match="fit"):
         CGPDM().predict(np.zeros((3, 1)))
 
@@ -323,3 +326,40 @@ def test_cuda_matches_cpu(data) -> None:
     X, Y = gpu.rollout(np.stack([Us[0], Us[0]]), n_samples=2, seed=0)
     assert X.shape == (2, 2, 30, LATENT) and np.isfinite(Y).all()
     assert gpu.encode(Ys[0][:3]).device.type == "cuda"
+
+
+@pytest.mark.parametrize("structure", ["advanced", "naive"])
+def test_dynamics_noise_floor_bounds_the_fitted_noise_and_survives_save_load(data, structure: str,
+                                                                            tmp_path: Path) -> None:
+    Ys, Us = data
+    r = 0.5
+    m = CGPDM(latent_dim=LATENT, structure=structure, dynamics_noise_floor=r, seed=0).fit(
+        Ys, Us, max_iter=15, progress=False)
+    hp = m.hyperparameters()
+    noise = hp["sigma_x"] ** 2 if structure == "advanced" else 1.0 / hp["alpha4"]
+    w_x = hp.get("w_x", torch.ones(LATENT))
+    whitened = (m._Delta_train * w_x).square().mean(0)
+    assert float(noise) >= r * float(whitened.log().mean().exp()) * (1 - 1e-12)
+    unbounded = CGPDM(latent_dim=LATENT, structure=structure, dynamics_noise_floor=None, seed=0).fit(
+        Ys, Us, max_iter=15, progress=False)
+    assert m.loss_history != unbounded.loss_history  # the option changes the fit
+    path = tmp_path / "floor.cgpdm"
+    m.save(path)
+    loaded = CGPDM.load(path)
+    assert loaded.dynamics_noise_floor == r
+    assert float(loaded.loss().detach()) == float(m.loss().detach())
+    U = np.stack([Us[0][:12], Us[1][:12]])
+    assert np.array_equal(m.rollout(U, n_samples=3, seed=1)[0], loaded.rollout(U, n_samples=3, seed=1)[0])
+
+
+def test_auto_noise_floor_is_structure_dependent_and_saved(data, tmp_path: Path) -> None:
+    Ys, Us = data
+    assert CGPDM(structure="naive").dynamics_noise_floor_value == 0.3
+    assert CGPDM(structure="advanced").dynamics_noise_floor_value is None
+    naive = CGPDM(latent_dim=LATENT, structure="naive", seed=0).fit(Ys, Us, max_iter=3, progress=False)
+    raw = naive.kernel_x.kernels[-1].log_variance.detach().exp()
+    assert float(naive.hyperparameters()["alpha4"] ** -1) > float(raw)  # the floor is active
+    naive.save(tmp_path / "naive.cgpdm")
+    loaded = CGPDM.load(tmp_path / "naive.cgpdm")
+    assert loaded.dynamics_noise_floor == "auto" and loaded.dynamics_noise_floor_value == 0.3
+    assert torch.equal(loaded.hyperparameters()["alpha4"], naive.hyperparameters()["alpha4"])
