@@ -25,6 +25,8 @@ STRUCTURES = ("naive", "advanced")
 _CONSTANT_OUTPUT_RTOL = 1e-9  # output columns with std below this × max std carry no signal
 # dynamics_noise_floor="auto": chosen on PyBullet cloth and the D = 60 pendulum (CGPDM docstring).
 _AUTO_NOISE_FLOOR: dict[str, float | None] = {"naive": 0.3, "advanced": None}
+# fit(optimise_latents="auto"): chosen on PyBullet cloth, the lifted and the D = 60 pendulum (fit docstring).
+_AUTO_OPTIMISE_LATENTS: dict[str, bool] = {"naive": False, "advanced": True}
 _ENCODE_CANDIDATES = 8  # nearest training latents scored by encode's objective for its best start
 _DECODE_CHUNK_ELEMENTS = 1 << 20  # rows × N per decoding chunk (≈ 8 MB of kernel in float64)
 
@@ -66,7 +68,9 @@ class CGPDM(nn.Module):
             advanced, λ = D/d: 0.228 without, 0.227 (r = 1), 0.220 (r = 3), 0.249 (r = 10,
             2 sets), i.e. no gain. D = 60 pendulum (learning-test protocol, 3 sets),
             CGPDM / PCA + linear RMSE: naive 0.355 → 0.227 (r = 0.3); advanced 0.379 →
-            0.295 (r = 1), 0.430 (r = 3). Advanced stays unbounded since the cloth gain is nil.
+            0.295 (r = 1), 0.430 (r = 3). Advanced stays unbounded since the cloth gain is nil
+            with joint latent optimisation (these runs); with ``fit(optimise_latents=False)``
+            r = 1 is what makes fixed latents work on cloth (see :meth:`fit`).
         seed: seeds the generator used by :meth:`rollout` sampling when no ``seed`` is given.
         device: torch device for all tensors (``"cpu"``, ``"cuda"``, ...).
         dtype: floating dtype of the GP math (float64 recommended).
@@ -182,6 +186,8 @@ class CGPDM(nn.Module):
         callback: Callable[[int, CGPDM], Any] | None = None,
         progress: bool = True,
         history_size: int = 100,
+        optimise_latents: bool | str = "auto",
+        latent_warmup: int = 0,
     ) -> CGPDM:
         """Initialise ``X`` by PCA and minimise ``L_y + λ·L_x`` with L-BFGS (strong Wolfe).
 
@@ -200,6 +206,28 @@ class CGPDM(nn.Module):
             callback: ``callback(iteration, model)`` after each iteration (caches are fresh).
             progress: show a tqdm bar with the loss.
             history_size: L-BFGS memory.
+            optimise_latents: ``True`` (the paper): minimise over ``X`` and all hyperparameters
+                jointly. ``False``: keep ``X`` at its PCA initialisation and minimise the same
+                ``L_y + λ·L_x`` over the hyperparameters only (fewer variables, same objective).
+                ``"auto"`` (default): ``False`` for naive, ``True`` for advanced (``True`` for
+                both when ``latent_warmup > 0``). Evidence (final open-loop error after 150 L-BFGS
+                iterations unless noted, default λ = D/d, mean over training sets):
+                PyBullet cloth R = 90°, P = 10 × 101, mean node distance, PCA + linear 0.131 m
+                (4 sets): naive (r = 0.3) 0.357 m jointly → 0.161 m fixed (better on 4/4);
+                advanced, r = None: 0.224 → 0.587 (fixed latents need a floor), r = 1:
+                0.211 → 0.162 (4/4). Lifted pendulum D = 192 (2 sets, PCA + linear 0.034 m):
+                naive 0.108 → 0.016; advanced r = None 0.0079 → 0.0056. D = 60 pendulum
+                (learning-test protocol, 5 sets, 100 iterations, RMSE, PCA + linear 0.075):
+                naive (r = 0.3) 0.0176 → 0.0247 (worse, still 3× better than the baseline);
+                advanced r = None 0.035 → 0.0088, r = 1: 0.023 → 0.038. Advanced keeps
+                joint optimisation because fixed latents only help it on cloth together with
+                ``dynamics_noise_floor=1.0``, which is worse on the pendulum; for cloth use
+                ``optimise_latents=False`` with ``CGPDM(..., dynamics_noise_floor=1.0)``.
+            latent_warmup: the first ``latent_warmup`` of the ``max_iter`` iterations keep ``X``
+                fixed (hyperparameters only); then L-BFGS restarts (fresh memory) over all
+                parameters (also when the warm-up converges early). Ignored with
+                ``optimise_latents=False``; ``0``: no warm-up. On cloth it lands between
+                the two (advanced, r = 1, 50 of 150, 2 sets: 0.178 m vs 0.164 fixed, 0.242 joint).
 
         Returns:
             ``self``.
@@ -210,6 +238,11 @@ class CGPDM(nn.Module):
             raise ValueError(f"tol must be a non-negative float, got {tol!r}")
         if validation_every < 1:
             raise ValueError(f"validation_every must be ≥ 1, got {validation_every!r}")
+        if not (isinstance(optimise_latents, (bool, np.bool_)) or optimise_latents == "auto"):
+            raise TypeError(f"optimise_latents must be a bool or 'auto', got {optimise_latents!r}")
+        if isinstance(latent_warmup, bool) or not isinstance(latent_warmup, (int, np.integer)) \
+                or latent_warmup < 0:
+            raise ValueError(f"latent_warmup must be a non-negative int, got {latent_warmup!r}")
         data = self._prepare_training_data(Ys, Us)
         val = None
         if validation is not None:
@@ -223,17 +256,28 @@ class CGPDM(nn.Module):
         self.n_loss_evaluations = 0
         self._refresh_cache()
         if max_iter > 0:
-            self._optimise(max_iter, tol, val, validation_every, validation_metric, patience, callback,
-                           progress, history_size)
+            if optimise_latents == "auto":
+                optimise_latents = latent_warmup > 0 or _AUTO_OPTIMISE_LATENTS[self.structure]
+            frozen_iterations = max_iter if not optimise_latents else min(int(latent_warmup), max_iter)
+            try:
+                self._optimise(max_iter, tol, val, validation_every, validation_metric, patience, callback,
+                               progress, history_size, frozen_iterations)
+            finally:
+                self.X.requires_grad_(True)
         self._refresh_cache()
         return self
 
-    def _optimise(self, max_iter, tol, val, validation_every, metric, patience, callback, progress,
-                  history_size) -> None:
+    def _make_lbfgs(self, history_size: int, latents: bool) -> tuple[torch.optim.LBFGS, Callable[[], torch.Tensor]]:
+        """A fresh L-BFGS and its objective closure over all parameters (``latents``) or all but ``X``."""
+        self.X.requires_grad_(latents)  # frozen X: no gradient is computed for it either
         params = [p for p in self.parameters() if p.requires_grad]
         optimizer = torch.optim.LBFGS(params, lr=1.0, max_iter=1, max_eval=25, history_size=history_size,
                                       tolerance_grad=0.0, tolerance_change=0.0, line_search_fn="strong_wolfe")
-        closure = self._make_cached_closure(params)
+        return optimizer, self._make_cached_closure(params)
+
+    def _optimise(self, max_iter, tol, val, validation_every, metric, patience, callback, progress,
+                  history_size, frozen_iterations: int = 0) -> None:
+        optimizer, closure = self._make_lbfgs(history_size, latents=frozen_iterations == 0)
         best = (math.inf, None)
         checks_without_gain = 0
         previous = float(closure())
@@ -241,6 +285,8 @@ class CGPDM(nn.Module):
         bar = tqdm(total=max_iter, desc=f"CGPDM fit ({self.structure})", disable=not progress, leave=False)
         try:
             for iteration in range(1, max_iter + 1):
+                if iteration == frozen_iterations + 1 and frozen_iterations > 0:
+                    optimizer, closure = self._make_lbfgs(history_size, latents=True)  # warm-up over
                 optimizer.step(closure)
                 current = float(closure())
                 self.loss_history.append(current)
@@ -260,6 +306,9 @@ class CGPDM(nn.Module):
                     callback(iteration, self)
                 converged = previous - current <= tol * max(abs(previous), abs(current), 1.0)
                 previous = current
+                if converged and iteration <= frozen_iterations < max_iter:
+                    converged = False  # the warm-up converged: go on with the joint phase
+                    frozen_iterations = iteration
                 if converged or (patience is not None and checks_without_gain >= patience):
                     break
         finally:

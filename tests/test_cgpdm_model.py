@@ -363,3 +363,54 @@ def test_auto_noise_floor_is_structure_dependent_and_saved(data, tmp_path: Path)
     loaded = CGPDM.load(tmp_path / "naive.cgpdm")
     assert loaded.dynamics_noise_floor == "auto" and loaded.dynamics_noise_floor_value == 0.3
     assert torch.equal(loaded.hyperparameters()["alpha4"], naive.hyperparameters()["alpha4"])
+
+
+def test_fixed_latents_keep_the_pca_initialisation_and_still_decrease_the_loss(data) -> None:
+    Ys, Us = data
+    init = CGPDM(latent_dim=LATENT, seed=0).fit(Ys, Us, max_iter=0, progress=False)
+    fixed = CGPDM(latent_dim=LATENT, seed=0).fit(Ys, Us, max_iter=15, optimise_latents=False, progress=False)
+    assert torch.equal(fixed.X.detach(), init.X.detach())
+    assert fixed.X.requires_grad  # frozen only during the fit
+    hist = np.array(fixed.loss_history)
+    assert np.all(np.diff(hist) <= 1e-9 * np.abs(hist[:-1])) and hist[-1] < hist[0]
+    assert fixed.loss().item() == pytest.approx(hist[-1], rel=1e-12)  # the same objective L_y + λ·L_x
+    moved = {k for k, v in fixed.state_dict().items() if not torch.equal(v, init.state_dict()[k])}
+    assert "X" not in moved and "log_w_y" in moved and "log_w_x" in moved
+
+
+def test_latent_warmup_fixes_x_first_then_optimises_it(data) -> None:
+    Ys, Us = data
+    init = CGPDM(latent_dim=LATENT, seed=0).fit(Ys, Us, max_iter=0, progress=False)
+    X_after: dict[int, torch.Tensor] = {}
+    m = CGPDM(latent_dim=LATENT, seed=0).fit(Ys, Us, max_iter=10, latent_warmup=4, progress=False,
+                                             callback=lambda i, mod: X_after.__setitem__(i, mod.X.detach().clone()))
+    assert all(torch.equal(X_after[i], init.X.detach()) for i in range(1, 5))
+    assert not torch.equal(m.X.detach(), init.X.detach())
+    hist = np.array(m.loss_history)
+    assert np.all(np.diff(hist) <= 1e-9 * np.abs(hist[:-1]))  # the restart at the switch never increases it
+
+
+@pytest.mark.parametrize(("kwargs", "error", "name"), [
+    ({"optimise_latents": "no"}, TypeError, "optimise_latents"),
+    ({"optimise_latents": 0}, TypeError, "optimise_latents"),
+    ({"latent_warmup": -1}, ValueError, "latent_warmup"),
+    ({"latent_warmup": 2.5}, ValueError, "latent_warmup"),
+    ({"latent_warmup": True}, ValueError, "latent_warmup"),
+])
+def test_latent_options_are_validated(data, kwargs, error, name) -> None:
+    Ys, Us = data
+    with pytest.raises(error, match=name):
+        CGPDM(latent_dim=LATENT).fit(Ys, Us, max_iter=1, progress=False, **kwargs)
+
+
+def test_auto_latent_optimisation_is_structure_dependent(data) -> None:
+    """``optimise_latents="auto"``: naive keeps the PCA latents, advanced optimises them; a
+    requested warm-up means a joint phase follows for both."""
+    Ys, Us = data
+
+    def latents(structure: str, **kwargs) -> torch.Tensor:
+        return CGPDM(latent_dim=LATENT, structure=structure).fit(Ys, Us, progress=False, **kwargs).X.detach()
+
+    for structure, moves in (("naive", False), ("advanced", True)):
+        assert torch.equal(latents(structure, max_iter=8), latents(structure, max_iter=0)) is not moves, structure
+    assert not torch.equal(latents("naive", max_iter=8, latent_warmup=3), latents("naive", max_iter=0))
