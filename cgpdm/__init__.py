@@ -14,7 +14,8 @@ D             —                      observation dimension (cloth: 3 × number
 d             —                      latent dimension (``latent_dim``)
 E             —                      control dimension (E = 0: plain GPDM, ``Us=None``)
 Y             [N, D]                 observations, centred by ``Y_mean`` [D] inside the GPs
-X             [N, d]                 latent states (optimised; init: PCA of Y)
+X             [N, d]                 latent states (init: PCA of Y; optimised jointly unless
+                                     ``fit(optimise_latents=False)``, the naive default)
 U             [N, E]                 controls; row t of sequence p drives x_t → x_{t+1}
 Δ             [N − P, d]             latent steps x_{t+1} − x_t, never across sequences
 X̃             [N − P, d + E]         dynamics inputs x̃_t = [x_t; u_t] for the same t as Δ
