@@ -11,7 +11,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.ticker import MultipleLocator
 
-from cloth_gym.data.atomic import atomic_open
+from cloth_gym.utils import atomic_open
 from cloth_gym.data.dataset import n_side_from_dim
 
 TRUE_COLOR = "tab:blue"

@@ -33,7 +33,7 @@ from tqdm.auto import tqdm
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from cgpdm import CGPDM, mean_node_distance  # noqa: E402
-from cloth_gym.data.atomic import atomic_open  # noqa: E402
+from cloth_gym.utils import atomic_open  # noqa: E402
 from tests.synthetic import PCALinearBaseline, benchmark_sequences, open_loop_error  # noqa: E402
 
 STRUCTURES = ("advanced", "naive")

@@ -1,6 +1,5 @@
 """Cloth trajectory datasets: collection with the PyBullet cloth, ``.npz`` files, the authors' CSV layout."""
 
-from cloth_gym.data.atomic import atomic_open
 from cloth_gym.data.collection import (
     PAPER_N_STEPS,
     PAPER_N_TRAJECTORIES,
@@ -29,7 +28,6 @@ __all__ = [
     "PAPER_N_TRAJECTORIES",
     "PAPER_RANGES_DEG",
     "ClothDataset",
-    "atomic_open",
     "collect_dataset",
     "collect_datasets",
     "csv_folder_name",

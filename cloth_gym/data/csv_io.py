@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cloth_gym.data.atomic import atomic_open
+from cloth_gym.utils import atomic_open
 from cloth_gym.data.dataset import ClothDataset, format_range
 
 STATE_PREFIX = "state_samples_rng_swing_"

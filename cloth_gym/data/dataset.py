@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from cloth_gym.data.atomic import atomic_open
+from cloth_gym.utils import atomic_open
 
 FORMAT_VERSION = 1
 _ARRAY_KEYS = ("Y", "U", "gamma", "f_y", "f_z", "unstable")

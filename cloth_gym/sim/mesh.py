@@ -7,10 +7,9 @@ the held (top) row is the last one, so for 8×8 the held corners are nodes 56 an
 
 from __future__ import annotations
 
-import os
-import tempfile
-
 import numpy as np
+
+from cloth_gym.utils import atomic_open
 
 
 def grid_positions(n_side: int, side_length: float) -> np.ndarray:
@@ -75,16 +74,8 @@ def write_obj(path: str, vertices: np.ndarray, triangles: np.ndarray) -> None:
     """Write a Wavefront OBJ (``v`` lines in the given vertex order), atomically."""
     lines = [f"v {x:.12f} {y:.12f} {z:.12f}" for x, y, z in vertices]
     lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in triangles]
-    directory = os.path.dirname(os.path.abspath(path))
-    fd, tmp_path = tempfile.mkstemp(dir=directory, suffix=".obj.tmp")
-    try:
-        with os.fdopen(fd, "w") as handle:
-            handle.write("\n".join(lines) + "\n")
-        os.replace(tmp_path, path)
-    except BaseException:
-        if os.path.exists(tmp_path):
-            os.remove(tmp_path)
-        raise
+    with atomic_open(path, "w") as handle:
+        handle.write("\n".join(lines) + "\n")
 
 
 def match_nodes(simulated: np.ndarray, expected: np.ndarray, tolerance: float) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""Atomic file writes: write to a temporary file in the target folder, then ``os.replace``.
+"""Shared helpers. Atomic file writes: write to a temporary file in the target folder, then ``os.replace``.
 
 A reader (or a crash half-way) never sees a partially written file: the target either
 keeps its old content or gets the complete new one.
