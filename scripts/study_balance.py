@@ -1,6 +1,8 @@
-"""Evidence for the CGPDM fit defaults: open-loop error on held-out control sequences vs. L-BFGS
-iterations, for the objective balance λ in L_y + λ·L_x (λ = 1: the paper; "auto": λ = D/d) and
-for validation early stopping, both structures, several training sets.
+r"""Evidence for the CGPDM fit defaults: open-loop error on held-out control sequences vs. L-BFGS
+iterations, for the objective balance λ in L_y + λ·L_x (λ = 1: the paper; "auto": λ = D/d),
+the dynamics noise floor r (``CGPDM(dynamics_noise_floor=...)``), joint vs. fixed (PCA) latents
+(``fit(optimise_latents=...)``) and validation early stopping, both structures, several training sets.
+One loop runs every configuration structure × λ × floor × latents × training set.
 
 Each run fits on ``--n-train`` sequences drawn (per seed) from a pool, with ``--n-val`` other pool
 sequences as the validation set of ``fit(validation=...)`` (checked every ``--val-every``
@@ -12,7 +14,19 @@ fit callback. One fit therefore gives the final-iteration error, the best error 
     python scripts/study_balance.py            # lifted pendulum "cloth" (D = 192), ~10 min on 1 core
     python scripts/study_balance.py --cloth    # PyBullet cloth, R = 90° (collects ~40 trajectories first)
 
-Writes docs/balance_study.png and docs/balance_study.csv (atomically) and prints a Markdown table.
+Evidence for the ``dynamics_noise_floor="auto"`` (naive r = 0.3, advanced none) and
+``fit(optimise_latents="auto")`` (naive fixed, advanced joint) defaults (~10 min on 1 core,
+data collected on the first run, then reused):
+
+    OMP_NUM_THREADS=1 python scripts/study_balance.py --cloth --data-cache /tmp/study/cloth_data.npz \
+        --seeds 2 --max-iter 150 --balances auto --floors none 0.3 1.0 --latents joint fixed \
+        --stem defaults_study
+
+(cloth half; without ``--cloth --data-cache ...`` and with ``--out-dir /tmp`` it gives the lifted-pendulum
+half, ~7 min. The D = 60 pendulum numbers in the ``fit`` docstring come from the tests' learning protocol.)
+
+Writes <out-dir>/<stem>.png and .csv (default docs/balance_study.*, atomically) and prints a
+Markdown table.
 """
 
 from __future__ import annotations
@@ -37,14 +51,28 @@ from cloth_gym.utils import atomic_open  # noqa: E402
 from tests.synthetic import PCALinearBaseline, benchmark_sequences, open_loop_error  # noqa: E402
 
 STRUCTURES = ("advanced", "naive")
+LATENTS = {"auto": "auto", "joint": True, "fixed": False}  # --latents label -> fit(optimise_latents=...)
+
+
+@dataclass(frozen=True)
+class Config:
+    """One point of the sweep: structure, λ label, noise-floor label and latents label."""
+
+    structure: str
+    balance: str
+    floor: str
+    latents: str
+
+    @property
+    def label(self) -> str:
+        return f"λ = {self.balance}, r = {self.floor}, {self.latents} X"
 
 
 @dataclass
 class Run:
-    """One fit: structure, balance label, seed, and the error curve along the iterations."""
+    """One fit: its configuration, seed, and the error curve along the iterations."""
 
-    structure: str
-    balance: str
+    config: Config
     seed: int
     iterations: list[int] = field(default_factory=list)
     losses: list[float] = field(default_factory=list)
@@ -77,6 +105,10 @@ def parse_args() -> argparse.Namespace:
     parser.add_argument("--val-every", type=int, default=10)
     parser.add_argument("--balances", nargs="+", default=["1", "sqrt", "auto"],
                         help="λ values: numbers, 'sqrt' (√(D/d)) or 'auto' (D/d)")
+    parser.add_argument("--floors", nargs="+", default=["auto"], type=floor_label,
+                        help="dynamics_noise_floor values: 'none', 'auto' or non-negative numbers")
+    parser.add_argument("--latents", nargs="+", default=["auto"], choices=list(LATENTS),
+                        help="fit(optimise_latents=...): joint (True), fixed (False) or auto")
     parser.add_argument("--structures", nargs="+", default=list(STRUCTURES), choices=STRUCTURES)
     parser.add_argument("--latent-dim", type=int, default=3)
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
@@ -84,6 +116,23 @@ def parse_args() -> argparse.Namespace:
     parser.add_argument("--stem", default="balance_study", help="output file stem in --out-dir")
     parser.add_argument("--data-cache", type=Path, help="reuse (or create) this .npz of pool and test sequences")
     return parser.parse_args()
+
+
+def floor_label(text: str) -> str:
+    """Validate one --floors value ('none', 'auto' or a number ≥ 0) and return it as given."""
+    if text not in ("none", "auto"):
+        try:
+            valid = float(text) >= 0 and math.isfinite(float(text))
+        except ValueError:
+            valid = False
+        if not valid:
+            raise argparse.ArgumentTypeError(f"--floors expects 'none', 'auto' or a number ≥ 0, got {text!r}")
+    return text
+
+
+def floor_value(label: str) -> float | str | None:
+    """--floors label -> CGPDM(dynamics_noise_floor=...)."""
+    return None if label == "none" else "auto" if label == "auto" else float(label)
 
 
 def balance_value(label: str, D: int, d: int) -> float | str:
@@ -95,9 +144,9 @@ def balance_value(label: str, D: int, d: int) -> float | str:
     return float(label)
 
 
-def run_one(structure: str, label: str, seed: int, train, val, test, args: argparse.Namespace) -> Run:
+def run_one(config: Config, seed: int, train, val, test, args: argparse.Namespace) -> Run:
     (Ys, Us), (Ys_val, Us_val), (U_test, Y_test) = train, val, test
-    run = Run(structure, label, seed)
+    run = Run(config, seed)
 
     def callback(iteration: int, model: CGPDM) -> None:
         if iteration % args.eval_every == 0:
@@ -105,10 +154,12 @@ def run_one(structure: str, label: str, seed: int, train, val, test, args: argpa
             run.losses.append(model.loss_history[-1])
             run.test_errors.append(batched_error(model, U_test, Y_test))
 
-    model = CGPDM(args.latent_dim, structure, balance=balance_value(label, Ys[0].shape[1], args.latent_dim), seed=seed)
+    balance = balance_value(config.balance, Ys[0].shape[1], args.latent_dim)
+    model = CGPDM(args.latent_dim, config.structure, balance=balance, dynamics_noise_floor=floor_value(config.floor),
+                  seed=seed)
     start = time.perf_counter()
     model.fit(Ys, Us, max_iter=args.max_iter, validation=(Ys_val, Us_val), validation_every=args.val_every,
-              callback=callback, progress=False)
+              callback=callback, progress=False, optimise_latents=LATENTS[config.latents])
     run.fit_seconds = time.perf_counter() - start
     if not run.iterations or run.iterations[-1] != len(model.loss_history) - 1:  # stopped by tol between evals
         run.iterations.append(len(model.loss_history) - 1)
@@ -139,38 +190,46 @@ def mean_std(values: list[float], fmt: str = "{:.4f}") -> str:
     return f"{fmt.format(np.mean(values))} ± {fmt.format(np.std(values))}"
 
 
+def configurations(args: argparse.Namespace) -> list[Config]:
+    """Every structure × λ × floor × latents combination, in table order."""
+    return [Config(structure, balance, floor, latents) for structure in args.structures for balance in args.balances
+            for floor in args.floors for latents in args.latents]
+
+
 def markdown_table(runs: list[Run], baseline: dict[int, float], source: str, args: argparse.Namespace) -> str:
     lines = [
         f"Open-loop test error (mean node distance, m; mean ± std over {args.seeds} training sets of "
         f"{args.n_train} sequences; {args.n_test} test sequences; {source}; max_iter = {args.max_iter}, "
         f"validation on {args.n_val} extra sequences every {args.val_every} iterations)",
         "",
-        "| structure | λ | final error | best error (oracle) | iteration of best | early-stopped error | "
-        "early-stop iteration | fit time [s] |",
-        "|---|---|---|---|---|---|---|---|",
+        "| structure | λ | noise floor r | latents | final error | best error (oracle) | iteration of best | "
+        "early-stopped error | early-stop iteration | fit time [s] |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for structure in args.structures:
-        for label in args.balances:
-            group = [r for r in runs if r.structure == structure and r.balance == label]
-            if not group:
-                continue
-            lines.append(
-                f"| {structure} | {label} | {mean_std([r.final_error for r in group])} | "
-                f"{mean_std([r.best[0] for r in group])} | {np.mean([r.best[1] for r in group]):.0f} | "
-                f"{mean_std([r.early_stopped_error for r in group])} | "
-                f"{np.mean([r.early_stop_iteration for r in group]):.0f} | {np.mean([r.fit_seconds for r in group]):.1f} |"
-            )
-    lines.append(f"| PCA + linear baseline | — | {mean_std(list(baseline.values()))} | — | — | — | — | — |")
+    for config in configurations(args):
+        group = [r for r in runs if r.config == config]
+        if not group:
+            continue
+        lines.append(
+            f"| {config.structure} | {config.balance} | {config.floor} | {config.latents} | "
+            f"{mean_std([r.final_error for r in group])} | "
+            f"{mean_std([r.best[0] for r in group])} | {np.mean([r.best[1] for r in group]):.0f} | "
+            f"{mean_std([r.early_stopped_error for r in group])} | "
+            f"{np.mean([r.early_stop_iteration for r in group]):.0f} | {np.mean([r.fit_seconds for r in group]):.1f} |"
+        )
+    lines.append(f"| PCA + linear baseline | — | — | — | {mean_std(list(baseline.values()))} | — | — | — | — | — |")
     return "\n".join(lines)
 
 
 def write_csv(runs: list[Run], path: Path) -> None:
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
-    writer.writerow(["structure", "balance", "seed", "iteration", "loss", "test_error_m", "validation_error_m"])
+    writer.writerow(["structure", "balance", "noise_floor", "latents", "seed", "iteration", "loss", "test_error_m",
+                     "validation_error_m"])
     for r in runs:
+        c = r.config
         for it, loss, err in zip(r.iterations, r.losses, r.test_errors):
-            writer.writerow([r.structure, r.balance, r.seed, it, f"{loss:.10g}", f"{err:.6g}",
+            writer.writerow([c.structure, c.balance, c.floor, c.latents, r.seed, it, f"{loss:.10g}", f"{err:.6g}",
                              f"{r.validation[it]:.6g}" if it in r.validation else ""])
     with atomic_open(path, "w") as handle:
         handle.write(buffer.getvalue())
@@ -185,14 +244,14 @@ def plot(runs: list[Run], baseline: dict[int, float], source: str, args: argpars
     fig, axes = plt.subplots(1, len(args.structures), figsize=(6 * len(args.structures), 4.2), squeeze=False,
                              sharey=True)
     for ax, structure in zip(axes[0], args.structures):
-        for label in args.balances:
-            group = [r for r in runs if r.structure == structure and r.balance == label]
+        for config in configurations(args):
+            group = [r for r in runs if r.config == config and config.structure == structure]
             if not group:
                 continue
             length = min(len(r.test_errors) for r in group)
             its = np.array(group[0].iterations[:length])
             curves = np.array([r.test_errors[:length] for r in group])
-            (line,) = ax.plot(its, curves.mean(0), label=f"λ = {label}")
+            (line,) = ax.plot(its, curves.mean(0), label=config.label)
             ax.fill_between(its, curves.min(0), curves.max(0), color=line.get_color(), alpha=0.2)
             stops = [(r.early_stop_iteration, r.early_stopped_error) for r in group]
             ax.scatter(*zip(*stops), color=line.get_color(), marker="v", s=25, zorder=3)
@@ -236,14 +295,15 @@ def main() -> None:
     T = len(Y_test_list[0]) - 1
     test = (np.stack([u[:T] for u in U_test_list]), np.stack(Y_test_list))
     runs, baseline = [], {}
-    jobs = [(s, label, seed) for seed in range(args.seeds) for s in args.structures for label in args.balances]
-    for structure, label, seed in tqdm(jobs, desc="balance study", unit="fit"):
+    jobs = [(config, seed) for seed in range(args.seeds) for config in configurations(args)]
+    for config, seed in tqdm(jobs, desc="balance study", unit="fit"):
         train, val = split(args, seed, pool)
         if seed not in baseline:
             base = PCALinearBaseline(args.latent_dim).fit(*train)
             baseline[seed] = open_loop_error(base.predict, list(test[1]), list(test[0]), mean_node_distance)
-        runs.append(run_one(structure, label, seed, train, val, test, args))
+        runs.append(run_one(config, seed, train, val, test, args))
     print(markdown_table(runs, baseline, source, args))
+    args.out_dir.mkdir(parents=True, exist_ok=True)
     write_csv(runs, args.out_dir / f"{args.stem}.csv")
     plot(runs, baseline, source, args, args.out_dir / f"{args.stem}.png")
     print(f"\nwrote {args.out_dir / (args.stem + '.csv')} and {args.out_dir / (args.stem + '.png')}")
