@@ -20,20 +20,17 @@ import numpy as np
 from tqdm import tqdm
 
 from cloth_gym.controls import oscillation_controls, sample_oscillation_params
+from cloth_gym.data import AUTHORS_RESPONSE, response_statistics
 from cloth_gym.sim import ClothConfig, ClothSim, edge_strain
 
-# Means over the authors' 51 trajectories per range: (travel Y, travel Z, max rise), m.
-AUTHORS_RESPONSE = {30: (1.08, 0.48, 0.39), 60: (1.08, 0.57, 0.42), 90: (1.07, 0.75, 0.46), 120: (0.95, 0.92, 0.44)}
 N_STEPS = 100
 REST_CHECK_SECONDS = 3.0
 
 
-def bottom_edge_response(meshes: np.ndarray, n_side: int) -> tuple[float, float, float]:
+def bottom_edge_response(meshes: np.ndarray) -> tuple[float, float, float]:
     """(travel Y, travel Z, max rise) in m of a trajectory ``meshes`` [T, n_nodes, 3]."""
-    bottom = meshes[:, :n_side].mean(axis=1)
-    top = meshes[:, -n_side:].mean(axis=1)
-    relative_height = bottom[:, 2] - top[:, 2]
-    return float(np.ptp(bottom[:, 1])), float(np.ptp(bottom[:, 2])), float((relative_height - relative_height[0]).max())
+    stats = response_statistics(meshes.reshape(1, meshes.shape[0], -1))
+    return float(stats["travel_y"][0]), float(stats["travel_z"][0]), float(stats["rise"][0])
 
 
 def run_trajectory(sim: ClothSim, controls: np.ndarray) -> tuple[np.ndarray, float, bool]:
@@ -67,7 +64,7 @@ def calibrate(config: ClothConfig, n_trajectories: int, seed: int) -> list[dict[
                 meshes, rest_speed, unstable = run_trajectory(sim, controls)
                 strain = edge_strain(meshes[1:], config.n_side, config.side_length)
                 held_travel_y = np.ptp(meshes[:, -config.n_side:, 1].mean(axis=1))
-                stats.append((*bottom_edge_response(meshes, config.n_side), strain.max(),
+                stats.append((*bottom_edge_response(meshes), strain.max(),
                               np.abs(strain).mean(), rest_speed, float(unstable),
                               np.quantile(np.abs(strain), 0.99), held_travel_y))
                 progress.update()
@@ -91,7 +88,7 @@ def markdown_table(rows: list[dict[str, float]]) -> str:
     for row in rows:
         ref_y, ref_z, ref_rise = AUTHORS_RESPONSE[row["range_deg"]]
         lines.append(
-            f"| {row['range_deg']}° | {row['held_travel_y']:.2f} | {row['travel_y']:.2f} / {ref_y:.2f} | {row['travel_z']:.2f} / {ref_z:.2f} "
+            f"| {row['range_deg']:g}° | {row['held_travel_y']:.2f} | {row['travel_y']:.2f} / {ref_y:.2f} | {row['travel_z']:.2f} / {ref_z:.2f} "
             f"| {row['rise']:.2f} / {ref_rise:.2f} | {100 * row['strain_max']:.1f} % | {100 * row['strain_p99']:.1f} % "
             f"| {100 * row['strain_mean']:.2f} % | {row['rest_speed']:.3f} | {100 * row['unstable']:.0f} % |"
         )

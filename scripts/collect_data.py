@@ -16,20 +16,17 @@ import time
 from pathlib import Path
 
 from cloth_gym.data import (
+    AUTHORS_RESPONSE,
     PAPER_N_STEPS,
     PAPER_N_TRAJECTORIES,
     PAPER_RANGES_DEG,
-    atomic_open,
     collect_dataset,
     export_csv,
     npz_filename,
     save_dataset,
     summary_markdown,
 )
-
-# Mean over the 51 trajectories per range of the authors' release (shared/calibration.md), m.
-AUTHORS_REFERENCE = {30.0: (1.08, 0.48, 0.39), 60.0: (1.08, 0.57, 0.42), 90.0: (1.07, 0.75, 0.46), 120.0: (0.95, 0.92, 0.44)}
-
+from cloth_gym.utils import atomic_open
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -61,7 +58,7 @@ def collect_and_save(args: argparse.Namespace) -> tuple[dict, dict[float, float]
 
 
 def reference_table(ranges: list[float]) -> str:
-    rows = [f"| {r:g} | 51 | {y:.2f} | {z:.2f} | {rise:.2f} |" for r, (y, z, rise) in AUTHORS_REFERENCE.items() if r in ranges]
+    rows = [f"| {r:g} | 51 | {y:.2f} | {z:.2f} | {rise:.2f} |" for r, (y, z, rise) in AUTHORS_RESPONSE.items() if r in ranges]
     if not rows:
         return ""
     header = "| R [deg] | P | bottom-edge travel Y [m] | bottom-edge travel Z [m] | rise [m] |\n|---|---|---|---|---|"

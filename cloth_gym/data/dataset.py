@@ -261,6 +261,16 @@ def _shape_problem(
     return None
 
 
+# Means over the 51 trajectories per range R [deg] of the authors' release
+# (shared/calibration.md): (travel_y, travel_z, rise) in m, as response_statistics defines them.
+AUTHORS_RESPONSE: dict[float, tuple[float, float, float]] = {
+    30.0: (1.08, 0.48, 0.39),
+    60.0: (1.08, 0.57, 0.42),
+    90.0: (1.07, 0.75, 0.46),
+    120.0: (0.95, 0.92, 0.44),
+}
+
+
 def response_statistics(Y: np.ndarray) -> dict[str, np.ndarray]:
     """Per-trajectory swing statistics of meshes Y [P, N, D] (as in /shared/calibration.md).
 
