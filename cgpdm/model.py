@@ -831,7 +831,7 @@ class CGPDM(nn.Module):
     def _initialise(self, data: _TrainingData) -> None:
         """Store the data, PCA-initialise X and set up kernels and hyperparameters."""
         self._data = data
-        d, N, D, E = self.latent_dim, data.Y.shape[0], data.Y.shape[1], data.U.shape[1]
+        d, E = self.latent_dim, data.U.shape[1]
         in_idx = [t for (s, e) in self._bounds() for t in range(s, e - 1)]
         self._in_idx = torch.tensor(in_idx, dtype=torch.long, device=self.device)
         self._out_idx = self._in_idx + 1
