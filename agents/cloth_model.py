@@ -1,0 +1,573 @@
+"""The cloth's learned model: a latent dynamics model (CGPDM API) seen through a mesh frame.
+
+Conventions (as :mod:`cloth_gym`): a mesh ``Y`` is ``[..., D]`` with ``D = 3·n_nodes``,
+node-major ``(x, y, z)`` per node, meters, world frame. Controls ``U`` are per-step deltas of
+the held edge, meters: ``E = 2`` means ``(ΔY, ΔZ)`` with ``ΔX = 0``, ``E = 3`` means
+``(ΔX, ΔY, ΔZ)``; row ``t`` drives ``y_t → y_{t+1}``. The *held edge* ``ee`` [3] is the mean of
+the held nodes (default the corners 56 and 63, which the robot holds); along a control
+sequence it is known exactly: ``ee_t = ee_0 + Σ_{s<t} u_s`` (3-D padded).
+
+Frames
+------
+``"world"``: the inner model is fit on the world-frame meshes, as in the paper.
+``"held_edge"``: before fitting, every training mesh has its own held-edge position (mean of
+its held nodes) subtracted from every node; the inner model learns the cloth's shape relative
+to the hands, and predictions add the held edge back along its path from the controls. The
+latent dimensions then describe the swing, not where the hands are.
+
+In both frames the held nodes come out exactly on their known path, ``ee_t + offset_k``
+(for the two corners ``ee_t ∓ (side/2, 0, 0)``, ``side`` measured on the training meshes),
+with predictive variance 0.
+"""
+
+from __future__ import annotations
+
+import inspect
+import os
+import tempfile
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch
+
+from cgpdm.serialization import read_payload, write_payload
+
+__all__ = ["FRAMES", "HELD_NODES", "ClothModel", "ClothRollout", "check_sequences", "register_inner_model"]
+
+FRAMES = ("held_edge", "world")
+HELD_NODES = (56, 63)  # the held corners of the 8×8 cloth (top row, first and last column)
+EE0_TOLERANCE_M = 1e-3  # initial held edges farther apart than this are averaged (and warned about)
+_FILE_KIND = "agents.ClothModel"
+_FILE_VERSION = 1
+_REQUIRED_METHODS = ("fit", "predict", "rollout", "decode", "encode", "dynamics", "save", "load")
+_INNER_REGISTRY: dict[str, type] = {}
+
+ArrayLike = np.ndarray | torch.Tensor | Sequence[float]
+
+
+class ClothRollout(NamedTuple):
+    """World-frame open-loop trajectories (numpy). Without samples: ``X`` [B, T+1, d],
+    ``Y`` [B, T+1, D] (meters), ``ee`` [B, T+1, 3] (held-edge path, meters); with ``n_samples = S``
+    each gets an extra axis ``S`` after ``B`` (``ee`` is the same for every sample)."""
+
+    X: np.ndarray
+    Y: np.ndarray
+    ee: np.ndarray
+
+
+def register_inner_model(cls: type, name: str | None = None) -> type:
+    """Make ``cls`` (a class with the CGPDM API and ``save``/classmethod ``load``) loadable as the
+    inner model of a saved :class:`ClothModel`, under ``name`` (default ``cls.__name__``).
+    Returns ``cls`` (usable as a decorator)."""
+    if not isinstance(cls, type):
+        raise TypeError(f"cls must be a class, got {type(cls).__name__}")
+    missing = [m for m in _REQUIRED_METHODS if not callable(getattr(cls, m, None))]
+    if missing:
+        raise TypeError(f"{cls.__name__} lacks the CGPDM API methods {missing}")
+    _INNER_REGISTRY[name or cls.__name__] = cls
+    return cls
+
+
+def _registry() -> dict[str, type]:
+    """Known inner classes: ``CGPDM``, ``PCALinear`` (when :mod:`cgpdm.baselines` provides it) and
+    any registered with :func:`register_inner_model`."""
+    from cgpdm import CGPDM
+
+    _INNER_REGISTRY.setdefault("CGPDM", CGPDM)
+    if "PCALinear" not in _INNER_REGISTRY:
+        try:
+            from cgpdm.baselines import PCALinear
+        except ImportError:
+            pass
+        else:
+            _INNER_REGISTRY["PCALinear"] = PCALinear
+    return _INNER_REGISTRY
+
+
+class ClothModel:
+    """A latent dynamics model of the held cloth, in world-frame meshes.
+
+    Args:
+        model: the inner model, any object with the CGPDM API (``fit``, ``predict``,
+            ``rollout``, ``dynamics``, ``decode``, ``encode``, ``save``/``load``, ``x0``,
+            ``latent_dim``), e.g. ``cgpdm.CGPDM(3, "advanced")`` or ``cgpdm.baselines.PCALinear(10)``.
+        frame: ``"held_edge"`` (the inner model sees meshes relative to the held edge) or
+            ``"world"`` (the paper's setting). See the module docstring.
+        held_nodes: indices of the held mesh nodes (default the corners 56 and 63).
+
+    After :meth:`fit`: :attr:`ee0` [3] is the training sequences' common initial held-edge
+    position (if they differ by more than 1 mm, their mean, with a warning), :attr:`held_offsets`
+    [n_held, 3] the held nodes' positions relative to the held edge (two nodes:
+    ``∓(side/2, 0, 0)``, ordered by X, with ``side`` the mean distance between them in the
+    training meshes; otherwise the mean offsets), :attr:`side` that distance (m).
+    """
+
+    def __init__(self, model: Any, frame: str = "held_edge", held_nodes: Sequence[int] = HELD_NODES) -> None:
+        missing = [m for m in _REQUIRED_METHODS if not callable(getattr(model, m, None))]
+        if missing:
+            raise TypeError(f"model must have the CGPDM API; {type(model).__name__} lacks {missing}")
+        if frame not in FRAMES:
+            raise ValueError(f"frame must be one of {FRAMES}, got {frame!r}")
+        self._model = model
+        self._frame = frame
+        self._held = _check_held_nodes(held_nodes)
+        self._fitted = False
+
+    # ------------------------------------------------------------------ properties
+
+    @property
+    def model(self) -> Any:
+        """The inner latent dynamics model."""
+        return self._model
+
+    @property
+    def frame(self) -> str:
+        """``"held_edge"`` or ``"world"``."""
+        return self._frame
+
+    @property
+    def held_nodes(self) -> tuple[int, ...]:
+        """Indices of the held nodes."""
+        return self._held
+
+    @property
+    def latent_dim(self) -> int:
+        """``d`` of the inner model."""
+        return int(self._model.latent_dim)
+
+    @property
+    def control_dim(self) -> int:
+        """``E`` (2: ΔY, ΔZ; 3: ΔX, ΔY, ΔZ)."""
+        self._require_fitted()
+        return self._E
+
+    @property
+    def observation_dim(self) -> int:
+        """``D = 3·n_nodes``."""
+        self._require_fitted()
+        return self._D
+
+    @property
+    def n_nodes(self) -> int:
+        """Number of mesh nodes, ``D / 3``."""
+        return self.observation_dim // 3
+
+    @property
+    def x0(self) -> np.ndarray:
+        """[d] the inner model's initial latent state (numpy)."""
+        self._require_fitted()
+        return np.asarray(self._model.x0, dtype=np.float64).copy()
+
+    @property
+    def ee0(self) -> np.ndarray:
+        """[3] default initial held-edge position, m (see the class docstring)."""
+        self._require_fitted()
+        return self._ee0.copy()
+
+    @property
+    def ee0_spread(self) -> float:
+        """Largest distance (m) of a training sequence's initial held edge from :attr:`ee0`."""
+        self._require_fitted()
+        return self._ee0_spread
+
+    @property
+    def held_offsets(self) -> np.ndarray:
+        """[n_held, 3] positions of the held nodes relative to the held edge, m."""
+        self._require_fitted()
+        return self._offsets.copy()
+
+    @property
+    def side(self) -> float:
+        """Distance between the first and last held node in the training meshes, m."""
+        self._require_fitted()
+        return self._side
+
+    # ------------------------------------------------------------------ frame transforms
+
+    def held_edge_of(self, Y: ArrayLike) -> np.ndarray:
+        """Held-edge positions (mean of the held nodes) of meshes ``Y`` [..., D] -> [..., 3] (numpy)."""
+        Y = _finite_array(Y, "Y")
+        _check_mesh_dim(Y.shape[-1], self._held, "Y")
+        return _held_mean(Y, self._held)
+
+    def to_frame(self, Y: ArrayLike, ee: ArrayLike | None = None) -> np.ndarray:
+        """World meshes ``Y`` [..., D] -> the inner model's frame [..., D] (numpy). ``ee`` [..., 3]
+        defaults to the meshes' own held edge; ignored in the world frame."""
+        Y = _finite_array(Y, "Y")
+        _check_mesh_dim(Y.shape[-1], self._held, "Y")
+        if self._frame == "world":
+            return Y.copy()
+        ee = _held_mean(Y, self._held) if ee is None else _finite_array(ee, "ee")
+        if ee.shape != Y.shape[:-1] + (3,):
+            raise ValueError(f"ee must have shape {Y.shape[:-1] + (3,)} for Y of shape {Y.shape}, got {ee.shape}")
+        return (Y.reshape(*Y.shape[:-1], -1, 3) - ee[..., None, :]).reshape(Y.shape)
+
+    def to_world(self, Y_frame: ArrayLike, ee: ArrayLike) -> np.ndarray:
+        """Inner-frame meshes [..., D] and held-edge positions ``ee`` [..., 3] -> world meshes
+        [..., D] (numpy), the held nodes placed exactly at ``ee + held_offsets``."""
+        self._require_fitted()
+        Y_frame = _finite_array(Y_frame, "Y_frame")
+        ee = _finite_array(ee, "ee")
+        if Y_frame.shape[-1] != self._D or ee.shape != Y_frame.shape[:-1] + (3,):
+            raise ValueError(f"Y_frame [..., {self._D}] and ee [..., 3] must share leading dimensions, "
+                             f"got {Y_frame.shape} and {ee.shape}")
+        return self._place(Y_frame, ee)
+
+    def held_edge_path(self, U: ArrayLike, ee0: ArrayLike | None = None) -> np.ndarray:
+        """Held-edge path ``ee0 + [0, u_0, u_0 + u_1, …]`` for controls ``U`` [..., T, E] -> [..., T+1, 3] (m).
+
+        ``E = 2`` deltas are padded to ``(0, ΔY, ΔZ)``. ``ee0`` is [3] or [..., 3] (the leading
+        dimensions of ``U``); default :attr:`ee0`.
+        """
+        U = self._check_controls(U, "U", min_ndim=2)
+        ee0 = self._initial_edge(ee0, U.shape[:-2])
+        deltas = _pad_deltas(U)
+        steps = np.concatenate([np.zeros(U.shape[:-2] + (1, 3)), np.cumsum(deltas, axis=-2)], axis=-2)
+        return ee0[..., None, :] + steps
+
+    # ------------------------------------------------------------------ fitting
+
+    def fit(self, Ys: Sequence[ArrayLike], Us: Sequence[ArrayLike],
+            validation: tuple[Sequence[ArrayLike], Sequence[ArrayLike]] | None = None,
+            **fit_kwargs: Any) -> ClothModel:
+        """Fit the inner model on world-frame training sequences.
+
+        Args:
+            Ys: P meshes [N_p, D] (world frame, m), D = 3·n_nodes with the held nodes in range.
+            Us: P controls [N_p − 1, E] or [N_p, E] (last row unused), E = 2 or 3.
+            validation: optional ``(Ys_val, Us_val)`` in the same layout, transformed to the
+                frame and passed on as the inner ``fit(validation=...)`` (early stopping).
+            **fit_kwargs: passed to the inner model's ``fit`` (``max_iter``, ``optimise_latents``, …).
+
+        Returns:
+            ``self``.
+        """
+        Y_list, U_list = check_sequences(Ys, Us, "Ys", "Us", self._held)
+        ee_list = [_held_mean(Y, self._held) for Y in Y_list]
+        self._D, self._E = Y_list[0].shape[1], U_list[0].shape[1]
+        self._set_geometry(Y_list, ee_list)
+        inner_Ys = [self._frame_meshes(Y, ee) for Y, ee in zip(Y_list, ee_list)]
+        if validation is not None:
+            if not (isinstance(validation, (tuple, list)) and len(validation) == 2):
+                raise ValueError("validation must be a pair (Ys_val, Us_val)")
+            val_Y, val_U = check_sequences(validation[0], validation[1], "validation Ys", "validation Us",
+                                           self._held, expect=(self._D, self._E))
+            fit_kwargs["validation"] = ([self._frame_meshes(Y, _held_mean(Y, self._held)) for Y in val_Y], val_U)
+        self._model.fit(inner_Ys, U_list, **fit_kwargs)
+        inner_D = getattr(self._model, "observation_dim", self._D)
+        if inner_D != self._D:
+            raise ValueError(f"the inner model reports D = {inner_D} after fitting on D = {self._D} meshes")
+        self._fitted = True
+        return self
+
+    def _set_geometry(self, Y_list: list[np.ndarray], ee_list: list[np.ndarray]) -> None:
+        """ee0, its spread, the held offsets and the side from the training meshes."""
+        starts = np.stack([ee[0] for ee in ee_list])
+        self._ee0 = starts.mean(0)
+        self._ee0_spread = float(np.linalg.norm(starts - self._ee0, axis=1).max())
+        if self._ee0_spread > EE0_TOLERANCE_M:
+            warnings.warn(f"the training sequences start from different held-edge positions (up to "
+                          f"{self._ee0_spread * 1000:.1f} mm from their mean); ee0 defaults to the mean",
+                          stacklevel=3)
+        held = np.concatenate([Y.reshape(Y.shape[0], -1, 3)[:, list(self._held)] for Y in Y_list])  # [N, h, 3]
+        ee = np.concatenate(ee_list)
+        offsets = (held - ee[:, None]).mean(0)
+        self._side = float(np.linalg.norm(held[:, -1] - held[:, 0], axis=1).mean()) if len(self._held) > 1 else 0.0
+        if len(self._held) == 2:
+            sign = np.where(offsets[:, 0] >= offsets[::-1, 0], 1.0, -1.0)
+            sign = np.array([-1.0, 1.0]) if sign[0] == sign[1] else sign
+            offsets = np.zeros((2, 3))
+            offsets[:, 0] = sign * self._side / 2
+        self._offsets = offsets
+
+    # ------------------------------------------------------------------ prediction
+
+    def predict(self, U: ArrayLike, ee0: ArrayLike | None = None,
+                return_var: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+        """Open-loop world-frame prediction from the inner model's ``x0`` under controls ``U``.
+
+        Args:
+            U: [T, E] controls (m per step).
+            ee0: [3] initial held-edge position (m); default :attr:`ee0`.
+            return_var: also return the inner model's decoder variance (m²), held nodes 0.
+
+        Returns:
+            ``Y`` [T+1, D] (m, numpy), and ``var`` [T+1, D] if ``return_var``.
+        """
+        self._require_fitted()
+        U = self._check_controls(U, "U", exact_ndim=2)
+        ee = self.held_edge_path(U, self._initial_edge(ee0, ()))
+        mean, var = self._model.predict(U, return_var=True)
+        Y = self._place(np.asarray(mean, dtype=np.float64), ee)
+        if not return_var:
+            return Y
+        return Y, self._zero_held(np.asarray(var, dtype=np.float64))
+
+    def rollout(self, U: ArrayLike, x0: ArrayLike | None = None, ee0: ArrayLike | None = None,
+                n_samples: int | None = None, seed: int | None = None) -> ClothRollout:
+        """Batched open-loop trajectories, world frame.
+
+        Args:
+            U: [B, T, E] controls.
+            x0: initial latent state [d] or [B, d]; default the inner model's ``x0``.
+            ee0: initial held edge [3] or [B, 3] (m); default :attr:`ee0`.
+            n_samples: ``None`` (mean propagation) or ``S`` sampled latent trajectories per sequence.
+            seed: seed of the samples (``None``: the inner model's generator).
+
+        Returns:
+            :class:`ClothRollout` ``(X, Y, ee)``; shapes there.
+        """
+        self._require_fitted()
+        U = self._check_controls(U, "U", exact_ndim=3)
+        ee = self.held_edge_path(U, self._initial_edge(ee0, U.shape[:1]))  # [B, T+1, 3]
+        X, Y_inner = self._model.rollout(U, x0=x0, n_samples=n_samples, seed=seed)
+        X, Y_inner = np.asarray(X, dtype=np.float64), np.asarray(Y_inner, dtype=np.float64)
+        if n_samples is not None:
+            ee = np.broadcast_to(ee[:, None], Y_inner.shape[:-1] + (3,))
+        return ClothRollout(X=X, Y=self._place(Y_inner, ee), ee=np.array(ee))
+
+    # ------------------------------------------------------------------ latent interface
+
+    def encode(self, Y: ArrayLike, ee: ArrayLike | None = None, x_prior: ArrayLike | None = None,
+               prior_var: float | ArrayLike | None = None, **kwargs: Any) -> torch.Tensor:
+        """Latent states of world meshes ``Y`` [B, D] -> torch [B, d] (the inner ``encode`` on the
+        frame's meshes). ``ee`` [B, 3]: the held edge (default the mean of the held nodes of ``Y``;
+        unused in the world frame). Other arguments go to the inner ``encode``."""
+        self._require_fitted()
+        Y = _finite_array(Y, "Y")
+        if Y.ndim != 2 or Y.shape[1] != self._D:
+            raise ValueError(f"Y must have shape [B, {self._D}], got {Y.shape}")
+        if ee is not None:
+            ee = _finite_array(ee, "ee")
+            if ee.shape != (Y.shape[0], 3):
+                raise ValueError(f"ee must have shape [B={Y.shape[0]}, 3], got {ee.shape}")
+        inner_Y = self._frame_meshes(Y, _held_mean(Y, self._held) if ee is None else ee)
+        return self._model.encode(inner_Y, x_prior=x_prior, prior_var=prior_var, **kwargs)
+
+    def decode(self, X: ArrayLike, ee: ArrayLike) -> tuple[torch.Tensor, torch.Tensor]:
+        """Latent states ``X`` [B, d] and held edges ``ee`` [B, 3] (m) -> world-frame
+        ``(mean [B, D], var [B, D])`` torch tensors; held nodes exactly at ``ee + held_offsets``, var 0."""
+        self._require_fitted()
+        mean, var = self._model.decode(X)
+        ee_t = torch.as_tensor(_finite_array(ee, "ee"), dtype=mean.dtype, device=mean.device)
+        if ee_t.shape != (mean.shape[0], 3):
+            raise ValueError(f"ee must have shape [B={mean.shape[0]}, 3], got {tuple(ee_t.shape)}")
+        return self._place(mean, ee_t), self._zero_held(var)
+
+    def dynamics(self, x: ArrayLike, u: ArrayLike) -> tuple[torch.Tensor, torch.Tensor]:
+        """One latent step ``(mean [B, d], var [B, d])`` for ``x`` [B, d], ``u`` [B, E] (frame-independent)."""
+        self._require_fitted()
+        return self._model.dynamics(x, u)
+
+    # ------------------------------------------------------------------ persistence
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write frame, held nodes, ``ee0``, geometry and the inner model (its own file's bytes,
+        with its class name) to one file, atomically. Returns the path."""
+        self._require_fitted()
+        name = next((n for n, cls in _registry().items() if type(self._model) is cls), None)
+        if name is None:
+            raise ValueError(f"the inner model class {type(self._model).__name__} is not registered; "
+                             "call agents.cloth_model.register_inner_model(cls) first")
+        with tempfile.TemporaryDirectory() as tmp:
+            inner_path = Path(tmp) / "inner.pt"
+            self._model.save(inner_path)
+            inner_bytes = inner_path.read_bytes()
+        from cgpdm import __version__
+
+        config = {"kind": _FILE_KIND, "kind_version": _FILE_VERSION, "frame": self._frame,
+                  "held_nodes": list(self._held), "inner_class": name, "observation_dim": self._D,
+                  "control_dim": self._E, "side": self._side, "ee0_spread": self._ee0_spread}
+        tensors = {"ee0": torch.from_numpy(self._ee0.copy()), "held_offsets": torch.from_numpy(self._offsets.copy()),
+                   "inner_file": torch.frombuffer(bytearray(inner_bytes), dtype=torch.uint8)}
+        return write_payload(path, {"library_version": __version__, "config": config, "tensors": tensors,
+                                    "history": {}})
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, device: str | torch.device = "cpu") -> ClothModel:
+        """Read a file written by :meth:`save`; the loaded model predicts bit-identically.
+
+        Raises:
+            FileNotFoundError: no file at ``path``.
+            ValueError: corrupt, foreign (e.g. a bare CGPDM file) or inconsistent file, or an
+                unknown inner class.
+        """
+        body = read_payload(path)
+        config, tensors = body["config"], body["tensors"]
+        where = f"{str(path)!r}"
+        if not isinstance(config, dict) or config.get("kind") != _FILE_KIND:
+            raise ValueError(f"{where} is not a ClothModel file (a bare inner-model file? load it with its class)")
+        if config.get("kind_version") != _FILE_VERSION:
+            raise ValueError(f"{where} has ClothModel file version {config.get('kind_version')!r}; "
+                             f"this library reads {_FILE_VERSION}")
+        try:
+            inner_cls = _registry()[config["inner_class"]]
+        except KeyError as exc:
+            raise ValueError(f"{where}: unknown inner model class {config.get('inner_class')!r}; "
+                             f"known: {sorted(_registry())}") from exc
+        try:
+            with tempfile.TemporaryDirectory() as tmp:
+                inner_path = Path(tmp) / "inner.pt"
+                inner_path.write_bytes(tensors["inner_file"].numpy().tobytes())
+                accepts_device = "device" in inspect.signature(inner_cls.load).parameters
+                inner = inner_cls.load(inner_path, device=device) if accepts_device else inner_cls.load(inner_path)
+            model = cls(inner, frame=config["frame"], held_nodes=config["held_nodes"])
+            model._restore(config, tensors)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"{where} is an inconsistent ClothModel file: {type(exc).__name__}: {exc}") from exc
+        return model
+
+    def _restore(self, config: dict[str, Any], tensors: dict[str, torch.Tensor]) -> None:
+        D, E = int(config["observation_dim"]), int(config["control_dim"])
+        _check_mesh_dim(D, self._held, "observation_dim")
+        if E not in (2, 3):
+            raise ValueError(f"control_dim must be 2 or 3, got {E}")
+        ee0 = tensors["ee0"].numpy().astype(np.float64)
+        offsets = tensors["held_offsets"].numpy().astype(np.float64)
+        if ee0.shape != (3,) or offsets.shape != (len(self._held), 3):
+            raise ValueError(f"ee0 {ee0.shape} / held_offsets {offsets.shape} have the wrong shape")
+        if not (np.isfinite(ee0).all() and np.isfinite(offsets).all() and np.isfinite(config["side"])):
+            raise ValueError("ee0, held_offsets or side is not finite")
+        for attr, expected in (("observation_dim", D), ("control_dim", E)):
+            value = getattr(self._model, attr, expected)
+            if value != expected:
+                raise ValueError(f"the inner model has {attr} = {value}, the file says {expected}")
+        self._D, self._E, self._ee0, self._offsets = D, E, ee0, offsets
+        self._side, self._ee0_spread = float(config["side"]), float(config["ee0_spread"])
+        self._fitted = True
+
+    # ------------------------------------------------------------------ internals
+
+    def __repr__(self) -> str:
+        return f"ClothModel({type(self._model).__name__}(d={self._model.latent_dim}), frame={self._frame!r})"
+
+    def _require_fitted(self) -> None:
+        if not self._fitted:
+            raise RuntimeError("the ClothModel is not fitted yet: call fit(Ys, Us) first")
+
+    def _frame_meshes(self, Y: np.ndarray, ee: np.ndarray) -> np.ndarray:
+        """World meshes [..., D] minus their held edge [..., 3] (held_edge frame), or a copy (world)."""
+        if self._frame == "world":
+            return Y.copy()
+        return (Y.reshape(*Y.shape[:-1], -1, 3) - ee[..., None, :]).reshape(Y.shape)
+
+    def _place(self, Y_inner: np.ndarray | torch.Tensor, ee: np.ndarray | torch.Tensor) -> np.ndarray | torch.Tensor:
+        """Inner-frame meshes [..., D] + held edge [..., 3] -> world meshes, held nodes on ``ee + offsets``."""
+        is_torch = isinstance(Y_inner, torch.Tensor)
+        offsets = torch.as_tensor(self._offsets, dtype=Y_inner.dtype, device=Y_inner.device) if is_torch \
+            else self._offsets
+        nodes = Y_inner.reshape(*Y_inner.shape[:-1], -1, 3)
+        if self._frame == "held_edge":
+            nodes = nodes + ee[..., None, :]
+        else:
+            nodes = nodes.clone() if is_torch else nodes.copy()
+        nodes[..., list(self._held), :] = ee[..., None, :] + offsets
+        return nodes.reshape(Y_inner.shape)
+
+    def _zero_held(self, var: np.ndarray | torch.Tensor) -> np.ndarray | torch.Tensor:
+        nodes = var.reshape(*var.shape[:-1], -1, 3)
+        nodes = nodes.clone() if isinstance(var, torch.Tensor) else nodes.copy()
+        nodes[..., list(self._held), :] = 0.0
+        return nodes.reshape(var.shape)
+
+    def _initial_edge(self, ee0: ArrayLike | None, lead: tuple[int, ...]) -> np.ndarray:
+        """``ee0`` as [*lead, 3] (default :attr:`ee0`); shape [3] broadcasts."""
+        if ee0 is None:
+            self._require_fitted()
+            return np.broadcast_to(self._ee0, lead + (3,)).copy()
+        ee0 = _finite_array(ee0, "ee0")
+        if ee0.shape == (3,):
+            return np.broadcast_to(ee0, lead + (3,)).copy()
+        if ee0.shape != lead + (3,):
+            raise ValueError(f"ee0 must have shape [3] or {list(lead + (3,))}, got {list(ee0.shape)}")
+        return ee0
+
+    def _check_controls(self, U: ArrayLike, name: str, exact_ndim: int | None = None,
+                        min_ndim: int = 2) -> np.ndarray:
+        U = _finite_array(U, name)
+        if (exact_ndim is not None and U.ndim != exact_ndim) or U.ndim < min_ndim:
+            shape = "[T, E]" if exact_ndim == 2 else "[B, T, E]" if exact_ndim == 3 else "[..., T, E]"
+            raise ValueError(f"{name} must have shape {shape}, got {U.shape}")
+        expected = (self._E,) if self._fitted else (2, 3)
+        if U.shape[-1] not in expected:
+            raise ValueError(f"{name} has E = {U.shape[-1]} columns; expected "
+                             + (f"{self._E} (as in training)" if self._fitted else "2 (ΔY, ΔZ) or 3 (ΔX, ΔY, ΔZ)"))
+        return U
+
+
+def check_sequences(Ys: Sequence[ArrayLike], Us: Sequence[ArrayLike], y_name: str = "Ys", u_name: str = "Us",
+                    held_nodes: Sequence[int] = HELD_NODES,
+                    expect: tuple[int, int] | None = None) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Validate P meshes [N_p, D] and controls [N_p − 1 or N_p, E] (E in {2, 3}, D = 3·n_nodes with
+    ``held_nodes`` in range; ``expect``: required (D, E)) -> float64 lists; ValueError names the array."""
+    held = _check_held_nodes(held_nodes)
+    if isinstance(Ys, (np.ndarray, torch.Tensor)) and np.ndim(Ys) == 2:
+        raise ValueError(f"{y_name} must be a list of [N_p, D] arrays; got one 2-D array (wrap it in a list)")
+    if isinstance(Ys, str) or not hasattr(Ys, "__len__") or len(Ys) == 0:
+        raise ValueError(f"{y_name} must be a non-empty list of [N_p, D] meshes")
+    if isinstance(Us, str) or not hasattr(Us, "__len__") or len(Us) != len(Ys):
+        raise ValueError(f"{u_name} must be a list with one control array per sequence ({len(Ys)})")
+    D, E = expect if expect is not None else (None, None)
+    Y_list, U_list = [], []
+    for p, (Y, U) in enumerate(zip(Ys, Us)):
+        Y, U = _finite_array(Y, f"{y_name}[{p}]"), _finite_array(U, f"{u_name}[{p}]")
+        if Y.ndim != 2 or Y.shape[0] < 2:
+            raise ValueError(f"{y_name}[{p}] must be [N_p ≥ 2, D], got shape {Y.shape}")
+        _check_mesh_dim(Y.shape[1], held, f"{y_name}[{p}]")
+        D = Y.shape[1] if D is None else D
+        if Y.shape[1] != D:
+            raise ValueError(f"{y_name}[{p}] has D = {Y.shape[1]} columns, expected {D}")
+        if U.ndim != 2 or U.shape[0] not in (Y.shape[0] - 1, Y.shape[0]):
+            raise ValueError(f"{u_name}[{p}] must be [N_p − 1 or N_p, E] with N_p = {Y.shape[0]}, got {U.shape}")
+        if U.shape[1] not in (2, 3):
+            raise ValueError(f"{u_name}[{p}] has E = {U.shape[1]}; expected 2 (ΔY, ΔZ) or 3 (ΔX, ΔY, ΔZ)")
+        E = U.shape[1] if E is None else E
+        if U.shape[1] != E:
+            raise ValueError(f"{u_name}[{p}] has E = {U.shape[1]} columns, expected {E}")
+        Y_list.append(Y)
+        U_list.append(U)
+    return Y_list, U_list
+
+
+def _check_held_nodes(held_nodes: Sequence[int]) -> tuple[int, ...]:
+    if isinstance(held_nodes, (str, bytes)) or not isinstance(held_nodes, Sequence) or not held_nodes or \
+            any(isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 0 for k in held_nodes) or \
+            len(set(held_nodes)) != len(held_nodes):
+        raise ValueError(f"held_nodes must be a non-empty sequence of distinct non-negative int node indices, "
+                         f"got {held_nodes!r}")
+    return tuple(int(k) for k in held_nodes)
+
+
+def _check_mesh_dim(D: int, held: tuple[int, ...], name: str) -> None:
+    if D % 3 != 0 or D == 0:
+        raise ValueError(f"{name} has D = {D} columns; a mesh needs D = 3 × n_nodes (192 for the 8×8 cloth)")
+    if max(held) >= D // 3:
+        raise ValueError(f"{name} has {D // 3} nodes (D = {D}); held_nodes {list(held)} are out of range "
+                         "(the 8×8 cloth has D = 192)")
+
+
+def _finite_array(value: ArrayLike, name: str) -> np.ndarray:
+    if isinstance(value, torch.Tensor):
+        value = value.detach().cpu().numpy()
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"{name} must be a numeric array, got {type(value).__name__}") from exc
+    if not np.isfinite(array).all():
+        raise ValueError(f"{name} contains NaN or inf")
+    return array
+
+
+def _held_mean(Y: np.ndarray, held: tuple[int, ...]) -> np.ndarray:
+    """[..., D] -> mean of the held nodes [..., 3]."""
+    return Y.reshape(*Y.shape[:-1], -1, 3)[..., list(held), :].mean(-2)
+
+
+def _pad_deltas(U: np.ndarray) -> np.ndarray:
+    """[..., E] -> [..., 3]: E = 2 is (ΔY, ΔZ) with ΔX = 0."""
+    if U.shape[-1] == 3:
+        return U
+    return np.concatenate([np.zeros(U.shape[:-1] + (1,)), U], axis=-1)

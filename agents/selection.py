@@ -1,0 +1,224 @@
+"""Model selection for the cloth model: fit every candidate, keep the one that predicts held-out
+validation sequences best open loop.
+
+A *candidate* is one combination of frame, structure, latent dimension ``d``, inner-model
+options (constructor keywords of the inner class, e.g. ``dynamics_noise_floor``) and fit
+options (keywords of its ``fit``, e.g. ``optimise_latents``, ``max_iter``). Each is fitted on
+the training sequences and scored on the validation sequences by the mean node distance (m)
+between the true meshes and the open-loop prediction from the controls alone, started at each
+sequence's own initial held edge. The test data is never seen.
+
+>>> result = select_model(Ys, Us, val_Ys, val_Us, latent_dims=(2, 3), progress=False)  # doctest: +SKIP
+>>> result.best                     # the fitted ClothModel with the lowest validation error  # doctest: +SKIP
+>>> print(result.to_markdown())     # one row per candidate  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import itertools
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from agents.cloth_model import FRAMES, HELD_NODES, ClothModel, check_sequences
+from cgpdm.metrics import mean_node_distance
+
+__all__ = ["Candidate", "SelectionResult", "SelectionRow", "select_model", "validation_error"]
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One configuration: frame, structure, ``d``, inner-model and fit keyword options."""
+
+    frame: str
+    structure: str
+    latent_dim: int
+    model_options: Mapping[str, Any] = field(default_factory=dict)
+    fit_options: Mapping[str, Any] = field(default_factory=dict)
+
+    def options_label(self) -> str:
+        """Compact ``key=value`` list of the non-default options (``"defaults"`` if none)."""
+        items = [f"{k}={v}" for k, v in {**self.model_options, **self.fit_options}.items() if k != "progress"]
+        return ", ".join(items) or "defaults"
+
+
+@dataclass(frozen=True)
+class SelectionRow:
+    """Outcome of one candidate: validation error (m; ``inf`` if the fit failed), fit time (s)."""
+
+    candidate: Candidate
+    val_error: float
+    fit_seconds: float
+    status: str = "ok"
+
+    def as_dict(self) -> dict[str, Any]:
+        c = self.candidate
+        return {"frame": c.frame, "structure": c.structure, "latent_dim": c.latent_dim,
+                "options": c.options_label(), "val_error_m": self.val_error,
+                "fit_s": self.fit_seconds, "status": self.status}
+
+
+@dataclass
+class SelectionResult:
+    """The best fitted model and the table of all candidates (in fitting order)."""
+
+    best: ClothModel
+    best_row: SelectionRow
+    rows: list[SelectionRow]
+    models: list[ClothModel | None] = field(default_factory=list)  # filled with keep_models=True
+
+    @property
+    def table(self) -> list[dict[str, Any]]:
+        """One dict per candidate (frame, structure, latent_dim, options, val_error_m, fit_s, status)."""
+        return [row.as_dict() for row in self.rows]
+
+    def to_markdown(self) -> str:
+        """Markdown table, the selected row in bold."""
+        lines = ["| frame | structure | d | options | validation error [m] | fit [s] | status |",
+                 "|---|---|---|---|---|---|---|"]
+        for row in self.rows:
+            r = row.as_dict()
+            err = f"{r['val_error_m']:.4f}" if math.isfinite(r["val_error_m"]) else "failed"
+            if row is self.best_row:
+                err = f"**{err}** (selected)"
+            lines.append(f"| {r['frame']} | {r['structure']} | {r['latent_dim']} | {r['options']} | {err} | "
+                         f"{r['fit_s']:.1f} | {r['status']} |")
+        return "\n".join(lines)
+
+    def to_csv(self) -> str:
+        """CSV text with a header row (columns as :attr:`table`)."""
+        buffer = io.StringIO()
+        writer = csv.DictWriter(buffer, fieldnames=list(self.table[0]), lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(self.table)
+        return buffer.getvalue()
+
+
+def validation_error(model: ClothModel, Ys: Sequence[np.ndarray], Us: Sequence[np.ndarray]) -> float:
+    """Mean over sequences of the mean node distance (m) between ``Y`` [N_p, D] and the open-loop
+    prediction from ``U[:N_p − 1]``, started at the sequence's own initial held edge."""
+    errors = []
+    for p, (Y, U) in enumerate(zip(Ys, Us)):
+        Y, U = np.asarray(Y, dtype=np.float64), np.asarray(U, dtype=np.float64)
+        if U.shape[0] < Y.shape[0] - 1:
+            raise ValueError(f"Us[{p}] has {U.shape[0]} rows; Ys[{p}] needs {Y.shape[0] - 1}")
+        Y_hat = model.predict(U[: Y.shape[0] - 1], ee0=model.held_edge_of(Y[0]))
+        errors.append(mean_node_distance(Y, Y_hat))
+    return float(np.mean(errors))
+
+
+def select_model(
+    Ys: Sequence[np.ndarray],
+    Us: Sequence[np.ndarray],
+    val_Ys: Sequence[np.ndarray],
+    val_Us: Sequence[np.ndarray],
+    latent_dims: Sequence[int] = (2, 3, 4, 6),
+    structures: Sequence[str] = ("advanced", "naive"),
+    frames: Sequence[str] = ("held_edge",),
+    fit_options: Mapping[str, Any] | Sequence[Mapping[str, Any]] | None = None,
+    model_options: Mapping[str, Any] | Sequence[Mapping[str, Any]] | None = None,
+    seed: int = 0,
+    progress: bool = True,
+    model_class: type | None = None,
+    held_nodes: Sequence[int] = HELD_NODES,
+    keep_models: bool = False,
+) -> SelectionResult:
+    """Fit every candidate on ``(Ys, Us)`` and select the lowest open-loop validation error.
+
+    Args:
+        Ys, Us: training meshes [N_p, D] (world frame, m) and controls [N_p − 1 or N_p, E].
+        val_Ys, val_Us: validation sequences, same layout, disjoint from training and test data.
+        latent_dims: ``d`` values to try.
+        structures: inner-model ``structure`` values (CGPDM: ``"advanced"``, ``"naive"``).
+        frames: ClothModel frames to try (``"held_edge"``, ``"world"``).
+        fit_options: keywords for the inner ``fit`` (one mapping, or a sequence of mappings, each
+            a separate candidate axis value). ``progress`` defaults to ``False`` inside.
+        model_options: keywords for the inner constructor besides ``latent_dim``, ``structure``,
+            ``seed`` (one mapping or a sequence, as ``fit_options``).
+        seed: the inner models' seed.
+        progress: a tqdm bar over candidates showing the best error so far.
+        model_class: inner class (default :class:`cgpdm.CGPDM`), called as
+            ``model_class(latent_dim=d, structure=s, seed=seed, **model_options)``.
+        held_nodes: the held mesh nodes (default corners 56, 63).
+        keep_models: also keep every fitted model in ``result.models`` (memory: one GP each).
+
+    Returns:
+        :class:`SelectionResult` (``best`` model, ``best_row``, ``rows`` table). A candidate whose
+        fit raises (e.g. a failed Cholesky) gets error ``inf`` and its message as status.
+
+    Raises:
+        ValueError: an empty axis, an unknown frame, or every candidate failed.
+    """
+    if model_class is None:
+        from cgpdm import CGPDM
+
+        model_class = CGPDM
+    candidates = _candidates(latent_dims, structures, frames, fit_options, model_options)
+    Ys, Us = check_sequences(Ys, Us, "Ys", "Us", held_nodes)  # bad data raises here, not per candidate
+    val_Ys, val_Us = check_sequences(val_Ys, val_Us, "val_Ys", "val_Us", held_nodes,
+                                     expect=(Ys[0].shape[1], Us[0].shape[1]))
+    rows: list[SelectionRow] = []
+    models: list[ClothModel | None] = []
+    best: tuple[float, ClothModel | None, SelectionRow | None] = (math.inf, None, None)
+    bar = tqdm(candidates, desc="select_model", unit="fit", disable=not progress)
+    for cand in bar:
+        bar.set_postfix_str(f"{cand.frame} {cand.structure} d={cand.latent_dim}")
+        model, row = _evaluate(cand, model_class, seed, held_nodes, Ys, Us, val_Ys, val_Us)
+        rows.append(row)
+        models.append(model if keep_models else None)
+        if row.val_error < best[0]:
+            best = (row.val_error, model, row)
+        bar.set_postfix_str(f"best {best[0]:.4f} m")
+    bar.close()
+    if best[1] is None:
+        raise ValueError("every candidate failed to fit: " + "; ".join(r.status for r in rows))
+    return SelectionResult(best=best[1], best_row=best[2], rows=rows, models=models)
+
+
+def _evaluate(cand: Candidate, model_class: type, seed: int, held_nodes: Sequence[int], Ys, Us, val_Ys,
+              val_Us) -> tuple[ClothModel | None, SelectionRow]:
+    """Fit one candidate and score it; failures of the fit become a row with error ``inf``."""
+    inner = model_class(latent_dim=cand.latent_dim, structure=cand.structure, seed=seed, **cand.model_options)
+    model = ClothModel(inner, frame=cand.frame, held_nodes=held_nodes)
+    start = time.perf_counter()
+    try:
+        model.fit(Ys, Us, **{"progress": False, **cand.fit_options})
+    except (ArithmeticError, RuntimeError, ValueError) as exc:  # e.g. cgpdm.CholeskyError (a ValueError)
+        return None, SelectionRow(cand, math.inf, time.perf_counter() - start, f"fit failed: {exc}")
+    elapsed = time.perf_counter() - start
+    error = validation_error(model, val_Ys, val_Us)
+    return model, SelectionRow(cand, error if math.isfinite(error) else math.inf, elapsed,
+                               "ok" if math.isfinite(error) else "non-finite prediction")
+
+
+def _candidates(latent_dims, structures, frames, fit_options, model_options) -> list[Candidate]:
+    fit_axis, model_axis = _option_axis(fit_options, "fit_options"), _option_axis(model_options, "model_options")
+    for name, axis in (("latent_dims", latent_dims), ("structures", structures), ("frames", frames)):
+        if isinstance(axis, (str, bytes)) or len(axis) == 0:
+            raise ValueError(f"{name} must be a non-empty sequence, got {axis!r}")
+    bad = [f for f in frames if f not in FRAMES]
+    if bad:
+        raise ValueError(f"frames must be among {FRAMES}, got {bad}")
+    for d in latent_dims:
+        if isinstance(d, bool) or not isinstance(d, (int, np.integer)) or d < 1:
+            raise ValueError(f"latent_dims must hold positive ints, got {d!r}")
+    return [Candidate(f, s, int(d), dict(m), dict(o))
+            for f, s, d, m, o in itertools.product(frames, structures, latent_dims, model_axis, fit_axis)]
+
+
+def _option_axis(options, name: str) -> list[Mapping[str, Any]]:
+    if options is None:
+        return [{}]
+    if isinstance(options, Mapping):
+        return [options]
+    if isinstance(options, (str, bytes)) or not isinstance(options, Sequence) or len(options) == 0 \
+            or not all(isinstance(o, Mapping) for o in options):
+        raise ValueError(f"{name} must be a mapping or a non-empty sequence of mappings, got {options!r}")
+    return list(options)
