@@ -86,6 +86,7 @@ Usage
 
 from __future__ import annotations
 
+from cgpdm.baselines import PCALinear
 from cgpdm.kernels import Kernel, Linear, Scale, SquaredExponential, Sum, WhiteNoise
 from cgpdm.linalg import CholeskyError
 from cgpdm.metrics import mean_node_distance, prediction_error, rmse
@@ -98,6 +99,7 @@ __all__ = [
     "CholeskyError",
     "Kernel",
     "Linear",
+    "PCALinear",
     "Scale",
     "SquaredExponential",
     "Sum",

@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -15,14 +14,15 @@ from tqdm.auto import tqdm
 
 from cgpdm import linalg
 from cgpdm.kernels import Linear, Scale, SquaredExponential, WhiteNoise
-from cgpdm.metrics import prediction_error
+from cgpdm.pca import principal_axes
+from cgpdm.prediction import RolloutMixin
 from cgpdm.serialization import read_payload, write_payload
+from cgpdm.validation import (ArrayLike, ModelInputs, TrainingData, check_dtype, check_encode_options, check_fit_options, check_latent_dim,
+                             output_scales)
 
 __all__ = ["CGPDM"]
 
-ArrayLike = np.ndarray | torch.Tensor
 STRUCTURES = ("naive", "advanced")
-_CONSTANT_OUTPUT_RTOL = 1e-9  # output columns with std below this × max std carry no signal
 # dynamics_noise_floor="auto": chosen on PyBullet cloth and the D = 60 pendulum (CGPDM docstring).
 _AUTO_NOISE_FLOOR: dict[str, float | None] = {"naive": 0.3, "advanced": None}
 # fit(optimise_latents="auto"): chosen on PyBullet cloth, the lifted and the D = 60 pendulum (fit docstring).
@@ -31,16 +31,7 @@ _ENCODE_CANDIDATES = 8  # nearest training latents scored by encode's objective 
 _DECODE_CHUNK_ELEMENTS = 1 << 20  # rows × N per decoding chunk (≈ 8 MB of kernel in float64)
 
 
-@dataclass
-class _TrainingData:
-    """Concatenated training sequences (torch, on the model's device)."""
-
-    Y: torch.Tensor  # [N, D] raw observations
-    U: torch.Tensor  # [N, E] controls, row t of a sequence drives t -> t + 1; last row unused
-    lengths: list[int]  # N_p per sequence
-
-
-class CGPDM(nn.Module):
+class CGPDM(ModelInputs, RolloutMixin, nn.Module):
     """Controlled GPDM: latent map ``y = g(x) + n_y`` and dynamics ``x⁺ − x = h(x, u) + n_x``.
 
     Args:
@@ -87,8 +78,7 @@ class CGPDM(nn.Module):
         dtype: torch.dtype = torch.float64,
     ) -> None:
         super().__init__()
-        if isinstance(latent_dim, bool) or not isinstance(latent_dim, (int, np.integer)) or latent_dim < 1:
-            raise ValueError(f"latent_dim must be a positive int, got {latent_dim!r}")
+        latent_dim = check_latent_dim(latent_dim)
         if structure not in STRUCTURES:
             raise ValueError(f"structure must be one of {STRUCTURES}, got {structure!r}")
         if balance != "auto" and not (
@@ -101,8 +91,7 @@ class CGPDM(nn.Module):
         ):
             raise ValueError(f"dynamics_noise_floor must be None, 'auto' or a non-negative finite float, "
                              f"got {dynamics_noise_floor!r}")
-        if dtype not in (torch.float32, torch.float64):
-            raise ValueError(f"dtype must be torch.float32 or torch.float64, got {dtype!r}")
+        check_dtype(dtype)
         self.latent_dim = int(latent_dim)
         self.structure = structure
         self.balance = balance
@@ -118,42 +107,6 @@ class CGPDM(nn.Module):
         self._fitted = False
 
     # ------------------------------------------------------------------ properties
-
-    @property
-    def observation_dim(self) -> int:
-        """``D``."""
-        self._require_data()
-        return self._data.Y.shape[1]
-
-    @property
-    def control_dim(self) -> int:
-        """``E`` (0 for plain GPDM)."""
-        self._require_data()
-        return self._data.U.shape[1]
-
-    @property
-    def sequence_lengths(self) -> list[int]:
-        """``[N_1, …, N_P]`` of the training sequences."""
-        self._require_data()
-        return list(self._data.lengths)
-
-    @property
-    def latent_trajectories(self) -> list[np.ndarray]:
-        """Training latent states per sequence, a list of [N_p, d] numpy arrays."""
-        self._require_data()
-        X = self.X.detach().cpu().numpy()
-        return [X[s:e].copy() for s, e in self._bounds()]
-
-    @property
-    def x0(self) -> np.ndarray:
-        """[d] mean of the training sequences' initial latent states (numpy)."""
-        return self._x0_tensor().cpu().numpy()
-
-    @property
-    def Y_mean(self) -> np.ndarray:
-        """[D] training mean subtracted from ``Y`` before the zero-mean GPs (numpy)."""
-        self._require_data()
-        return self._Y_mean.cpu().numpy()
 
     @property
     def balance_value(self) -> float:
@@ -232,24 +185,9 @@ class CGPDM(nn.Module):
         Returns:
             ``self``.
         """
-        if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 0:
-            raise ValueError(f"max_iter must be a non-negative int, got {max_iter!r}")
-        if not (isinstance(tol, (int, float)) and tol >= 0):
-            raise ValueError(f"tol must be a non-negative float, got {tol!r}")
-        if validation_every < 1:
-            raise ValueError(f"validation_every must be ≥ 1, got {validation_every!r}")
-        if not (isinstance(optimise_latents, (bool, np.bool_)) or optimise_latents == "auto"):
-            raise TypeError(f"optimise_latents must be a bool or 'auto', got {optimise_latents!r}")
-        if isinstance(latent_warmup, bool) or not isinstance(latent_warmup, (int, np.integer)) \
-                or latent_warmup < 0:
-            raise ValueError(f"latent_warmup must be a non-negative int, got {latent_warmup!r}")
+        check_fit_options(max_iter, tol, validation_every, optimise_latents, latent_warmup)
         data = self._prepare_training_data(Ys, Us)
-        val = None
-        if validation is not None:
-            if not (isinstance(validation, (tuple, list)) and len(validation) == 2):
-                raise ValueError("validation must be a pair (Ys_val, Us_val)")
-            val = self._prepare_sequences(validation[0], validation[1], "validation Ys", "validation Us",
-                                          expect_D=data.Y.shape[1], expect_E=data.U.shape[1])
+        val = self._prepare_validation(validation, data)
         self._initialise(data)
         self.loss_history = []
         self.validation_history = []
@@ -467,89 +405,6 @@ class CGPDM(nn.Module):
         var = v.clamp_min(0.0)[:, None] * torch.exp(-2.0 * self.log_w_y.detach())
         return mean, var * self._active
 
-    def predict(self, U: ArrayLike, return_var: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
-        """Open-loop mean prediction from :attr:`x0` under controls ``U``.
-
-        Args:
-            U: [T, E] controls (a [T, 0] array when E = 0).
-            return_var: also return the decoder variance ``v_y·W_y⁻²`` along the mean latent
-                trajectory (latent uncertainty is not propagated; use :meth:`rollout` with
-                ``n_samples`` for that).
-
-        Returns:
-            ``Y_hat`` [T + 1, D] (numpy), and ``Y_var`` [T + 1, D] if ``return_var``.
-        """
-        self._require_fitted()
-        U_t = self._as_tensor(U, "U")
-        if U_t.ndim != 2 or U_t.shape[1] != self.control_dim:
-            raise ValueError(f"U must have shape [T, E={self.control_dim}], got {tuple(U_t.shape)}")
-        X = self._rollout_latent(self._x0_tensor()[None], U_t[None], sample=False, generator=None)[0]
-        mean, var = self.decode(X)
-        if return_var:
-            return mean.cpu().numpy(), var.cpu().numpy()
-        return mean.cpu().numpy()
-
-    def rollout(
-        self,
-        U: ArrayLike,
-        x0: ArrayLike | None = None,
-        n_samples: int | None = None,
-        seed: int | None = None,
-        return_Y: bool = True,
-    ) -> tuple[np.ndarray, np.ndarray | None]:
-        """Batched open-loop trajectories (vectorised over the batch, one loop over time).
-
-        Args:
-            U: [B, T, E] controls.
-            x0: initial latent state, [d] (shared) or [B, d]; default :attr:`x0`.
-            n_samples: ``None`` for mean propagation ``x_{t+1} = μ_x(x_t, u_t)``; an int ``S``
-                draws ``x_{t+1} ~ N(μ_x, v_x·W_x⁻²)`` for ``S`` samples per control sequence.
-            seed: seed for the samples (``None``: the model's generator, seeded at construction).
-            return_Y: decode the latent trajectories (``False`` skips it: latent-only, faster).
-
-        Returns:
-            ``(X, Y)`` numpy arrays. Mean propagation: ``X`` [B, T+1, d], ``Y`` [B, T+1, D].
-            Sampling: ``X`` [B, S, T+1, d], ``Y`` [B, S, T+1, D]. ``Y`` is the decoder mean at
-            each latent state (no observation noise added); ``None`` if not ``return_Y``.
-        """
-        self._require_fitted()
-        U_t = self._as_tensor(U, "U")
-        if U_t.ndim != 3 or U_t.shape[2] != self.control_dim:
-            raise ValueError(f"U must have shape [B, T, E={self.control_dim}], got {tuple(U_t.shape)}")
-        B, T = U_t.shape[0], U_t.shape[1]
-        X0 = self._initial_states(x0, B)
-        if n_samples is None:
-            X = self._rollout_latent(X0, U_t, sample=False, generator=None)
-            lead: tuple[int, ...] = (B,)
-        else:
-            if isinstance(n_samples, bool) or not isinstance(n_samples, (int, np.integer)) or n_samples < 1:
-                raise ValueError(f"n_samples must be None or a positive int, got {n_samples!r}")
-            generator = self._generator if seed is None else \
-                torch.Generator(device=self.device).manual_seed(int(seed))
-            X = self._rollout_latent(X0.repeat_interleave(n_samples, 0), U_t.repeat_interleave(n_samples, 0),
-                                     sample=True, generator=generator)
-            lead = (B, int(n_samples))
-        Y = self._decode_mean(X.reshape(-1, self.latent_dim)).reshape(*lead, T + 1, -1) if return_Y else None
-        X_np = X.reshape(*lead, T + 1, self.latent_dim).cpu().numpy()
-        return X_np, (Y.cpu().numpy() if Y is not None else None)
-
-    @torch.no_grad()
-    def _rollout_latent(self, X0: torch.Tensor, U: torch.Tensor, sample: bool,
-                        generator: torch.Generator | None) -> torch.Tensor:
-        """[M, d], [M, T, E] -> latent trajectories [M, T + 1, d] (torch)."""
-        M, T = U.shape[0], U.shape[1]
-        out = X0.new_empty(M, T + 1, self.latent_dim)
-        out[:, 0] = X0
-        x = X0
-        for t in range(T):
-            if sample:
-                mean, var = self.dynamics(x, U[:, t])
-                noise = torch.randn(mean.shape, generator=generator, dtype=self.dtype, device=self.device)
-                x = mean + var.sqrt() * noise
-            else:
-                x = self._dynamics_mean(x, U[:, t])
-            out[:, t + 1] = x
-        return out
 
     def _dynamics_mean(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         x_tilde = torch.cat([x, u], dim=1)
@@ -608,26 +463,10 @@ class CGPDM(nn.Module):
             [B, d] torch tensor.
         """
         self._require_fitted()
+        check_encode_options(use_variance, n_starts, max_iter)
         Y_t = self._as_matrix(Y, "Y", self.observation_dim)
         B = Y_t.shape[0]
-        prior = None
-        if x_prior is not None:
-            mu = self._as_matrix(x_prior, "x_prior", self.latent_dim)
-            if mu.shape[0] != B:
-                raise ValueError(f"x_prior must have {B} rows like Y, got {mu.shape[0]}")
-            if prior_var is None:
-                var = self._Delta_train.var(0, unbiased=False).clamp_min(1e-12).expand(B, -1)
-            else:
-                var = self._as_tensor(prior_var, "prior_var")
-                if var.ndim > 2 or not all(n in (1, m) for n, m in zip(var.shape[::-1], (self.latent_dim, B))):
-                    raise ValueError(f"prior_var must be a float, [d={self.latent_dim}] or [B={B}, d], "
-                                     f"got shape {tuple(var.shape)}")
-                var = var.expand(B, self.latent_dim)
-                if not bool((var > 0).all()):
-                    raise ValueError("prior_var must be positive")
-            prior = (mu, var)
-        elif prior_var is not None:
-            raise ValueError("prior_var given without x_prior")
+        prior = self._encode_prior(x_prior, prior_var, B)
         starts, candidates = self._warm_starts(Y_t, n_starts)  # [B, K, d], [B, k, d]
         k = candidates.shape[1]
         scorer = _EncodeObjective(self, Y_t.repeat_interleave(k, 0), None if prior is None else
@@ -675,7 +514,7 @@ class CGPDM(nn.Module):
         tensors.update({f"cache.{k}": getattr(self, f"_{k}").detach().cpu() for k in _CACHE_KEYS})
         tensors.update({"data.Y": self._data.Y.cpu(), "data.U": self._data.U.cpu(),
                         "data.lengths": torch.tensor(self._data.lengths, dtype=torch.int64)})
-        config = {"latent_dim": self.latent_dim, "structure": self.structure,
+        config = {"model_class": "CGPDM", "latent_dim": self.latent_dim, "structure": self.structure,
                   "balance": self.balance, "dynamics_noise_floor": self.dynamics_noise_floor,
                   "seed": self.seed, "dtype": str(self.dtype).removeprefix("torch.")}
         history = {"loss_history": [float(v) for v in self.loss_history],
@@ -692,13 +531,16 @@ class CGPDM(nn.Module):
             ValueError: corrupt, truncated, foreign or inconsistent file.
         """
         body = read_payload(path)
+        found = body["config"].get("model_class", "CGPDM") if isinstance(body["config"], dict) else None
+        if found != "CGPDM":
+            raise ValueError(f"{str(path)!r} holds a {found!r} model, not a CGPDM")
         try:
             config, tensors = body["config"], body["tensors"]
             dtype = {"float32": torch.float32, "float64": torch.float64}[config["dtype"]]
             model = cls(latent_dim=config["latent_dim"], structure=config["structure"],
                         balance=config["balance"], dynamics_noise_floor=config.get("dynamics_noise_floor"),
                         seed=config["seed"], device=device, dtype=dtype)
-            data = _TrainingData(Y=tensors["data.Y"].to(model.device), U=tensors["data.U"].to(model.device),
+            data = TrainingData(Y=tensors["data.Y"].to(model.device), U=tensors["data.U"].to(model.device),
                                  lengths=[int(n) for n in tensors["data.lengths"].tolist()])
             model._initialise(data)
             state = {k.removeprefix("param."): v for k, v in tensors.items() if k.startswith("param.")}
@@ -723,112 +565,10 @@ class CGPDM(nn.Module):
         model._fitted = True
         return model
 
-    # ------------------------------------------------------------------ internals: data
-
-    def _prepare_training_data(self, Ys, Us) -> _TrainingData:
-        Y_list, U_list = self._prepare_sequences(Ys, Us, "Ys", "Us")
-        D = Y_list[0].shape[1]
-        if self.latent_dim > D:
-            raise ValueError(f"latent_dim = {self.latent_dim} exceeds the observation dimension D = {D}")
-        return _TrainingData(Y=torch.cat(Y_list), U=torch.cat(U_list), lengths=[y.shape[0] for y in Y_list])
-
-    def _prepare_sequences(self, Ys, Us, y_name: str, u_name: str, expect_D: int | None = None,
-                           expect_E: int | None = None) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
-        """Validate ragged sequences -> (Y list [N_p, D], U list [N_p, E]; U's last row zero-padded)."""
-        if isinstance(Ys, (np.ndarray, torch.Tensor)) and np.ndim(Ys) == 2:
-            raise ValueError(f"{y_name} must be a list of [N_p, D] arrays; got one 2-D array (wrap it in a list)")
-        if not isinstance(Ys, (Sequence, np.ndarray, torch.Tensor)) or isinstance(Ys, str) or len(Ys) == 0:
-            raise ValueError(f"{y_name} must be a non-empty list of [N_p, D] arrays")
-        if Us is not None and (isinstance(Us, str) or len(Us) != len(Ys)):
-            raise ValueError(f"{u_name} must be None or a list with one array per sequence "
-                             f"({len(Ys)}), got {len(Us) if not isinstance(Us, str) else Us!r}")
-        Y_list, U_list = [], []
-        for p in range(len(Ys)):
-            Y = self._as_tensor(Ys[p], f"{y_name}[{p}]")
-            if Y.ndim != 2:
-                raise ValueError(f"{y_name}[{p}] must be 2-D [N_p, D], got shape {tuple(Y.shape)}")
-            if Y.shape[0] < 2:
-                raise ValueError(f"{y_name}[{p}] has {Y.shape[0]} time steps; each sequence needs at least 2")
-            D = expect_D if expect_D is not None else Y_list[0].shape[1] if Y_list else Y.shape[1]
-            if Y.shape[1] != D or D == 0:
-                raise ValueError(f"{y_name}[{p}] has D = {Y.shape[1]} columns, expected {D}"
-                                 + (" (as in the training data)" if expect_D is not None else f" (as {y_name}[0])"))
-            N_p = Y.shape[0]
-            if Us is None:
-                if expect_E:
-                    raise ValueError(f"{u_name} is None but the model has E = {expect_E} controls")
-                U = Y.new_zeros(N_p, 0)
-            else:
-                U = self._as_tensor(Us[p], f"{u_name}[{p}]")
-                if U.ndim != 2:
-                    raise ValueError(f"{u_name}[{p}] must be 2-D [N_p - 1, E] or [N_p, E], got shape {tuple(U.shape)}")
-                if U.shape[0] not in (N_p - 1, N_p):
-                    raise ValueError(f"{u_name}[{p}] has {U.shape[0]} rows but {y_name}[{p}] has N_p = {N_p}; "
-                                     f"expected {N_p - 1} or {N_p}")
-                E = expect_E if expect_E is not None else U_list[0].shape[1] if U_list else U.shape[1]
-                if U.shape[1] != E:
-                    raise ValueError(f"{u_name}[{p}] has E = {U.shape[1]} columns, expected {E}")
-                if U.shape[0] == N_p - 1:
-                    U = torch.cat([U, U.new_zeros(1, U.shape[1])])
-            Y_list.append(Y)
-            U_list.append(U)
-        return Y_list, U_list
-
-    def _as_tensor(self, value: ArrayLike | float, name: str) -> torch.Tensor:
-        try:
-            tensor = torch.as_tensor(value, dtype=self.dtype, device=self.device)
-        except (TypeError, ValueError, RuntimeError) as exc:
-            raise TypeError(f"{name} must be a numeric array, got {type(value).__name__}") from exc
-        if not bool(torch.isfinite(tensor).all()):
-            raise ValueError(f"{name} contains NaN or inf")
-        return tensor
-
-    def _as_matrix(self, value: ArrayLike, name: str, columns: int) -> torch.Tensor:
-        tensor = self._as_tensor(value, name)
-        if tensor.ndim != 2 or tensor.shape[1] != columns:
-            raise ValueError(f"{name} must have shape [B, {columns}], got {tuple(tensor.shape)}")
-        return tensor
-
-    def _controls_for(self, u: ArrayLike | None, B: int) -> torch.Tensor:
-        if u is None:
-            if self.control_dim:
-                raise ValueError(f"u is required: the model has E = {self.control_dim} controls")
-            return torch.zeros(B, 0, dtype=self.dtype, device=self.device)
-        u = self._as_matrix(u, "u", self.control_dim)
-        if u.shape[0] != B:
-            raise ValueError(f"u must have {B} rows like x, got {u.shape[0]}")
-        return u
-
-    def _initial_states(self, x0: ArrayLike | None, B: int) -> torch.Tensor:
-        if x0 is None:
-            return self._x0_tensor().expand(B, -1).clone()
-        x0_t = self._as_tensor(x0, "x0")
-        if x0_t.shape == (self.latent_dim,):
-            return x0_t.expand(B, -1).clone()
-        if x0_t.shape != (B, self.latent_dim):
-            raise ValueError(f"x0 must have shape [d={self.latent_dim}] or [B={B}, d], got {tuple(x0_t.shape)}")
-        return x0_t
-
-    def _bounds(self) -> list[tuple[int, int]]:
-        ends = np.cumsum(self._data.lengths).tolist()
-        return list(zip([0] + ends[:-1], ends))
-
-    def _x0_tensor(self) -> torch.Tensor:
-        self._require_data()
-        starts = torch.tensor([s for s, _ in self._bounds()], device=self.device)
-        return self.X.detach()[starts].mean(0)
-
-    def _require_data(self) -> None:
-        if not hasattr(self, "_data"):
-            raise RuntimeError("the model has no training data yet: call fit(Ys, Us) first")
-
-    def _require_fitted(self) -> None:
-        if not self._fitted:
-            raise RuntimeError("the model is not fitted yet: call fit(Ys, Us) first")
 
     # ------------------------------------------------------------------ internals: initialisation
 
-    def _initialise(self, data: _TrainingData) -> None:
+    def _initialise(self, data: TrainingData) -> None:
         """Store the data, PCA-initialise X and set up kernels and hyperparameters."""
         self._data = data
         d, E = self.latent_dim, data.U.shape[1]
@@ -838,10 +578,7 @@ class CGPDM(nn.Module):
         self._U_in = data.U[self._in_idx]
         self._Y_mean = data.Y.mean(0)
         self._Yc = data.Y - self._Y_mean
-        std = self._Yc.std(0, unbiased=False)
-        self._active = std > _CONSTANT_OUTPUT_RTOL * std.max()
-        if not bool(self._active.any()):
-            raise ValueError("Ys are constant: every output column has zero variance")
+        std, self._active = output_scales(self._Yc)
         X = _pca_init(self._Yc, d)
         self.X = nn.Parameter(X)
         w_y = torch.where(self._active, 1.0 / std.clamp_min(torch.finfo(self.dtype).tiny), torch.ones_like(std))
@@ -907,17 +644,6 @@ class CGPDM(nn.Module):
         self._linear_encoder = torch.linalg.lstsq(self._Yc, X).solution
         self._fitted = True
 
-    def _validation_error(self, val: tuple[list[torch.Tensor], list[torch.Tensor]], metric: str) -> float:
-        """Open-loop error on validation sequences (padded to a common horizon, one batched rollout)."""
-        Y_list, U_list = val
-        T = max(y.shape[0] for y in Y_list) - 1
-        U = torch.zeros(len(U_list), T, self.control_dim, dtype=self.dtype, device=self.device)
-        for i, u in enumerate(U_list):
-            U[i, : u.shape[0] - 1] = u[:-1]
-        _, Y_hat = self.rollout(U)
-        true = np.concatenate([y.cpu().numpy() for y in Y_list])
-        pred = np.concatenate([Y_hat[i, : y.shape[0]] for i, y in enumerate(Y_list)])
-        return prediction_error(true, pred, metric)
 
 
 _CACHE_KEYS = ("L_y", "alpha_y", "L_x", "alpha_x", "Delta_train", "X_tilde_train", "linear_encoder")
@@ -927,12 +653,7 @@ def _pca_init(Yc: torch.Tensor, d: int) -> torch.Tensor:
     """First ``d`` principal-component scores of centred ``Yc`` [N, D], scaled so the first has
     unit standard deviation (relative PCA geometry kept); each axis' sign makes its largest-
     magnitude loading positive (deterministic)."""
-    _, S, Vh = torch.linalg.svd(Yc, full_matrices=False)
-    V = Vh[:d].T  # [D, d]
-    pivot = V.abs().argmax(0)
-    signs = torch.sign(V[pivot, torch.arange(d, device=V.device)])
-    V = V * torch.where(signs == 0, torch.ones_like(signs), signs)
-    scores = Yc @ V
+    scores = Yc @ principal_axes(Yc, d)
     scale = scores[:, 0].std(unbiased=False).clamp_min(torch.finfo(Yc.dtype).tiny)
     return (scores / scale).contiguous()
 

@@ -46,9 +46,9 @@ from tqdm.auto import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from cgpdm import CGPDM, mean_node_distance  # noqa: E402
+from cgpdm import CGPDM, PCALinear, mean_node_distance  # noqa: E402
 from cloth_gym.utils import atomic_open  # noqa: E402
-from tests.synthetic import PCALinearBaseline, benchmark_sequences, open_loop_error  # noqa: E402
+from tests.synthetic import benchmark_sequences, open_loop_error  # noqa: E402
 
 STRUCTURES = ("advanced", "naive")
 LATENTS = {"auto": "auto", "joint": True, "fixed": False}  # --latents label -> fit(optimise_latents=...)
@@ -299,7 +299,7 @@ def main() -> None:
     for config, seed in tqdm(jobs, desc="balance study", unit="fit"):
         train, val = split(args, seed, pool)
         if seed not in baseline:
-            base = PCALinearBaseline(args.latent_dim).fit(*train)
+            base = PCALinear(args.latent_dim).fit(*train)
             baseline[seed] = open_loop_error(base.predict, list(test[1]), list(test[0]), mean_node_distance)
         runs.append(run_one(config, seed, train, val, test, args))
     print(markdown_table(runs, baseline, source, args))

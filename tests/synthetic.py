@@ -1,5 +1,6 @@
-"""Synthetic controlled systems with known low-dimensional dynamics, a PCA + linear-dynamics
-baseline and open-loop error metrics, shared by the CGPDM tests and the benchmark scripts.
+"""Synthetic controlled systems with known low-dimensional dynamics and open-loop error metrics,
+shared by the CGPDM tests and the benchmark scripts (the PCA + linear-dynamics yardstick is
+:class:`cgpdm.baselines.PCALinear`).
 
 The system is a driven, damped pendulum (state θ [rad], ω [rad/s]; control: torque per unit
 inertia u [rad/s²]) integrated with RK4 at ``substeps`` × the 20 Hz sampling rate, control held
@@ -198,48 +199,6 @@ def benchmark_sequences(
         Ys, Us = cloth_sequences(n_sequences, seed=seed, n_steps=n_steps)
         return Ys, Us, Ys
     return lifted_cloth_sequences(n_sequences, n_steps, seed)
-
-
-class PCALinearBaseline:
-    """PCA to ``latent_dim`` + least-squares linear dynamics x_{t+1} − x_t = A x_t + B u_t + c.
-
-    Fit on sequences Ys [N_p, D], Us [N_p − 1, E] (or [N_p, E], last row unused); predicts open
-    loop from the mean training initial latent and decodes by the PCA inverse.
-    """
-
-    def __init__(self, latent_dim: int = 3) -> None:
-        self.latent_dim = latent_dim
-
-    def fit(self, Ys: Sequence[np.ndarray], Us: Sequence[np.ndarray]) -> PCALinearBaseline:
-        Y = np.concatenate(Ys)
-        self.y_mean = Y.mean(axis=0)
-        _, _, vt = np.linalg.svd(Y - self.y_mean, full_matrices=False)
-        self.components = vt[: self.latent_dim]  # [d, D]
-        inputs, deltas, starts = [], [], []
-        for Y_p, U_p in zip(Ys, Us):
-            X_p = self.encode(Y_p)
-            inputs.append(np.hstack([X_p[:-1], U_p[: len(X_p) - 1], np.ones((len(X_p) - 1, 1))]))
-            deltas.append(np.diff(X_p, axis=0))
-            starts.append(X_p[0])
-        self.coef, *_ = np.linalg.lstsq(np.concatenate(inputs), np.concatenate(deltas), rcond=None)
-        self.x0 = np.mean(starts, axis=0)
-        return self
-
-    def encode(self, Y: np.ndarray) -> np.ndarray:
-        """Observations [T, D] -> PCA latents [T, d]."""
-        return (Y - self.y_mean) @ self.components.T
-
-    def decode(self, X: np.ndarray) -> np.ndarray:
-        """Latents [T, d] -> observations [T, D]."""
-        return X @ self.components + self.y_mean
-
-    def predict(self, U: np.ndarray) -> np.ndarray:
-        """Controls U [T, E] -> open-loop mean observations [T + 1, D] from ``x0``."""
-        x, X = self.x0, [self.x0]
-        for u in U:
-            x = x + np.concatenate([x, u, [1.0]]) @ self.coef
-            X.append(x)
-        return self.decode(np.stack(X))
 
 
 def open_loop_error(

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 import torch
 
-from cgpdm import CGPDM, rmse
-from tests.synthetic import PCALinearBaseline, open_loop_error, pendulum_sequences
+from cgpdm import CGPDM, PCALinear, rmse
+from tests.synthetic import open_loop_error, pendulum_sequences
 
 N_TRAIN, N_TEST, N_STEPS, MAX_ITER, LATENT_DIM = 8, 5, 60, 100, 3
 TRAIN_SEED, TEST_SEED = 0, 100
@@ -41,7 +41,7 @@ def pendulum():
 @pytest.fixture(scope="module")
 def baseline_error(pendulum) -> float:
     (Ys, Us), (_, Ut, Yc) = pendulum
-    return open_loop_error(PCALinearBaseline(LATENT_DIM).fit(Ys, Us).predict, Yc, Ut, rmse)
+    return open_loop_error(PCALinear(LATENT_DIM).fit(Ys, Us).predict, Yc, Ut, rmse)
 
 
 @pytest.fixture(scope="module")

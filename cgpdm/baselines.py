@@ -1,0 +1,273 @@
+"""Yardstick models with the :class:`cgpdm.CGPDM` API, so studies, surrogates and agents can swap
+them in (``from cgpdm import PCALinear`` or ``cgpdm.baselines.PCALinear``).
+
+:class:`PCALinear`: principal component analysis to ``d`` latent dimensions and least-squares
+linear latent dynamics ``x_{t+1} − x_t = A x_t + B u_t + c``, fit in closed form.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+import torch
+
+from cgpdm.pca import principal_axes
+from cgpdm.prediction import RolloutMixin
+from cgpdm.serialization import read_payload, write_payload
+from cgpdm.validation import (ArrayLike, ModelInputs, TrainingData, check_dtype, check_encode_options,
+                              check_fit_options, check_latent_dim, output_scales)
+
+__all__ = ["PCALinear"]
+
+_MODEL_CLASS = "PCALinear"
+_PARAMETER_KEYS = ("Y_mean", "components", "X", "coef", "dynamics_var", "observation_var")
+_LOAD_RTOL = 1e-8  # stored parameters must match a refit of the stored data to this relative error
+
+
+class PCALinear(ModelInputs, RolloutMixin):
+    """PCA + least-squares linear dynamics, the same API as :class:`cgpdm.CGPDM`.
+
+    Model (symbols as in the :mod:`cgpdm` glossary; ``V`` [D, d] the first ``d`` principal axes
+    of the centred training data, orthonormal, sign as :func:`cgpdm.pca.principal_axes`):
+
+    * latents ``x = Vᵀ (y − Y_mean)`` (the PCA scores, unscaled), decoding ``y = Y_mean + V x``;
+    * dynamics ``x_{t+1} = x_t + Cᵀ [x_t; u_t; 1]`` with ``C = [A B c]ᵀ`` [d + E + 1, d] the
+      minimum-norm least-squares fit of the training steps Δ (never across sequences);
+    * ``dynamics`` variance: the residual variance of that regression per latent dimension,
+      ``mean_t (Δ_t − Cᵀ x̃_t)²`` [d] (maximum-likelihood, no degrees-of-freedom correction),
+      the same for every input;
+    * ``decode`` variance: the PCA reconstruction residual per output, ``mean_t (y_t − Y_mean −
+      V x_t)²`` [D], the same for every latent state; constant output columns (as in CGPDM)
+      have zero loadings, mean = their training mean and variance 0.
+
+    Args:
+        latent_dim: ``d``, the number of principal components.
+        seed: seeds the generator used by :meth:`rollout` sampling when no ``seed`` is given.
+        device: torch device for all tensors.
+        dtype: floating dtype (float64 recommended).
+    """
+
+    def __init__(self, latent_dim: int = 3, seed: int = 0, device: str | torch.device = "cpu",
+                 dtype: torch.dtype = torch.float64) -> None:
+        self.latent_dim = check_latent_dim(latent_dim)
+        self.seed = int(seed)
+        self.device = torch.device(device)
+        self.dtype = check_dtype(dtype)
+        self._generator = torch.Generator(device=self.device).manual_seed(self.seed)
+        self.loss_history: list[float] = []  # no iterative fit: kept empty for API parity
+        self.validation_history: list[tuple[int, float]] = []
+        self.n_loss_evaluations = 0
+        self._fitted = False
+
+    # ------------------------------------------------------------------ fitting
+
+    def fit(
+        self,
+        Ys: Sequence[ArrayLike],
+        Us: Sequence[ArrayLike] | None = None,
+        *,
+        max_iter: int = 200,
+        tol: float = 1e-9,
+        validation: tuple[Sequence[ArrayLike], Sequence[ArrayLike] | None] | None = None,
+        validation_every: int = 10,
+        validation_metric: str = "auto",
+        patience: int | None = None,
+        callback: Callable[[int, Any], Any] | None = None,
+        progress: bool = True,
+        history_size: int = 100,
+        optimise_latents: bool | str = "auto",
+        latent_warmup: int = 0,
+    ) -> PCALinear:
+        """Fit in closed form on ``P`` sequences: Ys [N_p, D], Us [N_p − 1, E] or [N_p, E] (last
+        row unused), ``None`` for E = 0 — exactly the data :meth:`cgpdm.CGPDM.fit` takes.
+
+        The optimiser options of :meth:`cgpdm.CGPDM.fit` (``max_iter``, ``tol``, ``patience``,
+        ``callback``, ``progress``, ``history_size``, ``optimise_latents``, ``latent_warmup``) are
+        validated the same way and otherwise ignored (nothing is iterated; ``callback`` is never
+        called). With ``validation=(Ys_val, Us_val)`` the open-loop error of the fitted model
+        (``validation_metric``) is recorded once in :attr:`validation_history` as ``(0, error)``.
+
+        Returns:
+            ``self``.
+        """
+        check_fit_options(max_iter, tol, validation_every, optimise_latents, latent_warmup)
+        if callback is not None and not callable(callback):
+            raise TypeError(f"callback must be callable or None, got {callback!r}")
+        data = self._prepare_training_data(Ys, Us)
+        val = self._prepare_validation(validation, data)
+        self._fit_closed_form(data)
+        self.validation_history = [] if val is None else [(0, self._validation_error(val, validation_metric))]
+        return self
+
+    @torch.no_grad()
+    def _fit_closed_form(self, data: TrainingData) -> None:
+        """PCA of the training data, then the least-squares dynamics and both residual variances."""
+        self._set_data(data)
+        Yc = data.Y - self._Y_mean
+        Yc = Yc * self._active  # constant columns carry no signal: exactly zero loadings
+        V = principal_axes(Yc, self.latent_dim)
+        X = Yc @ V
+        inputs, Delta = self._regression(X)
+        coef = torch.linalg.pinv(inputs) @ Delta  # minimum-norm least squares (as numpy's lstsq)
+        self._set_parameters(Y_mean=self._Y_mean, components=V, X=X, coef=coef,
+                             dynamics_var=(Delta - inputs @ coef).square().mean(0),
+                             observation_var=(Yc - X @ V.T).square().mean(0))
+
+    def _set_data(self, data: TrainingData) -> None:
+        self._data = data
+        in_idx = [t for (s, e) in self._bounds() for t in range(s, e - 1)]
+        self._in_idx = torch.tensor(in_idx, dtype=torch.long, device=self.device)
+        self._out_idx = self._in_idx + 1
+        self._Y_mean = data.Y.mean(0)
+        _, self._active = output_scales(data.Y - self._Y_mean)
+
+    def _regression(self, X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``([x_t; u_t; 1] [N − P, d + E + 1], Δ [N − P, d])`` of latent trajectories X [N, d]."""
+        X_in = X[self._in_idx]
+        ones = X.new_ones(X_in.shape[0], 1)
+        return torch.cat([X_in, self._data.U[self._in_idx], ones], dim=1), X[self._out_idx] - X_in
+
+    def _set_parameters(self, **tensors: torch.Tensor) -> None:
+        self._Y_mean = tensors["Y_mean"]
+        self._components = tensors["components"]
+        self.X = tensors["X"]
+        self._coef = tensors["coef"]
+        self._dynamics_var = tensors["dynamics_var"]
+        self._observation_var = tensors["observation_var"]
+        self._Delta_train = self.X[self._out_idx] - self.X[self._in_idx]
+        self._fitted = True
+
+    # ------------------------------------------------------------------ prediction
+
+    @property
+    def coefficients(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(A [d, d], B [d, E], c [d])`` of ``x_{t+1} − x_t = A x_t + B u_t + c`` (numpy)."""
+        self._require_fitted()
+        C = self._coef.cpu().numpy()
+        d = self.latent_dim
+        return C[:d].T.copy(), C[d:-1].T.copy(), C[-1].copy()
+
+    @property
+    def components(self) -> np.ndarray:
+        """``V`` [D, d]: the principal axes (orthonormal columns), numpy."""
+        self._require_fitted()
+        return self._components.cpu().numpy()
+
+    @torch.no_grad()
+    def dynamics(self, x: ArrayLike, u: ArrayLike | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """One batched step: x [B, d], u [B, E] (``None`` when E = 0) -> ``(mean [B, d], var [B, d])``
+        torch; ``mean = x + A x + B u + c``, ``var`` the regression's residual variance."""
+        self._require_fitted()
+        x = self._as_matrix(x, "x", self.latent_dim)
+        u = self._controls_for(u, x.shape[0])
+        return self._dynamics_mean(x, u), self._dynamics_var.expand(x.shape[0], -1).clone()
+
+    def _dynamics_mean(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        return x + torch.cat([x, u, x.new_ones(x.shape[0], 1)], dim=1) @ self._coef
+
+    @torch.no_grad()
+    def decode(self, X: ArrayLike) -> tuple[torch.Tensor, torch.Tensor]:
+        """Latents X [B, d] -> ``(mean [B, D], var [B, D])`` torch; ``mean = Y_mean + V x``,
+        ``var`` the per-output PCA reconstruction residual (0 on constant columns)."""
+        self._require_fitted()
+        X = self._as_matrix(X, "X", self.latent_dim)
+        return self._decode_mean(X), self._observation_var.expand(X.shape[0], -1).clone()
+
+    def _decode_mean(self, X: torch.Tensor) -> torch.Tensor:
+        return self._Y_mean + X @ self._components.T
+
+    @torch.no_grad()
+    def encode(self, Y: ArrayLike, x_prior: ArrayLike | None = None, prior_var: float | ArrayLike | None = None,
+               use_variance: bool = False, n_starts: int = 1, max_iter: int = 100) -> torch.Tensor:
+        """Latents of observations Y [B, D] -> [B, d] torch, in closed form.
+
+        Without a prior: the least-squares projection ``x = Vᵀ (y − Y_mean)``. With ``x_prior``
+        [B, d] and ``prior_var`` (a float, [d] or [B, d]; default: the per-dimension variance of
+        the training steps Δ): the posterior mean under ``y ~ N(Y_mean + V x, σ² I)``, with ``σ²``
+        the mean reconstruction residual over the varying outputs, and ``x ~ N(x_prior,
+        prior_var)``: ``x = (v·Vᵀ(y − Y_mean) + σ²·x_prior) / (v + σ²)`` per dimension (V is
+        orthonormal). ``use_variance``, ``n_starts`` and ``max_iter`` (CGPDM's solver options)
+        are validated as there and otherwise unused: there is nothing to iterate.
+        """
+        self._require_fitted()
+        check_encode_options(use_variance, n_starts, max_iter)
+        Y_t = self._as_matrix(Y, "Y", self.observation_dim)
+        prior = self._encode_prior(x_prior, prior_var, Y_t.shape[0])
+        x = (Y_t - self._Y_mean) @ self._components
+        if prior is None:
+            return x
+        mu, var = prior
+        noise = self._observation_var[self._active].mean()
+        return (var * x + noise * mu) / (var + noise)
+
+    # ------------------------------------------------------------------ persistence
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write the fitted model to one file, atomically (see :mod:`cgpdm.serialization`)."""
+        self._require_fitted()
+        from cgpdm import __version__
+
+        tensors = {f"param.{k}": getattr(self, "X" if k == "X" else f"_{k}").detach().cpu()
+                   for k in _PARAMETER_KEYS}
+        tensors.update({"data.Y": self._data.Y.cpu(), "data.U": self._data.U.cpu(),
+                        "data.lengths": torch.tensor(self._data.lengths, dtype=torch.int64)})
+        config = {"model_class": _MODEL_CLASS, "latent_dim": self.latent_dim, "seed": self.seed,
+                  "dtype": str(self.dtype).removeprefix("torch.")}
+        history = {"validation_history": [[int(i), float(e)] for i, e in self.validation_history]}
+        write_payload(path, {"library_version": __version__, "config": config, "tensors": tensors,
+                             "history": history})
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, device: str | torch.device = "cpu") -> PCALinear:
+        """Read a model written by :meth:`save`; it predicts bit-identically (the fitted tensors
+        are stored, and checked against a refit of the stored training data).
+
+        Raises:
+            ValueError: corrupt, truncated, foreign or inconsistent file.
+        """
+        body = read_payload(path)
+        config = body["config"]
+        if not isinstance(config, dict) or config.get("model_class") != _MODEL_CLASS:
+            found = config.get("model_class", "CGPDM") if isinstance(config, dict) else None
+            raise ValueError(f"{str(path)!r} holds a {found!r} model, not a {_MODEL_CLASS}")
+        try:
+            model = cls._from_payload(config, body["tensors"], body["history"], device)
+        except ValueError as exc:
+            raise ValueError(f"{str(path)!r} is an inconsistent {_MODEL_CLASS} model file: {exc}") from exc
+        except (KeyError, TypeError, RuntimeError, AttributeError, IndexError) as exc:
+            raise ValueError(f"{str(path)!r} is an inconsistent {_MODEL_CLASS} model file: "
+                             f"{type(exc).__name__}: {exc}") from exc
+        return model
+
+    @classmethod
+    def _from_payload(cls, config: dict, tensors: dict[str, torch.Tensor], history: dict,
+                      device: str | torch.device) -> PCALinear:
+        dtype = {"float32": torch.float32, "float64": torch.float64}[config["dtype"]]
+        model = cls(latent_dim=config["latent_dim"], seed=config["seed"], device=device, dtype=dtype)
+        lengths = [int(n) for n in tensors["data.lengths"].tolist()]
+        Y, U = tensors["data.Y"], tensors["data.U"]
+        if sum(lengths) != Y.shape[0] or sum(lengths) != U.shape[0] or min(lengths, default=0) < 2:
+            raise ValueError(f"sequence lengths {lengths} do not split the {Y.shape[0]} data rows "
+                             f"into sequences of at least 2")
+        refit = cls(latent_dim=model.latent_dim, device=device, dtype=dtype).fit(
+            list(torch.split(Y, lengths)), list(torch.split(U, lengths)), progress=False)
+        stored = {}
+        for key in _PARAMETER_KEYS:
+            value = tensors[f"param.{key}"].to(device=model.device)
+            expected = getattr(refit, "X" if key == "X" else f"_{key}")
+            if value.shape != expected.shape or value.dtype != expected.dtype:
+                raise ValueError(f"stored {key!r} has shape {tuple(value.shape)} and dtype {value.dtype}, "
+                                 f"expected {tuple(expected.shape)} and {expected.dtype}")
+            if not bool(torch.isfinite(value).all()):
+                raise ValueError(f"stored {key!r} contains NaN or inf")
+            scale = expected.abs().max().clamp_min(torch.finfo(dtype).tiny)
+            if float((value - expected).abs().max()) > _LOAD_RTOL * float(scale):
+                raise ValueError(f"stored {key!r} does not match a refit of the stored training data")
+            stored[key] = value
+        model._set_data(refit._data)
+        model._set_parameters(**stored)
+        model.validation_history = [(int(i), float(e)) for i, e in history["validation_history"]]
+        return model
