@@ -5,16 +5,19 @@ mean position of the bottom row) in Y and Z, the largest rise of the bottom edge
 to the top edge, ours vs the authors' (from /work/shared/calibration.md), with the held
 edge's own Y travel (the same control law drives both), the edge strain (structural
 links, length / rest − 1; max and 99th percentile: worst trajectory, mean: average) and
-the largest node speed left 3 s after the hands stop.
+the largest node speed left 3 s after the hands stop. The ratio columns (ours / authors')
+are checked against the ±15 % target of the air-drag calibration.
 
-    python scripts/calibrate_cloth.py --trajectories 5 --seed 0
-    python scripts/calibrate_cloth.py --set damping_stiffness=0.02 --set physics_hz=480
+    python scripts/calibrate_cloth.py                      # 30 trajectories per range, defaults
+    python scripts/calibrate_cloth.py --set air_drag=0 --set damping_stiffness=0.012   # undamped
+    python scripts/calibrate_cloth.py --set physics_hz=1200                             # rate check
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 from tqdm import tqdm
@@ -25,6 +28,7 @@ from cloth_gym.sim import ClothConfig, ClothSim, edge_strain
 
 N_STEPS = 100
 REST_CHECK_SECONDS = 3.0
+TARGET = 0.15  # ± relative deviation from the authors' response (air-drag issue)
 
 
 def bottom_edge_response(meshes: np.ndarray) -> tuple[float, float, float]:
@@ -49,49 +53,67 @@ def run_trajectory(sim: ClothSim, controls: np.ndarray) -> tuple[np.ndarray, flo
     return np.asarray(meshes), speed, sim.unstable
 
 
-def calibrate(config: ClothConfig, n_trajectories: int, seed: int) -> list[dict[str, float]]:
-    """One row of statistics per oscillation range (means over ``n_trajectories``)."""
-    rng = np.random.default_rng(seed)
-    sim = ClothSim(config)
+def trajectory_statistics(config: ClothConfig, range_deg: float, seeds: list[int]) -> list[tuple[float, ...]]:
+    """Statistics of one trajectory per seed (its oscillation parameters come from the seed)."""
     rows = []
-    try:
-        progress = tqdm(total=len(AUTHORS_RESPONSE) * n_trajectories, desc="calibration trajectories")
-        for range_deg in AUTHORS_RESPONSE:
-            stats = []
-            for _ in range(n_trajectories):
-                params = sample_oscillation_params(rng, range_deg)
-                controls = oscillation_controls(params, N_STEPS, dt=config.control_dt)
-                meshes, rest_speed, unstable = run_trajectory(sim, controls)
-                strain = edge_strain(meshes[1:], config.n_side, config.side_length)
-                held_travel_y = np.ptp(meshes[:, -config.n_side:, 1].mean(axis=1))
-                stats.append((*bottom_edge_response(meshes), strain.max(),
-                              np.abs(strain).mean(), rest_speed, float(unstable),
-                              np.quantile(np.abs(strain), 0.99), held_travel_y))
-                progress.update()
-            mean = np.nanmean(np.asarray(stats), axis=0)
-            worst = np.nanmax(np.asarray(stats), axis=0)
-            rows.append(dict(range_deg=range_deg, travel_y=mean[0], travel_z=mean[1], rise=mean[2],
-                             strain_max=worst[3], strain_mean=mean[4], rest_speed=worst[5],
-                             unstable=mean[6], strain_p99=worst[7], held_travel_y=mean[8]))
-        progress.close()
-    finally:
-        sim.close()
+    with ClothSim(config) as sim:
+        for seed in seeds:
+            params = sample_oscillation_params(np.random.default_rng(seed), range_deg)
+            controls = oscillation_controls(params, N_STEPS, dt=config.control_dt)
+            meshes, rest_speed, unstable = run_trajectory(sim, controls)
+            strain = edge_strain(meshes[1:], config.n_side, config.side_length)
+            held_travel_y = np.ptp(meshes[:, -config.n_side:, 1].mean(axis=1))
+            rows.append((*bottom_edge_response(meshes), strain.max(), np.abs(strain).mean(), rest_speed,
+                         float(unstable), np.quantile(np.abs(strain), 0.99), held_travel_y))
+    return rows
+
+
+def calibrate(config: ClothConfig, n_trajectories: int, seed: int, workers: int = 2) -> list[dict[str, float]]:
+    """One row of statistics per oscillation range (means over ``n_trajectories``; seeded, so the
+    same numbers with any ``workers``)."""
+    seeds = np.random.SeedSequence(seed).generate_state(n_trajectories).tolist()
+    chunks = [seeds[i::workers] for i in range(workers) if seeds[i::workers]]
+    jobs = [(range_deg, chunk) for range_deg in AUTHORS_RESPONSE for chunk in chunks]
+    results: dict[float, list[tuple[float, ...]]] = {r: [] for r in AUTHORS_RESPONSE}
+    with ProcessPoolExecutor(max_workers=workers) as pool, \
+            tqdm(total=len(jobs), desc="calibration (range × worker chunk)") as progress:
+        futures = [(range_deg, pool.submit(trajectory_statistics, config, range_deg, chunk))
+                   for range_deg, chunk in jobs]
+        for range_deg, future in futures:
+            results[range_deg].extend(future.result())
+            progress.update()
+    rows = []
+    for range_deg, stats in results.items():
+        mean = np.nanmean(np.asarray(stats), axis=0)
+        worst = np.nanmax(np.asarray(stats), axis=0)
+        rows.append(dict(range_deg=range_deg, travel_y=mean[0], travel_z=mean[1], rise=mean[2],
+                         strain_max=worst[3], strain_mean=mean[4], rest_speed=worst[5],
+                         unstable=mean[6], strain_p99=worst[7], held_travel_y=mean[8]))
     return rows
 
 
 def markdown_table(rows: list[dict[str, float]]) -> str:
     lines = [
-        "| R | held-edge travel Y | travel Y ours / authors | travel Z ours / authors | max rise ours / authors "
-        "| max edge strain | 99th pct. strain | mean abs strain | node speed 3 s after stop (m/s) | unstable |",
+        "| R | held-edge travel Y (m) | travel Y ours / authors (ratio) | travel Z ours / authors (ratio) "
+        "| max rise ours / authors (ratio) | max edge strain | 99th pct. strain | mean abs strain "
+        "| node speed 3 s after stop (m/s) | unstable |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in rows:
-        ref_y, ref_z, ref_rise = AUTHORS_RESPONSE[row["range_deg"]]
+        cells = []
+        for key, ref in zip(("travel_y", "travel_z", "rise"), AUTHORS_RESPONSE[row["range_deg"]]):
+            ratio = row[key] / ref
+            flag = "" if abs(ratio - 1) <= TARGET else " ✗"
+            cells.append(f"{row[key]:.2f} / {ref:.2f} ({ratio:.2f}{flag})")
         lines.append(
-            f"| {row['range_deg']:g}° | {row['held_travel_y']:.2f} | {row['travel_y']:.2f} / {ref_y:.2f} | {row['travel_z']:.2f} / {ref_z:.2f} "
-            f"| {row['rise']:.2f} / {ref_rise:.2f} | {100 * row['strain_max']:.1f} % | {100 * row['strain_p99']:.1f} % "
+            f"| {row['range_deg']:g}° | {row['held_travel_y']:.2f} | {' | '.join(cells)} "
+            f"| {100 * row['strain_max']:.1f} % | {100 * row['strain_p99']:.1f} % "
             f"| {100 * row['strain_mean']:.2f} % | {row['rest_speed']:.3f} | {100 * row['unstable']:.0f} % |"
         )
+    worst = max(abs(row[key] / ref - 1) for row in rows
+                for key, ref in zip(("travel_y", "travel_z", "rise"), AUTHORS_RESPONSE[row["range_deg"]]))
+    verdict = "within" if worst <= TARGET else "OUTSIDE"
+    lines.append(f"\nWorst deviation from the authors' response: {100 * worst:.1f} % ({verdict} ±{100 * TARGET:.0f} %).")
     return "\n".join(lines)
 
 
@@ -115,7 +137,8 @@ def parse_overrides(pairs: list[str]) -> dict[str, object]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--trajectories", type=int, default=5, help="trajectories per range (default 5)")
+    parser.add_argument("--trajectories", type=int, default=30, help="trajectories per range (default 30)")
+    parser.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the oscillation parameters")
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                         help="override a ClothConfig field (repeatable)")
@@ -123,7 +146,9 @@ def main() -> None:
     if args.trajectories < 1:
         raise ValueError(f"--trajectories must be >= 1, got {args.trajectories}")
     config = ClothConfig(**parse_overrides(args.set))
-    rows = calibrate(config, args.trajectories, args.seed)
+    if args.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {args.workers}")
+    rows = calibrate(config, args.trajectories, args.seed, args.workers)
     changed = {f.name: getattr(config, f.name) for f in dataclasses.fields(config)}
     print(f"\nClothConfig: {changed}\n")
     print(markdown_table(rows))

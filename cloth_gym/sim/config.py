@@ -7,6 +7,13 @@ import numbers
 from dataclasses import dataclass, fields
 
 _SUBSTEP_TOLERANCE = 1e-9
+DRAG_NODE_CHOICES = ("checkerboard", "all")
+# Physics rates at which the drag proxies were measured stable (10 × 300 random steps at the
+# action bound) with a rate-independent response; see scripts/calibrate_cloth.py --rates.
+DRAG_PHYSICS_HZ = (600.0, 2400.0)
+# A proxy that removes more than this fraction of its node's velocity per physics step is an
+# overdamped constraint, not a drag: the linear-drag model stops holding.
+MAX_DRAG_FRACTION = 0.25
 
 
 @dataclass(frozen=True)
@@ -17,27 +24,44 @@ class ClothConfig:
     (structural + diagonal shear links, plus bending links two nodes apart). Its top-row
     ends are anchored to two kinematic end-effector bodies.
 
-    Why the defaults: PyBullet's mass-spring forces are explicit in the elastic part and
-    its only dissipation is spring damping (no air drag), so stability and behaviour depend
-    on the ratios stiffness/mass and damping/mass and on the physics rate. At 600 Hz,
+    Why the defaults: PyBullet's mass-spring forces are explicit in the elastic part, so
+    stability depends on the ratios stiffness/mass and on the physics rate. At 600 Hz,
     0.3 kg, elastic 500 and bending 200 N/m keep stretch small (99th percentile of edge
     strain ≈ 2 % under the oscillation law) with a 1.5× stability margin in either
-    stiffness (550 N/m already fails at 480 Hz). Damping 0.012 N·s/m in all directions is
-    the compromise between swinging up like the authors' cloth (smaller damping) and coming
-    to rest within a few seconds once the hands stop (larger damping); it is 2× above the
-    damping at which the cloth still stays stable. ``scripts/calibrate_cloth.py`` compares
-    the response with the authors' data.
+    stiffness (550 N/m already fails at 480 Hz).
+
+    Air drag: PyBullet's deformable world has no drag term and ignores external forces on
+    nodes, so the drag is built from rigid *proxies*: a tiny dynamic sphere anchored
+    two-way to a free node (``createSoftBodyAnchor``), whose velocity PyBullet zeroes before
+    every solve (``linearDamping = 1``). Each physics step the node then loses the fraction
+    ``m_p / (m_n + m_p)`` of its velocity relative to still air: a linear drag
+    ``c = m_p·m_n / ((m_n + m_p)·dt)``. The proxy mass ``m_p`` is computed from the wanted
+    ``c`` and ``dt`` (:attr:`proxy_mass`), so the drag does not depend on the physics rate.
+    ``air_drag = 7.5 s⁻¹`` matches the response of the authors' cloth to the paper's
+    oscillation law within ±15 % (``scripts/calibrate_cloth.py``); with drag, spring damping
+    is 0 by default (PyBullet takes anchored nodes out of its spring-damping solve, and on
+    the other nodes any spring damping kills the swing-up). ``air_drag = 0`` and
+    ``damping_stiffness = 0.012`` give the earlier undamped cloth exactly.
 
     Attributes:
         n_side: nodes per side (``n_side**2`` nodes), >= 2.
         side_length: side of the square cloth, m.
         mass: total cloth mass, kg (spread evenly over the nodes by PyBullet).
         elastic_stiffness: spring elastic stiffness of every link, N/m.
-        damping_stiffness: spring damping coefficient, N·s/m.
+        damping_stiffness: spring damping coefficient, N·s/m (damping of the *relative*
+            velocity of linked nodes; no absolute damping).
         damping_all_directions: damp the full relative velocity of linked nodes (True) or
             only its component along the link (False). Full damping is what lets the cloth
             come to rest and keeps the explicit elastic forces stable at 240 Hz.
         bending_stiffness: stiffness of the bending links, N/m; 0 disables them.
+        air_drag: linear air drag of the free nodes against still air, as a rate, s⁻¹: the
+            drag force on a free node of mass ``m_n = mass/n_nodes`` moving at ``v`` is
+            ``−air_drag·m_n·v`` (N), so without other forces its velocity decays as
+            ``exp(−air_drag·t)``. Per node that is the coefficient
+            :attr:`drag_coefficient` = ``air_drag·mass/n_nodes`` N·s/m. 0: no drag, no proxies.
+        drag_nodes: which free nodes carry drag proxies: ``"checkerboard"`` (those with even
+            row + column; each carries the drag of two nodes, so the total is unchanged;
+            30 % faster than ``"all"`` with the same response) or ``"all"``.
         friction: contact friction coefficient (only matters if something touches the cloth).
         collision_margin: contact margin of the cloth, m.
         use_self_collision: let the cloth collide with itself (slower).
@@ -62,9 +86,11 @@ class ClothConfig:
     side_length: float = 1.0
     mass: float = 0.3
     elastic_stiffness: float = 500.0
-    damping_stiffness: float = 0.012
+    damping_stiffness: float = 0.0
     damping_all_directions: bool = True
     bending_stiffness: float = 200.0
+    air_drag: float = 7.5
+    drag_nodes: str = "checkerboard"
     friction: float = 0.5
     collision_margin: float = 0.02
     use_self_collision: bool = False
@@ -108,6 +134,43 @@ class ClothConfig:
     def n_nodes(self) -> int:
         return self.n_side * self.n_side
 
+    @property
+    def node_mass(self) -> float:
+        """Mass of one node, kg (PyBullet spreads ``mass`` evenly over the nodes)."""
+        return self.mass / self.n_nodes
+
+    @property
+    def drag_coefficient(self) -> float:
+        """Linear drag coefficient of one free node, N·s/m (``air_drag · node_mass``)."""
+        return self.air_drag * self.node_mass
+
+    @property
+    def drag_node_indices(self) -> tuple[int, ...]:
+        """Documented indices of the nodes that carry a drag proxy (empty without drag)."""
+        if self.air_drag == 0:
+            return ()
+        held = {self.n_side * (self.n_side - 1), self.n_nodes - 1}
+        free = [k for k in range(self.n_nodes) if k not in held]
+        if self.drag_nodes == "all":
+            return tuple(free)
+        return tuple(k for k in free if (k // self.n_side + k % self.n_side) % 2 == 0)
+
+    @property
+    def drag_fraction(self) -> float:
+        """Fraction of a proxy node's velocity removed per physics step (0 without drag)."""
+        proxies = len(self.drag_node_indices)
+        if proxies == 0:
+            return 0.0
+        lumped = self.drag_coefficient * (self.n_nodes - 2) / proxies  # N·s/m on each proxy node
+        return lumped * self.physics_dt / self.node_mass
+
+    @property
+    def proxy_mass(self) -> float:
+        """Mass of each drag proxy, kg: ``m_p = f·m_n / (1 − f)`` for the fraction ``f`` =
+        :attr:`drag_fraction`, i.e. ``c = m_p·m_n / ((m_n + m_p)·dt)`` (0 without drag)."""
+        f = self.drag_fraction
+        return f * self.node_mass / (1.0 - f)
+
     def validate(self) -> None:
         """Raise ValueError naming the first invalid field."""
         _check_int(self, "n_side", minimum=2)
@@ -115,7 +178,8 @@ class ClothConfig:
         for name in ("side_length", "mass", "elastic_stiffness", "collision_margin",
                      "control_hz", "settle_tolerance"):
             _check_float(self, name, positive=True)
-        for name in ("damping_stiffness", "bending_stiffness", "friction", "gravity", "settle_time"):
+        for name in ("damping_stiffness", "bending_stiffness", "friction", "gravity", "settle_time",
+                     "air_drag"):
             _check_float(self, name, positive=False)
         _check_float(self, "initial_bow", positive=False, allow_negative=True)
         _check_float(self, "physics_hz", positive=True)
@@ -133,6 +197,7 @@ class ClothConfig:
                 "instability_distance must exceed 1.5 side lengths (a sound cloth reaches "
                 f"~1.12), got {self.instability_distance!r}"
             )
+        self._validate_drag()
         for name in ("damping_all_directions", "use_self_collision", "use_face_contact"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
@@ -142,6 +207,22 @@ class ClothConfig:
             raise ValueError(
                 f"initial_ee_position must be 3 finite coordinates in meters, got {position!r}"
             )
+
+    def _validate_drag(self) -> None:
+        if self.drag_nodes not in DRAG_NODE_CHOICES:
+            raise ValueError(f"drag_nodes must be one of {DRAG_NODE_CHOICES}, got {self.drag_nodes!r}")
+        if self.air_drag == 0:
+            return
+        if not DRAG_PHYSICS_HZ[0] <= self.physics_hz <= DRAG_PHYSICS_HZ[1]:
+            raise ValueError(
+                f"air_drag > 0 needs physics_hz in [{DRAG_PHYSICS_HZ[0]:g}, {DRAG_PHYSICS_HZ[1]:g}] Hz (the drag "
+                f"proxies are unstable or untested outside), got physics_hz={self.physics_hz!r} with "
+                f"air_drag={self.air_drag!r}")
+        if self.drag_fraction > MAX_DRAG_FRACTION:
+            raise ValueError(
+                f"air_drag={self.air_drag!r} s⁻¹ at physics_hz={self.physics_hz!r} would remove "
+                f"{100 * self.drag_fraction:.0f} % of a proxy node's velocity per physics step (at most "
+                f"{100 * MAX_DRAG_FRACTION:.0f} %): lower air_drag or raise physics_hz")
 
     @classmethod
     def field_names(cls) -> tuple[str, ...]:
