@@ -77,11 +77,27 @@ Cross-covariances k_y, k_x contain no noise term.
 rollout:  mean propagation x_{t+1} = μ_x(x_t, u_t), or samples x_{t+1} ~ N(μ_x, v_x W_x⁻²).
 encode:   argmin_x ½‖(y − μ_y(x)) W_y‖²/σ_y² (+ optional Gaussian prior on x), batched BFGS.
 
+Baseline
+--------
+``PCALinear(latent_dim)`` (:mod:`cgpdm.baselines`): the same API, latents the PCA scores
+x = Vᵀ(y − Y_mean), dynamics Δ = A x + B u + c by least squares, variances the regression and
+reconstruction residuals; a yardstick every study can swap in for ``CGPDM``.
+
+Modules
+-------
+``model`` (the ``CGPDM`` class, composing:) ``objective`` (parameterisation, L_y, L_x), ``fitting``
+(L-BFGS loop, validation, early stopping), ``prediction`` (predictive cache, dynamics, decode,
+predict/rollout, shared with the baseline), ``inference`` (encode), ``persistence`` (save/load,
+``load_model`` for any model file), ``validation`` (input checks shared by all models), ``baselines``,
+``kernels``, ``linalg`` (Cholesky only), ``pca``, ``metrics``, ``serialization`` (file format).
+
 Usage
 -----
 >>> model = CGPDM(latent_dim=3, structure="advanced", seed=0).fit(Ys, Us)   # doctest: +SKIP
 >>> Y_hat = model.predict(U)                       # [T, E] -> [T + 1, D]   # doctest: +SKIP
 >>> X, Y = model.rollout(U_batch)                  # [B, T, E] -> [B, T+1, d], [B, T+1, D]  # doctest: +SKIP
+>>> baseline = PCALinear(latent_dim=3).fit(Ys, Us)  # same API, closed form   # doctest: +SKIP
+>>> same = load_model("model.cgpdm")               # a CGPDM or PCALinear file # doctest: +SKIP
 """
 
 from __future__ import annotations
@@ -91,6 +107,7 @@ from cgpdm.kernels import Kernel, Linear, Scale, SquaredExponential, Sum, WhiteN
 from cgpdm.linalg import CholeskyError
 from cgpdm.metrics import mean_node_distance, prediction_error, rmse
 from cgpdm.model import CGPDM
+from cgpdm.persistence import load_model
 
 __version__ = "0.1.0"
 
@@ -104,6 +121,7 @@ __all__ = [
     "SquaredExponential",
     "Sum",
     "WhiteNoise",
+    "load_model",
     "mean_node_distance",
     "prediction_error",
     "rmse",

@@ -16,7 +16,8 @@ import torch
 
 from cgpdm.pca import principal_axes
 from cgpdm.prediction import RolloutMixin
-from cgpdm.serialization import read_payload, write_payload
+from cgpdm.persistence import DTYPES, data_tensors, read_model_payload, wrap_load_errors
+from cgpdm.serialization import write_payload
 from cgpdm.validation import (ArrayLike, ModelInputs, TrainingData, check_dtype, check_encode_options,
                               check_fit_options, check_latent_dim, output_scales)
 
@@ -118,9 +119,7 @@ class PCALinear(ModelInputs, RolloutMixin):
 
     def _set_data(self, data: TrainingData) -> None:
         self._data = data
-        in_idx = [t for (s, e) in self._bounds() for t in range(s, e - 1)]
-        self._in_idx = torch.tensor(in_idx, dtype=torch.long, device=self.device)
-        self._out_idx = self._in_idx + 1
+        self._in_idx, self._out_idx = self._step_indices()
         self._Y_mean = data.Y.mean(0)
         _, self._active = output_scales(data.Y - self._Y_mean)
 
@@ -212,8 +211,7 @@ class PCALinear(ModelInputs, RolloutMixin):
 
         tensors = {f"param.{k}": getattr(self, "X" if k == "X" else f"_{k}").detach().cpu()
                    for k in _PARAMETER_KEYS}
-        tensors.update({"data.Y": self._data.Y.cpu(), "data.U": self._data.U.cpu(),
-                        "data.lengths": torch.tensor(self._data.lengths, dtype=torch.int64)})
+        tensors.update(data_tensors(self._data))
         config = {"model_class": _MODEL_CLASS, "latent_dim": self.latent_dim, "seed": self.seed,
                   "dtype": str(self.dtype).removeprefix("torch.")}
         history = {"validation_history": [[int(i), float(e)] for i, e in self.validation_history]}
@@ -228,24 +226,14 @@ class PCALinear(ModelInputs, RolloutMixin):
         Raises:
             ValueError: corrupt, truncated, foreign or inconsistent file.
         """
-        body = read_payload(path)
-        config = body["config"]
-        if not isinstance(config, dict) or config.get("model_class") != _MODEL_CLASS:
-            found = config.get("model_class", "CGPDM") if isinstance(config, dict) else None
-            raise ValueError(f"{str(path)!r} holds a {found!r} model, not a {_MODEL_CLASS}")
-        try:
-            model = cls._from_payload(config, body["tensors"], body["history"], device)
-        except ValueError as exc:
-            raise ValueError(f"{str(path)!r} is an inconsistent {_MODEL_CLASS} model file: {exc}") from exc
-        except (KeyError, TypeError, RuntimeError, AttributeError, IndexError) as exc:
-            raise ValueError(f"{str(path)!r} is an inconsistent {_MODEL_CLASS} model file: "
-                             f"{type(exc).__name__}: {exc}") from exc
-        return model
+        body = read_model_payload(path, _MODEL_CLASS)
+        with wrap_load_errors(path, _MODEL_CLASS):
+            return cls._from_payload(body["config"], body["tensors"], body["history"], device)
 
     @classmethod
     def _from_payload(cls, config: dict, tensors: dict[str, torch.Tensor], history: dict,
                       device: str | torch.device) -> PCALinear:
-        dtype = {"float32": torch.float32, "float64": torch.float64}[config["dtype"]]
+        dtype = DTYPES[config["dtype"]]
         model = cls(latent_dim=config["latent_dim"], seed=config["seed"], device=device, dtype=dtype)
         lengths = [int(n) for n in tensors["data.lengths"].tolist()]
         Y, U = tensors["data.Y"], tensors["data.U"]

@@ -5,17 +5,34 @@ on top of four methods of the model class: ``dynamics(x, u) -> (mean, var)`` and
 ``_dynamics_mean(x, u) -> mean`` (one latent step, [B, d], [B, E] -> [B, d]),
 ``decode(X) -> (mean, var)`` and ``_decode_mean(X) -> mean`` ([n, d] -> [n, D]), so that
 :class:`cgpdm.CGPDM` and :class:`cgpdm.baselines.PCALinear` return the same shapes.
+
+The CGPDM's GP predictive equations (the :mod:`cgpdm` glossary, "Prediction") live here too:
+:func:`refresh_cache` factorises ``K_y``, ``K_x`` once after a fit and caches
+``α = K⁻¹·targets`` (the tensors of :data:`CACHE_KEYS`, also what a model file stores);
+:func:`dynamics`, :func:`decode` and their fused mean-only forms use that cache.
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import torch
 
+from cgpdm import linalg
 from cgpdm.metrics import prediction_error
+from cgpdm.objective import log_w_x, update_noise_floor
 from cgpdm.validation import ArrayLike
 
-__all__ = ["RolloutMixin"]
+if TYPE_CHECKING:
+    from cgpdm.model import CGPDM
+
+__all__ = ["CACHE_KEYS", "RolloutMixin", "cache_shapes", "decode", "decode_mean", "dynamics", "dynamics_mean",
+           "refresh_cache"]
+
+#: The cached predictive tensors (attributes ``_<key>`` of a fitted CGPDM, stored in its model file).
+CACHE_KEYS = ("L_y", "alpha_y", "L_x", "alpha_x", "Delta_train", "X_tilde_train", "linear_encoder")
+DECODE_CHUNK_ELEMENTS = 1 << 20  # rows × N per decoding chunk (≈ 8 MB of kernel in float64)
 
 
 class RolloutMixin:
@@ -117,3 +134,74 @@ class RolloutMixin:
         true = np.concatenate([y.cpu().numpy() for y in Y_list])
         pred = np.concatenate([Y_hat[i, : y.shape[0]] for i, y in enumerate(Y_list)])
         return prediction_error(true, pred, metric)
+
+
+@torch.no_grad()
+def refresh_cache(model: CGPDM) -> None:
+    """Factorise K_y, K_x once and cache α = K⁻¹·targets for all predictions."""
+    X = model.X.detach()
+    model._L_y = linalg.cholesky(model.kernel_y(X), "K_y")
+    model._alpha_y = linalg.cholesky_solve(model._L_y, model._Yc)
+    X_in = X[model._in_idx]
+    model._Delta_train = X[model._out_idx] - X_in
+    update_noise_floor(model, model._Delta_train, log_w_x(model).detach())
+    model._X_tilde_train = torch.cat([X_in, model._U_in], dim=1)
+    model._L_x = linalg.cholesky(model.kernel_x(model._X_tilde_train), "K_x")
+    model._alpha_x = linalg.cholesky_solve(model._L_x, model._Delta_train)
+    # Least-squares linear map Y_c -> X: one of encode's warm starts.
+    model._linear_encoder = torch.linalg.lstsq(model._Yc, X).solution
+    model._fitted = True
+
+
+
+def cache_shapes(model: CGPDM) -> dict[str, tuple[int, ...]]:
+    """Expected shape of each cached tensor of :data:`CACHE_KEYS` for the model's data."""
+    N, D = model._data.Y.shape
+    M, d, E = model._in_idx.numel(), model.latent_dim, model._data.U.shape[1]
+    return {"L_y": (N, N), "alpha_y": (N, D), "L_x": (M, M), "alpha_x": (M, d),
+            "Delta_train": (M, d), "X_tilde_train": (M, d + E), "linear_encoder": (D, d)}
+
+
+
+@torch.no_grad()
+def dynamics(model: CGPDM, x: ArrayLike, u: ArrayLike | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """:meth:`cgpdm.CGPDM.dynamics`: x [B, d], u [B, E] -> ``(μ_x [B, d], v_x·W_x⁻² [B, d])``."""
+    model._require_fitted()
+    x = model._as_matrix(x, "x", model.latent_dim)
+    u = model._controls_for(u, x.shape[0])
+    x_tilde = torch.cat([x, u], dim=1)
+    k = model.kernel_x.cross(x_tilde, model._X_tilde_train)  # [B, N − P]
+    mean = x + k @ model._alpha_x
+    v = model.kernel_x.diag(x_tilde) - linalg.solve_lower(model._L_x, k.T).square().sum(0)
+    return mean, v.clamp_min(0.0)[:, None] * torch.exp(-2.0 * log_w_x(model).detach())
+
+
+
+def dynamics_mean(model: CGPDM, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    """Mean step only, validated tensors x [B, d], u [B, E] -> x + k_xᵀ K_x⁻¹ Δ [B, d] (fused)."""
+    x_tilde = torch.cat([x, u], dim=1)
+    return x + model.kernel_x.cross_matmul(x_tilde, model._X_tilde_train, model._alpha_x)
+
+
+
+@torch.no_grad()
+def decode(model: CGPDM, X: ArrayLike) -> tuple[torch.Tensor, torch.Tensor]:
+    """:meth:`cgpdm.CGPDM.decode`: X [B, d] -> ``(μ_y [B, D], v_y·W_y⁻² [B, D])``."""
+    model._require_fitted()
+    X = model._as_matrix(X, "X", model.latent_dim)
+    k = model.kernel_y.cross(X, model.X.detach())
+    mean = model._Y_mean + k @ model._alpha_y
+    v = model.kernel_y.diag(X) - linalg.solve_lower(model._L_y, k.T).square().sum(0)
+    var = v.clamp_min(0.0)[:, None] * torch.exp(-2.0 * model.log_w_y.detach())
+    return mean, var * model._active
+
+
+
+@torch.no_grad()
+def decode_mean(model: CGPDM, X: torch.Tensor) -> torch.Tensor:
+    """[n, d] -> decoder mean [n, D], in chunks to bound the kernel's memory."""
+    chunk = max(1, DECODE_CHUNK_ELEMENTS // max(1, model.X.shape[0]))
+    X_train = model.X.detach()
+    parts = [model._Y_mean + model.kernel_y.cross_matmul(X[i:i + chunk], X_train, model._alpha_y)
+             for i in range(0, X.shape[0], chunk)]
+    return torch.cat(parts, dim=0) if parts else X.new_empty(0, model._Y_mean.shape[0])

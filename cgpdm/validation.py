@@ -186,6 +186,12 @@ class ModelInputs:
             raise ValueError(f"x0 must have shape [d={self.latent_dim}] or [B={B}, d], got {tuple(x0_t.shape)}")
         return x0_t
 
+    def _step_indices(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(in_idx, out_idx)`` [N − P] long: rows t and t + 1 of every step within a sequence."""
+        in_idx = [t for (s, e) in self._bounds() for t in range(s, e - 1)]
+        in_idx = torch.tensor(in_idx, dtype=torch.long, device=self.device)
+        return in_idx, in_idx + 1
+
     def _bounds(self) -> list[tuple[int, int]]:
         ends = np.cumsum(self._data.lengths).tolist()
         return list(zip([0] + ends[:-1], ends))

@@ -201,3 +201,15 @@ def test_unfitted_model_says_so() -> None:
         PCALinear().predict(np.zeros((3, 1)))
     with pytest.raises(RuntimeError, match="fit"):
         PCALinear().save("never-written.cgpdm")
+
+
+def test_load_model_dispatches_on_the_file_class(model: PCALinear, data, tmp_path: Path) -> None:
+    model.save(tmp_path / "pca.cgpdm")
+    CGPDM(latent_dim=2).fit(*data, max_iter=0, progress=False).save(tmp_path / "gp.cgpdm")
+    assert isinstance(cgpdm.load_model(tmp_path / "pca.cgpdm"), PCALinear)
+    assert isinstance(cgpdm.load_model(tmp_path / "gp.cgpdm"), CGPDM)
+    body = torch.load(tmp_path / "pca.cgpdm", weights_only=True)
+    body["config"]["model_class"] = "Mystery"
+    torch.save(body, tmp_path / "mystery.cgpdm")
+    with pytest.raises(ValueError, match="unknown model class 'Mystery'"):
+        cgpdm.load_model(tmp_path / "mystery.cgpdm")

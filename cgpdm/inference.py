@@ -1,0 +1,176 @@
+"""Latent inference for a :class:`cgpdm.CGPDM`: ``encode`` (MAP latents of observations, an
+optional Gaussian prior), solved for all rows at once by a vectorised dense BFGS with per-row
+Armijo backtracking (:func:`batched_bfgs`) from several warm starts (:func:`warm_starts`).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import torch
+
+from cgpdm import linalg
+from cgpdm.validation import ArrayLike, check_encode_options
+
+if TYPE_CHECKING:
+    from cgpdm.model import CGPDM
+
+__all__ = ["ENCODE_CANDIDATES", "EncodeObjective", "batched_bfgs", "encode", "value_and_grad", "warm_starts"]
+
+ENCODE_CANDIDATES = 8  # nearest training latents scored by encode's objective for its best start
+
+
+def encode(
+    model: CGPDM,
+    Y: ArrayLike,
+    x_prior: ArrayLike | None = None,
+    prior_var: float | ArrayLike | None = None,
+    use_variance: bool = False,
+    n_starts: int = 1,
+    max_iter: int = 100,
+) -> torch.Tensor:
+    """:meth:`cgpdm.CGPDM.encode` (arguments documented there): batched BFGS from warm starts."""
+    model._require_fitted()
+    check_encode_options(use_variance, n_starts, max_iter)
+    Y_t = model._as_matrix(Y, "Y", model.observation_dim)
+    B = Y_t.shape[0]
+    prior = model._encode_prior(x_prior, prior_var, B)
+    starts, candidates = warm_starts(model, Y_t, n_starts)  # [B, K, d], [B, k, d]
+    k = candidates.shape[1]
+    scorer = EncodeObjective(model, Y_t.repeat_interleave(k, 0), None if prior is None else
+                              (prior[0].repeat_interleave(k, 0), prior[1].repeat_interleave(k, 0)), use_variance)
+    with torch.no_grad():
+        scored = scorer(candidates.reshape(B * k, model.latent_dim)).reshape(B, k).argmin(dim=1)
+    starts = torch.cat([candidates[torch.arange(B, device=model.device), scored][:, None], starts], dim=1)
+    if prior is not None:
+        starts = torch.cat([prior[0][:, None], starts], dim=1)
+    K = starts.shape[1]
+    repeated = None if prior is None else (prior[0].repeat_interleave(K, 0), prior[1].repeat_interleave(K, 0))
+    objective = EncodeObjective(model, Y_t.repeat_interleave(K, 0), repeated, use_variance)
+    X_all = batched_bfgs(objective, starts.reshape(B * K, model.latent_dim), max_iter=max_iter)
+    with torch.no_grad():
+        best = objective(X_all).reshape(B, K).argmin(dim=1)
+    return X_all.reshape(B, K, model.latent_dim)[torch.arange(B, device=model.device), best]
+
+
+
+@torch.no_grad()
+def warm_starts(model: CGPDM, Y: torch.Tensor, n_starts: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(starts [B, K, d], candidates [B, k, d])``: the starts are the linear encoding and the
+    training latents whose observations are nearest to each row of ``Y`` (``W_y``-weighted),
+    at most one per training sequence so that they are diverse; the candidates are the latents
+    of the ``k = ENCODE_CANDIDATES`` nearest training observations overall, for
+    :meth:`encode` to score with its objective (the nearest in ``Y`` is not always the best
+    start: a local minimum on ~1 % of held-out meshes)."""
+    w = model.log_w_y.detach().exp() * model._active
+    dist = torch.cdist((Y - model._Y_mean) * w, model._Yc * w)  # [B, N]
+    best_per_seq = torch.stack([dist[:, s:e].argmin(dim=1) + s for s, e in model._bounds()], dim=1)
+    seq_dist = dist.gather(1, best_per_seq)  # [B, P]
+    K = min(n_starts, seq_dist.shape[1])
+    order = seq_dist.topk(K, dim=1, largest=False).indices
+    linear = ((Y - model._Y_mean) @ model._linear_encoder)[:, None]  # reaches off-manifold latents
+    nearest = dist.topk(min(ENCODE_CANDIDATES, dist.shape[1]), dim=1, largest=False).indices
+    X_train = model.X.detach()
+    return torch.cat([linear, X_train[best_per_seq.gather(1, order)]], dim=1), X_train[nearest]
+
+
+
+class EncodeObjective:
+    """Per-row negative log posterior ``−ln p(y_b | x_b) − ln N(x_b; μ_b, Σ_b)`` (constants dropped);
+    ``p(y | x)`` is ``N(μ_y(x), σ_y² W_y⁻²)``, or the full predictive with ``v_y(x)`` if ``use_variance``."""
+
+    def __init__(self, model: CGPDM, Y: torch.Tensor, prior: tuple[torch.Tensor, torch.Tensor] | None,
+                 use_variance: bool = False):
+        self.model = model
+        self.use_variance = bool(use_variance)
+        active = model._active
+        self.w = model.log_w_y.detach().exp()[active]
+        self.Yc = (Y - model._Y_mean)[:, active]
+        self.alpha = model._alpha_y[:, active]
+        self.n_out = int(active.sum())
+        self.prior = prior
+        self.X_train = model.X.detach()
+        x = self.X_train[:1]  # σ_y²: the variance of an observation given a noise-free latent map
+        self.noise_var = (model.kernel_y.diag(x) - model.kernel_y.cross(x, x).diagonal())[0]
+
+    def __call__(self, x: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
+        """x [B', d] (rows ``rows`` of the batch, default all) -> objective [B']."""
+        m = self.model
+        k = m.kernel_y.cross(x, self.X_train)
+        mean = k @ self.alpha
+        Yc = self.Yc if rows is None else self.Yc[rows]
+        residual = 0.5 * ((Yc - mean) * self.w).square().sum(1)
+        if self.use_variance:
+            v = (m.kernel_y.diag(x) - linalg.solve_lower(m._L_y, k.T).square().sum(0)).clamp_min(1e-300)
+            f = residual / v + 0.5 * self.n_out * torch.log(v)
+        else:
+            f = residual / self.noise_var
+        if self.prior is not None:
+            mu, var = self.prior if rows is None else (self.prior[0][rows], self.prior[1][rows])
+            f = f + 0.5 * ((x - mu).square() / var).sum(1)
+        return f
+
+
+def value_and_grad(f: EncodeObjective, x: torch.Tensor, rows: torch.Tensor | None = None):
+    with torch.enable_grad():
+        x = x.detach().requires_grad_(True)
+        value = f(x, rows)
+        (grad,) = torch.autograd.grad(value.sum(), x)  # rows are independent: ∂Σf/∂x_b = ∇f_b
+    return value.detach(), grad
+
+
+def batched_bfgs(f: EncodeObjective, x: torch.Tensor, max_iter: int = 100, gtol: float = 1e-9,
+                  ftol: float = 1e-13, max_backtracks: int = 20) -> torch.Tensor:
+    """Minimise independent objectives ``f(x)[b]`` over rows ``x[b]`` [B, d] with dense BFGS per row
+    (d is small) and per-row Armijo backtracking; all rows are evaluated in one batch. A row stops
+    when its gradient is ≤ ``gtol·(1 + |f|)``, its objective changes by ≤ ``ftol·(1 + |f|)``, or
+    its line search fails (no decrease representable)."""
+    B, d = x.shape
+    eye = torch.eye(d, dtype=x.dtype, device=x.device)
+    H = eye.repeat(B, 1, 1)
+    fx, g = value_and_grad(f, x)
+    first = torch.ones(B, dtype=torch.bool, device=x.device)
+    active = g.abs().amax(1) > gtol * (1.0 + fx.abs())
+    for _ in range(max_iter):
+        if not bool(active.any()):
+            break
+        rows = active.nonzero().squeeze(1)
+        xa, fa, ga, Ha = x[rows], fx[rows], g[rows], H[rows]
+        p = -(Ha @ ga[:, :, None]).squeeze(2)
+        slope = (p * ga).sum(1)
+        uphill = slope >= 0
+        p = torch.where(uphill[:, None], -ga, p)
+        slope = torch.where(uphill, -(ga * ga).sum(1), slope)
+        # First step of a row: at most unit length in latent units (the gradient's scale is arbitrary).
+        step = torch.where(first[rows], torch.clamp(1.0 / p.norm(dim=1).clamp_min(1e-300), max=1.0),
+                           torch.ones_like(fa))
+        accepted = torch.zeros_like(uphill)
+        x_new, f_new = xa.clone(), fa.clone()
+        for _ in range(max_backtracks):
+            todo = (~accepted).nonzero().squeeze(1)
+            trial = xa[todo] + step[todo, None] * p[todo]
+            with torch.no_grad():
+                f_trial = f(trial, rows[todo])
+            ok = torch.isfinite(f_trial) & (f_trial <= fa[todo] + 1e-4 * step[todo] * slope[todo])
+            x_new[todo[ok]], f_new[todo[ok]] = trial[ok], f_trial[ok]
+            accepted[todo[ok]] = True
+            if bool(accepted.all()):
+                break
+            step[todo[~ok]] *= 0.5
+        _, g_new = value_and_grad(f, x_new, rows)
+        s, y = x_new - xa, g_new - ga
+        sy = (s * y).sum(1)
+        good = accepted & (sy > 1e-12 * s.norm(dim=1) * y.norm(dim=1))
+        # Nocedal & Wright (6.20): scale H before the first update, then the BFGS update.
+        Ha = torch.where((first[rows] & good)[:, None, None],
+                         (sy / (y * y).sum(1).clamp_min(1e-300))[:, None, None] * eye, Ha)
+        rho = 1.0 / torch.where(good, sy, torch.ones_like(sy))
+        left = eye - rho[:, None, None] * s[:, :, None] * y[:, None, :]
+        H_upd = left @ Ha @ left.transpose(1, 2) + rho[:, None, None] * s[:, :, None] * s[:, None, :]
+        Ha = torch.where(good[:, None, None], H_upd, Ha)
+        x[rows], fx[rows], g[rows], H[rows] = x_new, f_new, g_new, Ha
+        first[rows] = first[rows] & ~good
+        still = accepted & (g_new.abs().amax(1) > gtol * (1.0 + f_new.abs())) & \
+            ((fa - f_new).abs() > ftol * (1.0 + fa.abs()))
+        active[rows] = still
+    return x.detach()
