@@ -19,7 +19,7 @@ from cloth_gym.controls import (
     oscillation_controls,
     sample_oscillation_params,
 )
-from cloth_gym.envs import ClothDynamicsEnv, ClothEnv, ClothTransportEnv, ResetNeededError
+from cloth_gym.envs import ClothDynamicsEnv, ClothEnv, ClothTransportEnv, GoalEnvInterface, ResetNeededError
 from cloth_gym.sim import ClothConfig, ClothSim
 from cloth_gym.tasks import TransportTask, mean_node_distance, translate_mesh
 
@@ -29,11 +29,18 @@ ENV_IDS = {
 }
 
 
+# Outermost wrappers gym.make adds per id: GoalEnvInterface keeps compute_reward reachable
+# through PassiveEnvChecker / OrderEnforcing (SB3's check_env and HER look it up there).
+_ADDITIONAL_WRAPPERS = {"cloth_gym/ClothTransport-v0": (GoalEnvInterface.wrapper_spec(),)}
+
+
 def _register_envs() -> None:
     """Register the envs once; re-importing (e.g. in vector-env workers) is a no-op."""
     for env_id, entry_point in ENV_IDS.items():
         if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point=entry_point)
+            gym.register(
+                id=env_id, entry_point=entry_point, additional_wrappers=_ADDITIONAL_WRAPPERS.get(env_id, ())
+            )
 
 
 _register_envs()
@@ -45,6 +52,7 @@ __all__ = [
     "ClothEnv",
     "ClothSim",
     "ClothTransportEnv",
+    "GoalEnvInterface",
     "OscillationParams",
     "OscillationPolicy",
     "ResetNeededError",

@@ -18,6 +18,8 @@ from typing import Any, TypeVar
 
 import numpy as np
 
+from cloth_gym.utils import as_real_array, check_real
+
 try:  # torch is a project dependency, but the tasks work on numpy alone
     import torch
 except ImportError:  # pragma: no cover
@@ -113,14 +115,15 @@ class TransportTask:
     success_threshold: float = DEFAULT_SUCCESS_THRESHOLD
 
     def __post_init__(self) -> None:
-        goal_range = tuple(float(r) for r in np.atleast_1d(np.asarray(self.goal_range, dtype=np.float64)))
-        if len(goal_range) != 2 or not all(np.isfinite(r) and r >= 0 for r in goal_range):
-            raise ValueError(
-                f"goal_range must be two finite half-widths >= 0 m for (ΔY, ΔZ), got {self.goal_range!r}"
-            )
-        object.__setattr__(self, "goal_range", goal_range)
-        if not (np.isfinite(self.success_threshold) and self.success_threshold > 0):
-            raise ValueError(f"success_threshold must be a finite distance > 0 m, got {self.success_threshold!r}")
+        form = "two finite half-widths >= 0 m for (ΔY, ΔZ)"
+        goal_range = as_real_array(self.goal_range, "goal_range", form)
+        if goal_range.shape != (2,) or np.any(goal_range < 0):
+            raise ValueError(f"goal_range must be {form}, got {self.goal_range!r}")
+        object.__setattr__(self, "goal_range", tuple(float(r) for r in goal_range))
+        threshold = check_real(
+            self.success_threshold, "success_threshold", "a finite distance > 0 m", minimum=0.0, strict=True
+        )
+        object.__setattr__(self, "success_threshold", threshold)
 
     def sample_goal_offset(self, rng: np.random.Generator) -> np.ndarray:
         """Draw a goal offset (ΔY, ΔZ) [2] float64, meters, uniformly in ±goal_range."""
@@ -131,9 +134,10 @@ class TransportTask:
 
     def check_goal_offset(self, offset: Any) -> np.ndarray:
         """Validate a user goal offset; returns it as [2] float64 or raises ValueError naming it."""
-        arr = np.asarray(offset, dtype=np.float64)
-        if arr.shape != (2,) or not np.all(np.isfinite(arr)):
-            raise ValueError(f"goal_offset must be two finite numbers (ΔY, ΔZ) in meters, got {offset!r}")
+        form = "two finite numbers (ΔY, ΔZ) in meters"
+        arr = as_real_array(offset, "goal_offset", form)
+        if arr.shape != (2,):
+            raise ValueError(f"goal_offset must be {form}, got shape {arr.shape}")
         if np.any(np.abs(arr) > np.asarray(self.goal_range) + 1e-12):
             raise ValueError(
                 f"goal_offset {arr.tolist()} lies outside ±goal_range {list(self.goal_range)} m; "

@@ -1,17 +1,24 @@
-"""Shared helpers. Atomic file writes: write to a temporary file in the target folder, then ``os.replace``.
+"""Shared helpers: atomic file writes and argument checks.
 
+Atomic file writes: write to a temporary file in the target folder, then ``os.replace``.
 A reader (or a crash half-way) never sees a partially written file: the target either
-keeps its old content or gets the complete new one.
+keeps its old content or gets the complete new one. Argument checks: the validators every
+public entry point of cloth_gym uses, raising ValueError/TypeError that name the argument
+and the expected form.
 """
 
 from __future__ import annotations
 
+import math
+import numbers
 import os
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
+
+import numpy as np
 
 
 @contextmanager
@@ -42,3 +49,101 @@ def _current_umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
+
+
+# ----------------------------------------------------------------------------- argument checks
+# Shared by every public entry point of cloth_gym, so that bad input is reported as what it is
+# (the argument's name and the expected form), never as numpy's "could not convert string to
+# float" or Python's "too many values to unpack".
+
+
+def as_real_array(value: Any, name: str, expected: str, *, finite: bool = True) -> np.ndarray:
+    """``value`` as a float64 array, or ValueError naming ``name`` and the ``expected`` form.
+
+    Accepts real numbers, (nested) sequences of them, numpy arrays and array-likes (e.g. CPU
+    torch tensors) of integers or floats. Refuses strings, bytes, booleans, None, complex
+    values (even with a zero imaginary part: the imaginary part is never dropped silently),
+    ragged nesting, non-numeric objects and, with ``finite``, NaN/inf (also after widening
+    to float64, e.g. an integer too large for a float).
+    """
+    if isinstance(value, (str, bytes, bytearray)) or value is None:
+        raise ValueError(f"{name} must be {expected}, got {_shown(value)}")
+    try:
+        with np.errstate(all="ignore"):
+            array = np.asarray(value)
+    except Exception:  # ragged nesting, tensors that refuse conversion, broken __array__
+        raise ValueError(f"{name} must be {expected}, got {_shown(value)}") from None
+    if array.dtype.kind == "O":
+        array = _object_array_as_float(array, name, expected, value)
+    if array.dtype.kind == "c":
+        raise ValueError(f"{name} must be {expected} (real, not complex), got {_shown(value)}")
+    if array.dtype.kind not in "iuf":
+        raise ValueError(f"{name} must be {expected}, got {_shown(value)} (dtype {array.dtype})")
+    with np.errstate(all="ignore"):
+        array = array.astype(np.float64)
+    if finite and not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} must be finite ({expected}), got {_shown(value)}")
+    return array
+
+
+def check_real(
+    value: Any, name: str, expected: str = "a finite number", *, minimum: float | None = None,
+    strict: bool = False,
+) -> float:
+    """A finite real scalar as float (no bool, str, complex, NaN); ValueError naming ``name``.
+
+    ``minimum``: lower bound (exclusive if ``strict``); ``expected`` describes the form (and unit).
+    """
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Real, np.integer, np.floating)):
+        raise ValueError(f"{name} must be {expected}, got {_shown(value)}")
+    try:
+        number = float(value)
+    except (OverflowError, ValueError):
+        raise ValueError(f"{name} must be {expected}, got {_shown(value)}") from None
+    if not math.isfinite(number) or (
+        minimum is not None and (number <= minimum if strict else number < minimum)
+    ):
+        raise ValueError(f"{name} must be {expected}, got {_shown(value)}")
+    return number
+
+
+def check_int(value: Any, name: str, minimum: int | None = None, expected: str | None = None) -> int:
+    """An integer (Python or numpy, not bool, not a float) >= ``minimum`` as int; ValueError naming ``name``."""
+    form = expected or ("an integer" if minimum is None else f"an integer >= {minimum}")
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Integral, np.integer)):
+        raise ValueError(f"{name} must be {form}, got {_shown(value)}")
+    if minimum is not None and value < minimum:
+        raise ValueError(f"{name} must be {form}, got {_shown(value)}")
+    return int(value)
+
+
+def check_path(value: Any, name: str) -> Path:
+    """A filesystem path (str or os.PathLike) as Path; TypeError naming ``name`` otherwise."""
+    if isinstance(value, (str, os.PathLike)) and not isinstance(value, bytes):
+        path = Path(value)
+        if str(path) == "" or "\x00" in str(path):
+            raise ValueError(f"{name} must be a non-empty path without NUL characters, got {value!r}")
+        return path
+    raise TypeError(f"{name} must be a path (str or os.PathLike), got {type(value).__name__}")
+
+
+def _object_array_as_float(array: np.ndarray, name: str, expected: str, value: Any) -> np.ndarray:
+    """An object array whose elements are all real numbers (not bool) as float64; ValueError otherwise."""
+    items = array.ravel().tolist()
+    if not all(isinstance(x, numbers.Real) and not isinstance(x, bool) for x in items):
+        if any(isinstance(x, numbers.Complex) and not isinstance(x, numbers.Real) for x in items):
+            raise ValueError(f"{name} must be {expected} (real, not complex), got {_shown(value)}")
+        raise ValueError(f"{name} must be {expected}, got {_shown(value)}")
+    try:
+        return np.array([float(x) for x in items], dtype=np.float64).reshape(array.shape)
+    except (OverflowError, ValueError):
+        raise ValueError(f"{name} must be {expected}, got {_shown(value)}") from None
+
+
+def _shown(value: Any, limit: int = 80) -> str:
+    """A short repr of ``value`` for error messages."""
+    try:
+        text = repr(value)
+    except Exception:  # a broken __repr__ must not hide the real problem
+        text = f"<{type(value).__name__}>"
+    return text if len(text) <= limit else text[: limit - 3] + "..."

@@ -361,7 +361,7 @@ def test_rollout_follows_the_trajectory_convention():
 def test_collection_flags_unstable_trajectories_and_keeps_meshes_finite(tmp_path):
     # Stiff undamped springs on a feather-light, unsettled cloth at 240 Hz: the explicit integrator blows up.
     exploding = ClothConfig(
-        mass=1e-4, elastic_stiffness=1e7, damping_stiffness=0.0, bending_stiffness=1e7, physics_hz=240.0, settle_time=0.0
+        mass=1e-4, elastic_stiffness=1e7, damping_stiffness=0.0, bending_stiffness=1e7, air_drag=0.0, physics_hz=240.0, settle_time=0.0
     )
     dataset = collect_datasets([60.0], n_trajectories=2, seed=0, n_steps=30, config=exploding, workers=1, progress=False)[60.0]
     assert dataset.unstable.all()

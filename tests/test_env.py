@@ -137,16 +137,62 @@ def test_gymnasium_env_checker(env_id):
         env.close()
 
 
+@pytest.mark.parametrize("make_kwargs", [{}, {"max_episode_steps": 50}], ids=["plain", "time-limit"])
 @pytest.mark.parametrize("env_id", [DYNAMICS_ID, TRANSPORT_ID])
-def test_sb3_env_checker(env_id):
-    env = gym.make(env_id)
+def test_sb3_env_checker_on_exactly_what_gym_make_returns(env_id, make_kwargs):
+    env = gym.make(env_id, **make_kwargs)
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            sb3_check_env(env.unwrapped, warn=True)
-        # The only accepted advice: actions are in meters, not normalised to [-1, 1].
-        other = [str(w.message) for w in caught if "symmetric and normalized Box action space" not in str(w.message)]
+            sb3_check_env(env, warn=True)  # the wrapped env itself, not env.unwrapped
+        # The only accepted advice: actions are in meters, not normalised to [-1, 1]
+        # (and gym.make's own note when an outer TimeLimit is asked for).
+        accepted = ("symmetric and normalized Box action space", "max_episode_steps")
+        other = [str(w.message) for w in caught if not any(a in str(w.message) for a in accepted)]
         assert other == []
+    finally:
+        env.close()
+
+
+def test_compute_reward_is_reachable_on_every_layer_gym_make_adds():
+    env = gym.make(TRANSPORT_ID)
+    try:
+        obs, _ = env.reset(seed=0)
+        _, reward, *_, info = env.step(np.array([0.05, 0.0]))
+        layer = env
+        while layer is not env.unwrapped:
+            got = layer.get_wrapper_attr("compute_reward")(obs["achieved_goal"], obs["desired_goal"], info)
+            assert got == env.unwrapped.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
+            layer = layer.env
+        batch = np.stack([obs["achieved_goal"]] * 3), np.stack([obs["desired_goal"]] * 3)
+        assert env.compute_reward(*batch, [info] * 3).shape == (3,)
+        assert isinstance(gym.make(env.spec), cloth_gym.GoalEnvInterface)  # the spec recreates it
+    finally:
+        env.close()
+
+
+def test_sb3_her_trains_on_the_registered_transport_env():
+    from stable_baselines3 import SAC, HerReplayBuffer
+
+    torch.manual_seed(0)
+    env = gym.make(TRANSPORT_ID, episode_steps=10)
+    model = SAC(
+        "MultiInputPolicy", env, replay_buffer_class=HerReplayBuffer,
+        replay_buffer_kwargs={"n_sampled_goal": 4, "goal_selection_strategy": "future"},
+        learning_starts=100, batch_size=32, buffer_size=1000, policy_kwargs={"net_arch": [32, 32]},
+        seed=0, device="cpu",
+    )
+    try:
+        model.learn(total_timesteps=200)
+        assert model.num_timesteps == 200 and model.replay_buffer.size() == 200
+        # Relabelled rewards come from compute_reward through the wrappers: − mean node
+        # distances, 0 exactly when the relabelled goal is the achieved mesh itself.
+        batch = model.replay_buffer.sample(64, env=None)
+        achieved = batch.next_observations["achieved_goal"].double().numpy()
+        desired = batch.observations["desired_goal"].double().numpy()
+        expected = env.unwrapped.compute_reward(achieved, desired, None)
+        np.testing.assert_allclose(batch.rewards.numpy().ravel(), expected, atol=1e-6)
+        assert np.all(batch.rewards.numpy() <= 0)
     finally:
         env.close()
 
@@ -283,13 +329,71 @@ def test_ee_position_follows_the_summed_actions(dynamics_env):
 
 
 # ----------------------------------------------------------------------------- bad input
+NUMPY_NOISE = ("could not convert", "too many values", "not enough values", "inhomogeneous", "setting an array")
+
+
 @pytest.mark.parametrize(
-    "action", [np.zeros(3), np.zeros((1, 2)), np.array([np.nan, 0.0]), np.array([0.0, np.inf]), "up", 0.1]
+    "action",
+    [np.zeros(3), np.zeros((1, 2)), np.array([np.nan, 0.0]), np.array([0.0, np.inf]), "up", 0.1,
+     ["0.1", "0.0"], [0.1 + 0.2j, 0.0], np.array([0.05, 0.0], dtype=complex), [True, False], None,
+     [[0.1], [0.1, 0.2]], {"dy": 0.1}, [10**400, 0], torch.zeros(2, requires_grad=True)],
 )
 def test_bad_actions_raise_value_error_naming_action(dynamics_env, action):
     dynamics_env.reset(seed=0)
-    with pytest.raises(ValueError, match="action"):
+    with pytest.raises(ValueError, match="action") as caught:
         dynamics_env.step(action)
+    assert not any(noise in str(caught.value) for noise in NUMPY_NOISE)
+    assert caught.value.__cause__ is None  # numpy's wording is not chained in either
+    dynamics_env.step(np.zeros(2))  # a refused action does not end or advance the episode
+    assert dynamics_env.elapsed_steps == 1
+
+
+def test_complex_action_is_refused_not_truncated_to_its_real_part(dynamics_env):
+    dynamics_env.reset(seed=0)
+    with pytest.raises(ValueError, match="not complex"):
+        dynamics_env.step(np.array([0.05 + 0.05j, 0.0]))
+
+
+@pytest.mark.parametrize("action", [[0, 0], (0.05, -0.05), np.array([1, -1], dtype=np.int8), torch.tensor([0.1, 0.0])])
+def test_real_array_likes_are_accepted_as_actions(dynamics_env, action):
+    _, info0 = dynamics_env.reset(seed=0)
+    *_, info = dynamics_env.step(action)
+    expected = np.clip(np.asarray(action, dtype=np.float64), -0.1, 0.1)
+    np.testing.assert_allclose(info["ee_position"][1:] - info0["ee_position"][1:], expected, atol=1e-6)
+
+
+@pytest.mark.parametrize("seed", [-1, 1.5, "0", True, [0]])
+def test_bad_seeds_raise_value_error_naming_seed(dynamics_env, seed):
+    with pytest.raises(ValueError, match="seed must be None or an integer >= 0"):
+        dynamics_env.reset(seed=seed)
+    dynamics_env.reset(seed=np.int64(3))  # numpy integers are fine
+
+
+def test_reset_options_with_mixed_key_types_are_named(transport_env):
+    with pytest.raises(ValueError, match=r"unknown reset option\(s\) \['x', 1\]"):
+        transport_env.reset(options={1: 0, "x": 0, "goal_offset": (0.0, 0.0)})
+    with pytest.raises(TypeError, match="options must be a mapping"):
+        transport_env.reset(options=[("goal_offset", (0, 0))])
+
+
+@pytest.mark.parametrize(
+    "offset", ["ab", ("0.1", "0.0"), (0.1j, 0.0), (0.1, 0.0, 0.0), None, [[0.1, 0.0]], (True, False)]
+)
+def test_bad_goal_offsets_name_goal_offset(transport_env, offset):
+    with pytest.raises(ValueError, match="goal_offset") as caught:
+        transport_env.reset(options={"goal_offset": offset})
+    assert not any(noise in str(caught.value) for noise in NUMPY_NOISE)
+
+
+@pytest.mark.parametrize(
+    ("achieved", "desired"),
+    [("ab", np.zeros(192)), (np.zeros(192), np.zeros(191)), (np.zeros((2, 192)), np.zeros((3, 192))),
+     (np.zeros(192, dtype=complex), np.zeros(192)), (None, np.zeros(192))],
+)
+def test_compute_reward_bad_input_names_the_argument(transport_env, achieved, desired):
+    with pytest.raises(ValueError, match="achieved_goal|desired_goal") as caught:
+        transport_env.compute_reward(achieved, desired, None)
+    assert not any(noise in str(caught.value) for noise in NUMPY_NOISE)
 
 
 def test_step_before_reset_raises(dynamics_env):
@@ -350,7 +454,7 @@ def _exploding_config() -> ClothConfig:
     integrator blows up within a few physics steps. Settling lasts one physics step, so the
     sim can be built and the blow-up happens inside ``env.step``."""
     return ClothConfig(
-        mass=1e-4, elastic_stiffness=1e7, damping_stiffness=0.0, bending_stiffness=1e7,
+        mass=1e-4, elastic_stiffness=1e7, damping_stiffness=0.0, bending_stiffness=1e7, air_drag=0.0,
         physics_hz=240.0, settle_time=1 / 240,
     )
 
@@ -455,3 +559,96 @@ def test_vector_envs_match_single_envs(vector_cls, env_id):
             single.close()
         got = obs["observation"][i] if isinstance(obs, dict) else obs[i]
         np.testing.assert_array_equal(got, _flat(last))
+
+
+# ----------------------------------------------------------------------------- copy and pickle
+def _step_both(env_a, env_b, actions):
+    for action in actions:
+        out_a, out_b = env_a.step(action), env_b.step(action)
+        np.testing.assert_array_equal(_flat(out_a[0]), _flat(out_b[0]))
+        assert out_a[1:4] == out_b[1:4]
+
+
+@pytest.mark.parametrize("how", ["deepcopy", "pickle"])
+@pytest.mark.parametrize("wrapped", [False, True], ids=["unwrapped", "gym.make"])
+def test_copies_are_independent_envs_in_the_same_state(how, wrapped):
+    import copy
+    import gc
+    import pickle
+
+    env = gym.make(TRANSPORT_ID) if wrapped else ClothTransportEnv()
+    actions = np.random.default_rng(0).uniform(-0.1, 0.1, size=(6, 2))
+    try:
+        env.reset(seed=2)
+        for action in actions[:3]:
+            env.step(action)
+        twin = copy.deepcopy(env) if how == "deepcopy" else pickle.loads(pickle.dumps(env))
+        assert type(twin) is type(env)
+        assert twin.unwrapped.sim.client_id != env.unwrapped.sim.client_id
+        assert twin.unwrapped.elapsed_steps == 3
+        np.testing.assert_array_equal(twin.unwrapped.sim.mesh, env.unwrapped.sim.mesh)
+        np.testing.assert_array_equal(twin.unwrapped.goal, env.unwrapped.goal)
+        _step_both(env, twin, actions[3:])
+        # The random generator was copied too: the next unseeded goals agree.
+        np.testing.assert_array_equal(env.reset()[1]["goal_offset"], twin.reset()[1]["goal_offset"])
+        twin.close()
+        del twin
+        gc.collect()
+        env.step(actions[0])  # the original survives the copy's close and collection
+    finally:
+        env.close()
+
+
+def test_copy_before_reset_and_copy_of_a_closed_env():
+    import copy
+
+    env = ClothDynamicsEnv(episode_steps=4, action_dims="xyz")
+    fresh = copy.deepcopy(env)
+    try:
+        assert fresh.episode_steps == 4 and fresh.action_space.shape == (3,)
+        with pytest.raises(ResetNeededError):
+            fresh.step(np.zeros(3))
+        fresh.reset(seed=0)
+        fresh.step(np.zeros(3))
+    finally:
+        fresh.close()
+    env.close()
+    closed = copy.deepcopy(env)
+    with pytest.raises(RuntimeError, match="closed"):
+        closed.reset()
+
+
+def test_copy_refuses_a_sim_driven_behind_the_envs_back(dynamics_env):
+    import copy
+
+    dynamics_env.reset(seed=0)
+    dynamics_env.sim.step(np.array([0.0, 0.05, 0.0]))  # not through env.step: no log entry
+    with pytest.raises(TypeError, match="changed outside the env"):
+        copy.deepcopy(dynamics_env)
+    dynamics_env.step(np.zeros(2))  # the original is untouched
+    dynamics_env.reset()
+    copy.deepcopy(dynamics_env).close()  # after a reset it copies again
+
+
+def test_pickled_env_resumes_in_a_fresh_process(tmp_path):
+    import pickle
+    import subprocess
+    import sys
+
+    env = ClothTransportEnv()
+    try:
+        env.reset(seed=5)
+        for action in ([0.1, 0.0], [0.0, -0.1]):
+            env.step(np.array(action))
+        (tmp_path / "env.pkl").write_bytes(pickle.dumps(env))
+        expected = env.step(np.array([0.05, 0.05]))[0]["observation"]
+    finally:
+        env.close()
+    script = (
+        "import pickle, sys, numpy as np\n"
+        f"env = pickle.loads(open({str(tmp_path / 'env.pkl')!r}, 'rb').read())\n"
+        "np.save(sys.argv[1], env.step(np.array([0.05, 0.05]))[0]['observation'])\n"
+    )
+    out = tmp_path / "obs.npy"
+    subprocess.run([sys.executable, "-c", script, str(out)], check=True, timeout=120, capture_output=True)
+    np.testing.assert_array_equal(np.load(out), expected)  # rest shape settled anew, bit-identical

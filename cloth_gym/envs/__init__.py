@@ -9,7 +9,7 @@ from cloth_gym.envs.cloth_env import (
     ClothEnv,
     ResetNeededError,
 )
-from cloth_gym.envs.transport_env import ClothTransportEnv
+from cloth_gym.envs.transport_env import ClothTransportEnv, GoalEnvInterface
 
 __all__ = [
     "DEFAULT_EPISODE_STEPS",
@@ -17,5 +17,6 @@ __all__ = [
     "ClothDynamicsEnv",
     "ClothEnv",
     "ClothTransportEnv",
+    "GoalEnvInterface",
     "ResetNeededError",
 ]

@@ -18,6 +18,13 @@ then holds the last finite mesh, clipped into the observation box, never NaN.
 
 ``info`` on every reset/step: ``ee_position`` [3] float32 (midpoint of the held edge, m),
 ``time`` (s since reset), ``sim_unstable`` (bool).
+
+Copying: ``copy.deepcopy(env)`` and ``pickle`` give an independent env in the same state
+(its own PyBullet client; the same episode, step count, goal and random-generator state):
+the copy is rebuilt from the constructor arguments and the actions applied since the last
+reset are replayed, which reproduces the cloth bit for bit (PyBullet is deterministic).
+The original is never touched. If the simulator was driven behind the env's back (through
+``env.sim`` directly) the state cannot be reproduced and copying raises TypeError.
 """
 
 from __future__ import annotations
@@ -30,6 +37,7 @@ import numpy as np
 from gymnasium import spaces
 
 from cloth_gym.sim import ClothConfig, ClothSim
+from cloth_gym.utils import as_real_array, check_int
 
 DEFAULT_EPISODE_STEPS = 100  # control steps: 5 s at 20 Hz, the paper's trajectory length
 DEFAULT_MAX_DELTA = 0.1  # m per control step, the released data's scale
@@ -56,6 +64,13 @@ class ClothEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
     supported_options: frozenset[str] = frozenset()
+
+    def __new__(cls, *args: Any, **kwargs: Any) -> ClothEnv:
+        # Record the constructor arguments (of any subclass): copies and unpickled envs are
+        # rebuilt from them with a fresh simulator (see __setstate__).
+        env = super().__new__(cls)
+        env._init_args = (args, dict(kwargs))
+        return env
 
     def __init__(
         self,
@@ -85,15 +100,23 @@ class ClothEnv(gym.Env):
         )
         self._steps = 0
         self._episode_over = True
+        self._sim_deltas: list[np.ndarray] = []  # (ΔX, ΔY, ΔZ) applied to the sim since its reset
 
     # ----------------------------------------------------------------- Gym API
     def reset(
         self, *, seed: int | None = None, options: Mapping[str, Any] | None = None
     ) -> tuple[Any, dict[str, Any]]:
-        """Cloth back at rest, held edge at ``config.initial_ee_position``, time 0."""
-        super().reset(seed=seed)
+        """Cloth back at rest, held edge at ``config.initial_ee_position``, time 0.
+
+        ``seed``: None or an integer >= 0; ``options``: None or a mapping of the names in
+        ``supported_options``. Bad values raise ValueError/TypeError naming them.
+        """
+        if seed is not None:
+            seed = check_int(seed, "seed", minimum=0, expected="None or an integer >= 0")
         options = self._check_options(options)
+        super().reset(seed=seed)
         self.sim.reset()
+        self._sim_deltas = []
         self._steps = 0
         self._episode_over = False
         self._task_reset(options)
@@ -106,7 +129,9 @@ class ClothEnv(gym.Env):
             raise ResetNeededError(
                 "call reset() before step(): the episode has not started or has ended (truncated)"
             )
-        self.sim.step(self._action_to_delta(action))
+        delta = self._action_to_delta(action)
+        self.sim.step(delta)
+        self._sim_deltas.append(delta)
         self._steps += 1
         mesh, escaped = self._observe_mesh()
         unstable = bool(self.sim.unstable or escaped)
@@ -141,16 +166,14 @@ class ClothEnv(gym.Env):
 
     def _action_to_delta(self, action: Any) -> np.ndarray:
         """Validated, clipped action [E] -> (ΔX, ΔY, ΔZ) [3] float64, meters."""
-        try:
-            arr = np.asarray(action, dtype=np.float64)
-        except (TypeError, ValueError) as err:
-            raise ValueError(f"action must be numeric with shape {self.action_space.shape}, got {action!r}") from err
+        form = f"{len(self._moved_axes)} real numbers ({', '.join('Δ' + a.upper() for a in self.action_dims)}) in m"
+        arr = as_real_array(action, "action", form, finite=False)
         if arr.shape != self.action_space.shape:
             raise ValueError(
-                f"action must have shape {self.action_space.shape} ({self.action_dims}), got {arr.shape}"
+                f"action must have shape {self.action_space.shape} ({form}), got shape {arr.shape}"
             )
         if not np.all(np.isfinite(arr)):
-            raise ValueError(f"action must be finite, got {arr.tolist()}")
+            raise ValueError(f"action must be finite ({form}), got {arr.tolist()}")
         delta = np.zeros(3)
         delta[list(self._moved_axes)] = np.clip(arr, -self.max_delta, self.max_delta)
         return delta
@@ -185,7 +208,7 @@ class ClothEnv(gym.Env):
             return {}
         if not isinstance(options, Mapping):
             raise TypeError(f"options must be a mapping or None, got {type(options).__name__}")
-        unknown = sorted(set(options) - self.supported_options)
+        unknown = sorted(set(options) - self.supported_options, key=repr)
         if unknown:
             supported = sorted(self.supported_options) or "none"
             raise ValueError(f"unknown reset option(s) {unknown}; supported options: {supported}")
@@ -199,6 +222,49 @@ class ClothEnv(gym.Env):
         }
         info.update(self._task_info(mesh, unstable=unstable, final=final))
         return info
+
+    # ----------------------------------------------------------------- copy / pickle
+    def __getstate__(self) -> dict[str, Any]:
+        """Everything but the simulator, plus a fingerprint of its state to check the replay."""
+        state = {key: value for key, value in self.__dict__.items() if key != "sim"}
+        sim = self.sim
+        state["_sim_fingerprint"] = None if sim.closed else (sim.mesh, sim.ee_position, sim.time, sim.unstable)
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        """Rebuild from the constructor arguments with a fresh simulator, then replay the episode."""
+        state = dict(state)
+        fingerprint = state.pop("_sim_fingerprint")
+        args, kwargs = state["_init_args"]
+        type(self).__init__(self, *args, **kwargs)
+        self.__dict__.update(state)
+        try:
+            if fingerprint is None:
+                self.sim.close()  # a copy of a closed env is closed
+            else:
+                self._replay_sim(fingerprint)
+        except BaseException:
+            self.sim.close()
+            raise
+
+    def _replay_sim(self, fingerprint: tuple[np.ndarray, np.ndarray, float, bool]) -> None:
+        """Reset the fresh sim and re-apply the logged deltas; TypeError if the state differs."""
+        self.sim.reset()
+        for delta in self._sim_deltas:
+            if self.sim.unstable:
+                break
+            self.sim.step(delta)
+        mesh, ee, time, unstable = fingerprint
+        same = (
+            np.array_equal(self.sim.mesh, mesh) and np.array_equal(self.sim.ee_position, ee)
+            and self.sim.time == time and self.sim.unstable == unstable
+        )
+        if not same:
+            raise TypeError(
+                f"cannot copy or unpickle this {type(self).__name__}: its simulator was changed outside "
+                "the env (env.sim stepped or reset directly), so its state cannot be rebuilt; "
+                "call env.reset() first"
+            )
 
     # ----------------------------------------------------------------- task hooks
     def _extra_travel(self) -> np.ndarray:

@@ -20,11 +20,13 @@ from __future__ import annotations
 
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
 from cloth_gym.envs.cloth_env import ClothEnv
 from cloth_gym.tasks import TransportTask
+from cloth_gym.utils import as_real_array
 
 try:
     import torch
@@ -59,7 +61,23 @@ class ClothTransportEnv(ClothEnv):
         """
         if torch is not None and isinstance(achieved_goal, torch.Tensor):
             return self.task.reward(achieved_goal, desired_goal)
-        return self.task.reward(np.asarray(achieved_goal, dtype=np.float64), np.asarray(desired_goal, dtype=np.float64))
+        dim = self.mesh_space.shape[0]
+        form = f"a real array of meshes [..., {dim}] in m"
+        arrays = {}
+        for name, value in (("achieved_goal", achieved_goal), ("desired_goal", desired_goal)):
+            array = as_real_array(value, name, form, finite=False)
+            if array.ndim == 0 or array.shape[-1] != dim:
+                raise ValueError(f"{name} must be {form}, got shape {array.shape}")
+            arrays[name] = array
+        achieved, desired = arrays["achieved_goal"], arrays["desired_goal"]
+        try:
+            np.broadcast_shapes(achieved.shape[:-1], desired.shape[:-1])
+        except ValueError:
+            raise ValueError(
+                f"achieved_goal {achieved.shape} and desired_goal {desired.shape} must have broadcastable "
+                "batch axes (all but the last)"
+            ) from None
+        return self.task.reward(achieved, desired)
 
     def _extra_travel(self) -> np.ndarray:
         return np.array([0.0, *self.task.goal_range])
@@ -87,3 +105,29 @@ class ClothTransportEnv(ClothEnv):
             "goal_offset": self.goal_offset.astype(np.float32),
             "is_success": bool(final and not unstable and distance < self.task.success_threshold),
         }
+
+
+class GoalEnvInterface(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Expose the goal-env method ``compute_reward`` on the outside of a wrapper stack.
+
+    Gymnasium ≥ 1.0 wrappers no longer forward unknown attributes, so after ``gym.make``
+    wraps the env in ``PassiveEnvChecker`` / ``OrderEnforcing`` (and ``TimeLimit`` if asked
+    for) ``env.compute_reward`` would be missing, and Stable-Baselines3's ``check_env``, which
+    calls it on exactly the object it is given, would fail. ``cloth_gym/ClothTransport-v0`` is
+    registered with this wrapper as its outermost additional wrapper; it changes nothing
+    else (observations, rewards and spaces pass through unchanged).
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self)
+        gym.Wrapper.__init__(self, env)
+        try:
+            env.get_wrapper_attr("compute_reward")
+        except AttributeError:
+            raise TypeError(
+                f"env must provide compute_reward (a goal-conditioned env), got {env}"
+            ) from None
+
+    def compute_reward(self, achieved_goal: Any, desired_goal: Any, info: Any = None) -> Any:
+        """The wrapped env's ``compute_reward`` (see :meth:`ClothTransportEnv.compute_reward`)."""
+        return self.env.get_wrapper_attr("compute_reward")(achieved_goal, desired_goal, info)
