@@ -16,16 +16,17 @@ import torch
 
 from cgpdm.pca import principal_axes
 from cgpdm.prediction import RolloutMixin
-from cgpdm.persistence import DTYPES, data_tensors, read_model_payload, wrap_load_errors
+from cgpdm.persistence import (DTYPES, check_close, check_stored, data_tensors, read_model_payload,
+                               read_training_data, wrap_load_errors)
 from cgpdm.serialization import write_payload
 from cgpdm.validation import (ArrayLike, ModelInputs, TrainingData, check_dtype, check_encode_options,
-                              check_fit_options, check_latent_dim, output_scales)
+                              check_device, check_fit_options, check_latent_dim, check_seed,
+                              output_scales)
 
 __all__ = ["PCALinear"]
 
 _MODEL_CLASS = "PCALinear"
 _PARAMETER_KEYS = ("Y_mean", "components", "X", "coef", "dynamics_var", "observation_var")
-_LOAD_RTOL = 1e-8  # stored parameters must match a refit of the stored data to this relative error
 
 
 class PCALinear(ModelInputs, RolloutMixin):
@@ -54,8 +55,8 @@ class PCALinear(ModelInputs, RolloutMixin):
     def __init__(self, latent_dim: int = 3, seed: int = 0, device: str | torch.device = "cpu",
                  dtype: torch.dtype = torch.float64) -> None:
         self.latent_dim = check_latent_dim(latent_dim)
-        self.seed = int(seed)
-        self.device = torch.device(device)
+        self.seed = check_seed(seed)
+        self.device = check_device(device)
         self.dtype = check_dtype(dtype)
         self._generator = torch.Generator(device=self.device).manual_seed(self.seed)
         self.loss_history: list[float] = []  # no iterative fit: kept empty for API parity
@@ -94,9 +95,8 @@ class PCALinear(ModelInputs, RolloutMixin):
         Returns:
             ``self``.
         """
-        check_fit_options(max_iter, tol, validation_every, optimise_latents, latent_warmup)
-        if callback is not None and not callable(callback):
-            raise TypeError(f"callback must be callable or None, got {callback!r}")
+        check_fit_options(max_iter, tol, validation_every, optimise_latents, latent_warmup, history_size, patience,
+                          progress, callback, validation_metric)
         data = self._prepare_training_data(Ys, Us)
         val = self._prepare_validation(validation, data)
         self._fit_closed_form(data)
@@ -221,11 +221,13 @@ class PCALinear(ModelInputs, RolloutMixin):
     @classmethod
     def load(cls, path: str | os.PathLike, device: str | torch.device = "cpu") -> PCALinear:
         """Read a model written by :meth:`save`; it predicts bit-identically (the fitted tensors
-        are stored, and checked against a refit of the stored training data).
+        are stored, and checked against a refit of the stored training data, to
+        :data:`cgpdm.persistence.CACHE_RTOL`).
 
         Raises:
             ValueError: corrupt, truncated, foreign or inconsistent file.
         """
+        device = check_device(device)  # a bad argument is not a bad file
         body = read_model_payload(path, _MODEL_CLASS)
         with wrap_load_errors(path, _MODEL_CLASS):
             return cls._from_payload(body["config"], body["tensors"], body["history"], device)
@@ -235,13 +237,8 @@ class PCALinear(ModelInputs, RolloutMixin):
                       device: str | torch.device) -> PCALinear:
         dtype = DTYPES[config["dtype"]]
         model = cls(latent_dim=config["latent_dim"], seed=config["seed"], device=device, dtype=dtype)
-        lengths = [int(n) for n in tensors["data.lengths"].tolist()]
-        Y, U = tensors["data.Y"], tensors["data.U"]
-        if sum(lengths) != Y.shape[0] or sum(lengths) != U.shape[0] or min(lengths, default=0) < 2:
-            raise ValueError(f"sequence lengths {lengths} do not split the {Y.shape[0]} data rows "
-                             f"into sequences of at least 2")
-        refit = cls(latent_dim=model.latent_dim, device=device, dtype=dtype).fit(
-            list(torch.split(Y, lengths)), list(torch.split(U, lengths)), progress=False)
+        refit = cls(latent_dim=model.latent_dim, device=model.device, dtype=dtype)
+        refit._fit_closed_form(read_training_data(refit, tensors))
         stored = {}
         for key in _PARAMETER_KEYS:
             value = tensors[f"param.{key}"].to(device=model.device)
@@ -249,11 +246,8 @@ class PCALinear(ModelInputs, RolloutMixin):
             if value.shape != expected.shape or value.dtype != expected.dtype:
                 raise ValueError(f"stored {key!r} has shape {tuple(value.shape)} and dtype {value.dtype}, "
                                  f"expected {tuple(expected.shape)} and {expected.dtype}")
-            if not bool(torch.isfinite(value).all()):
-                raise ValueError(f"stored {key!r} contains NaN or inf")
-            scale = expected.abs().max().clamp_min(torch.finfo(dtype).tiny)
-            if float((value - expected).abs().max()) > _LOAD_RTOL * float(scale):
-                raise ValueError(f"stored {key!r} does not match a refit of the stored training data")
+            check_stored(value, f"stored {key!r}", dtype)
+            check_close(value, expected, f"stored {key!r}", dtype, against="a refit of the stored training data")
             stored[key] = value
         model._set_data(refit._data)
         model._set_parameters(**stored)

@@ -46,7 +46,8 @@ def fit(
     latent_warmup: int = 0,
 ) -> CGPDM:
     """:meth:`cgpdm.CGPDM.fit` (arguments documented there): PCA initialisation, then L-BFGS."""
-    check_fit_options(max_iter, tol, validation_every, optimise_latents, latent_warmup)
+    check_fit_options(max_iter, tol, validation_every, optimise_latents, latent_warmup, history_size, patience,
+                      progress, callback, validation_metric)
     data = model._prepare_training_data(Ys, Us)
     val = model._prepare_validation(validation, data)
     initialise(model, data)

@@ -14,10 +14,12 @@ its own module (the way GPyTorch keeps model, likelihood, marginal likelihood an
 from __future__ import annotations
 
 import math
+import numbers
 import os
 from collections.abc import Callable, Sequence
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -25,7 +27,8 @@ from cgpdm import fitting, inference, objective, persistence, prediction
 from cgpdm.inference import EncodeObjective as _EncodeObjective  # noqa: F401  (historical name)
 from cgpdm.objective import AUTO_NOISE_FLOOR
 from cgpdm.prediction import RolloutMixin
-from cgpdm.validation import ArrayLike, ModelInputs, TrainingData, check_dtype, check_latent_dim
+from cgpdm.validation import (ArrayLike, ModelInputs, TrainingData, check_device, check_dtype, check_latent_dim,
+                              check_seed)
 
 __all__ = ["CGPDM", "STRUCTURES"]
 
@@ -80,26 +83,23 @@ class CGPDM(ModelInputs, RolloutMixin, nn.Module):
     ) -> None:
         super().__init__()
         latent_dim = check_latent_dim(latent_dim)
-        if structure not in STRUCTURES:
+        if not isinstance(structure, str) or structure not in STRUCTURES:
             raise ValueError(f"structure must be one of {STRUCTURES}, got {structure!r}")
-        if balance != "auto" and not (
-            isinstance(balance, (int, float)) and math.isfinite(balance) and balance > 0
-        ):
+        if not _is_auto(balance) and not (_is_real(balance) and math.isfinite(balance) and balance > 0):
             raise ValueError(f"balance must be 'auto' or a positive finite float, got {balance!r}")
-        if dynamics_noise_floor not in (None, "auto") and (
-            isinstance(dynamics_noise_floor, bool) or not isinstance(dynamics_noise_floor, (int, float))
-            or not math.isfinite(dynamics_noise_floor) or dynamics_noise_floor < 0
+        if dynamics_noise_floor is not None and not _is_auto(dynamics_noise_floor) and (
+            not _is_real(dynamics_noise_floor) or not math.isfinite(dynamics_noise_floor) or dynamics_noise_floor < 0
         ):
             raise ValueError(f"dynamics_noise_floor must be None, 'auto' or a non-negative finite float, "
                              f"got {dynamics_noise_floor!r}")
         check_dtype(dtype)
         self.latent_dim = int(latent_dim)
         self.structure = structure
-        self.balance = balance
-        self.dynamics_noise_floor = dynamics_noise_floor if dynamics_noise_floor in (None, "auto") \
-            else float(dynamics_noise_floor)
-        self.seed = int(seed)
-        self.device = torch.device(device)
+        self.balance = "auto" if _is_auto(balance) else float(balance)
+        self.dynamics_noise_floor = dynamics_noise_floor if dynamics_noise_floor is None \
+            or _is_auto(dynamics_noise_floor) else float(dynamics_noise_floor)
+        self.seed = check_seed(seed)
+        self.device = check_device(device)
         self.dtype = dtype
         self._generator = torch.Generator(device=self.device).manual_seed(self.seed)
         self.loss_history: list[float] = []
@@ -343,3 +343,11 @@ class CGPDM(ModelInputs, RolloutMixin, nn.Module):
     def _refresh_cache(self) -> None:
         """Factorise K_y, K_x once and cache α = K⁻¹·targets for all predictions."""
         prediction.refresh_cache(self)
+
+
+def _is_auto(value: object) -> bool:
+    return isinstance(value, str) and value == "auto"
+
+
+def _is_real(value: object) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))

@@ -20,17 +20,21 @@ from typing import TYPE_CHECKING, Any
 import torch
 
 from cgpdm.objective import initialise, log_w_x, update_noise_floor
-from cgpdm.prediction import CACHE_KEYS, cache_shapes
+from cgpdm.prediction import CACHE_KEYS, cache_shapes, refresh_cache
 from cgpdm.serialization import read_payload, write_payload
-from cgpdm.validation import TrainingData
+from cgpdm.validation import TrainingData, check_device
 
 if TYPE_CHECKING:
     from cgpdm.model import CGPDM
 
 __all__ = ["DTYPES", "data_tensors", "load_cgpdm", "load_model", "model_class_of", "read_model_payload",
-           "read_training_data", "save_cgpdm", "wrap_load_errors"]
+           "read_training_data", "save_cgpdm", "wrap_load_errors", "check_close", "check_stored",
+           "CACHE_RTOL"]
 
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
+#: Relative tolerance of a stored cache against one recomputed from the stored parameters
+#: (loose enough for another device's rounding, tight enough to catch any real change).
+CACHE_RTOL = {torch.float64: 1e-6, torch.float32: 1e-2}
 
 
 def model_class_of(body: dict[str, Any]) -> str | None:
@@ -67,10 +71,21 @@ def data_tensors(data: TrainingData) -> dict[str, torch.Tensor]:
             "data.lengths": torch.tensor(data.lengths, dtype=torch.int64)}
 
 
-def read_training_data(tensors: dict[str, torch.Tensor], device: torch.device) -> TrainingData:
-    """Inverse of :func:`data_tensors`, on ``device``."""
-    return TrainingData(Y=tensors["data.Y"].to(device), U=tensors["data.U"].to(device),
-                        lengths=[int(n) for n in tensors["data.lengths"].tolist()])
+def read_training_data(model: Any, tensors: dict[str, torch.Tensor]) -> TrainingData:
+    """Inverse of :func:`data_tensors` for ``model`` (its dtype and device), validated exactly as
+    ``model.fit`` validates its data; ValueError if the lengths do not split the data rows."""
+    Y, U, lengths = tensors["data.Y"], tensors["data.U"], tensors["data.lengths"]
+    if lengths.ndim != 1 or lengths.dtype != torch.int64 or Y.ndim != 2 or U.ndim != 2:
+        raise ValueError(f"training data has shapes Y {tuple(Y.shape)}, U {tuple(U.shape)}, lengths "
+                         f"{tuple(lengths.shape)} ({lengths.dtype}); expected [N, D], [N, E], [P] int64")
+    lengths = [int(n) for n in lengths.tolist()]
+    if not lengths or min(lengths) < 2 or sum(lengths) != Y.shape[0] or U.shape[0] != Y.shape[0]:
+        raise ValueError(f"sequence lengths {lengths} do not split the training data ({Y.shape[0]} rows of Y, "
+                         f"{U.shape[0]} of U) into sequences of at least 2 rows")
+    for name, value in (("Y", Y), ("U", U)):
+        check_stored(value, f"training data {name}", model.dtype)
+    return model._prepare_training_data(list(torch.split(Y.to(model.device), lengths)),
+                                        list(torch.split(U.to(model.device), lengths)))
 
 
 def save_cgpdm(model: CGPDM, path: str | os.PathLike) -> None:
@@ -92,24 +107,33 @@ def save_cgpdm(model: CGPDM, path: str | os.PathLike) -> None:
 
 
 def load_cgpdm(cls: type[CGPDM], path: str | os.PathLike, device: str | torch.device = "cpu") -> CGPDM:
-    """:meth:`cgpdm.CGPDM.load`."""
+    """:meth:`cgpdm.CGPDM.load`: rebuild the model, then check the file against itself — the
+    training data as :meth:`~cgpdm.CGPDM.fit` would, every parameter and cached tensor finite
+    and of the right shape and dtype, and the cache equal to one recomputed from the parameters
+    (to :data:`CACHE_RTOL`); the stored cache is then used, so predictions are bit-identical."""
+    device = check_device(device)  # a bad argument is not a bad file
     body = read_model_payload(path, "CGPDM")
     with wrap_load_errors(path, "CGPDM"):
         config, tensors = body["config"], body["tensors"]
         model = cls(latent_dim=config["latent_dim"], structure=config["structure"],
                     balance=config["balance"], dynamics_noise_floor=config.get("dynamics_noise_floor"),
                     seed=config["seed"], device=device, dtype=DTYPES[config["dtype"]])
-        initialise(model, read_training_data(tensors, model.device))
+        initialise(model, read_training_data(model, tensors))
         state = {k.removeprefix("param."): v for k, v in tensors.items() if k.startswith("param.")}
+        for key, value in state.items():
+            check_stored(value, f"parameter {key!r}", model.dtype)
         model.load_state_dict(state, strict=True)
-        update_noise_floor(model, model.X.detach()[model._out_idx] - model.X.detach()[model._in_idx],
-                           log_w_x(model).detach())
+        stored = {}
         expected = cache_shapes(model)
         for key in CACHE_KEYS:
             cached = tensors[f"cache.{key}"].to(model.device)
             if cached.shape != expected[key]:
-                raise ValueError(f"cached tensor {key!r} has shape {tuple(cached.shape)}")
-            setattr(model, f"_{key}", cached)
+                raise ValueError(f"cached tensor {key!r} has shape {tuple(cached.shape)}, expected {expected[key]}")
+            stored[key] = check_stored(cached, f"cached tensor {key!r}", model.dtype)
+        refresh_cache(model)  # from the stored parameters
+        for key in CACHE_KEYS:
+            check_close(stored[key], getattr(model, f"_{key}"), f"cached tensor {key!r}", model.dtype)
+            setattr(model, f"_{key}", stored[key])
         history = body["history"]
         model.loss_history = [float(v) for v in history["loss_history"]]
         model.validation_history = [(int(i), float(e)) for i, e in history["validation_history"]]
@@ -118,11 +142,31 @@ def load_cgpdm(cls: type[CGPDM], path: str | os.PathLike, device: str | torch.de
     return model
 
 
+def check_stored(value: torch.Tensor, what: str, dtype: torch.dtype) -> torch.Tensor:
+    """A stored floating tensor: of the model's dtype and finite (ValueError naming ``what``)."""
+    if value.dtype != dtype:
+        raise ValueError(f"{what} has dtype {value.dtype}, expected {dtype}")
+    if not bool(torch.isfinite(value).all()):
+        raise ValueError(f"{what} contains NaN or inf")
+    return value
+
+
+def check_close(stored: torch.Tensor, recomputed: torch.Tensor, what: str, dtype: torch.dtype,
+                against: str = "the stored parameters") -> None:
+    """``stored`` equals ``recomputed`` to ``CACHE_RTOL[dtype]`` × its largest entry."""
+    scale = max(float(recomputed.abs().max()) if recomputed.numel() else 0.0, torch.finfo(dtype).tiny)
+    error = float((stored - recomputed).abs().max()) if stored.numel() else 0.0
+    if not error <= CACHE_RTOL[dtype] * scale:
+        raise ValueError(f"{what} does not match {against} (max deviation {error:.3g}, "
+                         f"relative {error / scale:.3g})")
+
+
 def load_model(path: str | os.PathLike, device: str | torch.device = "cpu") -> Any:
     """Read any model file of this package (``CGPDM`` or ``PCALinear``), by its class tag."""
     from cgpdm.baselines import PCALinear
     from cgpdm.model import CGPDM
 
+    check_device(device)
     classes = {"CGPDM": CGPDM, "PCALinear": PCALinear}
     found = model_class_of(read_payload(path))
     if found not in classes:

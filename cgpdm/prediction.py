@@ -22,7 +22,7 @@ import torch
 from cgpdm import linalg
 from cgpdm.metrics import prediction_error
 from cgpdm.objective import log_w_x, update_noise_floor
-from cgpdm.validation import ArrayLike
+from cgpdm.validation import ArrayLike, check_bool, check_int, check_seed
 
 if TYPE_CHECKING:
     from cgpdm.model import CGPDM
@@ -51,6 +51,7 @@ class RolloutMixin:
             ``Y_hat`` [T + 1, D] (numpy), and ``Y_var`` [T + 1, D] if ``return_var``.
         """
         self._require_fitted()
+        check_bool(return_var, "return_var")
         U_t = self._as_tensor(U, "U")
         if U_t.ndim != 2 or U_t.shape[1] != self.control_dim:
             raise ValueError(f"U must have shape [T, E={self.control_dim}], got {tuple(U_t.shape)}")
@@ -85,6 +86,9 @@ class RolloutMixin:
             each latent state (no observation noise added); ``None`` if not ``return_Y``.
         """
         self._require_fitted()
+        check_bool(return_Y, "return_Y")
+        if seed is not None:
+            check_seed(seed)
         U_t = self._as_tensor(U, "U")
         if U_t.ndim != 3 or U_t.shape[2] != self.control_dim:
             raise ValueError(f"U must have shape [B, T, E={self.control_dim}], got {tuple(U_t.shape)}")
@@ -94,14 +98,14 @@ class RolloutMixin:
             X = self._rollout_latent(X0, U_t, sample=False, generator=None)
             lead: tuple[int, ...] = (B,)
         else:
-            if isinstance(n_samples, bool) or not isinstance(n_samples, (int, np.integer)) or n_samples < 1:
-                raise ValueError(f"n_samples must be None or a positive int, got {n_samples!r}")
+            check_int(n_samples, "n_samples", minimum=1)
             generator = self._generator if seed is None else \
                 torch.Generator(device=self.device).manual_seed(int(seed))
             X = self._rollout_latent(X0.repeat_interleave(n_samples, 0), U_t.repeat_interleave(n_samples, 0),
                                      sample=True, generator=generator)
             lead = (B, int(n_samples))
-        Y = self._decode_mean(X.reshape(-1, self.latent_dim)).reshape(*lead, T + 1, -1) if return_Y else None
+        Y = self._decode_mean(X.reshape(-1, self.latent_dim)).reshape(*lead, T + 1, self.observation_dim) \
+            if return_Y else None
         X_np = X.reshape(*lead, T + 1, self.latent_dim).cpu().numpy()
         return X_np, (Y.cpu().numpy() if Y is not None else None)
 

@@ -8,17 +8,22 @@ A model class mixes in :class:`ModelInputs` and provides ``latent_dim``, ``dtype
 
 from __future__ import annotations
 
+import math
+import numbers
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
-__all__ = ["ArrayLike", "ModelInputs", "TrainingData", "check_dtype", "check_encode_options", "check_fit_options", "check_latent_dim",
-           "output_scales"]
+__all__ = ["ArrayLike", "ModelInputs", "TrainingData", "check_bool", "check_device", "check_dtype",
+           "check_encode_options", "check_fit_options", "check_int", "check_latent_dim", "check_magnitude",
+           "check_seed", "output_scales"]
 
 ArrayLike = np.ndarray | torch.Tensor
 CONSTANT_OUTPUT_RTOL = 1e-9  # output columns with std below this × max std carry no signal
+MAX_SEED = 2**63 - 1
+VALIDATION_METRICS = ("auto", "rmse", "node_distance")  # cgpdm.metrics.prediction_error
 
 
 @dataclass
@@ -75,7 +80,13 @@ class ModelInputs:
         D = Y_list[0].shape[1]
         if self.latent_dim > D:
             raise ValueError(f"latent_dim = {self.latent_dim} exceeds the observation dimension D = {D}")
-        return TrainingData(Y=torch.cat(Y_list), U=torch.cat(U_list), lengths=[y.shape[0] for y in Y_list])
+        data = TrainingData(Y=torch.cat(Y_list), U=torch.cat(U_list), lengths=[y.shape[0] for y in Y_list])
+        if self.latent_dim > data.Y.shape[0]:
+            raise ValueError(f"latent_dim = {self.latent_dim} exceeds the number of training rows "
+                             f"N = {data.Y.shape[0]} (PCA gives at most N latent dimensions)")
+        check_magnitude(data.Y - data.Y.mean(0), "Ys", "the variation of the observations about their mean")
+        check_magnitude(data.U, "Us", "the controls")
+        return data
 
     def _encode_prior(self, x_prior: ArrayLike | None, prior_var: float | ArrayLike | None,
                       B: int) -> tuple[torch.Tensor, torch.Tensor] | None:
@@ -91,7 +102,7 @@ class ModelInputs:
         if prior_var is None:
             var = self._Delta_train.var(0, unbiased=False).clamp_min(1e-12).expand(B, -1)
         else:
-            var = self._as_tensor(prior_var, "prior_var")
+            var = self._as_tensor(prior_var, "prior_var", bounded=False)
             if var.ndim > 2 or not all(n in (1, m) for n, m in zip(var.shape[::-1], (self.latent_dim, B))):
                 raise ValueError(f"prior_var must be a float, [d={self.latent_dim}] or [B={B}, d], "
                                  f"got shape {tuple(var.shape)}")
@@ -116,6 +127,9 @@ class ModelInputs:
             raise ValueError(f"{y_name} must be a list of [N_p, D] arrays; got one 2-D array (wrap it in a list)")
         if not isinstance(Ys, (Sequence, np.ndarray, torch.Tensor)) or isinstance(Ys, str) or len(Ys) == 0:
             raise ValueError(f"{y_name} must be a non-empty list of [N_p, D] arrays")
+        if Us is not None and not isinstance(Us, (Sequence, np.ndarray, torch.Tensor)):
+            raise ValueError(f"{u_name} must be None or a list with one [N_p - 1, E] array per sequence, "
+                             f"got {type(Us).__name__}")
         if Us is not None and (isinstance(Us, str) or len(Us) != len(Ys)):
             raise ValueError(f"{u_name} must be None or a list with one array per sequence "
                              f"({len(Ys)}), got {len(Us) if not isinstance(Us, str) else Us!r}")
@@ -151,13 +165,21 @@ class ModelInputs:
             U_list.append(U)
         return Y_list, U_list
 
-    def _as_tensor(self, value: ArrayLike | float, name: str) -> torch.Tensor:
+    def _as_tensor(self, value: ArrayLike | float, name: str, bounded: bool = True) -> torch.Tensor:
+        """``value`` as a real tensor of the model's dtype and device; TypeError for non-numeric
+        or complex input, ValueError for NaN/inf or (``bounded``) entries so large that their
+        squares overflow (see :func:`check_magnitude`), all naming ``name``."""
+        if _is_complex(value):
+            raise TypeError(f"{name} must be real-valued, got a complex array (its imaginary part "
+                            f"would be lost)")
         try:
             tensor = torch.as_tensor(value, dtype=self.dtype, device=self.device)
-        except (TypeError, ValueError, RuntimeError) as exc:
+        except (TypeError, ValueError, RuntimeError, OverflowError) as exc:
             raise TypeError(f"{name} must be a numeric array, got {type(value).__name__}") from exc
         if not bool(torch.isfinite(tensor).all()):
             raise ValueError(f"{name} contains NaN or inf")
+        if bounded:
+            check_magnitude(tensor, name, "the values", lower=False)
         return tensor
 
     def _as_matrix(self, value: ArrayLike, name: str, columns: int) -> torch.Tensor:
@@ -212,9 +234,7 @@ class ModelInputs:
 
 def check_latent_dim(latent_dim: object) -> int:
     """``latent_dim`` as an int ≥ 1, else ValueError naming it."""
-    if isinstance(latent_dim, bool) or not isinstance(latent_dim, (int, np.integer)) or latent_dim < 1:
-        raise ValueError(f"latent_dim must be a positive int, got {latent_dim!r}")
-    return int(latent_dim)
+    return check_int(latent_dim, "latent_dim", minimum=1)
 
 
 def check_dtype(dtype: object) -> torch.dtype:
@@ -225,29 +245,103 @@ def check_dtype(dtype: object) -> torch.dtype:
 
 
 def check_fit_options(max_iter: object, tol: object, validation_every: object, optimise_latents: object,
-                      latent_warmup: object) -> None:
-    """The optimiser options of ``fit`` (shared so a baseline accepts exactly what CGPDM accepts)."""
-    if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 0:
-        raise ValueError(f"max_iter must be a non-negative int, got {max_iter!r}")
-    if not (isinstance(tol, (int, float)) and tol >= 0):
-        raise ValueError(f"tol must be a non-negative float, got {tol!r}")
-    if validation_every < 1:
-        raise ValueError(f"validation_every must be ≥ 1, got {validation_every!r}")
+                      latent_warmup: object, history_size: object = 100, patience: object = None,
+                      progress: object = True, callback: object = None, validation_metric: object = "auto") -> None:
+    """The optimiser options of ``fit`` (shared so a baseline accepts exactly what CGPDM accepts);
+    ValueError/TypeError naming the option."""
+    check_int(max_iter, "max_iter", minimum=0)
+    if isinstance(tol, bool) or not isinstance(tol, numbers.Real) or not (math.isfinite(tol) and tol >= 0):
+        raise ValueError(f"tol must be a non-negative finite float, got {tol!r}")
+    check_int(validation_every, "validation_every", minimum=1)
     if not (isinstance(optimise_latents, (bool, np.bool_)) or optimise_latents == "auto"):
         raise TypeError(f"optimise_latents must be a bool or 'auto', got {optimise_latents!r}")
-    if isinstance(latent_warmup, bool) or not isinstance(latent_warmup, (int, np.integer)) \
-            or latent_warmup < 0:
-        raise ValueError(f"latent_warmup must be a non-negative int, got {latent_warmup!r}")
+    check_int(latent_warmup, "latent_warmup", minimum=0)
+    check_int(history_size, "history_size", minimum=1)
+    if patience is not None:
+        check_int(patience, "patience", minimum=1)
+    check_bool(progress, "progress")
+    if callback is not None and not callable(callback):
+        raise TypeError(f"callback must be callable or None, got {callback!r}")
+    if validation_metric not in VALIDATION_METRICS:
+        raise ValueError(f"validation_metric must be one of {VALIDATION_METRICS}, got {validation_metric!r}")
+
+
+def check_int(value: object, name: str, minimum: int | None = None, maximum: int | None = None) -> int:
+    """``value`` as an int (Python or numpy integer, not bool) within the bounds, else ValueError
+    naming ``name``."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) \
+            or (minimum is not None and value < minimum) or (maximum is not None and value > maximum):
+        bounds = "" if minimum is None and maximum is None else \
+            f" in [{'-inf' if minimum is None else minimum}, {'inf' if maximum is None else maximum}]"
+        raise ValueError(f"{name} must be an int{bounds}, got {value!r}")
+    return int(value)
+
+
+def check_bool(value: object, name: str) -> bool:
+    """``value`` as a bool (Python or numpy), else TypeError naming ``name``."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name} must be a bool, got {value!r}")
+    return bool(value)
+
+
+def check_seed(seed: object, name: str = "seed") -> int:
+    """A generator seed: an int in [0, 2⁶³ − 1]."""
+    return check_int(seed, name, minimum=0, maximum=MAX_SEED)
+
+
+def check_device(device: object) -> torch.device:
+    """``device`` as a usable ``torch.device``: TypeError if it is not a str/torch.device,
+    ValueError (naming ``device``) if torch does not know it or it is not available here."""
+    if not isinstance(device, (str, torch.device)):
+        raise TypeError(f"device must be a str or torch.device, got {type(device).__name__} {device!r}")
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, ValueError, TypeError) as exc:
+        raise ValueError(f"device {device!r} is not a torch device: {exc}") from exc
+    try:
+        torch.empty(1, device=dev)
+        torch.Generator(device=dev)
+    except (RuntimeError, AssertionError, ValueError) as exc:
+        raise ValueError(f"device {device!r} is not available on this machine "
+                         f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})") from exc
+    return dev
+
+
+def check_magnitude(values: torch.Tensor, name: str, what: str, lower: bool = True) -> None:
+    """Refuse data whose squares under- or overflow the dtype (the GP and PCA math square it):
+    ValueError naming ``name`` unless the largest ``|value|`` is 0 or lies in [tiny^0.4, max^0.4]
+    (float64: about 1e-123 … 1e123; float32: 2e-15 … 3e15); ``lower=False`` checks the upper
+    bound only."""
+    if values.numel() == 0:
+        return
+    finfo = torch.finfo(values.dtype)
+    largest = float(values.abs().max())
+    if largest == 0.0:
+        return
+    low, high = finfo.tiny ** 0.4, finfo.max ** 0.4
+    if largest > high or (lower and largest < low):
+        where = f"outside [{low:.1e}, {high:.1e}]" if lower else f"above {high:.1e}"
+        raise ValueError(f"{name}: {what} reach magnitude {largest:.3g}, {where}, where "
+                         f"{str(values.dtype).removeprefix('torch.')} squares are representable; "
+                         f"rescale them (e.g. change units)")
+
+
+def _is_complex(value: object) -> bool:
+    if isinstance(value, torch.Tensor):
+        return value.is_complex()
+    if isinstance(value, (complex, np.complexfloating)):
+        return True
+    try:
+        return bool(np.iscomplexobj(value))
+    except (TypeError, ValueError):
+        return False
 
 
 def check_encode_options(use_variance: object, n_starts: object, max_iter: object) -> None:
     """``encode``'s solver options: a bool and two ints (``n_starts`` ≥ 1, ``max_iter`` ≥ 0)."""
-    if not isinstance(use_variance, (bool, np.bool_)):
-        raise TypeError(f"use_variance must be a bool, got {use_variance!r}")
-    if isinstance(n_starts, bool) or not isinstance(n_starts, (int, np.integer)) or n_starts < 1:
-        raise ValueError(f"n_starts must be a positive int, got {n_starts!r}")
-    if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 0:
-        raise ValueError(f"max_iter must be a non-negative int, got {max_iter!r}")
+    check_bool(use_variance, "use_variance")
+    check_int(n_starts, "n_starts", minimum=1)
+    check_int(max_iter, "max_iter", minimum=0)
 
 
 def output_scales(Yc: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
