@@ -126,7 +126,8 @@ def test_csv_round_trip_is_exact(tmp_path):
     folder = export_csv(dataset, tmp_path)
     assert folder == tmp_path / "8x8_rng_swing_60_deg" == tmp_path / csv_folder_name(60.0)
     expected = {f"{kind}_samples_rng_swing_{i}.csv" for kind in ("state", "input") for i in range(3)}
-    assert {p.name for p in folder.iterdir()} == expected
+    assert {p.name for p in folder.iterdir()} == expected | {"manifest.json"}
+    assert [p.name for p in tmp_path.iterdir()] == [folder.name]  # no staging folder left behind
     loaded = load_csv(folder)
     assert loaded.range_deg == 60.0 and loaded.n_trajectories == 3 and loaded.control_dim == 3
     np.testing.assert_array_equal(loaded.Y, dataset.Y)  # repr is exact, not merely close
@@ -210,10 +211,59 @@ def test_export_csv_protects_and_replaces_existing_exports(tmp_path):
     export_csv(synthetic_dataset(n_traj=3), tmp_path)
     with pytest.raises(FileExistsError, match="overwrite=True"):
         export_csv(synthetic_dataset(n_traj=2, seed=1), tmp_path)
+    (tmp_path / "8x8_rng_swing_60_deg" / "notes.txt").write_text("kept")
     folder = export_csv(synthetic_dataset(n_traj=2, seed=1), tmp_path, overwrite=True)
     reloaded = load_csv(folder)  # the stale index 2 is gone, so no gap / orphan error
     np.testing.assert_array_equal(reloaded.Y, synthetic_dataset(n_traj=2, seed=1).Y)
     assert not [p for p in folder.iterdir() if p.name.startswith(".")]  # no temporary files left
+    assert [p.name for p in tmp_path.iterdir()] == [folder.name]  # nor staging / backup folders
+    assert (folder / "notes.txt").read_text() == "kept"  # files that are not samples are carried over
+
+
+def _mixed_folder(tmp_path: Path) -> Path:
+    """An export whose input file 1 was replaced by another dataset's: what a half-done,
+    file-by-file overwrite used to leave behind."""
+    folder = export_csv(synthetic_dataset(n_traj=2, seed=0), tmp_path / "a")
+    other = export_csv(synthetic_dataset(n_traj=2, seed=1), tmp_path / "b")
+    (folder / "input_samples_rng_swing_1.csv").write_bytes((other / "input_samples_rng_swing_1.csv").read_bytes())
+    return folder
+
+
+def test_load_csv_refuses_a_mixed_export(tmp_path):
+    with pytest.raises(ValueError, match=r"input_samples_rng_swing_1\.csv: size or SHA-256 differs .* incomplete or mixed"):
+        load_csv(_mixed_folder(tmp_path))
+
+
+@pytest.mark.parametrize(
+    "breakage, message",
+    [
+        (lambda f: (f / "state_samples_rng_swing_1.csv").unlink() or (f / "input_samples_rng_swing_1.csv").unlink(),
+         r"missing \['input_samples_rng_swing_1\.csv', 'state_samples_rng_swing_1\.csv'\]"),
+        (lambda f: write_pair(f, 2, 6), r"not listed \['input_samples_rng_swing_2\.csv', 'state_samples_rng_swing_2\.csv'\]"),
+        (lambda f: (f / "manifest.json").write_text("{not json"), r"manifest\.json: not a valid export manifest"),
+        (lambda f: (f / "manifest.json").write_text('{"files": 3}'), r"manifest\.json: not a valid export manifest"),
+        (lambda f: (f / "manifest.json").write_text('{"files": {}, "format": "x"}'), r"not a cloth_gym CSV export manifest"),
+    ],
+    ids=["trajectory-removed", "trajectory-added", "manifest-garbage", "manifest-shape", "manifest-foreign"],
+)
+def test_load_csv_checks_the_folder_against_its_manifest(tmp_path, breakage, message):
+    folder = export_csv(synthetic_dataset(n_traj=2), tmp_path)
+    breakage(folder)
+    with pytest.raises(ValueError, match=message):
+        load_csv(folder)
+
+
+def test_deleting_the_manifest_loads_hand_edited_exports(tmp_path):
+    folder = _mixed_folder(tmp_path)
+    (folder / "manifest.json").unlink()
+    assert load_csv(folder).n_trajectories == 2  # as the authors' release: read as it is
+
+
+def test_load_csv_names_the_leftover_of_an_interrupted_swap(tmp_path):
+    folder = export_csv(synthetic_dataset(n_traj=2), tmp_path)
+    folder.rename(tmp_path / f".{folder.name}.x1y2.old")  # killed between the two renames
+    with pytest.raises(FileNotFoundError, match=r"interrupted export left its previous content in \['\.8x8_rng_swing_60_deg\.x1y2\.old'\]"):
+        load_csv(folder)
 
 
 # --- .npz format -------------------------------------------------------------------------------
@@ -265,7 +315,25 @@ def test_load_dataset_rejects_corrupt_and_foreign_files(tmp_path):
         ("gamma", np.zeros(4), r"gamma must be an array \[P=3\]"),
         ("unstable", np.zeros(3), r"unstable must be bool"),
         ("format_version", np.int64(99), r"format_version 99 is not supported"),
+        ("format_version", np.float64(1.0), r"format_version 1.0 is not supported"),
         ("config_json", np.array("{not json"), r"config_json is not valid JSON"),
+        ("config_json", np.array("[1, 2]"), r"config_json must hold a JSON object, got a JSON list"),
+        ("config_json", np.array("3"), r"config_json must hold a JSON object, got a JSON int"),
+        ("config_json", np.float64(3.0), r"config_json must be a JSON string"),
+        ("seed", np.float64(np.nan), r"seed must be an integer scalar >= 0, or -1 if unknown"),
+        ("seed", np.float64(3.0), r"seed must be an integer scalar"),
+        ("seed", np.bool_(True), r"seed must be an integer scalar"),
+        ("seed", np.int64(-5), r"seed must be an integer scalar >= 0, or -1"),
+        ("seed", np.zeros(2, dtype=np.int64), r"seed must be a scalar, got shape \(2,\)"),
+        ("range_deg", np.float64(np.nan), r"range_deg must be a finite real scalar >= 0"),
+        ("range_deg", np.array("30"), r"range_deg must be a finite real scalar >= 0"),
+        ("range_deg", np.complex128(30), r"range_deg must be a finite real scalar"),
+        ("Y", np.zeros((3, 6, 192), dtype=np.float16), r"Y must be float64 \(or float32\), got float16"),
+        ("U", np.zeros((3, 6, 2), dtype=np.complex128), r"U must be float64 \(or float32\), got complex128"),
+        ("gamma", np.zeros(3, dtype=np.int64), r"gamma must be float64 \(or float32\), got int64"),
+        ("Y", np.zeros((3, 6 * 192)), r"Y must be an array \[P, N, D\], got shape \(3, 1152\)"),
+        ("f_y", np.zeros((3, 1)), r"f_y must be an array \[P=3\], got shape \(3, 1\)"),
+        ("Y", np.array("not an array"), r"Y must be float64 \(or float32\), got <U12"),
     ],
 )
 def test_load_dataset_validates_shapes_and_fields(tmp_path, key, value, message):
@@ -276,6 +344,54 @@ def test_load_dataset_validates_shapes_and_fields(tmp_path, key, value, message)
     np.savez_compressed(tmp_path / "edited.npz", **arrays)
     with pytest.raises(ValueError, match=rf"edited\.npz: {message}"):
         load_dataset(tmp_path / "edited.npz")
+
+
+def test_load_dataset_widens_float32_and_refuses_object_members(tmp_path):
+    path = save_dataset(synthetic_dataset(), tmp_path / "d.npz")
+    with np.load(path) as npz:
+        arrays = dict(npz)
+    arrays["Y"] = arrays["Y"].astype(np.float32)
+    np.savez_compressed(tmp_path / "f32.npz", **arrays)
+    loaded = load_dataset(tmp_path / "f32.npz")
+    assert loaded.Y.dtype == np.float64
+    np.testing.assert_array_equal(loaded.Y, arrays["Y"].astype(np.float64))
+    arrays["U"] = np.empty((3, 6, 2), dtype=object)
+    np.savez(tmp_path / "obj.npz", **arrays)  # savez pickles object arrays
+    with pytest.raises(ValueError, match=r"obj\.npz: U cannot be read"):
+        load_dataset(tmp_path / "obj.npz")
+
+
+@pytest.mark.parametrize(
+    "changes, message",
+    [
+        ({"Y": np.zeros((2, 3, 192), dtype=np.complex128)}, "Y must be a float64"),
+        ({"Y": np.zeros((2, 3, 192), dtype=np.float16)}, "Y must be a float64"),
+        ({"range_deg": "30"}, "range_deg must be a finite angle"),
+        ({"range_deg": float("nan")}, "range_deg must be a finite angle"),
+        ({"seed": 1.5}, "seed must be None or an integer"),
+        ({"seed": -1}, "seed must be None or an integer"),
+        ({"config": [1, 2]}, "config must be a dict"),
+    ],
+)
+def test_cloth_dataset_constructor_names_the_bad_field(changes, message):
+    fields = dict(
+        Y=np.zeros((2, 3, 192)), U=np.zeros((2, 3, 2)), gamma=np.zeros(2), f_y=np.zeros(2), f_z=np.zeros(2),
+        unstable=np.zeros(2, dtype=bool), range_deg=30.0, seed=0, config={},
+    )
+    with pytest.raises(ValueError, match=message):
+        ClothDataset(**{**fields, **changes})
+
+
+def test_save_dataset_checks_its_arguments(tmp_path):
+    with pytest.raises(TypeError, match="dataset must be a ClothDataset"):
+        save_dataset({"Y": 1}, tmp_path / "d.npz")
+    with pytest.raises(TypeError, match="path must be a path"):
+        save_dataset(synthetic_dataset(), 3)
+    with pytest.raises(ValueError, match="config must be JSON-serialisable"):
+        save_dataset(dataclasses.replace(synthetic_dataset(), config={"x": object()}), tmp_path / "d.npz")
+    with pytest.raises(ValueError, match="config must be JSON-serialisable"):
+        save_dataset(dataclasses.replace(synthetic_dataset(), config={"x": float("nan")}), tmp_path / "d.npz")
+    assert not list(tmp_path.iterdir())
 
 
 def test_load_dataset_rejects_non_finite_meshes(tmp_path):
@@ -361,14 +477,14 @@ def test_rollout_follows_the_trajectory_convention():
 def test_collection_flags_unstable_trajectories_and_keeps_meshes_finite(tmp_path):
     # Stiff undamped springs on a feather-light, unsettled cloth at 240 Hz: the explicit integrator blows up.
     exploding = ClothConfig(
-        mass=1e-4, elastic_stiffness=1e7, damping_stiffness=0.0, bending_stiffness=1e7, air_drag=0.0, physics_hz=240.0, settle_time=0.0
+        mass=1e-3, elastic_stiffness=1e5, damping_stiffness=0.0, bending_stiffness=1e5, air_drag=0.0, physics_hz=240.0, settle_time=0.0
     )
     dataset = collect_datasets([60.0], n_trajectories=2, seed=0, n_steps=30, config=exploding, workers=1, progress=False)[60.0]
     assert dataset.unstable.all()
     assert np.all(np.isfinite(dataset.Y))
     np.testing.assert_array_equal(dataset.Y[:, -1], dataset.Y[:, -2])  # rows after the blow-up hold the last finite mesh
     loaded = load_dataset(save_dataset(dataset, tmp_path / "unstable.npz"))
-    assert loaded.unstable.all() and loaded.config["cloth"]["elastic_stiffness"] == 1e7
+    assert loaded.unstable.all() and loaded.config["cloth"]["elastic_stiffness"] == 1e5
 
 
 # --- frame plots -------------------------------------------------------------------------------

@@ -454,7 +454,7 @@ def _exploding_config() -> ClothConfig:
     integrator blows up within a few physics steps. Settling lasts one physics step, so the
     sim can be built and the blow-up happens inside ``env.step``."""
     return ClothConfig(
-        mass=1e-4, elastic_stiffness=1e7, damping_stiffness=0.0, bending_stiffness=1e7, air_drag=0.0,
+        mass=1e-3, elastic_stiffness=1e5, damping_stiffness=0.0, bending_stiffness=1e5, air_drag=0.0,
         physics_hz=240.0, settle_time=1 / 240,
     )
 

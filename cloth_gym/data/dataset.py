@@ -41,11 +41,13 @@ from typing import Any
 
 import numpy as np
 
-from cloth_gym.utils import atomic_open
+from cloth_gym.utils import atomic_open, check_int, check_path, check_real
 
 FORMAT_VERSION = 1
 _ARRAY_KEYS = ("Y", "U", "gamma", "f_y", "f_z", "unstable")
 _SCALAR_KEYS = ("format_version", "range_deg", "seed", "config_json")
+_FLOAT_KEYS = ("Y", "U", "gamma", "f_y", "f_z")
+_FLOAT_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))  # float32 is widened, float16 refused
 NPZ_KEYS = _SCALAR_KEYS + _ARRAY_KEYS
 
 
@@ -77,8 +79,11 @@ class ClothDataset:
         problem = _shape_problem(self.Y, self.U, self.gamma, self.f_y, self.f_z, self.unstable)
         if problem:
             raise ValueError(f"ClothDataset: {problem}")
-        if not np.isfinite(self.range_deg) or self.range_deg < 0:
-            raise ValueError(f"ClothDataset: range_deg must be finite and >= 0 degrees, got {self.range_deg!r}")
+        check_real(self.range_deg, "ClothDataset: range_deg", "a finite angle >= 0 degrees", minimum=0.0)
+        if self.seed is not None:
+            check_int(self.seed, "ClothDataset: seed", minimum=0, expected="None or an integer >= 0")
+        if not isinstance(self.config, dict):
+            raise ValueError(f"ClothDataset: config must be a dict (JSON object), got {type(self.config).__name__}")
 
     @property
     def n_trajectories(self) -> int:
@@ -162,9 +167,15 @@ def npz_filename(range_deg: float, n_side: int = 8) -> str:
 
 def save_dataset(dataset: ClothDataset, path: str | os.PathLike) -> Path:
     """Write ``dataset`` as a compressed ``.npz`` (schema in the module docstring), atomically."""
-    path = Path(path)
+    if not isinstance(dataset, ClothDataset):
+        raise TypeError(f"dataset must be a ClothDataset, got {type(dataset).__name__}")
+    path = check_path(path, "path")
     if path.suffix != ".npz":
         raise ValueError(f"path must end with .npz, got {str(path)!r}")
+    try:
+        config_json = json.dumps(dataset.config, sort_keys=True, allow_nan=False)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"dataset.config must be JSON-serialisable (finite numbers, str keys): {error}") from None
     arrays = {
         "format_version": np.int64(FORMAT_VERSION),
         "Y": dataset.Y.astype(np.float64, copy=False),
@@ -175,7 +186,7 @@ def save_dataset(dataset: ClothDataset, path: str | os.PathLike) -> Path:
         "unstable": dataset.unstable.astype(bool, copy=False),
         "range_deg": np.float64(dataset.range_deg),
         "seed": np.int64(-1 if dataset.seed is None else dataset.seed),
-        "config_json": np.array(json.dumps(dataset.config, sort_keys=True)),
+        "config_json": np.array(config_json),
     }
     with atomic_open(path, "wb") as handle:
         np.savez_compressed(handle, **arrays)
@@ -189,7 +200,7 @@ def load_dataset(path: str | os.PathLike) -> ClothDataset:
     the problem if it is not a readable ``.npz`` of this format (corrupt, foreign keys,
     wrong shapes or dtypes, non-finite meshes or controls, unknown format version).
     """
-    path = Path(path)
+    path = check_path(path, "path")
     if not path.is_file():
         raise FileNotFoundError(f"no dataset file at {str(path)!r}")
     try:
@@ -197,42 +208,66 @@ def load_dataset(path: str | os.PathLike) -> ClothDataset:
         if not isinstance(npz, np.lib.npyio.NpzFile):
             raise ValueError(f"holds a single {type(npz).__name__}, not an .npz archive of named arrays")
         with npz:
-            raw = {key: npz[key] for key in NPZ_KEYS if key in npz.files}
             present = sorted(npz.files)
+            raw = {key: _read_member(npz, key) for key in NPZ_KEYS if key in npz.files}
+    except _Unreadable as error:
+        raise ValueError(f"{path}: {error}") from None
     except (zipfile.BadZipFile, zlib.error, OSError, EOFError, ValueError) as error:
-        raise ValueError(f"{path}: not a readable .npz file ({error})") from error
+        raise ValueError(f"{path}: not a readable .npz file ({error})") from None
     missing = [key for key in NPZ_KEYS if key not in raw]
     if missing:
         raise ValueError(f"{path}: not a cloth dataset, missing keys {missing} (has {present})")
     return _dataset_from_arrays(raw, path)
 
 
+class _Unreadable(ValueError):
+    """One member of the archive cannot be read (the message names it)."""
+
+
+def _read_member(npz: Any, key: str) -> np.ndarray:
+    try:
+        return npz[key]
+    except ValueError as error:  # e.g. object arrays, refused with allow_pickle=False
+        raise _Unreadable(f"{key} cannot be read ({error})") from None
+    except (zipfile.BadZipFile, zlib.error, OSError, EOFError) as error:
+        raise _Unreadable(f"not a readable .npz file ({key}: {error})") from None
+
+
 def _dataset_from_arrays(raw: dict[str, np.ndarray], path: Path) -> ClothDataset:
+    """Validate the scalars and dtypes of the archive members (ValueError naming the field), then build."""
     version = raw["format_version"]
-    if version.shape != () or not np.issubdtype(version.dtype, np.integer) or int(version) != FORMAT_VERSION:
+    if version.shape != () or version.dtype.kind not in "iu" or int(version) != FORMAT_VERSION:
         shown = version.tolist() if version.size == 1 else f"of shape {version.shape}"
         raise ValueError(f"{path}: format_version {shown} is not supported (expected {FORMAT_VERSION})")
     for key in ("range_deg", "seed", "config_json"):
         if raw[key].shape != ():
             raise ValueError(f"{path}: {key} must be a scalar, got shape {raw[key].shape}")
-    if not np.issubdtype(raw["unstable"].dtype, np.bool_):
+    range_deg, seed = raw["range_deg"], raw["seed"]
+    if range_deg.dtype.kind not in "iuf" or not np.isfinite(range_deg) or range_deg < 0:
+        raise ValueError(f"{path}: range_deg must be a finite real scalar >= 0 degrees, got {range_deg!r}")
+    if seed.dtype.kind not in "iu" or seed < -1:
+        raise ValueError(f"{path}: seed must be an integer scalar >= 0, or -1 if unknown, got {seed!r}")
+    if raw["config_json"].dtype.kind != "U":
+        raise ValueError(f"{path}: config_json must be a JSON string, got dtype {raw['config_json'].dtype}")
+    if raw["unstable"].dtype != np.bool_:
         raise ValueError(f"{path}: unstable must be bool, got {raw['unstable'].dtype}")
-    for key in ("Y", "U", "gamma", "f_y", "f_z"):
-        if not np.issubdtype(raw[key].dtype, np.floating):
-            raise ValueError(f"{path}: {key} must be floating point, got {raw[key].dtype}")
+    for key in _FLOAT_KEYS:
+        if raw[key].dtype not in _FLOAT_DTYPES:
+            raise ValueError(f"{path}: {key} must be float64 (or float32), got {raw[key].dtype}")
     try:
         config = json.loads(str(raw["config_json"]))
     except json.JSONDecodeError as error:
-        raise ValueError(f"{path}: config_json is not valid JSON ({error})") from error
-    seed = int(raw["seed"])
+        raise ValueError(f"{path}: config_json is not valid JSON ({error})") from None
+    if not isinstance(config, dict):
+        raise ValueError(f"{path}: config_json must hold a JSON object, got a JSON {type(config).__name__}")
+    arrays = {key: raw[key].astype(np.float64, copy=False) for key in _FLOAT_KEYS}
     try:
         return ClothDataset(
-            Y=raw["Y"], U=raw["U"], gamma=raw["gamma"], f_y=raw["f_y"], f_z=raw["f_z"],
-            unstable=raw["unstable"], range_deg=float(raw["range_deg"]),
-            seed=None if seed < 0 else seed, config=config,
+            **arrays, unstable=raw["unstable"], range_deg=float(range_deg),
+            seed=None if int(seed) < 0 else int(seed), config=config,
         )
     except ValueError as error:
-        raise ValueError(f"{path}: {str(error).removeprefix('ClothDataset: ')}") from error
+        raise ValueError(f"{path}: {str(error).removeprefix('ClothDataset: ')}") from None
 
 
 def _shape_problem(
@@ -255,6 +290,9 @@ def _shape_problem(
             return f"{name} must be an array [P={P}], got shape {getattr(values, 'shape', type(values).__name__)}"
     if unstable.dtype != np.bool_:
         return f"unstable must be a bool array, got dtype {unstable.dtype}"
+    for name, values in (("Y", Y), ("U", U), ("gamma", gamma), ("f_y", f_y), ("f_z", f_z)):
+        if values.dtype not in _FLOAT_DTYPES:
+            return f"{name} must be a float64 (or float32) array, got dtype {values.dtype}"
     for name, values in (("Y", Y), ("U", U)):
         if not np.all(np.isfinite(values)):
             return f"{name} contains non-finite values"
@@ -297,7 +335,7 @@ def response_statistics(Y: np.ndarray) -> dict[str, np.ndarray]:
 
 def load_dataset_dir(directory: str | os.PathLike) -> dict[float, ClothDataset]:
     """Every ``*_rng_swing_*_deg.npz`` directly in ``directory`` (see :func:`npz_filename`), keyed by R (sorted)."""
-    directory = Path(directory)
+    directory = check_path(directory, "directory")
     if not directory.is_dir():
         raise FileNotFoundError(f"no dataset folder at {str(directory)!r}")
     datasets = [load_dataset(path) for path in sorted(directory.glob("*_rng_swing_*_deg.npz"))]
