@@ -1,0 +1,580 @@
+"""The paper's experimental protocol (Sec. 3): splits, fits, open-loop errors, a resumable parallel sweep.
+
+Protocol
+--------
+* **Simulated sweep** (Sec. 3.1, :func:`sim_jobs`): for each range R, ``n_test`` (10) of
+  the P (50) trajectories are held out (a seeded permutation, :func:`sim_split`); each
+  training set of size n ∈ {5, 10, 15, 20} is drawn without replacement from the other
+  P − n_test trajectories, ``n_draws`` (5) seeded draws per size (:func:`draw_training_set`);
+  every model of the sweep is fitted on the same draw (paired comparison).
+* **Cross-validation** (Sec. 3.2, :func:`loo_jobs`): leave-one-out over the sequences of a
+  range (train on 9, test on 1, ×10).
+* **Error** (:func:`trajectory_errors`): every test trajectory is predicted open loop from
+  its control sequence alone, starting from the model's mean training initial latent
+  (``model.x0``; for :class:`agents.ClothModel` also its ``ee0``); the error of a
+  trajectory is the mean over its time steps and the 64 nodes of the Euclidean distance
+  between the true and the predicted node, in meters.
+
+Models (:data:`MODEL_NAMES`, built by :func:`build_model`)
+----------------------------------------------------------
+``advanced``, ``naive``: the paper's structures, ``cgpdm.CGPDM(3, structure)`` on world-frame
+meshes with the library's defaults (``paper_objective=True``: ``balance=1.0``,
+``dynamics_noise_floor=None``, ``optimise_latents=True``, the paper's exact fit);
+``best``: the project's best cloth model, ``agents.ClothModel`` in the held-edge frame
+around ``CGPDM(3, "advanced", dynamics_noise_floor=1.0)`` fitted with fixed PCA latents
+(the best measured cloth setting, README); ``pca_linear``: ``cgpdm.baselines.PCALinear(3)``.
+
+Execution (:func:`run_fits`)
+----------------------------
+Each fit is a :class:`FitSpec` (everything that determines its numbers, including a digest
+of the data) plus its arrays (:class:`FitJob`). Finished fits are cached on disk, one
+``.npz`` per fit named by the SHA-256 of the spec (:class:`FitCache`, atomic writes), and
+skipped on rerun. Backends: ``"local"`` (a process pool over all cores, ``spawn``
+context, ``threads`` torch threads per fit) or ``"ray"`` (optional extra ``ray``:
+``ray.init(address="auto")`` when ``RAY_ADDRESS`` is set, else a local instance).
+Results are identical across backends: each fit runs the same function with the same seed
+and thread count.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import multiprocessing
+import os
+import time
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from cloth_gym.utils import atomic_open
+
+__all__ = [
+    "MODEL_LABELS",
+    "MODEL_NAMES",
+    "FitCache",
+    "FitJob",
+    "FitResult",
+    "FitSpec",
+    "SweepRun",
+    "build_model",
+    "data_digest",
+    "draw_training_set",
+    "loo_jobs",
+    "run_fit",
+    "run_fits",
+    "sim_jobs",
+    "sim_split",
+    "trajectory_errors",
+]
+
+MODEL_NAMES = ("advanced", "naive", "best", "pca_linear")
+MODEL_LABELS = {
+    "advanced": "advanced",
+    "naive": "naive",
+    "best": "ClothModel (held edge)",
+    "pca_linear": "PCA + linear",
+}
+CACHE_FORMAT = 1
+BACKENDS = ("local", "ray")
+
+
+# --------------------------------------------------------------------------- metric
+
+
+def trajectory_errors(Y_true: np.ndarray, Y_pred: np.ndarray) -> np.ndarray:
+    """Per-trajectory error: mean over time steps and nodes of the node distance.
+
+    Args:
+        Y_true, Y_pred: [B, T, 3·n_nodes] (or [T, 3·n_nodes] for one trajectory), node-major
+            (x, y, z per node), m.
+
+    Returns:
+        [B] (or a 0-d array) of mean Euclidean node distances, m.
+    """
+    Y_true = np.asarray(Y_true, dtype=np.float64)
+    Y_pred = np.asarray(Y_pred, dtype=np.float64)
+    if Y_true.shape != Y_pred.shape:
+        raise ValueError(f"Y_true and Y_pred shapes differ: {Y_true.shape} vs {Y_pred.shape}")
+    if Y_true.ndim not in (2, 3) or Y_true.shape[-1] % 3 or Y_true.shape[-1] == 0:
+        raise ValueError(f"Y_true must be [B, T, 3·n_nodes] or [T, 3·n_nodes], got shape {Y_true.shape}")
+    distances = np.linalg.norm((Y_true - Y_pred).reshape(*Y_true.shape[:-1], -1, 3), axis=-1)
+    return distances.mean(axis=(-2, -1))
+
+
+# --------------------------------------------------------------------------- splits
+
+
+def _range_key(range_deg: float) -> int:
+    return int(round(1000 * float(range_deg)))
+
+
+def _check_count(name: str, value: Any, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def sim_split(n_trajectories: int, range_deg: float, seed: int = 0, n_test: int = 10) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """Held-out test indices and the training pool of one range (disjoint, sorted).
+
+    The split is a permutation drawn from ``SeedSequence(seed, spawn_key=(round(1000·R),))``:
+    the first ``n_test`` indices are the test set, the rest the pool.
+    """
+    n_trajectories = _check_count("n_trajectories", n_trajectories, 2)
+    n_test = _check_count("n_test", n_test, 1)
+    if n_test >= n_trajectories:
+        raise ValueError(f"n_test must be < n_trajectories = {n_trajectories}, got {n_test}")
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_range_key(range_deg),)))
+    order = rng.permutation(n_trajectories)
+    return tuple(sorted(map(int, order[:n_test]))), tuple(sorted(map(int, order[n_test:])))
+
+
+def draw_training_set(pool: Sequence[int], size: int, draw: int, range_deg: float, seed: int = 0) -> tuple[int, ...]:
+    """``size`` indices drawn without replacement from ``pool`` (sorted), seeded by
+    ``SeedSequence(seed, spawn_key=(round(1000·R), size, draw))``."""
+    pool = np.asarray(pool, dtype=int)
+    size = _check_count("size", size, 1)
+    draw = _check_count("draw", draw, 0)
+    if size > pool.size:
+        raise ValueError(f"size {size} exceeds the training pool of {pool.size} trajectories")
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_range_key(range_deg), size, draw)))
+    return tuple(sorted(map(int, rng.choice(pool, size=size, replace=False))))
+
+
+def data_digest(Y: np.ndarray, U: np.ndarray) -> str:
+    """SHA-256 (hex, 16 chars) of a dataset's meshes and controls: cache keys change with the data."""
+    h = hashlib.sha256()
+    for array in (Y, U):
+        array = np.ascontiguousarray(array, dtype=np.float64)
+        h.update(str(array.shape).encode())
+        h.update(array.tobytes())
+    return h.hexdigest()[:16]
+
+
+# --------------------------------------------------------------------------- fit specs and jobs
+
+
+@dataclass(frozen=True)
+class FitSpec:
+    """Everything that determines one fit's numbers (hashed into its cache key).
+
+    Attributes:
+        experiment: ``"sim"`` or ``"mocap"`` (the table row group).
+        range_deg: oscillation range R, degrees.
+        model: one of :data:`MODEL_NAMES`.
+        n_train: training-set size (the ``[n]`` of the table row).
+        draw: training draw (sim) or cross-validation fold (mocap).
+        train, test: trajectory indices into the range's dataset.
+        max_iter: L-BFGS iterations (ignored by ``pca_linear``).
+        seed: model seed.
+        data: :func:`data_digest` of the range's dataset.
+        paper_objective: the paper's exact CGPDM fit instead of the library defaults.
+    """
+
+    experiment: str
+    range_deg: float
+    model: str
+    n_train: int
+    draw: int
+    train: tuple[int, ...]
+    test: tuple[int, ...]
+    max_iter: int
+    seed: int
+    data: str
+    paper_objective: bool = False
+
+    def __post_init__(self) -> None:
+        if self.model not in MODEL_NAMES:
+            raise ValueError(f"model must be one of {MODEL_NAMES}, got {self.model!r}")
+        if set(self.train) & set(self.test):
+            raise ValueError(f"train and test overlap: {sorted(set(self.train) & set(self.test))}")
+        if len(self.train) != self.n_train or not self.test:
+            raise ValueError(f"need n_train = {len(self.train)} training and >= 1 test indices")
+
+    def key(self) -> str:
+        """SHA-256 (hex, 24 chars) of the spec's canonical JSON."""
+        text = json.dumps({"cache_format": CACHE_FORMAT, **asdict(self)}, sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str) -> FitSpec:
+        raw = json.loads(text)
+        raw["train"], raw["test"] = tuple(raw["train"]), tuple(raw["test"])
+        return cls(**raw)
+
+
+@dataclass(frozen=True, eq=False)
+class FitJob:
+    """A spec and its arrays: ``Ys``/``Us`` lists of [N_p, D] / [N_p, E] for ``train`` and ``test``."""
+
+    spec: FitSpec
+    Ys_train: list[np.ndarray]
+    Us_train: list[np.ndarray]
+    Ys_test: list[np.ndarray]
+    Us_test: list[np.ndarray]
+
+
+@dataclass(frozen=True, eq=False)
+class FitResult:
+    """What a fit leaves behind (all numpy; what the tables and figures need).
+
+    Attributes:
+        errors: [n_test] per-trajectory open-loop errors, m.
+        wall_s: fit + prediction wall time, s.
+        loss_history: [iterations + 1] training objective (empty for ``pca_linear``).
+        train_latents: [n_train, N, d] training latent trajectories (NaN if unavailable).
+        test_latents: [n_test, T + 1, d] predicted latent trajectories of the test set.
+        first_prediction: [T + 1, D] float32 predicted meshes of the first test trajectory.
+    """
+
+    errors: np.ndarray
+    wall_s: float
+    loss_history: np.ndarray
+    train_latents: np.ndarray
+    test_latents: np.ndarray
+    first_prediction: np.ndarray
+    cached: bool = field(default=False, compare=False)
+
+
+# --------------------------------------------------------------------------- models
+
+
+def build_model(name: str, seed: int = 0, paper_objective: bool = False, max_iter: int = 200) -> tuple[Any, dict[str, Any]]:
+    """A fresh, unfitted model of sweep column ``name`` and its ``fit`` keyword arguments."""
+    if name in ("advanced", "naive"):
+        from cgpdm import CGPDM
+
+        if paper_objective:
+            model = CGPDM(3, name, balance=1.0, dynamics_noise_floor=None, seed=seed)
+            return model, {"max_iter": max_iter, "progress": False, "optimise_latents": True}
+        return CGPDM(3, name, seed=seed), {"max_iter": max_iter, "progress": False}
+    if name == "best":
+        from cgpdm import CGPDM
+
+        from agents.cloth_model import ClothModel
+
+        inner = CGPDM(3, "advanced", dynamics_noise_floor=1.0, seed=seed)
+        return ClothModel(inner, frame="held_edge"), {"max_iter": max_iter, "progress": False,
+                                                      "optimise_latents": False}
+    if name == "pca_linear":
+        from cgpdm.baselines import PCALinear
+
+        return PCALinear(latent_dim=3), {}
+    raise ValueError(f"model must be one of {MODEL_NAMES}, got {name!r}")
+
+
+def _inner(model: Any) -> Any:
+    return getattr(model, "model", model) if type(model).__name__ == "ClothModel" else model
+
+
+def _training_latents(model: Any, n_train: int, n_states: int) -> np.ndarray:
+    latents = getattr(_inner(model), "latent_trajectories", None)
+    try:
+        stacked = np.stack([np.asarray(x, dtype=np.float64) for x in latents])
+    except (TypeError, ValueError):  # not available or unequal lengths
+        return np.full((n_train, n_states, 3), np.nan)
+    return stacked
+
+
+def _rollout(model: Any, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Open-loop mean rollout [B, T, E] -> (X [B, T+1, d], Y [B, T+1, D]) from the model's x0 (and ee0)."""
+    out = model.rollout(U)
+    if hasattr(out, "X"):
+        return np.asarray(out.X), np.asarray(out.Y)
+    X, Y = out
+    return np.asarray(X), np.asarray(Y)
+
+
+def run_fit(job: FitJob, threads: int | None = 1) -> FitResult:
+    """Fit the job's model on its training set and predict its test set open loop.
+
+    ``threads``: torch intra-op threads during the fit (restored afterwards; ``None``: leave).
+    Test sequences must have equal lengths; controls [N, E] use their first N − 1 rows.
+    """
+    import torch
+
+    spec = job.spec
+    lengths = {len(Y) for Y in job.Ys_test}
+    if len(lengths) != 1:
+        raise ValueError(f"test sequences must have equal lengths, got {sorted(lengths)}")
+    previous = torch.get_num_threads()
+    if threads is not None:
+        torch.set_num_threads(int(threads))
+    try:
+        start = time.perf_counter()
+        model, fit_kwargs = build_model(spec.model, spec.seed, spec.paper_objective, spec.max_iter)
+        model.fit(list(job.Ys_train), list(job.Us_train), **fit_kwargs)
+        T = lengths.pop() - 1
+        U = np.stack([np.asarray(u, dtype=np.float64)[:T] for u in job.Us_test])
+        X, Y = _rollout(model, U)
+        wall = time.perf_counter() - start
+    finally:
+        torch.set_num_threads(previous)
+    Y_true = np.stack([np.asarray(y, dtype=np.float64) for y in job.Ys_test])
+    history = np.asarray(getattr(_inner(model), "loss_history", []), dtype=np.float64)
+    return FitResult(
+        errors=trajectory_errors(Y_true, Y), wall_s=float(wall), loss_history=history,
+        train_latents=_training_latents(model, spec.n_train, len(job.Ys_train[0])),
+        test_latents=X.astype(np.float64), first_prediction=Y[0].astype(np.float32),
+    )
+
+
+# --------------------------------------------------------------------------- job builders
+
+
+def _dataset_arrays(dataset: Any) -> tuple[np.ndarray, np.ndarray]:
+    Y, U = np.asarray(dataset.Y, dtype=np.float64), np.asarray(dataset.U, dtype=np.float64)
+    if Y.ndim != 3 or U.ndim != 3 or U.shape[:2] != Y.shape[:2]:
+        raise ValueError(f"dataset must have Y [P, N, D] and U [P, N, E], got {Y.shape} and {U.shape}")
+    return Y, U
+
+
+def _make_job(spec: FitSpec, Y: np.ndarray, U: np.ndarray) -> FitJob:
+    return FitJob(spec, [Y[i] for i in spec.train], [U[i] for i in spec.train],
+                  [Y[i] for i in spec.test], [U[i] for i in spec.test])
+
+
+def sim_jobs(
+    datasets: dict[float, Any],
+    models: Sequence[str] = ("advanced", "naive"),
+    sizes: Sequence[int] = (5, 10, 15, 20),
+    n_draws: int = 5,
+    n_test: int = 10,
+    max_iter: int = 200,
+    seed: int = 0,
+    paper_objective: bool = False,
+) -> list[FitJob]:
+    """The simulated sweep: per range, ``len(sizes) × n_draws × len(models)`` fits.
+
+    Args:
+        datasets: {R: dataset with ``Y`` [P, N, D] and ``U`` [P, N, E]} (e.g. ``ClothDataset``).
+        models: sweep columns, from :data:`MODEL_NAMES`.
+        sizes: training-set sizes; each must fit the pool of P − n_test trajectories.
+        n_draws: seeded training draws per size; ``seed`` also seeds the models.
+    """
+    _check_count("n_draws", n_draws, 1)
+    _check_count("max_iter", max_iter, 0)
+    for name in models:
+        if name not in MODEL_NAMES:
+            raise ValueError(f"models must be from {MODEL_NAMES}, got {name!r}")
+    jobs = []
+    for range_deg, dataset in datasets.items():
+        Y, U = _dataset_arrays(dataset)
+        digest = data_digest(Y, U)
+        test, pool = sim_split(len(Y), range_deg, seed, n_test)
+        for size in sizes:
+            for draw in range(n_draws):
+                train = draw_training_set(pool, size, draw, range_deg, seed)
+                for name in models:
+                    spec = FitSpec("sim", float(range_deg), name, int(size), draw, train, test,
+                                   int(max_iter), int(seed), digest, bool(paper_objective))
+                    jobs.append(_make_job(spec, Y, U))
+    return jobs
+
+
+def loo_jobs(
+    datasets: dict[float, Any],
+    models: Sequence[str] = ("advanced", "naive"),
+    max_iter: int = 200,
+    seed: int = 0,
+    paper_objective: bool = False,
+    experiment: str = "mocap",
+) -> list[FitJob]:
+    """Leave-one-out cross-validation per range: fold k trains on all sequences but k, tests on k."""
+    jobs = []
+    for range_deg, dataset in datasets.items():
+        Y, U = _dataset_arrays(dataset)
+        if len(Y) < 2:
+            raise ValueError(f"range {range_deg}: leave-one-out needs >= 2 sequences, got {len(Y)}")
+        digest = data_digest(Y, U)
+        for fold in range(len(Y)):
+            train = tuple(i for i in range(len(Y)) if i != fold)
+            for name in models:
+                spec = FitSpec(experiment, float(range_deg), name, len(train), fold, train, (fold,),
+                               int(max_iter), int(seed), digest, bool(paper_objective))
+                jobs.append(_make_job(spec, Y, U))
+    return jobs
+
+
+# --------------------------------------------------------------------------- cache
+
+
+class FitCache:
+    """One ``<key>.npz`` per finished fit under ``directory`` (atomic writes; corrupt files are ignored)."""
+
+    _ARRAYS = ("errors", "loss_history", "train_latents", "test_latents", "first_prediction")
+
+    def __init__(self, directory: str | os.PathLike) -> None:
+        self.directory = Path(directory)
+
+    def path(self, spec: FitSpec) -> Path:
+        return self.directory / f"{spec.key()}.npz"
+
+    def load(self, spec: FitSpec) -> FitResult | None:
+        """The cached result of ``spec``, or None if absent, unreadable or for another spec."""
+        path = self.path(spec)
+        if not path.is_file():
+            return None
+        try:
+            with np.load(path, allow_pickle=False) as npz:
+                if str(npz["spec_json"]) != spec.to_json():
+                    return None
+                arrays = {name: npz[name] for name in self._ARRAYS}
+                wall = float(npz["wall_s"])
+        except (OSError, ValueError, KeyError, EOFError):
+            return None
+        return FitResult(wall_s=wall, cached=True, **arrays)
+
+    def save(self, spec: FitSpec, result: FitResult) -> Path:
+        path = self.path(spec)
+        buffer = io.BytesIO()
+        np.savez_compressed(buffer, spec_json=np.array(spec.to_json()), wall_s=np.float64(result.wall_s),
+                            **{name: getattr(result, name) for name in self._ARRAYS})
+        with atomic_open(path, "wb") as handle:
+            handle.write(buffer.getvalue())
+        return path
+
+
+# --------------------------------------------------------------------------- execution
+
+
+@dataclass
+class SweepRun:
+    """Results of :func:`run_fits` in the order of the jobs, and what was cached vs fitted."""
+
+    specs: list[FitSpec]
+    results: list[FitResult]
+    n_cached: int
+    n_fitted: int
+    wall_s: float
+    fit_seconds: float  # sum of the fitted jobs' own wall times (CPU-time proxy)
+
+    def pairs(self) -> Iterator[tuple[FitSpec, FitResult]]:
+        return zip(self.specs, self.results)
+
+
+def _cost(spec: FitSpec) -> float:
+    return float(spec.n_train) ** 2.3 * max(spec.max_iter, 1)  # GP fit cost grows ~ N^2–N^3
+
+
+def _run_job_in_worker(job: FitJob, threads: int) -> FitResult:
+    return run_fit(job, threads)
+
+
+def _init_local_worker(threads: int) -> None:
+    os.environ["OMP_NUM_THREADS"] = str(threads)
+    import torch
+
+    torch.set_num_threads(threads)
+
+
+def _local_results(jobs: list[FitJob], workers: int, threads: int) -> Iterator[tuple[int, FitResult]]:
+    if workers == 1:
+        for index, job in enumerate(jobs):
+            yield index, run_fit(job, threads)
+        return
+    context = multiprocessing.get_context("spawn")
+    pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_init_local_worker, initargs=(threads,))
+    try:
+        futures = {pool.submit(_run_job_in_worker, job, threads): index for index, job in enumerate(jobs)}
+        for future in as_completed(futures):
+            yield futures[future], future.result()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _ray_results(jobs: list[FitJob], workers: int, threads: int) -> Iterator[tuple[int, FitResult]]:
+    try:
+        import ray
+    except ImportError as error:
+        raise ImportError("backend='ray' needs the optional extra: pip install 'cloth-cgpdm[ray]'") from error
+    if not ray.is_initialized():
+        if os.environ.get("RAY_ADDRESS"):
+            ray.init(address="auto", log_to_driver=False)
+        else:
+            ray.init(num_cpus=workers * threads, include_dashboard=False, log_to_driver=False)
+    remote = ray.remote(num_cpus=threads)(_run_job_in_worker)
+    refs = {remote.remote(job, threads): index for index, job in enumerate(jobs)}
+    pending = list(refs)
+    while pending:
+        done, pending = ray.wait(pending, num_returns=1)
+        for ref in done:
+            yield refs[ref], ray.get(ref)
+
+
+def run_fits(
+    jobs: Sequence[FitJob],
+    cache_dir: str | os.PathLike | None,
+    backend: str = "local",
+    workers: int | None = None,
+    threads: int | None = None,
+    progress: bool = True,
+    on_result: Callable[[FitSpec, FitResult], Any] | None = None,
+) -> SweepRun:
+    """Run the fits not yet in the cache (in parallel), cache each as it finishes.
+
+    Args:
+        jobs: from :func:`sim_jobs` / :func:`loo_jobs`.
+        cache_dir: folder of :class:`FitCache` (``None``: no caching).
+        backend: ``"local"`` (process pool; ``workers=1`` runs in this process) or ``"ray"``.
+        workers: parallel fits (default: all CPUs).
+        threads: torch threads per fit (default: ``max(1, cpus // workers)``).
+        on_result: called with each (spec, result) as it becomes available.
+
+    Returns:
+        :class:`SweepRun` with one result per job, in the order of ``jobs``.
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    cpus = os.cpu_count() or 1
+    workers = cpus if workers is None else _check_count("workers", workers, 1)
+    threads = max(1, cpus // workers) if threads is None else _check_count("threads", threads, 1)
+    start = time.perf_counter()
+    cache = FitCache(cache_dir) if cache_dir is not None else None
+    results: list[FitResult | None] = [cache.load(job.spec) if cache else None for job in jobs]
+    todo = sorted((i for i, r in enumerate(results) if r is None), key=lambda i: -_cost(jobs[i].spec))
+    n_cached = len(jobs) - len(todo)
+    fit_seconds = 0.0
+    if on_result is not None:
+        for job, result in zip(jobs, results):
+            if result is not None:
+                on_result(job.spec, result)
+    todo_jobs = [jobs[i] for i in todo]
+    runner = _local_results if backend == "local" else _ray_results
+    with tqdm(total=len(todo), desc=f"fits ({backend}, {n_cached} cached)", unit="fit", disable=not progress) as bar:
+        if todo_jobs:
+            for position, result in runner(todo_jobs, min(workers, len(todo_jobs)), threads):
+                index = todo[position]
+                if cache is not None:
+                    cache.save(jobs[index].spec, result)
+                results[index] = result
+                fit_seconds += result.wall_s
+                if on_result is not None:
+                    on_result(jobs[index].spec, result)
+                bar.update()
+    return SweepRun([job.spec for job in jobs], list(results), n_cached, len(todo),
+                    time.perf_counter() - start, fit_seconds)
+
+
+def group_errors(run: SweepRun | Iterable[tuple[FitSpec, FitResult]]) -> dict[tuple[str, int, float, str], np.ndarray]:
+    """{(experiment, n_train, R, model): [draws, n_test] errors, draws sorted} of a sweep."""
+    pairs = run.pairs() if isinstance(run, SweepRun) else run
+    cells: dict[tuple[str, int, float, str], list[tuple[int, np.ndarray]]] = {}
+    for spec, result in pairs:
+        cells.setdefault((spec.experiment, spec.n_train, spec.range_deg, spec.model), []).append(
+            (spec.draw, np.asarray(result.errors)))
+    grouped = {}
+    for key, draws in cells.items():
+        draws.sort(key=lambda item: item[0])
+        grouped[key] = np.stack([errors for _, errors in draws])
+    return grouped

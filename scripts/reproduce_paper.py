@@ -1,0 +1,288 @@
+"""Reproduce the paper's experiments (Amadio et al., Sec. 3): the simulated sweep and the real-data protocol.
+
+Simulated sweep (Sec. 3.1): for each R in {30, 60, 90, 120}°, 10 of the 50 trajectories are
+held out; naive and advanced CGPDMs (d = 3, world-frame meshes) are fitted on 5/10/15/20
+sequences drawn without replacement from the other 40 (5 seeded draws each) and predict
+every test trajectory open loop from its controls, from the mean training initial latent;
+the error is the mean node distance over time and nodes (m). Two extra columns under the
+same protocol: the project's best model (``agents.ClothModel``, held-edge frame) and PCA +
+linear dynamics. Real-data protocol (Sec. 3.2) on synthesised noisy mocap
+(``cloth_gym.data.mocap``): 10 sequences of 3 s per R in {30, 60, 90}°, leave-one-out
+cross-validation, the "Noisy mocap [9]" row.
+
+    python scripts/reproduce_paper.py --quick                 # reduced grid, < 10 min on 2 cores
+    python scripts/reproduce_paper.py                         # the full grid (cached, resumable)
+    python scripts/reproduce_paper.py --data-dir DIR          # the authors' CSV layout 8x8_rng_swing_{R}_deg/
+    python scripts/reproduce_paper.py --backend ray           # on a Ray cluster (RAY_ADDRESS) or a local one
+
+Quick grid (``--quick``): all four ranges, training sizes 5 and 10, 2 draws, 100 L-BFGS
+iterations, the four models; mocap: R in {30, 60, 90}, 10 sequences, leave-one-out, 100
+iterations. Full grid: sizes 5/10/15/20, 5 draws, 200 iterations.
+
+Writes under ``--out`` (default outputs/paper): table.md / table.csv (our table in the
+paper's layout, the paper's Table 1, t-test stars, extra columns), boxplot_sim.png,
+boxplot_mocap.png, frames.png, latents.png, loss_curves.png, prediction.gif, timing.md,
+cache/ (one file per finished fit; reruns skip them), data/ (collected datasets).
+``--docs`` also copies them to docs/paper_*.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+FULL = {"sizes": (5, 10, 15, 20), "draws": 5, "max_iter": 200}
+QUICK = {"sizes": (5, 10), "draws": 2, "max_iter": 100}
+SIM_RANGES = (30.0, 60.0, 90.0, 120.0)
+MOCAP_RANGES = (30.0, 60.0, 90.0)
+N_TRAJECTORIES, N_TEST, N_MOCAP = 50, 10, 10
+COST_EXPONENT = 2.3  # fit time ~ n_train^2.3 × iterations (bench_cgpdm: 4.2 s, 19 s, 99 s at P = 5, 10, 20)
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--data-dir", type=Path, default=None,
+                        help="folder in the authors' CSV layout (8x8_rng_swing_{R}_deg/...); default: our own datasets")
+    parser.add_argument("--out", type=Path, default=REPO_ROOT / "outputs" / "paper", help="results folder")
+    parser.add_argument("--quick", action="store_true", help="the reduced grid (see the module docstring)")
+    parser.add_argument("--backend", choices=("local", "ray"), default="local", help="where fits run")
+    parser.add_argument("--workers", type=int, default=None, help="parallel fits (default: all CPUs)")
+    parser.add_argument("--threads", type=int, default=None, help="torch threads per fit (default: CPUs / workers)")
+    parser.add_argument("--seed", type=int, default=0, help="seeds splits, draws, models and data")
+    parser.add_argument("--models", nargs="+", default=["advanced", "naive", "best", "pca_linear"],
+                        choices=["advanced", "naive", "best", "pca_linear"], help="sweep columns")
+    parser.add_argument("--ranges", nargs="+", type=float, default=list(SIM_RANGES), help="R values, degrees")
+    parser.add_argument("--sizes", nargs="+", type=int, default=None, help="training sizes (overrides the grid)")
+    parser.add_argument("--draws", type=int, default=None, help="draws per size (overrides the grid)")
+    parser.add_argument("--max-iter", type=int, default=None, help="L-BFGS iterations (overrides the grid)")
+    parser.add_argument("--n-trajectories", type=int, default=N_TRAJECTORIES, help="trajectories per range (ours)")
+    parser.add_argument("--n-test", type=int, default=N_TEST, help="held-out test trajectories per range")
+    parser.add_argument("--mocap-sequences", type=int, default=N_MOCAP, help="noisy mocap sequences per range")
+    parser.add_argument("--no-mocap", action="store_true", help="skip the real-data (noisy mocap) protocol")
+    parser.add_argument("--paper-objective", action="store_true",
+                        help="fit CGPDMs with the paper's exact objective (balance 1, no noise floor, joint latents)")
+    parser.add_argument("--datasets", type=Path, default=None, help="where our datasets live (default OUT/data)")
+    parser.add_argument("--docs", action="store_true", help="also copy the table and figures to docs/paper_*")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    args = parser.parse_args(argv)
+    grid = QUICK if args.quick else FULL
+    args.sizes = tuple(args.sizes or grid["sizes"])
+    args.draws = args.draws or grid["draws"]
+    args.max_iter = grid["max_iter"] if args.max_iter is None else args.max_iter
+    return args
+
+
+# --------------------------------------------------------------------------- data
+
+
+def _current_cloth_json() -> dict:
+    from cloth_gym.data.collection import _metadata
+    from cloth_gym.sim import ClothConfig
+
+    return _metadata(ClothConfig(), 0, 1, 1.0, (0.0, 1.0))["cloth"]
+
+
+def sim_datasets(args: argparse.Namespace) -> tuple[dict, str]:
+    """{R: dataset with E = 2 controls} and a description of the source."""
+    from cloth_gym.data import collect_datasets, load_csv_ranges, load_dataset, npz_filename, save_dataset
+
+    if args.data_dir is not None:
+        loaded = load_csv_ranges(args.data_dir)
+        missing = [r for r in args.ranges if r not in loaded]
+        if missing:
+            raise SystemExit(f"--data-dir {args.data_dir} has no folder for R = {missing} (has {sorted(loaded)})")
+        return {r: loaded[r].with_yz_controls() for r in args.ranges}, f"authors' CSV layout at {args.data_dir}"
+    folder = args.datasets or args.out / "data"
+    cloth, datasets, stale = _current_cloth_json(), {}, []
+    for r in args.ranges:
+        path = folder / npz_filename(r)
+        if path.is_file():
+            ds = load_dataset(path)
+            fresh = ds.config.get("cloth") == cloth and ds.seed == args.seed and ds.n_trajectories == args.n_trajectories
+            if fresh:
+                datasets[r] = ds
+                continue
+        stale.append(r)
+    if stale:
+        print(f"collecting {args.n_trajectories} trajectories for R = {stale} (seed {args.seed}) into {folder}")
+        for r, ds in collect_datasets(stale, args.n_trajectories, args.seed, workers=args.workers,
+                                      progress=not args.no_progress).items():
+            save_dataset(ds, folder / npz_filename(r))
+            datasets[r] = ds
+    for r, ds in datasets.items():
+        if ds.unstable.any():
+            print(f"R = {r:g}: dropping {int(ds.unstable.sum())} trajectories on which the simulator went unstable")
+            datasets[r] = ds.stable()
+    return {r: datasets[r] for r in args.ranges}, f"our PyBullet cloth (cloth_gym, default ClothConfig, seed {args.seed}) in {folder}"
+
+
+def mocap_datasets(args: argparse.Namespace) -> dict:
+    """{R: synthesised, preprocessed noisy mocap dataset with (ΔY, ΔZ) controls}, cached as .npz."""
+    from cloth_gym.data import load_dataset, save_dataset
+    from cloth_gym.data.mocap import synthesise_mocap_dataset
+
+    folder = args.datasets or args.out / "data"
+    cloth, out = _current_cloth_json(), {}
+    for r in MOCAP_RANGES:
+        path = folder / f"mocap_8x8_rng_swing_{r:g}_deg.npz"
+        ds = load_dataset(path) if path.is_file() else None
+        sim_cloth = (ds.config.get("simulation", {}).get("cloth", {}) if ds is not None else {})
+        same = ds is not None and ds.seed == args.seed and ds.n_trajectories == args.mocap_sequences and \
+            {k: v for k, v in sim_cloth.items() if k != "control_hz"} == {k: v for k, v in cloth.items() if k != "control_hz"}
+        if not same:
+            ds = synthesise_mocap_dataset(r, args.mocap_sequences, seed=args.seed, workers=args.workers,
+                                          progress=not args.no_progress)
+            save_dataset(ds, path)
+        # the paper's u = (ΔY, ΔZ); ΔX of the smoothed end-effector stream is measurement noise
+        out[r] = dataclasses.replace(ds, U=np.ascontiguousarray(ds.U[..., 1:]))
+    return out
+
+
+# --------------------------------------------------------------------------- figures
+
+
+def showcase(run, model: str, experiment: str = "sim"):
+    """(spec, result) of the showcase fit: ``model``, first range, largest size, draw 0."""
+    pairs = [(s, r) for s, r in run.pairs() if s.model == model and s.experiment == experiment]
+    if not pairs:
+        pairs = [(s, r) for s, r in run.pairs() if s.experiment == experiment]
+    first_range = min(s.range_deg for s, _ in pairs)
+    pairs = [(s, r) for s, r in pairs if s.range_deg == first_range]
+    largest = max(s.n_train for s, _ in pairs)
+    return min(((s, r) for s, r in pairs if s.n_train == largest), key=lambda item: item[0].draw)
+
+
+def write_figures(run, datasets: dict, out: Path, grouped: dict) -> list[Path]:
+    from agents.experiment_report import (plot_boxplots, plot_latents, plot_loss_curves,
+                                          save_prediction_gif)
+    from cloth_gym.plotting import plot_mesh_frames
+
+    written = []
+    structures = tuple(m for m in ("advanced", "naive") if any(k[3] == m for k in grouped))
+    if any(k[0] == "sim" for k in grouped):
+        written.append(plot_boxplots(grouped, "sim", out / "boxplot_sim.png", structures,
+                                     title="Simulated cloth: open-loop test errors, advanced vs naive"))
+        extra = tuple(m for m in ("advanced", "naive", "best", "pca_linear") if any(k[3] == m for k in grouped))
+        if len(extra) > len(structures):
+            written.append(plot_boxplots(grouped, "sim", out / "boxplot_sim_all.png", extra,
+                                         title="Simulated cloth: all sweep columns"))
+    if any(k[0] == "mocap" for k in grouped):
+        written.append(plot_boxplots(grouped, "mocap", out / "boxplot_mocap.png", structures,
+                                     title="Noisy mocap (leave-one-out): advanced vs naive"))
+    spec, result = showcase(run, "advanced")
+    test_index = spec.test[0]
+    Y_true = datasets[spec.range_deg].Y[test_index]
+    Y_pred = result.first_prediction.astype(np.float64)
+    label = f"{spec.model}, R = {spec.range_deg:g}°, {spec.n_train} training sequences, test trajectory {test_index}"
+    times = np.linspace(0, len(Y_true) - 1, 8).round().astype(int)
+    written.append(plot_mesh_frames(Y_true, times, out / "frames.png", predicted=Y_pred,
+                                    title=f"True (top) and predicted (bottom) cloth: {label}"))
+    written.append(plot_latents(result.train_latents, result.test_latents, out / "latents.png",
+                                title=f"Latent trajectories ({label.split(', test')[0]}): training, predicted test"))
+    curves = {f"{s.model} [{s.n_train}]": r.loss_history for s, r in run.pairs()
+              if s.experiment == "sim" and s.range_deg == spec.range_deg and s.draw == 0 and r.loss_history.size > 1}
+    written.append(plot_loss_curves(curves, out / "loss_curves.png",
+                                    title=f"Training objective, R = {spec.range_deg:g}°, draw 0"))
+    written.append(save_prediction_gif(Y_true, Y_pred, out / "prediction.gif", title=label))
+    return written
+
+
+# --------------------------------------------------------------------------- timing
+
+
+def _cost_units(model: str, n_train: int, max_iter: int) -> float:
+    """Relative fit cost: n^2.3 × iterations for the GP models, n for PCA + linear (closed form)."""
+    return float(n_train) if model == "pca_linear" else float(n_train) ** COST_EXPONENT * max(max_iter, 1)
+
+
+def timing_markdown(run, args, wall_total: float) -> str:
+    """Measured wall times and the full grid's wall time extrapolated from this run's fits."""
+    from agents.experiments import MODEL_LABELS
+
+    fitted = [(s, r) for s, r in run.pairs() if not r.cached and s.experiment == "sim"]
+    lines = [
+        f"Run: {run.n_fitted} fits run, {run.n_cached} from the cache; sweep wall {run.wall_s:.0f} s, "
+        f"script wall {wall_total:.0f} s; {args.workers or os.cpu_count()} workers on {os.cpu_count()} CPUs.",
+    ]
+    if not fitted:
+        return "\n".join(lines + ["(all fits cached: no timing to extrapolate from)"]) + "\n"
+    coeff = {}
+    for model in {s.model for s, _ in fitted}:
+        samples = [r.wall_s / _cost_units(s.model, s.n_train, s.max_iter) for s, r in fitted if s.model == model]
+        coeff[model] = float(np.median(samples))
+    workers = args.workers or os.cpu_count() or 1
+    lines += ["", "| model | measured fits | mean fit [s] | full-grid fits (4 R × 4 sizes × 5 draws) | "
+              "full-grid CPU [s] (extrapolated) |", "|---|---|---|---|---|"]
+    total = 0.0
+    for model, c in sorted(coeff.items()):
+        cpu = sum(c * _cost_units(model, n, FULL["max_iter"]) for n in FULL["sizes"]) * FULL["draws"] * len(SIM_RANGES)
+        total += cpu
+        measured = [r.wall_s for s, r in fitted if s.model == model]
+        lines.append(f"| {MODEL_LABELS[model]} | {len(measured)} | {np.mean(measured):.1f} | "
+                     f"{len(FULL['sizes']) * FULL['draws'] * len(SIM_RANGES)} | {cpu:.0f} |")
+    lines += ["", f"Full simulated grid ({FULL['max_iter']} iterations, the models above): about "
+              f"{total:.0f} CPU-s, i.e. **{total / workers / 60:.0f} min wall on {workers} workers** "
+              f"(extrapolated as c·n^{COST_EXPONENT}·iterations per GP model and c·n for PCA + linear, c the median over this run's fits; "
+              "fits are one thread each and the wall time is the CPU time over the workers)."]
+    return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------------- main
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    from agents.experiment_report import markdown_to_file, summarise, summary_markdown, write_summary_csv
+    from agents.experiments import group_errors, loo_jobs, run_fits, sim_jobs
+
+    start = time.perf_counter()
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    datasets, source = sim_datasets(args)
+    jobs = sim_jobs(datasets, args.models, args.sizes, args.draws, args.n_test, args.max_iter, args.seed,
+                    args.paper_objective)
+    mocap = {}
+    if not args.no_mocap:
+        mocap = mocap_datasets(args)
+        jobs += loo_jobs(mocap, args.models, args.max_iter, args.seed, args.paper_objective)
+    print(f"{len(jobs)} fits ({'quick' if args.quick else 'full'} grid: sizes {args.sizes}, {args.draws} draws, "
+          f"{args.max_iter} iterations; models {args.models}); data: {source}")
+    run = run_fits(jobs, out / "cache", backend=args.backend, workers=args.workers, threads=args.threads,
+                   progress=not args.no_progress)
+    grouped = group_errors(run)
+    records = summarise(grouped)
+    wall = time.perf_counter() - start
+    notes = (f"Data: {source}. Grid: sizes {list(args.sizes)}, {args.draws} draws, {args.n_test} test "
+             f"trajectories per range, {args.max_iter} L-BFGS iterations, seed {args.seed}"
+             f"{', paper objective' if args.paper_objective else ', library defaults'}. "
+             f"Noisy mocap: {args.mocap_sequences} synthesised 3 s recordings per range, leave-one-out. "
+             f"Generated by `python scripts/reproduce_paper.py {' '.join(argv if argv is not None else sys.argv[1:])}`.")
+    markdown = summary_markdown(records, notes=notes)
+    written = [markdown_to_file(markdown, out / "table.md"), write_summary_csv(records, out / "table.csv")]
+    written += write_figures(run, {**datasets}, out, grouped)
+    timing = timing_markdown(run, args, time.perf_counter() - start)
+    written.append(markdown_to_file(timing, out / "timing.md"))
+    print(markdown)
+    print(timing)
+    if args.docs:
+        docs = REPO_ROOT / "docs"
+        docs.mkdir(exist_ok=True)
+        for path in written:
+            target = docs / ("paper_results.md" if path.name == "table.md" else f"paper_{path.name}")
+            shutil.copyfile(path, target)
+            print(f"copied {path} -> {target}")
+    print(json.dumps({"out": str(out), "files": [p.name for p in written], "wall_s": round(wall, 1)}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
