@@ -37,7 +37,8 @@ class PCALinear(ModelInputs, RolloutMixin):
 
     * latents ``x = Vᵀ (y − Y_mean)`` (the PCA scores, unscaled), decoding ``y = Y_mean + V x``;
     * dynamics ``x_{t+1} = x_t + Cᵀ [x_t; u_t; 1]`` with ``C = [A B c]ᵀ`` [d + E + 1, d] the
-      minimum-norm least-squares fit of the training steps Δ (never across sequences);
+      least-squares fit of the training steps Δ (never across sequences; minimum-norm after
+      equilibrating the input columns if they are rank-deficient, see ``_least_squares``);
     * ``dynamics`` variance: the residual variance of that regression per latent dimension,
       ``mean_t (Δ_t − Cᵀ x̃_t)²`` [d] (maximum-likelihood, no degrees-of-freedom correction),
       the same for every input;
@@ -112,7 +113,7 @@ class PCALinear(ModelInputs, RolloutMixin):
         V = principal_axes(Yc, self.latent_dim)
         X = Yc @ V
         inputs, Delta = self._regression(X)
-        coef = torch.linalg.pinv(inputs) @ Delta  # minimum-norm least squares (as numpy's lstsq)
+        coef = _least_squares(inputs, Delta)
         self._set_parameters(Y_mean=self._Y_mean, components=V, X=X, coef=coef,
                              dynamics_var=(Delta - inputs @ coef).square().mean(0),
                              observation_var=(Yc - X @ V.T).square().mean(0))
@@ -253,3 +254,14 @@ class PCALinear(ModelInputs, RolloutMixin):
         model._set_parameters(**stored)
         model.validation_history = [(int(i), float(e)) for i, e in history["validation_history"]]
         return model
+
+
+def _least_squares(Z: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+    """``argmin_C ‖Z C − targets‖`` for Z [M, p], targets [M, d] -> C [p, d], minimum-norm in
+    column-equilibrated coordinates: each column of Z is divided by its RMS before the
+    pseudo-inverse (torch's default cut-off, as numpy's ``lstsq(rcond=None)``), so latents and
+    controls of very different scales (e.g. data in km and controls in mm) are not mistaken
+    for a rank deficiency and the fit is equivariant to rescaling the data."""
+    scale = Z.square().mean(0).sqrt()
+    scale = torch.where(scale > 0, scale, torch.ones_like(scale))
+    return (torch.linalg.pinv(Z / scale) @ targets) / scale[:, None]
