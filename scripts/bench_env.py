@@ -1,19 +1,25 @@
-"""Control steps per second: raw PyBullet vs ClothSim vs the Gymnasium env vs vector envs.
+"""Control steps per second and reset time: raw PyBullet vs ClothSim vs the Gymnasium env vs vector envs.
 
-Prints a Markdown table. Every row drives the same cloth (default ClothConfig) with the
-paper's oscillation law (R = 90°, A = 0.1 m per step):
+Prints a Markdown table. Every row drives the same cloth with the paper's oscillation law
+(R = 90°, A = 0.1 m per step), once with the default drag-damped cloth and once with air drag
+off (``air_drag=0, damping_stiffness=0.012``, the earlier undamped cloth), side by side:
 
 - raw PyBullet: per control step ``substeps`` × (move both anchor bodies +
   stepSimulation) and one getMeshData — the floor any wrapper must pay;
 - ClothSim.step, with a reset every 100 steps (one episode);
 - ``gym.make("cloth_gym/ClothDynamics-v0")`` (episodes of 100 steps, resets included);
-- SyncVectorEnv / AsyncVectorEnv with 2 and 4 envs (total and per-env rates).
+- SyncVectorEnv / AsyncVectorEnv with 2 and 4 envs (total and per-env rates; default cloth only);
+- ``ClothSim.reset()``: mean wall time over 200 resets (the rest shape is cached, so a reset
+  rebuilds the world: cloth, hands, anchors and, with drag, the proxies).
+
+Targets (air-drag issue): ≥ 500 control steps/s on one core at defaults, env overhead over raw
+stepping of the same cloth ≤ 20 %, reset ≤ 15 ms. Run with ``OMP_NUM_THREADS=1`` on a quiet machine.
 
 "time/step vs raw" is the time per control step relative to the raw row (the overhead ratio).
 Wall-clock rates depend on what else runs on the machine; the CPU-time column (this
 process only, so not for AsyncVectorEnv) is less sensitive to that.
 
-    python scripts/bench_env.py --steps 2000 --seed 0
+    OMP_NUM_THREADS=1 python scripts/bench_env.py --steps 2000 --seed 0
 """
 
 from __future__ import annotations
@@ -46,8 +52,8 @@ def timed(run: Callable[[], int]) -> tuple[float, float, int]:
     return time.perf_counter() - wall, time.process_time() - cpu, n
 
 
-def bench_raw(n_steps: int, controls: np.ndarray) -> tuple[float, float, int]:
-    sim = ClothSim()
+def bench_raw(n_steps: int, controls: np.ndarray, config: ClothConfig) -> tuple[float, float, int]:
+    sim = ClothSim(config)
     client, cloth_id, bodies = sim.bullet_handles
     substeps, offsets = sim.config.substeps, (-0.5 * sim.config.side_length, 0.5 * sim.config.side_length)
     start = sim.ee_position
@@ -72,8 +78,8 @@ def bench_raw(n_steps: int, controls: np.ndarray) -> tuple[float, float, int]:
         sim.close()
 
 
-def bench_sim(n_steps: int, controls: np.ndarray) -> tuple[float, float, int]:
-    sim = ClothSim()
+def bench_sim(n_steps: int, controls: np.ndarray, config: ClothConfig) -> tuple[float, float, int]:
+    sim = ClothSim(config)
 
     def run() -> int:
         for t in tqdm(range(n_steps), desc="ClothSim", leave=False):
@@ -88,12 +94,21 @@ def bench_sim(n_steps: int, controls: np.ndarray) -> tuple[float, float, int]:
         sim.close()
 
 
-def bench_env(n_steps: int, controls: np.ndarray, seed: int) -> tuple[float, float, int]:
+def bench_reset(config: ClothConfig, n_resets: int = 200) -> float:
+    """Mean wall time of ``ClothSim.reset()`` in ms (rest shape already cached)."""
+    with ClothSim(config) as sim:
+        start = time.perf_counter()
+        for _ in range(n_resets):
+            sim.reset()
+        return 1e3 * (time.perf_counter() - start) / n_resets
+
+
+def bench_env(n_steps: int, controls: np.ndarray, seed: int, config: ClothConfig) -> tuple[float, float, int]:
     import gymnasium as gym
 
     import cloth_gym  # noqa: F401  (registers the envs)
 
-    env = gym.make(ENV_ID)
+    env = gym.make(ENV_ID, config=config)
     env.reset(seed=seed)
 
     def run() -> int:
@@ -151,31 +166,40 @@ def main() -> None:
     args = parser.parse_args()
     if args.steps < EPISODE_STEPS:
         raise ValueError(f"--steps must be >= {EPISODE_STEPS}, got {args.steps}")
-    config = ClothConfig()
-    controls = episode_controls(args.seed, config)
-
-    raw = bench_raw(args.steps, controls)
-    rows = [markdown_row("raw PyBullet (substeps + anchors + getMeshData)", 1, raw, raw),
-            markdown_row("ClothSim.step (+ reset every 100)", 1, bench_sim(args.steps, controls), raw)]
-    notes = []
+    configs = {"drag (default)": ClothConfig(), "no drag": ClothConfig(air_drag=0.0, damping_stiffness=0.012)}
+    controls = episode_controls(args.seed, configs["drag (default)"])
+    rows, resets, notes = [], {}, []
     try:
         import cloth_gym  # noqa: F401
     except ImportError as error:
         notes.append(f"Gymnasium rows skipped: `import cloth_gym` failed ({error}).")
-    else:
-        rows.append(markdown_row(f'gym.make("{ENV_ID}")', 1, bench_env(args.steps, controls, args.seed), raw))
-        for kind in ("sync", "async"):
-            for n_envs in (2, 4):
-                result = bench_vector(kind, n_envs, args.steps, controls, args.seed)
-                name = "SyncVectorEnv" if kind == "sync" else "AsyncVectorEnv"
-                rows.append(markdown_row(name, n_envs, result, raw, cpu_valid=kind == "sync"))
+        cloth_gym = None
+    for label, config in configs.items():
+        raw = bench_raw(args.steps, controls, config)
+        rows += [markdown_row(f"{label}: raw PyBullet (substeps + anchors + getMeshData)", 1, raw, raw),
+                 markdown_row(f"{label}: ClothSim.step (+ reset every 100)", 1,
+                              bench_sim(args.steps, controls, config), raw)]
+        if cloth_gym is not None:
+            rows.append(markdown_row(f'{label}: gym.make("{ENV_ID}")', 1,
+                                     bench_env(args.steps, controls, args.seed, config), raw))
+            if label == "drag (default)":
+                for kind in ("sync", "async"):
+                    for n_envs in (2, 4):
+                        result = bench_vector(kind, n_envs, args.steps, controls, args.seed)
+                        name = "SyncVectorEnv" if kind == "sync" else "AsyncVectorEnv"
+                        rows.append(markdown_row(f"{label}: {name}", n_envs, result, raw, cpu_valid=kind == "sync"))
+        resets[label] = bench_reset(config)
 
-    print(f"\nDefault ClothConfig: physics {config.physics_hz:g} Hz, control {config.control_hz:g} Hz "
-          f"({config.substeps} substeps), {config.n_nodes} nodes; {args.steps} control steps per row.\n")
+    default = configs["drag (default)"]
+    print(f"\nPhysics {default.physics_hz:g} Hz, control {default.control_hz:g} Hz ({default.substeps} substeps), "
+          f"{default.n_nodes} nodes, {len(default.drag_node_indices)} drag proxies; {args.steps} control steps per row.\n")
     print("| mode | envs | steps/s total (wall) | steps/s per env (wall) | time/step vs raw (wall) "
           "| steps/s (CPU time) | time/step vs raw (CPU) |")
     print("|---|---|---|---|---|---|---|")
     print("\n".join(rows))
+    print("\n| cloth | ClothSim.reset() (ms, mean of 200) |\n|---|---|")
+    for label, ms in resets.items():
+        print(f"| {label} | {ms:.1f} |")
     for note in notes:
         print(f"\n{note}")
 

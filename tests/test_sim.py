@@ -163,7 +163,7 @@ def test_same_actions_give_identical_meshes_across_instances():
 # ---------------------------------------------------------------------- faults
 def test_instability_is_detected_and_never_returns_nan():
     # Absurdly stiff springs at the lowest physics rate, started flat: explodes at once.
-    config = ClothConfig(physics_hz=240.0, elastic_stiffness=1e4, settle_time=0.0)
+    config = ClothConfig(physics_hz=240.0, elastic_stiffness=1e4, settle_time=0.0, air_drag=0.0)
     with ClothSim(config) as cloth:
         before = cloth.mesh
         after = cloth.step(np.array([0.0, 0.1, 0.0]))
@@ -180,7 +180,7 @@ def test_unsimulable_config_fails_while_settling_and_cleans_up():
     pattern = os.path.join(tempfile.gettempdir(), "cloth_sim_*")
     temp_dirs = len(glob.glob(pattern))
     with pytest.raises(RuntimeError, match="settling"):
-        ClothSim(ClothConfig(physics_hz=240.0, elastic_stiffness=1e4, settle_time=1.0))
+        ClothSim(ClothConfig(physics_hz=240.0, elastic_stiffness=1e4, settle_time=1.0, air_drag=0.0))
     assert len(glob.glob(pattern)) == temp_dirs
 
 
@@ -202,6 +202,13 @@ def test_bad_delta_is_rejected(sim, delta):
         ("damping_all_directions", 1), ("use_self_collision", "no"),
         ("initial_ee_position", (0.0, 0.0)), ("initial_ee_position", (0.0, float("nan"), 1.0)),
         ("settle_time", -1.0), ("settle_tolerance", 0.0), ("instability_distance", 1.0),
+        # documented ranges: values that crashed, hung or froze PyBullet
+        ("mass", 1e300), ("mass", 1e-9), ("n_side", 1000), ("physics_hz", 1e9), ("solver_iterations", 10**9),
+        ("elastic_stiffness", 1e12), ("settle_time", 1e9), ("control_hz", 1e-6), ("gravity", 1e6),
+        ("initial_ee_position", (0.0, 0.0, 1e12)), ("initial_bow", 0.9), ("side_length", 1e6),
+        # air drag
+        ("air_drag", -1.0), ("air_drag", float("nan")), ("air_drag", "strong"), ("drag_nodes", "some"),
+        ("physics_hz", 480.0), ("air_drag", 99.0),
     ],
 )
 def test_bad_config_value_names_the_field(field, value):
@@ -213,7 +220,7 @@ def test_config_is_hashable_and_derives_substeps():
     config = ClothConfig(initial_ee_position=[0, 0, 1])  # a list is stored as a tuple
     assert config.initial_ee_position == (0.0, 0.0, 1.0)
     assert hash(config) == hash(dataclasses.replace(config))
-    assert ClothConfig(physics_hz=240.0, control_hz=20.0).substeps == 12
+    assert ClothConfig(physics_hz=240.0, control_hz=20.0, air_drag=0.0).substeps == 12
     assert ClothConfig().substeps * ClothConfig().control_dt == pytest.approx(1 / 20 * ClothConfig().substeps)
     with pytest.raises(TypeError, match="ClothConfig"):
         ClothSim({"mass": 0.3})
@@ -272,3 +279,95 @@ def test_thousand_create_step_close_cycles_leak_nothing():
     assert all(p.getConnectionInfo(physicsClientId=i)["isConnected"] == 0 for i in set(client_ids))
     assert len(glob.glob(os.path.join(tempfile.gettempdir(), "cloth_sim_*"))) == temp_dirs
 
+
+
+# ---------------------------------------------------------------------- air drag
+# The pre-drag cloth (spring damping 0.012 N·s/m, no drag) as the code before air drag
+# produced it: nodes 0, 7, 27 of the rest mesh and after 40 oscillation-law steps (R = 90°,
+# oscillation seed 3). PyBullet is deterministic: the tolerance only allows for summation
+# order differences on another CPU.
+UNDAMPED_REST = [[-0.499578081911, 0.000909883475, 0.498032636666],
+                 [0.500361327355, 0.001232973955, 0.498244956145],
+                 [-0.071152046252, 0.002016458135, 0.926796748442]]
+UNDAMPED_AFTER_40 = [[-0.499227570653, -0.887859841834, 0.361819690962],
+                     [0.499916296848, -0.891107835423, 0.361888237776],
+                     [-0.070972679519, -0.83533856323, 0.78700831172]]
+UNDAMPED = dict(air_drag=0.0, damping_stiffness=0.012)
+# Energy decay rates measured after a 0.3 m push (see energy_decay_rate): 4.45 s⁻¹ at 600 Hz,
+# 4.54 s⁻¹ at 1200 Hz (+1.9 %), 0.80 s⁻¹ without drag (the same spring damping).
+RATE_TOLERANCE = 0.05  # relative: "the same response within a few %"
+
+
+def test_zero_drag_reproduces_the_undamped_cloth():
+    deltas = oscillation_deltas(90, seed=3, n_steps=40)
+    with ClothSim(ClothConfig(**UNDAMPED)) as cloth:
+        assert cloth.bullet_handles.client.getNumBodies() == 3  # cloth and the two hands, no proxies
+        np.testing.assert_allclose(cloth.rest_mesh[[0, 7, 27]], UNDAMPED_REST, atol=1e-9)
+        for delta in deltas:
+            mesh = cloth.step(delta)
+    np.testing.assert_allclose(mesh[[0, 7, 27]], UNDAMPED_AFTER_40, atol=1e-9)
+
+
+def test_drag_proxies_follow_the_config():
+    config = ClothConfig()
+    assert len(config.drag_node_indices) == 31 and set(config.drag_node_indices).isdisjoint(held_nodes(8))
+    assert len(ClothConfig(drag_nodes="all").drag_node_indices) == 62
+    # c = m_p·m_n / ((m_n + m_p)·dt) recovers the lumped coefficient on each proxy node
+    m_n, m_p, dt = config.node_mass, config.proxy_mass, config.physics_dt
+    lumped = config.drag_coefficient * 62 / 31
+    assert m_p * m_n / ((m_n + m_p) * dt) == pytest.approx(lumped, rel=1e-12)
+    assert config.drag_coefficient == pytest.approx(config.air_drag * config.mass / 64)
+    # the proxy mass follows the physics rate so that the drag does not
+    assert ClothConfig(physics_hz=1200.0).proxy_mass < 0.51 * m_p
+    with ClothSim(config) as cloth:
+        assert cloth.bullet_handles.client.getNumBodies() == 3 + 31
+
+
+def energy_decay_rate(config: ClothConfig) -> float:
+    """Decay rate (s⁻¹) of the cloth's mechanical energy after a 0.3 m push of the hands in Y,
+    fitted over 0.2–1.2 s after the hands stop (velocities by finite differences at 20 Hz)."""
+    with ClothSim(config) as cloth:
+        for _ in range(3):
+            cloth.step(np.array([0.0, 0.1, 0.0]))
+        meshes = np.array([cloth.mesh] + [cloth.step(np.zeros(3)) for _ in range(25)])
+        rest = cloth.rest_mesh + np.array([0.0, 0.3, 0.0])
+    velocity = np.diff(meshes, axis=0) * config.control_hz
+    height = 0.5 * (meshes[1:, :, 2] + meshes[:-1, :, 2]) - rest[:, 2]
+    energy = config.node_mass * (0.5 * (velocity ** 2).sum(axis=(1, 2)) + config.gravity * height.sum(axis=1))
+    t = (np.arange(len(energy)) + 0.5) / config.control_hz
+    window = (t > 0.2) & (t < 1.2)
+    return float(-np.polyfit(t[window], np.log(energy[window]), 1)[0])
+
+
+def test_drag_damps_a_released_cloth_at_the_same_rate_at_two_physics_rates():
+    with_drag = energy_decay_rate(ClothConfig())
+    without = energy_decay_rate(ClothConfig(air_drag=0.0))
+    assert with_drag > 3.0 and without < with_drag / 3  # measured 4.45 vs 0.80 s⁻¹
+    assert energy_decay_rate(ClothConfig(physics_hz=1200.0)) == pytest.approx(with_drag, rel=RATE_TOLERANCE)
+
+
+def test_rest_cache_is_keyed_on_the_drag_configuration():
+    configs = [ClothConfig(), ClothConfig(**UNDAMPED), ClothConfig(drag_nodes="all")]
+    rests = []
+    for config in configs:
+        with ClothSim(config) as cloth:
+            rests.append(cloth.rest_mesh)
+            assert config in ClothSim._rest_cache
+    # The proxies' small weight sags the cloth a little: every drag configuration settles anew.
+    assert np.abs(rests[0] - rests[1]).max() > 1e-6
+    assert np.abs(rests[0] - rests[2]).max() > 1e-6
+
+
+def test_a_cloth_that_lets_go_of_its_hands_is_flagged(sim):
+    sim.reset()
+    client, cloth_id, hands = sim.bullet_handles
+    for anchor in range(2):  # PyBullet numbers the two hand anchors first
+        client.removeConstraint(anchor)
+    for _ in range(30):
+        sim.step(np.array([0.0, 0.1, 0.0]))
+        if sim.unstable:
+            break
+    assert sim.unstable and "end-effector" in sim.unstable_reason
+    assert np.isfinite(sim.mesh).all()
+    sim.reset()
+    assert not sim.unstable and sim.unstable_reason is None

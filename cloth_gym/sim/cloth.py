@@ -21,6 +21,7 @@ _PRIMING_DT = 1e-9  # s; a step this short moves nodes by ~1e-17 m
 _EE_MARKER_RADIUS = 0.03  # m, visual only
 _EE_MARKER_RGBA = (0.85, 0.2, 0.2, 1.0)
 _CLOTH_RGBA = (0.25, 0.45, 0.8, 1.0)
+HAND_TRACKING = 0.05  # side lengths a held corner may lag its end-effector before the cloth counts as lost
 _PROXY_RADIUS = 0.005  # m; collision-free, the radius only sets the (irrelevant) inertia
 
 
@@ -105,8 +106,14 @@ class ClothSim:
 
     @property
     def unstable(self) -> bool:
-        """True once a step produced non-finite or exploding nodes (until the next reset)."""
+        """True once a step produced non-finite or exploding nodes, or a cloth that stopped
+        following its hands (until the next reset)."""
         return self._unstable
+
+    @property
+    def unstable_reason(self) -> str | None:
+        """Why the simulation counts as unstable (``None`` while it is sound)."""
+        return self._unstable_reason if self._unstable else None
 
     def reset(self) -> np.ndarray:
         """Back to the settled initial configuration, time 0. Returns the mesh [n_nodes, 3]."""
@@ -115,6 +122,7 @@ class ClothSim:
         self._ee = self._initial_ee.copy()
         self._n_steps = 0
         self._unstable = False
+        self._unstable_reason: str | None = None
         self._mesh = self._read_mesh()
         return self._mesh.copy()
 
@@ -221,7 +229,8 @@ class ClothSim:
             rest = self._read_mesh()
             if not self._is_sound(rest, ee=self._initial_ee):
                 raise RuntimeError(
-                    f"the cloth went unstable while settling; this configuration is not simulable: {cfg}")
+                    f"the cloth went unstable while settling ({self._unstable_reason}); this configuration "
+                    f"is not simulable: {cfg}")
             motion = np.abs(rest - previous).max()
             previous = rest
             if motion < cfg.settle_tolerance:
@@ -334,12 +343,27 @@ class ClothSim:
         return self._read_raw()[self._perm]
 
     def _is_sound(self, mesh: np.ndarray, ee: np.ndarray | None = None) -> bool:
-        """Finite and no node farther than ``instability_distance`` side lengths from the held edge."""
-        if mesh.shape != (self.n_nodes, 3) or not np.isfinite(mesh).all():
-            return False
+        """Whether ``mesh`` is a cloth still held by its hands; else records :attr:`unstable_reason`.
+
+        Unsound: a non-finite coordinate, a node farther than ``instability_distance`` side
+        lengths from the held edge, or a held corner more than ``HAND_TRACKING`` side lengths
+        from its end-effector (the cloth stopped following its hands: PyBullet's anchors gave
+        way, e.g. for extreme mass or stiffness ratios; sound cloth tracks within ~1 mm).
+        """
         centre = self._ee if ee is None else ee
+        length = self.config.side_length
+        if mesh.shape != (self.n_nodes, 3) or not np.isfinite(mesh).all():
+            self._unstable_reason = "non-finite node positions"
+            return False
         reach = np.sqrt(((mesh - centre) ** 2).sum(axis=1)).max()
-        return bool(reach <= self.config.instability_distance * self.config.side_length)
+        if reach > self.config.instability_distance * length:
+            self._unstable_reason = f"a node is {reach / length:.3g} side lengths from the hands"
+            return False
+        slip = np.linalg.norm(mesh[list(self.held_nodes)] - (centre + self._ee_offsets), axis=1).max()
+        if slip > HAND_TRACKING * length:
+            self._unstable_reason = f"a held corner is {slip:.3g} m from its end-effector"
+            return False
+        return True
 
 
 def _as_delta(delta: object) -> np.ndarray:

@@ -11,6 +11,30 @@ DRAG_NODE_CHOICES = ("checkerboard", "all")
 # Physics rates at which the drag proxies were measured stable (10 × 300 random steps at the
 # action bound) with a rate-independent response; see scripts/calibrate_cloth.py --rates.
 DRAG_PHYSICS_HZ = (600.0, 2400.0)
+MAX_COORDINATE = 1e3  # m, for initial_ee_position
+# Documented range of every numeric field: (low, high, low end open). Outside these, PyBullet
+# crashes (mass = 1e300 segfaults), hangs (millions of substeps or solver iterations per step)
+# or is not a cloth any more; inside, a numerically failing cloth is caught by ClothSim
+# (``unstable``) instead of crashing.
+FIELD_RANGES: dict[str, tuple[float, float, bool]] = {
+    "n_side": (2, 32, False),  # nodes per side
+    "solver_iterations": (1, 1000, False),
+    "side_length": (0.05, 10.0, False),  # m
+    "mass": (1e-3, 100.0, False),  # kg
+    "elastic_stiffness": (0.0, 1e5, True),  # N/m
+    "damping_stiffness": (0.0, 100.0, False),  # N·s/m
+    "bending_stiffness": (0.0, 1e5, False),  # N/m
+    "air_drag": (0.0, 100.0, False),  # s⁻¹
+    "friction": (0.0, 10.0, False),
+    "collision_margin": (1e-4, 1.0, False),  # m
+    "physics_hz": (240.0, 4800.0, False),  # Hz
+    "control_hz": (1.0, 240.0, False),  # Hz
+    "gravity": (0.0, 100.0, False),  # m/s²
+    "initial_bow": (-10.0, 10.0, False),  # m (also |bow| <= side_length / 2)
+    "settle_time": (0.0, 120.0, False),  # s of simulated time
+    "settle_tolerance": (1e-9, 1.0, False),  # m (also <= side_length / 10)
+    "instability_distance": (1.5, 100.0, True),  # side lengths; a sound cloth reaches ~1.12
+}
 # A proxy that removes more than this fraction of its node's velocity per physics step is an
 # overdamped constraint, not a drag: the linear-drag model stops holding.
 MAX_DRAG_FRACTION = 0.25
@@ -38,10 +62,12 @@ class ClothConfig:
     ``c = m_p·m_n / ((m_n + m_p)·dt)``. The proxy mass ``m_p`` is computed from the wanted
     ``c`` and ``dt`` (:attr:`proxy_mass`), so the drag does not depend on the physics rate.
     ``air_drag = 7.5 s⁻¹`` matches the response of the authors' cloth to the paper's
-    oscillation law within ±15 % (``scripts/calibrate_cloth.py``); with drag, spring damping
-    is 0 by default (PyBullet takes anchored nodes out of its spring-damping solve, and on
-    the other nodes any spring damping kills the swing-up). ``air_drag = 0`` and
-    ``damping_stiffness = 0.012`` give the earlier undamped cloth exactly.
+    oscillation law within ±15 % (``scripts/calibrate_cloth.py``, 30 trajectories per range:
+    worst 10 %). The proxies sit on every other node (checkerboard), which leaves modes in
+    which only the other nodes move undamped: a small spring damping of 0.002 N·s/m stops
+    them ringing (largest node speed 3 s after the hands stop 0.06–0.08 → 0.010 m/s) and
+    changes the swing by < 4 %. ``air_drag = 0`` with ``damping_stiffness = 0.012`` is the
+    earlier undamped cloth, bit for bit.
 
     Attributes:
         n_side: nodes per side (``n_side**2`` nodes), >= 2.
@@ -86,7 +112,7 @@ class ClothConfig:
     side_length: float = 1.0
     mass: float = 0.3
     elastic_stiffness: float = 500.0
-    damping_stiffness: float = 0.0
+    damping_stiffness: float = 0.002
     damping_all_directions: bool = True
     bending_stiffness: float = 200.0
     air_drag: float = 7.5
@@ -172,30 +198,27 @@ class ClothConfig:
         return f * self.node_mass / (1.0 - f)
 
     def validate(self) -> None:
-        """Raise ValueError naming the first invalid field."""
-        _check_int(self, "n_side", minimum=2)
-        _check_int(self, "solver_iterations", minimum=1)
-        for name in ("side_length", "mass", "elastic_stiffness", "collision_margin",
-                     "control_hz", "settle_tolerance"):
-            _check_float(self, name, positive=True)
-        for name in ("damping_stiffness", "bending_stiffness", "friction", "gravity", "settle_time",
-                     "air_drag"):
-            _check_float(self, name, positive=False)
-        _check_float(self, "initial_bow", positive=False, allow_negative=True)
-        _check_float(self, "physics_hz", positive=True)
-        if self.physics_hz < 240:
-            raise ValueError(f"physics_hz must be >= 240 Hz, got {self.physics_hz!r}")
+        """Raise ValueError naming the first invalid field (types, then :data:`FIELD_RANGES`)."""
+        for name in ("n_side", "solver_iterations"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+                raise ValueError(f"{name} must be an integer, got {value!r}")
+        for name in FIELD_RANGES:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
+                raise ValueError(f"{name} must be a finite number, got {value!r}")
+            _check_range(name, value, *FIELD_RANGES[name])
+        if abs(self.initial_bow) > 0.5 * self.side_length:
+            raise ValueError(f"initial_bow must be within ±side_length/2 = ±{0.5 * self.side_length:g} m, "
+                             f"got {self.initial_bow!r}")
+        if self.settle_tolerance > 0.1 * self.side_length:
+            raise ValueError(f"settle_tolerance must be <= side_length/10 = {0.1 * self.side_length:g} m, "
+                             f"got {self.settle_tolerance!r}")
         ratio = self.physics_hz / self.control_hz
         if ratio < 1 or abs(ratio - round(ratio)) > _SUBSTEP_TOLERANCE * ratio:
             raise ValueError(
                 f"physics_hz / control_hz must be an integer number of substeps, got "
                 f"physics_hz={self.physics_hz!r}, control_hz={self.control_hz!r} (ratio {ratio:g})"
-            )
-        _check_float(self, "instability_distance", positive=True)
-        if self.instability_distance <= 1.5:
-            raise ValueError(
-                "instability_distance must exceed 1.5 side lengths (a sound cloth reaches "
-                f"~1.12), got {self.instability_distance!r}"
             )
         self._validate_drag()
         for name in ("damping_all_directions", "use_self_collision", "use_face_contact"):
@@ -203,9 +226,10 @@ class ClothConfig:
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
         position = self.initial_ee_position
         if (not isinstance(position, tuple) or len(position) != 3
-                or not all(isinstance(v, float) and math.isfinite(v) for v in position)):
+                or not all(isinstance(v, float) and math.isfinite(v) and abs(v) <= MAX_COORDINATE
+                           for v in position)):
             raise ValueError(
-                f"initial_ee_position must be 3 finite coordinates in meters, got {position!r}"
+                f"initial_ee_position must be 3 finite coordinates within ±{MAX_COORDINATE:g} m, got {position!r}"
             )
 
     def _validate_drag(self) -> None:
@@ -229,17 +253,8 @@ class ClothConfig:
         return tuple(f.name for f in fields(cls))
 
 
-def _check_int(config: ClothConfig, name: str, minimum: int) -> None:
-    value = getattr(config, name)
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-
-
-def _check_float(config: ClothConfig, name: str, positive: bool, allow_negative: bool = False) -> None:
-    value = getattr(config, name)
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
-        raise ValueError(f"{name} must be a finite number, got {value!r}")
-    if positive and value <= 0:
-        raise ValueError(f"{name} must be > 0, got {value!r}")
-    if not positive and not allow_negative and value < 0:
-        raise ValueError(f"{name} must be >= 0, got {value!r}")
+def _check_range(name: str, value: float, low: float, high: float, low_open: bool) -> None:
+    below = value <= low if low_open else value < low
+    if below or value > high:
+        bracket = "(" if low_open else "["
+        raise ValueError(f"{name} must be in {bracket}{low:g}, {high:g}], got {value!r}")
