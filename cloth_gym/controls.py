@@ -12,8 +12,11 @@ towards +Z. γ ~ U[−R/2, R/2], f_Y, f_Z ~ U[0.3, 0.6] Hz.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+
+from cloth_gym.utils import as_real_array, check_int, check_real
 
 DEFAULT_AMPLITUDE = 0.1  # m per 20 Hz control step (released data and Table 1 scale)
 DEFAULT_FREQUENCY_RANGE = (0.3, 0.6)  # Hz
@@ -21,11 +24,20 @@ DEFAULT_FREQUENCY_RANGE = (0.3, 0.6)  # Hz
 
 @dataclass(frozen=True)
 class OscillationParams:
-    """One draw of the oscillation law: inclination γ [rad], frequencies f_Y, f_Z [Hz]."""
+    """One draw of the oscillation law: inclination γ [rad], frequencies f_Y, f_Z [Hz].
+
+    γ must be a finite angle, f_Y and f_Z finite frequencies >= 0 Hz (ValueError naming the field).
+    """
 
     gamma: float
     f_y: float
     f_z: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "gamma", check_real(self.gamma, "gamma", "a finite angle in radians"))
+        for name in ("f_y", "f_z"):
+            value = check_real(getattr(self, name), name, "a finite frequency >= 0 Hz", minimum=0.0)
+            object.__setattr__(self, name, value)
 
     def as_array(self) -> np.ndarray:
         """[3] array (γ, f_Y, f_Z)."""
@@ -38,15 +50,23 @@ def sample_oscillation_params(
     frequency_range: tuple[float, float] = DEFAULT_FREQUENCY_RANGE,
 ) -> OscillationParams:
     """Draw γ ~ U[−R/2, R/2] (R in degrees) and f_Y, f_Z ~ U[frequency_range] Hz."""
-    if not np.isfinite(range_deg) or range_deg < 0:
-        raise ValueError(f"range_deg must be a finite angle >= 0 degrees, got {range_deg!r}")
-    lo, hi = frequency_range
-    if not (0 < lo <= hi):
-        raise ValueError(f"frequency_range must satisfy 0 < low <= high, got {frequency_range!r}")
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError(f"rng must be a numpy.random.Generator (e.g. np.random.default_rng(seed)), got {type(rng).__name__}")
+    range_deg = check_real(range_deg, "range_deg", "a finite angle >= 0 degrees", minimum=0.0)
+    lo, hi = check_frequency_range(frequency_range)
     half = np.deg2rad(range_deg) / 2.0
     gamma = rng.uniform(-half, half)
     f_y, f_z = rng.uniform(lo, hi, size=2)
     return OscillationParams(float(gamma), float(f_y), float(f_z))
+
+
+def check_frequency_range(frequency_range: Any) -> tuple[float, float]:
+    """(low, high) Hz with 0 < low <= high, both finite; ValueError naming ``frequency_range``."""
+    form = "two finite frequencies (low, high) in Hz with 0 < low <= high"
+    pair = as_real_array(frequency_range, "frequency_range", form)
+    if pair.shape != (2,) or not 0 < pair[0] <= pair[1]:
+        raise ValueError(f"frequency_range must be {form}, got {frequency_range!r}")
+    return float(pair[0]), float(pair[1])
 
 
 def oscillation_controls(
@@ -55,12 +75,20 @@ def oscillation_controls(
     dt: float = 0.05,
     amplitude: float = DEFAULT_AMPLITUDE,
 ) -> np.ndarray:
-    """Controls U [n_steps, 2] = (ΔY, ΔZ) per control step, meters, for ``params``."""
-    if n_steps < 0:
-        raise ValueError(f"n_steps must be >= 0, got {n_steps}")
-    if dt <= 0:
-        raise ValueError(f"dt must be > 0 seconds, got {dt}")
+    """Controls U [n_steps, 2] = (ΔY, ΔZ) per control step, meters, for ``params``.
+
+    ``n_steps`` integer >= 0, ``dt`` finite > 0 s, ``amplitude`` A finite >= 0 m per step.
+    """
+    _check_params(params)
+    n_steps = check_int(n_steps, "n_steps", minimum=0)
+    dt = check_real(dt, "dt", "a finite control period > 0 s", minimum=0.0, strict=True)
+    amplitude = check_real(amplitude, "amplitude", "a finite amplitude >= 0 m per control step", minimum=0.0)
     return _controls_at(params, np.arange(n_steps, dtype=np.float64) * dt, amplitude)
+
+
+def _check_params(params: Any) -> None:
+    if not isinstance(params, OscillationParams):
+        raise TypeError(f"params must be an OscillationParams, got {type(params).__name__}")
 
 
 def _controls_at(params: OscillationParams, t: np.ndarray, amplitude: float) -> np.ndarray:
@@ -83,9 +111,12 @@ class OscillationPolicy:
         amplitude: float = DEFAULT_AMPLITUDE,
         action_dim: int = 2,
     ) -> None:
-        if action_dim not in (2, 3):
-            raise ValueError(f"action_dim must be 2 (ΔY, ΔZ) or 3 (ΔX, ΔY, ΔZ), got {action_dim}")
-        self.params, self.dt, self.amplitude, self.action_dim = params, dt, amplitude, action_dim
+        _check_params(params)
+        if isinstance(action_dim, bool) or action_dim not in (2, 3):
+            raise ValueError(f"action_dim must be 2 (ΔY, ΔZ) or 3 (ΔX, ΔY, ΔZ), got {action_dim!r}")
+        dt = check_real(dt, "dt", "a finite control period > 0 s", minimum=0.0, strict=True)
+        amplitude = check_real(amplitude, "amplitude", "a finite amplitude >= 0 m per control step", minimum=0.0)
+        self.params, self.dt, self.amplitude, self.action_dim = params, dt, amplitude, int(action_dim)
         self._t = 0
 
     def reset(self) -> None:

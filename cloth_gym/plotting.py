@@ -11,8 +11,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.ticker import MultipleLocator
 
-from cloth_gym.utils import atomic_open
 from cloth_gym.data.dataset import n_side_from_dim
+from cloth_gym.utils import as_real_array, atomic_open, check_int, check_path, check_real
 
 TRUE_COLOR = "tab:blue"
 PREDICTED_COLOR = "tab:orange"
@@ -48,7 +48,7 @@ def plot_mesh_frames(
     the same axis limits with equal scale and grid lines every 0.5 m, so motion between
     frames is visible as is.
     """
-    path = Path(path)
+    path = check_path(path, "path")
     if path.suffix.lower() != ".png":
         raise ValueError(f"path must end with .png, got {str(path)!r}")
     true_nodes = _as_nodes(Y, "Y")
@@ -56,8 +56,8 @@ def plot_mesh_frames(
     if predicted is not None and rows[1].shape != true_nodes.shape:
         raise ValueError(f"predicted must have the shape of Y {true_nodes.shape}, got {rows[1].shape}")
     steps = _validated_times(times, len(true_nodes))
-    if not (np.isfinite(dt) and dt > 0):
-        raise ValueError(f"dt must be a finite number > 0 s, got {dt!r}")
+    dt = check_real(dt, "dt", "a finite control period > 0 s", minimum=0.0, strict=True)
+    _check_text_args(title, labels, view)
     n_side = n_side_from_dim(3 * true_nodes.shape[1])
     limits = _cube_limits(np.concatenate([nodes[steps] for nodes in rows]))
 
@@ -82,23 +82,39 @@ def plot_mesh_frames(
     return path
 
 
+def _check_text_args(title: object, labels: object, view: object) -> None:
+    if title is not None and not isinstance(title, str):
+        raise TypeError(f"title must be a str or None, got {type(title).__name__}")
+    if not isinstance(labels, (tuple, list)) or len(labels) != 2 or not all(isinstance(x, str) for x in labels):
+        raise ValueError(f"labels must be two strings (true row, predicted row), got {labels!r}")
+    angles = as_real_array(view, "view", "two finite angles (elevation, azimuth) in degrees")
+    if angles.shape != (2,):
+        raise ValueError(f"view must be two finite angles (elevation, azimuth) in degrees, got {view!r}")
+
+
 def _as_nodes(Y: np.ndarray, name: str) -> np.ndarray:
     """[T, n², 3] float64 from [T, 3·n²] or [T, n², 3]."""
-    array = np.asarray(Y, dtype=np.float64)
+    array = as_real_array(Y, name, "mesh coordinates [T, 3·n²] or [T, n², 3] in m", finite=False)
     if array.ndim == 2 and array.shape[1] % 3 == 0:
         array = array.reshape(array.shape[0], -1, 3)
     if array.ndim != 3 or array.shape[2] != 3 or array.shape[0] < 1:
         raise ValueError(f"{name} must be [T, 3·n²] or [T, n², 3] mesh coordinates, got shape {np.shape(Y)}")
-    n_side_from_dim(3 * array.shape[1])
+    try:
+        n_side_from_dim(3 * array.shape[1])
+    except ValueError as error:
+        raise ValueError(f"{name}: {error}") from None
     if not np.all(np.isfinite(array)):
         raise ValueError(f"{name} contains non-finite coordinates")
     return array
 
 
 def _validated_times(times: Sequence[int], n_frames: int) -> list[int]:
-    steps = [int(t) for t in times]
-    if not steps or any(t != s for t, s in zip(times, steps)):
-        raise ValueError(f"times must be a non-empty sequence of integer step indices, got {times!r}")
+    form = "a non-empty sequence of integer step indices"
+    if isinstance(times, (str, bytes)) or not isinstance(times, Sequence | np.ndarray):
+        raise ValueError(f"times must be {form}, got {times!r}")
+    steps = [check_int(t, "times", expected=form) for t in np.asarray(times, dtype=object).ravel().tolist()]
+    if not steps or np.ndim(times) != 1:
+        raise ValueError(f"times must be {form}, got {times!r}")
     bad = [t for t in steps if not 0 <= t < n_frames]
     if bad:
         raise ValueError(f"times must lie in [0, {n_frames - 1}] (the trajectory has {n_frames} states), got {bad}")

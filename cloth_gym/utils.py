@@ -31,7 +31,7 @@ def atomic_open(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO]:
     """
     if mode not in ("wb", "w"):
         raise ValueError(f"mode must be 'wb' or 'w', got {mode!r}")
-    target = Path(path)
+    target = check_path(path, "path")
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
     try:
@@ -146,4 +146,5 @@ def _shown(value: Any, limit: int = 80) -> str:
         text = repr(value)
     except Exception:  # a broken __repr__ must not hide the real problem
         text = f"<{type(value).__name__}>"
+    text = " ".join(text.split())  # numpy reprs span lines
     return text if len(text) <= limit else text[: limit - 3] + "..."

@@ -24,11 +24,13 @@ from cloth_gym.controls import (
     DEFAULT_AMPLITUDE,
     DEFAULT_FREQUENCY_RANGE,
     OscillationParams,
+    check_frequency_range,
     oscillation_controls,
     sample_oscillation_params,
 )
 from cloth_gym.data.dataset import ClothDataset
 from cloth_gym.sim import ClothConfig, ClothSim
+from cloth_gym.utils import as_real_array, check_int, check_real
 
 PAPER_RANGES_DEG = (30.0, 60.0, 90.0, 120.0)
 PAPER_N_TRAJECTORIES = 50
@@ -47,6 +49,9 @@ class _Task:
 
 def trajectory_seed(seed: int, range_deg: float, index: int) -> np.random.SeedSequence:
     """Seed of trajectory ``index`` of range R: ``SeedSequence(seed, spawn_key=(round(1000·R), index))``."""
+    seed = check_int(seed, "seed", minimum=0)
+    range_deg = check_real(range_deg, "range_deg", "a finite angle >= 0 degrees", minimum=0.0)
+    index = check_int(index, "index", minimum=0)
     return np.random.SeedSequence(seed, spawn_key=(int(round(1000 * range_deg)), index))
 
 
@@ -59,6 +64,9 @@ def rollout_oscillation(
     row per state (the last one is not applied). If the simulator goes unstable, the
     remaining rows of Y repeat the last finite mesh.
     """
+    if not isinstance(sim, ClothSim):
+        raise TypeError(f"sim must be a ClothSim, got {type(sim).__name__}")
+    n_steps = check_int(n_steps, "n_steps", minimum=1)
     U = oscillation_controls(params, n_steps + 1, dt=1.0 / sim.config.control_hz, amplitude=amplitude)
     Y = np.empty((n_steps + 1, 3 * sim.n_nodes))
     Y[0] = sim.reset().reshape(-1)
@@ -72,7 +80,8 @@ def rollout_oscillation(
 
 def collect_dataset(range_deg: float, n_trajectories: int = PAPER_N_TRAJECTORIES, seed: int = 0, **kwargs: Any) -> ClothDataset:
     """One range; keyword arguments as in :func:`collect_datasets`."""
-    return collect_datasets([range_deg], n_trajectories, seed, **kwargs)[float(range_deg)]
+    range_deg = check_real(range_deg, "range_deg", "a finite angle >= 0 degrees", minimum=0.0)
+    return collect_datasets([range_deg], n_trajectories, seed, **kwargs)[range_deg]
 
 
 def collect_datasets(
@@ -105,19 +114,23 @@ def collect_datasets(
         {R: ClothDataset} in the order of ``ranges_deg``, with E = 2 controls.
     """
     ranges = _validated_ranges(ranges_deg)
-    _check_int("n_trajectories", n_trajectories, minimum=1)
-    _check_int("seed", seed, minimum=0)
-    _check_int("n_steps", n_steps, minimum=1)
-    if not (np.isfinite(amplitude) and amplitude > 0):
-        raise ValueError(f"amplitude must be a finite number > 0 m, got {amplitude!r}")
+    n_trajectories = check_int(n_trajectories, "n_trajectories", minimum=1)
+    seed = check_int(seed, "seed", minimum=0)
+    n_steps = check_int(n_steps, "n_steps", minimum=1)
+    amplitude = check_real(amplitude, "amplitude", "a finite amplitude > 0 m per control step", minimum=0.0, strict=True)
+    frequency_range = check_frequency_range(frequency_range)
+    if config is not None and not isinstance(config, ClothConfig):
+        raise TypeError(f"config must be a ClothConfig or None, got {type(config).__name__}")
+    if not isinstance(progress, bool):
+        raise TypeError(f"progress must be a bool, got {type(progress).__name__}")
     config = ClothConfig() if config is None else config
     tasks = [
-        _Task(r, i, seed, n_steps, float(amplitude), tuple(map(float, frequency_range)))
+        _Task(r, i, seed, n_steps, amplitude, frequency_range)
         for r in ranges
         for i in range(n_trajectories)
     ]
     if workers is not None:
-        _check_int("workers", workers, minimum=1)
+        workers = check_int(workers, "workers", minimum=1, expected="None or an integer >= 1")
     workers = min(workers or os.cpu_count() or 1, len(tasks))
     results = {}
     with tqdm(total=len(tasks), desc="collecting trajectories", unit="traj", disable=not progress) as bar:
@@ -195,17 +208,12 @@ def _jsonable(value: Any) -> Any:
 
 
 def _validated_ranges(ranges_deg: Sequence[float]) -> list[float]:
-    ranges = [float(r) for r in ranges_deg]
-    if not ranges:
-        raise ValueError("ranges_deg must hold at least one oscillation range")
-    for r in ranges:
-        if not (np.isfinite(r) and r >= 0):
-            raise ValueError(f"ranges_deg must be finite angles >= 0 degrees, got {r!r}")
+    form = "a non-empty sequence of finite angles >= 0 degrees"
+    array = as_real_array(ranges_deg, "ranges_deg", form)
+    if array.ndim != 1 or array.size == 0 or np.any(array < 0):
+        raise ValueError(f"ranges_deg must be {form}, got {ranges_deg!r}")
+    ranges = [float(r) for r in array]
     if len(set(ranges)) != len(ranges):
         raise ValueError(f"ranges_deg must not repeat a range, got {ranges}")
     return ranges
 
-
-def _check_int(name: str, value: Any, minimum: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")

@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from cloth_gym.data.dataset import ClothDataset, format_range
-from cloth_gym.utils import check_path
+from cloth_gym.utils import check_int, check_path
 
 STATE_PREFIX = "state_samples_rng_swing_"
 INPUT_PREFIX = "input_samples_rng_swing_"
@@ -54,6 +54,7 @@ MANIFEST_VERSION = 1
 
 def csv_folder_name(range_deg: float, n_side: int = 8) -> str:
     """Folder name of range R: ``8x8_rng_swing_30_deg``."""
+    n_side = check_int(n_side, "n_side", minimum=2)
     return f"{n_side}x{n_side}_rng_swing_{format_range(range_deg)}_deg"
 
 

@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from cloth_gym.utils import atomic_open, check_int, check_path, check_real
+from cloth_gym.utils import as_real_array, atomic_open, check_int, check_path, check_real
 
 FORMAT_VERSION = 1
 _ARRAY_KEYS = ("Y", "U", "gamma", "f_y", "f_z", "unstable")
@@ -116,7 +116,15 @@ class ClothDataset:
 
     def subset(self, indices: np.ndarray | list[int] | slice) -> ClothDataset:
         """The trajectories at ``indices`` (integer indices, a boolean mask [P] or a slice)."""
-        pick = np.arange(self.n_trajectories)[indices]
+        try:
+            pick = np.atleast_1d(np.arange(self.n_trajectories)[indices])
+        except (IndexError, TypeError, ValueError):
+            raise ValueError(
+                f"indices must be integer indices in [-{self.n_trajectories}, {self.n_trajectories}), a boolean "
+                f"mask [{self.n_trajectories}] or a slice, got {indices!r}"
+            ) from None
+        if pick.size == 0:
+            raise ValueError(f"indices must select at least one trajectory, got {indices!r}")
         return replace(
             self, Y=self.Y[pick], U=self.U[pick], gamma=self.gamma[pick],
             f_y=self.f_y[pick], f_z=self.f_z[pick], unstable=self.unstable[pick],
@@ -137,7 +145,7 @@ def select_yz(U: np.ndarray) -> np.ndarray:
     Raises ValueError if ΔX is not identically zero: the paper's oscillations lie in the
     Y–Z plane, and dropping a non-zero ΔX would silently change the data.
     """
-    U = np.asarray(U)
+    U = as_real_array(U, "U", "controls [..., 2] (ΔY, ΔZ) or [..., 3] (ΔX, ΔY, ΔZ) in m", finite=False)
     if U.ndim == 0 or U.shape[-1] not in (2, 3):
         raise ValueError(f"U must have a last axis of 2 (ΔY, ΔZ) or 3 (ΔX, ΔY, ΔZ), got shape {U.shape}")
     if U.shape[-1] == 2:
@@ -149,6 +157,7 @@ def select_yz(U: np.ndarray) -> np.ndarray:
 
 def n_side_from_dim(dim: int) -> int:
     """n_side such that dim = 3·n_side² (ValueError otherwise)."""
+    dim = check_int(dim, "mesh dimension")
     n_side = int(round(np.sqrt(dim / 3)))
     if dim <= 0 or 3 * n_side * n_side != dim:
         raise ValueError(f"mesh dimension must be 3·n_side² (e.g. 192 for 8×8 nodes), got {dim}")
@@ -157,11 +166,12 @@ def n_side_from_dim(dim: int) -> int:
 
 def format_range(range_deg: float) -> str:
     """R as it appears in file names: ``30`` for 30.0, ``22.5`` for 22.5."""
-    return f"{float(range_deg):g}"
+    return f"{check_real(range_deg, 'range_deg', 'a finite angle >= 0 degrees', minimum=0.0):g}"
 
 
 def npz_filename(range_deg: float, n_side: int = 8) -> str:
     """File name of the ``.npz`` of range R, matching the CSV folder name: ``8x8_rng_swing_30_deg.npz``."""
+    n_side = check_int(n_side, "n_side", minimum=2)
     return f"{n_side}x{n_side}_rng_swing_{format_range(range_deg)}_deg.npz"
 
 
@@ -318,9 +328,9 @@ def response_statistics(Y: np.ndarray) -> dict[str, np.ndarray]:
         ``rise``: largest increase over time of (bottom-edge mean Z − top-edge mean Z)
         relative to its value at t = 0 (how far the free edge swings up towards the hands).
     """
-    Y = np.asarray(Y, dtype=np.float64)
-    if Y.ndim != 3:
-        raise ValueError(f"Y must be [P, N, D], got shape {Y.shape}")
+    Y = as_real_array(Y, "Y", "meshes [P, N, D] in m", finite=False)
+    if Y.ndim != 3 or 0 in Y.shape[:2]:
+        raise ValueError(f"Y must be meshes [P, N, D] with P, N >= 1, got shape {Y.shape}")
     n_side = n_side_from_dim(Y.shape[2])
     nodes = Y.reshape(Y.shape[0], Y.shape[1], -1, 3)
     bottom = nodes[:, :, :n_side].mean(axis=2)
@@ -349,6 +359,10 @@ def load_dataset_dir(directory: str | os.PathLike) -> dict[float, ClothDataset]:
 
 def summary_markdown(datasets: dict[float, ClothDataset], wall_times_s: dict[float, float] | None = None) -> str:
     """Markdown table per range: P, (wall time), unstable count, mean ± std of the swing statistics, m."""
+    if not isinstance(datasets, dict) or not all(isinstance(d, ClothDataset) for d in datasets.values()):
+        raise TypeError("datasets must be a dict {range_deg: ClothDataset}")
+    if wall_times_s and set(wall_times_s) != set(datasets):
+        raise ValueError(f"wall_times_s must have the keys of datasets {sorted(datasets)}, got {sorted(wall_times_s)}")
     header = ["R [deg]", "P"] + (["wall time [s]"] if wall_times_s else []) + [
         "unstable", "bottom-edge travel Y [m]", "bottom-edge travel Z [m]", "rise [m]"
     ]
