@@ -51,18 +51,20 @@ class Candidate:
 
 @dataclass(frozen=True)
 class SelectionRow:
-    """Outcome of one candidate: validation error (m; ``inf`` if the fit failed), fit time (s)."""
+    """Outcome of one candidate: validation error (m; ``inf`` if the fit failed), fit wall and
+    CPU time of this process (s)."""
 
     candidate: Candidate
     val_error: float
     fit_seconds: float
     status: str = "ok"
+    fit_cpu_seconds: float = math.nan
 
     def as_dict(self) -> dict[str, Any]:
         c = self.candidate
         return {"frame": c.frame, "structure": c.structure, "latent_dim": c.latent_dim,
                 "options": c.options_label(), "val_error_m": self.val_error,
-                "fit_s": self.fit_seconds, "status": self.status}
+                "fit_s": self.fit_seconds, "fit_cpu_s": self.fit_cpu_seconds, "status": self.status}
 
 
 @dataclass
@@ -81,15 +83,15 @@ class SelectionResult:
 
     def to_markdown(self) -> str:
         """Markdown table, the selected row in bold."""
-        lines = ["| frame | structure | d | options | validation error [m] | fit [s] | status |",
-                 "|---|---|---|---|---|---|---|"]
+        lines = ["| frame | structure | d | options | validation error [m] | fit wall [s] | fit CPU [s] | status |",
+                 "|---|---|---|---|---|---|---|---|"]
         for row in self.rows:
             r = row.as_dict()
             err = f"{r['val_error_m']:.4f}" if math.isfinite(r["val_error_m"]) else "failed"
             if row is self.best_row:
                 err = f"**{err}** (selected)"
             lines.append(f"| {r['frame']} | {r['structure']} | {r['latent_dim']} | {r['options']} | {err} | "
-                         f"{r['fit_s']:.1f} | {r['status']} |")
+                         f"{r['fit_s']:.1f} | {r['fit_cpu_s']:.1f} | {r['status']} |")
         return "\n".join(lines)
 
     def to_csv(self) -> str:
@@ -187,15 +189,16 @@ def _evaluate(cand: Candidate, model_class: type, seed: int, held_nodes: Sequenc
     """Fit one candidate and score it; failures of the fit become a row with error ``inf``."""
     inner = model_class(latent_dim=cand.latent_dim, structure=cand.structure, seed=seed, **cand.model_options)
     model = ClothModel(inner, frame=cand.frame, held_nodes=held_nodes)
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     try:
         model.fit(Ys, Us, **{"progress": False, **cand.fit_options})
     except (ArithmeticError, RuntimeError, ValueError) as exc:  # e.g. cgpdm.CholeskyError (a ValueError)
-        return None, SelectionRow(cand, math.inf, time.perf_counter() - start, f"fit failed: {exc}")
-    elapsed = time.perf_counter() - start
+        return None, SelectionRow(cand, math.inf, time.perf_counter() - start, f"fit failed: {exc}",
+                                  time.process_time() - cpu)
+    elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu
     error = validation_error(model, val_Ys, val_Us)
     return model, SelectionRow(cand, error if math.isfinite(error) else math.inf, elapsed,
-                               "ok" if math.isfinite(error) else "non-finite prediction")
+                               "ok" if math.isfinite(error) else "non-finite prediction", cpu)
 
 
 def _candidates(latent_dims, structures, frames, fit_options, model_options) -> list[Candidate]:

@@ -112,7 +112,8 @@ class Scores:
     horizon: dict[float, float]  # s -> m, mean over the first s seconds
     calibration_decoder: float | None = None
     calibration_sampled: float | None = None
-    fit_s: float = math.nan
+    fit_s: float = math.nan  # wall
+    fit_cpu_s: float = math.nan
     fit_iterations: int | None = None  # L-BFGS iterations run (CGPDM)
 
 
@@ -156,10 +157,12 @@ def warm_up(Ys, Us) -> None:
     ClothModel(CGPDM(2)).fit([y[:20] for y in Ys[:2]], [u[:20] for u in Us[:2]], max_iter=2, progress=False)
 
 
-def timed_fit(model, Ys, Us, **kwargs) -> float:
-    start = time.perf_counter()
+def timed_fit(model, Ys, Us, **kwargs) -> tuple[float, float]:
+    """Fit; returns (wall s, CPU s of this process). With one thread the CPU time is the
+    single-core cost, much less sensitive to other load on a shared machine than wall time."""
+    wall, cpu = time.perf_counter(), time.process_time()
     model.fit(Ys, Us, **kwargs)
-    return time.perf_counter() - start
+    return time.perf_counter() - wall, time.process_time() - cpu
 
 
 # ---------------------------------------------------------------------------- one range
@@ -185,27 +188,38 @@ def bench_range(R: float, Ys, Us, args: argparse.Namespace) -> RangeResult:
     dt = 0.05
     fit_kw = {"progress": not args.no_progress} | ({"max_iter": args.max_iter} if args.max_iter is not None else {})
     result = RangeResult(R)
-    for frame in ("held_edge", "world"):
-        model = ClothModel(CGPDM(3, "advanced", seed=args.seed), frame=frame)
-        fit_s = timed_fit(model, *train, **fit_kw)
-        result.scores[f"cgpdm3_{frame}"] = evaluate(model, *test, dt, args.samples, args.seed)
-        result.scores[f"cgpdm3_{frame}"].fit_s = fit_s
-        result.scores[f"cgpdm3_{frame}"].fit_iterations = len(model.model.loss_history) - 1
     grid_fit = [dict(fit_kw, **f) for _, f in SELECTION_GRID]
     grid_model = [m for m, _ in SELECTION_GRID]
     selection = _select(select_model, train, val, args, grid_model, grid_fit)
     best = selection.best
     result.scores["selected"] = evaluate(best, *test, dt, args.samples, args.seed)
     result.scores["selected"].fit_s = selection.best_row.fit_seconds
+    result.scores["selected"].fit_cpu_s = selection.best_row.fit_cpu_seconds
     c = selection.best_row.candidate
     result.selected_label = f"{c.structure} d={c.latent_dim}, {c.frame}, {_short_options(c)}"
     result.selection_markdown, result.selection_csv = selection.to_markdown(), selection.to_csv()
+    for frame in ("held_edge", "world"):
+        # The default d = 3 candidate of the selection is this very model (same data, seed, options): reuse it.
+        reused = [(row, m) for row, m in zip(selection.rows, selection.models) if m is not None
+                  and (row.candidate.frame, row.candidate.structure, row.candidate.latent_dim) == (frame, "advanced", 3)
+                  and _short_options(row.candidate) == "default options"]
+        if reused:
+            row, model = reused[0]
+            fit_s, fit_cpu = row.fit_seconds, row.fit_cpu_seconds
+        else:
+            model = ClothModel(CGPDM(3, "advanced", seed=args.seed), frame=frame)
+            fit_s, fit_cpu = timed_fit(model, *train, **fit_kw)
+        key = f"cgpdm3_{frame}"
+        result.scores[key] = evaluate(model, *test, dt, args.samples, args.seed)
+        result.scores[key].fit_s, result.scores[key].fit_cpu_s = fit_s, fit_cpu
+        result.scores[key].fit_iterations = len(model.model.loss_history) - 1
+    selection.models.clear()  # free the candidates' GPs
     for d in PCA_DIMS:
         for frame in ("held_edge", "world"):
             model = ClothModel(PCALinear(d), frame=frame)
-            fit_s = timed_fit(model, *train)
+            fit_s, fit_cpu = timed_fit(model, *train)
             result.scores[f"pca{d}_{frame}"] = evaluate(model, *test, dt, None, args.seed)
-            result.scores[f"pca{d}_{frame}"].fit_s = fit_s
+            result.scores[f"pca{d}_{frame}"].fit_s, result.scores[f"pca{d}_{frame}"].fit_cpu_s = fit_s, fit_cpu
     return result
 
 
@@ -214,9 +228,10 @@ def _select(select_model, train, val, args, grid_model, grid_fit):
     (the grid pairs options, select_model crosses its axes), merged into one table."""
     results = [select_model(*train, *val, latent_dims=args.dims, structures=args.structures,
                             frames=args.select_frames, fit_options=[f], model_options=[m], seed=args.seed,
-                            progress=not args.no_progress) for m, f in zip(grid_model, grid_fit)]
+                            progress=not args.no_progress, keep_models=True) for m, f in zip(grid_model, grid_fit)]
     best = min(results, key=lambda r: r.best_row.val_error)
     best.rows = [row for r in results for row in r.rows]
+    best.models = [m for r in results for m in r.models]
     return best
 
 
@@ -229,7 +244,8 @@ def _short_options(c) -> str:
 
 
 def scaling(R: float, Ys, Us, args: argparse.Namespace, reference_fit_s: float, reference_iters: int) -> list[dict]:
-    """Cost per L-BFGS iteration of the default held-edge CGPDM at P = train and each --scaling P."""
+    """CPU cost per L-BFGS iteration of the default held-edge CGPDM at P = train and each --scaling P
+    (the extra trajectories come after the test ones), projected to ``reference_iters`` iterations."""
     from agents import ClothModel
     from cgpdm import CGPDM
 
@@ -239,10 +255,10 @@ def scaling(R: float, Ys, Us, args: argparse.Namespace, reference_fit_s: float, 
     rows = []
     for n in [P, *args.scaling]:
         model = ClothModel(CGPDM(3, "advanced", seed=args.seed), frame="held_edge")
-        wall = timed_fit(model, pool_Y[:n], pool_U[:n], max_iter=args.scaling_iters, progress=not args.no_progress)
+        wall, cpu = timed_fit(model, pool_Y[:n], pool_U[:n], max_iter=args.scaling_iters, progress=not args.no_progress)
         iters = max(1, len(model.model.loss_history) - 1)
-        per_iter = wall / iters
-        rows.append({"P": n, "N": n * (args.n_steps + 1), "iterations": iters, "wall_s": wall,
+        per_iter = cpu / iters
+        rows.append({"P": n, "N": n * (args.n_steps + 1), "iterations": iters, "wall_s": wall, "cpu_s": cpu,
                      "s_per_iteration": per_iter, "projected_fit_s": per_iter * reference_iters})
     if rows:
         rows[0]["measured_full_fit_s"] = reference_fit_s
@@ -301,16 +317,18 @@ def markdown_table(results: list[RangeResult], scale_rows: list[dict], scale_R: 
     for key, name in (("selected", "selected"), ("cgpdm3_held_edge", "d=3 held_edge"), ("cgpdm3_world", "d=3 world")):
         row(f"{name}, decoder variance", [_pct(r.scores[key].calibration_decoder) for r in results])
         row(f"{name}, sampled rollouts + decoder", [_pct(r.scores[key].calibration_sampled) for r in results])
-    section("fit time, one core [s] (P = train)")
+    section("fit time, one core: CPU s (wall s on the shared machine)")
     for key, name in (("selected", "selected"), ("cgpdm3_held_edge", "d=3 held_edge"), ("cgpdm3_world", "d=3 world")):
-        row(f"{name} (target ≤ {TARGET_FIT_S:g} s)", [f"{r.scores[key].fit_s:.1f}" for r in results])
+        row(f"{name} (target ≤ {TARGET_FIT_S:g} s)",
+            [f"{r.scores[key].fit_cpu_s:.1f} ({r.scores[key].fit_s:.0f})" for r in results])
     if scale_rows:
-        section(f"fit cost vs P (d=3 held_edge, R = {scale_R:g}°, {scale_rows[0]['iterations']}-iteration fits)")
+        section(f"fit cost vs P (d=3 held_edge, R = {scale_R:g}°, CPU s per L-BFGS iteration over "
+                f"{scale_rows[0]['iterations']}-iteration fits, × the P = {scale_rows[0]['P']} fit's iterations)")
         where = [f"{r.R:g}" == f"{scale_R:g}" for r in results]
         for s in scale_rows:
-            text = f"{s['s_per_iteration']:.2f} s/iter → {s['projected_fit_s']:.0f} s projected"
+            text = f"{s['s_per_iteration']:.2f} CPU s/iter → {s['projected_fit_s']:.0f} s projected"
             if "measured_full_fit_s" in s:
-                text += f" (measured {s['measured_full_fit_s']:.1f} s)"
+                text += f" (measured {s['measured_full_fit_s']:.1f} CPU s)"
             row(f"P = {s['P']} (N = {s['N']})", [text if w else "—" for w in where])
     return "\n".join(lines)
 
@@ -332,12 +350,12 @@ def results_csv(results: list[RangeResult]) -> str:
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(["R_deg", "model", "test_error_m", *[f"horizon_{h:g}s_m" for h in HORIZONS_S],
-                     "calibration_decoder", "calibration_sampled", "fit_s", "config"])
+                     "calibration_decoder", "calibration_sampled", "fit_wall_s", "fit_cpu_s", "config"])
     for r in results:
         for key, s in r.scores.items():
             writer.writerow([f"{r.R:g}", key, s.error, *[s.horizon.get(h, "") for h in HORIZONS_S],
                              "" if s.calibration_decoder is None else s.calibration_decoder,
-                             "" if s.calibration_sampled is None else s.calibration_sampled, s.fit_s,
+                             "" if s.calibration_sampled is None else s.calibration_sampled, s.fit_s, s.fit_cpu_s,
                              r.selected_label if key == "selected" else ""])
     return buffer.getvalue()
 
@@ -383,8 +401,6 @@ def main(argv: list[str] | None = None) -> None:
     import torch
 
     torch.set_num_threads(1)
-    from cloth_gym.utils import atomic_open
-
     n_extra = max([0, *(n - args.train for n in args.scaling)])
     scale_R = 90.0 if 90.0 in args.ranges else args.ranges[0]
     results, scale_rows = [], []
@@ -398,14 +414,25 @@ def main(argv: list[str] | None = None) -> None:
         print(f"R = {R:g}°: selected {res.selected_label}: {res.scores['selected'].error:.4f} m "
               f"(best PCA + linear {best_pca(res)[1]:.4f} m)", file=sys.stderr, flush=True)
         if R == scale_R:
-            reference = res.scores["cgpdm3_held_edge"]
-            scale_rows = scaling(R, Ys, Us, args, reference.fit_s, reference.fit_iterations) if args.scaling else []
+            scale_data = (Ys, Us, res.scores["cgpdm3_held_edge"])
+        write_outputs(results, scale_rows, scale_R, args, argv)  # after every range: a crash keeps what is done
+    if args.scaling:  # last: the largest fits
+        Ys, Us, reference = scale_data
+        scale_rows = scaling(scale_R, Ys, Us, args, reference.fit_cpu_s, reference.fit_iterations)
+    print(write_outputs(results, scale_rows, scale_R, args, argv))
+    print(f"\nWrote {args.out}/bench_models.md, .csv, _selection.csv, .png", file=sys.stderr)
+
+
+def write_outputs(results: list[RangeResult], scale_rows: list[dict], scale_R: float, args: argparse.Namespace,
+                  argv: list[str] | None) -> str:
+    """Write the Markdown, CSV and PNG files for the ranges done so far; returns the table."""
+    from cloth_gym.utils import atomic_open
+
     table = markdown_table(results, scale_rows, scale_R)
-    print(table)
     args.out.mkdir(parents=True, exist_ok=True)
     command = "python scripts/bench_models.py " + " ".join(argv if argv is not None else sys.argv[1:])
     with atomic_open(args.out / "bench_models.md", "w") as handle:
-        handle.write(f"`{command.strip()}`\n\n{table}\n")
+        handle.write(f"`OMP_NUM_THREADS=1 {command.strip()}`\n\n{table}\n")
         for r in results:
             handle.write(f"\n### select_model, R = {r.R:g}° (validation: {args.val} trajectories)\n\n"
                          f"{r.selection_markdown}\n")
@@ -416,7 +443,7 @@ def main(argv: list[str] | None = None) -> None:
             lines = r.selection_csv.splitlines()
             handle.write("\n".join((["R_deg," + lines[0]] if i == 0 else []) + [f"{r.R:g},{ln}" for ln in lines[1:]]) + "\n")
     plot(results, args.out / "bench_models.png")
-    print(f"\nWrote {args.out}/bench_models.md, .csv, _selection.csv, .png", file=sys.stderr)
+    return table
 
 
 if __name__ == "__main__":
