@@ -4,6 +4,11 @@ Importing the package registers
 
 - ``cloth_gym/ClothDynamics-v0`` -> :class:`ClothDynamicsEnv` (no task, reward 0, data collection)
 - ``cloth_gym/ClothTransport-v0`` -> :class:`ClothTransportEnv` (goal-conditioned anti-sway transport)
+- ``cloth_gym/ClothDeadlineTransport-v0`` -> :class:`ClothDeadlineTransportEnv` (large offset, at the
+  goal *and* settled at a deadline: the cloth's dynamics decide success)
+- ``cloth_gym/CGPDMSurrogate-v0`` -> ``agents.surrogate:CGPDMSurrogateEnv`` (the learned surrogate;
+  needs ``model=``; registered by entry-point string, so ``import cloth_gym`` imports neither
+  torch models nor ``agents``)
 
 Both count their own episode length (kwarg ``episode_steps``, default 100 = 5 s at 20 Hz),
 so no ``TimeLimit`` is registered.
@@ -19,13 +24,28 @@ from cloth_gym.controls import (
     oscillation_controls,
     sample_oscillation_params,
 )
-from cloth_gym.envs import ClothDynamicsEnv, ClothEnv, ClothTransportEnv, GoalEnvInterface, ResetNeededError
+from cloth_gym.envs import (
+    ClothDeadlineTransportEnv,
+    ClothDynamicsEnv,
+    ClothEnv,
+    ClothTransportEnv,
+    GoalEnvInterface,
+    ResetNeededError,
+)
 from cloth_gym.sim import ClothConfig, ClothSim
-from cloth_gym.tasks import TransportTask, mean_node_distance, translate_mesh
+from cloth_gym.tasks import (
+    DeadlineTransportTask,
+    TransportTask,
+    mean_node_distance,
+    mean_node_speed,
+    translate_mesh,
+)
 
 ENV_IDS = {
     "cloth_gym/ClothDynamics-v0": "cloth_gym.envs:ClothDynamicsEnv",
     "cloth_gym/ClothTransport-v0": "cloth_gym.envs:ClothTransportEnv",
+    "cloth_gym/ClothDeadlineTransport-v0": "cloth_gym.envs:ClothDeadlineTransportEnv",
+    "cloth_gym/CGPDMSurrogate-v0": "agents.surrogate:CGPDMSurrogateEnv",
 }
 
 
@@ -48,6 +68,7 @@ _register_envs()
 __all__ = [
     "ENV_IDS",
     "ClothConfig",
+    "ClothDeadlineTransportEnv",
     "ClothDynamicsEnv",
     "ClothEnv",
     "ClothSim",
@@ -56,8 +77,10 @@ __all__ = [
     "OscillationParams",
     "OscillationPolicy",
     "ResetNeededError",
+    "DeadlineTransportTask",
     "TransportTask",
     "mean_node_distance",
+    "mean_node_speed",
     "oscillation_controls",
     "sample_oscillation_params",
     "translate_mesh",

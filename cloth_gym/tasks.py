@@ -29,6 +29,8 @@ ArrayT = TypeVar("ArrayT", np.ndarray, "torch.Tensor")
 
 DEFAULT_GOAL_RANGE = (0.3, 0.3)  # m, half-widths of the (ΔY, ΔZ) goal-offset box
 DEFAULT_SUCCESS_THRESHOLD = 0.02  # m, mean node distance counted as "at the goal"
+DEFAULT_TRANSPORT_STEPS = 100  # control steps of a transport episode (5 s at 20 Hz)
+DEFAULT_CONTROL_DT = 0.05  # s, one control step at 20 Hz
 
 
 def _is_torch(x: Any) -> bool:
@@ -160,3 +162,142 @@ class TransportTask:
     def is_success(self, achieved: ArrayT, desired: ArrayT) -> ArrayT:
         """Boolean [...]: mean node distance below ``success_threshold``."""
         return mean_node_distance(achieved, desired) < self.success_threshold
+
+    # ---- the common task protocol shared with DeadlineTransportTask (true env and surrogate)
+    @property
+    def episode_steps(self) -> int:
+        """Control steps of an episode of this task (the envs' default ``episode_steps``)."""
+        return DEFAULT_TRANSPORT_STEPS
+
+    @property
+    def goal_dim(self) -> int:
+        """k, the length of :meth:`goal_features`: (ΔY, ΔZ) goal offset, m."""
+        return 2
+
+    def goal_features(self, offset: ArrayT, steps_left: ArrayT | None = None) -> ArrayT:
+        """Goal part [..., k = 2] of a latent observation: the goal offset (ΔY, ΔZ), m (``steps_left`` unused)."""
+        return offset
+
+    def step_reward(self, achieved: ArrayT, desired: ArrayT, previous: ArrayT | None = None) -> ArrayT:
+        """Per-step reward [...] = :meth:`reward` (``previous``, the mesh one step before, is unused)."""
+        return self.reward(achieved, desired)
+
+    def step_success(self, achieved: ArrayT, desired: ArrayT, previous: ArrayT | None = None) -> ArrayT:
+        """Success [...] if this were the last step: :meth:`is_success` (``previous`` unused)."""
+        return self.is_success(achieved, desired)
+
+    def terminated(self, achieved: ArrayT, desired: ArrayT, previous: ArrayT | None = None) -> ArrayT:
+        """Early termination [...]: never (all False); episodes end by truncation after ``episode_steps``."""
+        return _all_false(mean_node_distance(achieved, desired))
+
+
+def _all_false(like: ArrayT) -> ArrayT:
+    return torch.zeros_like(like, dtype=torch.bool) if _is_torch(like) else np.zeros(np.shape(like), dtype=bool)
+
+
+def mean_node_speed(mesh: ArrayT, previous: ArrayT, dt: float) -> ArrayT:
+    """Mean over nodes of the speed between two consecutive meshes, m/s: mean node distance / ``dt``.
+
+    ``mesh``, ``previous``: [..., 3 * n_nodes] or [..., n_nodes, 3], meters; ``dt`` the time
+    between them, s. Returns [...].
+    """
+    if not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be a finite time > 0 s, got {dt!r}")
+    return mean_node_distance(mesh, previous) / dt
+
+
+@dataclass(frozen=True)
+class DeadlineTransportTask:
+    """Deadline transport: move the cloth by a large offset and have it *settled there* at the deadline.
+
+    The goal is the same as :class:`TransportTask`'s (the rest mesh translated by an offset
+    (ΔY, ΔZ) drawn uniformly in ``±goal_range`` m), but with larger offsets and a fixed
+    deadline of ``deadline_steps`` control steps (the episode length). Success is decided on
+    the last step only, and needs both
+
+    - mean node distance to the goal mesh < ``success_threshold`` (m), and
+    - mean node speed (m/s; consecutive meshes ``dt`` s apart) < ``speed_threshold``:
+
+    arriving with the cloth still swinging fails, so the cloth's dynamics decide success (a
+    smooth min-jerk move of the hands to the goal leaves it swinging; see
+    ``scripts/qualify_task.py``). Reward per step = − distance − ``speed_weight`` · speed
+    (m; ``speed_weight`` in s). Episodes never terminate early.
+
+    A latent observation carries ``goal_features`` = (ΔY, ΔZ, steps left / deadline_steps).
+    """
+
+    goal_range: tuple[float, float] = (0.5, 0.3)
+    success_threshold: float = 0.04
+    speed_threshold: float = 0.08
+    deadline_steps: int = 20
+    speed_weight: float = 0.1
+    dt: float = DEFAULT_CONTROL_DT
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "goal_range", _check_goal_range(self.goal_range))
+        for name in ("success_threshold", "speed_threshold", "dt"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) or not (
+                np.isfinite(value) and value > 0
+            ):
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        if not (isinstance(self.speed_weight, (int, float, np.number)) and np.isfinite(self.speed_weight)
+                and self.speed_weight >= 0):
+            raise ValueError(f"speed_weight must be a finite number >= 0 s, got {self.speed_weight!r}")
+        if isinstance(self.deadline_steps, bool) or not isinstance(self.deadline_steps, (int, np.integer)) \
+                or self.deadline_steps < 1:
+            raise ValueError(f"deadline_steps must be an integer >= 1 (control steps), got {self.deadline_steps!r}")
+
+    @property
+    def episode_steps(self) -> int:
+        """Control steps of an episode = ``deadline_steps``."""
+        return int(self.deadline_steps)
+
+    @property
+    def goal_dim(self) -> int:
+        """k = 3: (ΔY, ΔZ) goal offset (m) and the fraction of the episode left."""
+        return 3
+
+    sample_goal_offset = TransportTask.sample_goal_offset
+    check_goal_offset = TransportTask.check_goal_offset
+    goal_mesh = TransportTask.goal_mesh
+    distance = TransportTask.distance
+
+    def goal_features(self, offset: ArrayT, steps_left: ArrayT) -> ArrayT:
+        """[..., 3] = (ΔY, ΔZ, steps_left / deadline_steps) for offsets [..., 2] and step counts [...]."""
+        frac = steps_left / float(self.deadline_steps)
+        if _is_torch(offset):
+            frac = torch.as_tensor(frac, dtype=offset.dtype, device=offset.device)
+            return torch.cat([offset, frac.expand(offset.shape[:-1])[..., None]], dim=-1)
+        frac = np.broadcast_to(np.asarray(frac, dtype=np.float64), np.shape(offset)[:-1])
+        return np.concatenate([np.asarray(offset, dtype=np.float64), frac[..., None]], axis=-1)
+
+    def speed(self, achieved: ArrayT, previous: ArrayT) -> ArrayT:
+        """Mean node speed [...] (m/s) between ``previous`` and ``achieved`` meshes ``dt`` apart."""
+        return mean_node_speed(achieved, previous, self.dt)
+
+    def step_reward(self, achieved: ArrayT, desired: ArrayT, previous: ArrayT) -> ArrayT:
+        """Reward [...] = − distance(achieved, desired) − speed_weight · speed(achieved, previous); torch differentiable."""
+        return -(mean_node_distance(achieved, desired) + self.speed_weight * self.speed(achieved, previous))
+
+    def step_success(self, achieved: ArrayT, desired: ArrayT, previous: ArrayT) -> ArrayT:
+        """Boolean [...]: at the goal (distance < success_threshold) and settled (speed < speed_threshold)."""
+        return (mean_node_distance(achieved, desired) < self.success_threshold) & (
+            self.speed(achieved, previous) < self.speed_threshold
+        )
+
+    def terminated(self, achieved: ArrayT, desired: ArrayT, previous: ArrayT | None = None) -> ArrayT:
+        """Early termination [...]: never (all False); the episode ends at the deadline."""
+        return _all_false(mean_node_distance(achieved, desired))
+
+
+def _check_goal_range(goal_range: Any) -> tuple[float, float]:
+    values = tuple(float(r) for r in np.atleast_1d(np.asarray(goal_range, dtype=np.float64)))
+    if len(values) != 2 or not all(np.isfinite(r) and r >= 0 for r in values):
+        raise ValueError(f"goal_range must be two finite half-widths >= 0 m for (ΔY, ΔZ), got {goal_range!r}")
+    return values  # type: ignore[return-value]
+
+
+Task = TransportTask | DeadlineTransportTask
+"""Any task of the common protocol (episode_steps, goal_dim, goal offsets and meshes,
+goal_features, step_reward, step_success, terminated)."""

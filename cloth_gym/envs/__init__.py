@@ -9,11 +9,13 @@ from cloth_gym.envs.cloth_env import (
     ClothEnv,
     ResetNeededError,
 )
+from cloth_gym.envs.deadline_env import ClothDeadlineTransportEnv
 from cloth_gym.envs.transport_env import ClothTransportEnv, GoalEnvInterface
 
 __all__ = [
     "DEFAULT_EPISODE_STEPS",
     "DEFAULT_MAX_DELTA",
+    "ClothDeadlineTransportEnv",
     "ClothDynamicsEnv",
     "ClothEnv",
     "ClothTransportEnv",

@@ -1,0 +1,126 @@
+"""Run policies on the true cloth envs: episodes as training sequences, and seeded evaluations.
+
+A *policy* is any callable ``obs -> action`` (m); an optional ``reset()`` is called at each
+episode start. :func:`collect_episodes` returns world-frame meshes ``Y`` [T+1, D] and applied
+(clipped) controls ``U`` [T, E] per episode, the layout :meth:`agents.ClothModel.fit` takes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from agents.wrappers import NormalizeAction, _mesh_of
+from cloth_gym.controls import OscillationPolicy, sample_oscillation_params
+
+Policy = Callable[[Any], Any]
+
+
+@dataclass
+class EpisodeBatch:
+    """Episodes run on one env: meshes ``Ys`` [T+1, D], controls ``Us`` [T, E], and per-episode
+    ``returns``, ``final_distance`` (m), ``final_speed`` (m/s), ``success``; ``goals`` [n, 2] (m)."""
+
+    Ys: list[np.ndarray] = field(default_factory=list)
+    Us: list[np.ndarray] = field(default_factory=list)
+    returns: list[float] = field(default_factory=list)
+    final_distance: list[float] = field(default_factory=list)
+    final_speed: list[float] = field(default_factory=list)
+    success: list[bool] = field(default_factory=list)
+    goals: list[np.ndarray] = field(default_factory=list)
+    reconstruction_error: list[float] = field(default_factory=list)
+
+    @property
+    def n_steps(self) -> int:
+        """Environment steps in these episodes."""
+        return int(sum(len(U) for U in self.Us))
+
+    def extend(self, other: EpisodeBatch) -> None:
+        for name in self.__dataclass_fields__:
+            getattr(self, name).extend(getattr(other, name))
+
+    def summary(self) -> dict[str, float]:
+        """Means over episodes: return, final distance, final speed, success rate, and steps."""
+        return {
+            "return": float(np.mean(self.returns)),
+            "final_distance": float(np.mean(self.final_distance)),
+            "final_speed": float(np.mean(self.final_speed)),
+            "success_rate": float(np.mean(self.success)),
+            "steps": self.n_steps,
+        }
+
+
+def run_episodes(env: Any, policy: Policy, seeds: Sequence[int], action_noise: float = 0.0,
+                 noise_seed: int = 0, goal_offsets: Sequence[Any] | None = None,
+                 progress: bool | str = False) -> EpisodeBatch:
+    """One episode per seed (``env.reset(seed=s)``) with ``policy``; Gaussian ``action_noise`` (m, std)
+    is added to its actions (then clipped by the env). The mesh comes from ``info["mesh"]`` when a
+    wrapper provides it, else from the observation. ``goal_offsets`` overrides the seeded goals."""
+    rng = np.random.default_rng(noise_seed)
+    out = EpisodeBatch()
+    high = np.asarray(env.action_space.high, dtype=np.float64)
+    label = progress if isinstance(progress, str) else "episodes"
+    for i, seed in enumerate(tqdm(list(seeds), desc=label, disable=not progress, leave=False)):
+        options = None if goal_offsets is None else {"goal_offset": goal_offsets[i]}
+        obs, info = env.reset(seed=int(seed), options=options)
+        if hasattr(policy, "reset"):
+            policy.reset()
+        meshes, controls, total, recon = [_mesh_from(obs, info)], [], 0.0, []
+        while True:
+            action = np.asarray(policy(obs), dtype=np.float64)
+            if action_noise > 0:
+                action = action + rng.normal(0.0, action_noise, size=action.shape)
+            action = np.clip(action, -high, high)
+            obs, reward, terminated, truncated, info = env.step(action.astype(np.float32))
+            meshes.append(_mesh_from(obs, info))
+            controls.append(_meters(env, action))
+            total += float(reward)
+            if "latent_reconstruction_error" in info:
+                recon.append(info["latent_reconstruction_error"])
+            if terminated or truncated:
+                break
+        out.Ys.append(np.stack(meshes))
+        out.Us.append(np.stack(controls))
+        out.returns.append(total)
+        out.final_distance.append(float(info.get("distance", np.nan)))
+        out.final_speed.append(float(info.get("speed", np.nan)))
+        out.success.append(bool(info.get("is_success", False)))
+        out.goals.append(np.asarray(info.get("goal_offset", np.zeros(2)), dtype=np.float64))
+        out.reconstruction_error.append(float(np.mean(recon)) if recon else float("nan"))
+    return out
+
+
+def _mesh_from(obs: Any, info: dict[str, Any]) -> np.ndarray:
+    if "mesh" in info:
+        return np.asarray(info["mesh"], dtype=np.float64)
+    return _mesh_of(obs, 192 if not isinstance(obs, dict) else len(obs["observation"]))
+
+
+def _meters(env: Any, action: np.ndarray) -> np.ndarray:
+    """The action in meters as the base env applies it (undoing a NormalizeAction wrapper)."""
+    scale = 1.0
+    current = env
+    while hasattr(current, "env"):
+        if isinstance(current, NormalizeAction):
+            scale = current.scale
+        current = current.env
+    return np.asarray(action, dtype=np.float64) * scale
+
+
+def oscillation_policies(n: int, range_deg: float, seed: int, dt: float = 0.05) -> list[OscillationPolicy]:
+    """``n`` seeded oscillation-law policies (the paper's data-collection controller)."""
+    rng = np.random.default_rng(seed)
+    return [OscillationPolicy(sample_oscillation_params(rng, range_deg), dt=dt) for _ in range(n)]
+
+
+def collect_oscillation_episodes(env: Any, n: int, seed: int, range_deg: float = 90.0,
+                                 progress: bool | str = False) -> EpisodeBatch:
+    """``n`` true-env episodes driven by the paper's oscillation law (one random draw of (γ, f_Y, f_Z) each)."""
+    out = EpisodeBatch()
+    for i, policy in enumerate(oscillation_policies(n, range_deg, seed)):
+        out.extend(run_episodes(env, policy, [seed * 1000 + i], progress=False))
+    return out

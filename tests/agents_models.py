@@ -1,0 +1,57 @@
+"""A tiny fitted ClothModel on short simulated deadline-transport episodes, shared by the agents tests.
+
+Four 20-step episodes of the true ``ClothDeadlineTransportEnv`` (two min-jerk moves, two
+oscillation-law drives), fitted by an advanced CGPDM with d = 3 in the held-edge frame for a
+few L-BFGS iterations: seconds, enough for the surrogate/MPC plumbing to be tested on real data.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+from agents import ClothModel
+from agents.baselines import MinJerkController
+from agents.rollouts import EpisodeBatch, collect_oscillation_episodes, run_episodes
+from cgpdm import CGPDM
+from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask
+
+TASK = DeadlineTransportTask(deadline_steps=12)
+
+
+class OpenLoop:
+    """Replays controls U [T, E] (m), one row per call; ``reset()`` restarts."""
+
+    def __init__(self, U: np.ndarray) -> None:
+        self.U, self.t = np.asarray(U), 0
+
+    def reset(self) -> None:
+        self.t = 0
+
+    def __call__(self, obs: object = None) -> np.ndarray:
+        u = self.U[min(self.t, len(self.U) - 1)]
+        self.t += 1
+        return u.astype(np.float32)
+
+
+def training_episodes(task: DeadlineTransportTask = TASK, n_each: int = 2, seed: int = 0) -> EpisodeBatch:
+    env = ClothDeadlineTransportEnv(task=task)
+    try:
+        data = collect_oscillation_episodes(env, n_each, seed=seed)
+        controller = MinJerkController(task.episode_steps, 0.4)
+        rng = np.random.default_rng(seed)
+        for i in range(n_each):
+            offset = task.sample_goal_offset(rng)
+            data.extend(run_episodes(env, OpenLoop(controller.plan(offset)), [i], goal_offsets=[offset]))
+        return data
+    finally:
+        env.close()
+
+
+@functools.lru_cache(maxsize=2)
+def tiny_model(max_iter: int = 25) -> ClothModel:
+    """The shared tiny model (cached per process)."""
+    data = training_episodes()
+    model = ClothModel(CGPDM(3, "advanced", dynamics_noise_floor=1.0, seed=0))
+    return model.fit(data.Ys, data.Us, optimise_latents=False, max_iter=max_iter, progress=False)
