@@ -128,7 +128,7 @@ def sim_datasets(args: argparse.Namespace) -> tuple[dict, str]:
 def mocap_datasets(args: argparse.Namespace) -> dict:
     """{R: synthesised, preprocessed noisy mocap dataset with (ΔY, ΔZ) controls}, cached as .npz."""
     from cloth_gym.data import load_dataset, save_dataset
-    from cloth_gym.data.mocap import synthesise_mocap_dataset
+    from cloth_gym.data.mocap import PREPROCESSING_VERSION, synthesise_mocap_dataset
 
     folder = args.datasets or args.out / "data"
     cloth, out = _current_cloth_json(), {}
@@ -137,6 +137,7 @@ def mocap_datasets(args: argparse.Namespace) -> dict:
         ds = load_dataset(path) if path.is_file() else None
         sim_cloth = (ds.config.get("simulation", {}).get("cloth", {}) if ds is not None else {})
         same = ds is not None and ds.seed == args.seed and ds.n_trajectories == args.mocap_sequences and \
+            ds.config.get("preprocessing_version") == PREPROCESSING_VERSION and \
             {k: v for k, v in sim_cloth.items() if k != "control_hz"} == {k: v for k, v in cloth.items() if k != "control_hz"}
         if not same:
             ds = synthesise_mocap_dataset(r, args.mocap_sequences, seed=args.seed, workers=args.workers,

@@ -10,6 +10,15 @@ from cloth_gym.data.collection import (
     trajectory_seed,
 )
 from cloth_gym.data.csv_io import csv_folder_name, export_csv, load_csv, load_csv_ranges, parse_csv_folder_name
+from cloth_gym.data.mocap import (
+    MocapNoise,
+    MocapRecording,
+    MocapSequence,
+    moving_average,
+    preprocess_mocap,
+    synthesise_mocap,
+    synthesise_mocap_dataset,
+)
 from cloth_gym.data.dataset import (
     FORMAT_VERSION,
     ClothDataset,
@@ -25,6 +34,13 @@ from cloth_gym.data.dataset import (
 
 __all__ = [
     "FORMAT_VERSION",
+    "MocapNoise",
+    "MocapRecording",
+    "MocapSequence",
+    "moving_average",
+    "preprocess_mocap",
+    "synthesise_mocap",
+    "synthesise_mocap_dataset",
     "PAPER_N_STEPS",
     "PAPER_N_TRAJECTORIES",
     "PAPER_RANGES_DEG",
