@@ -68,6 +68,8 @@ def as_real_array(value: Any, name: str, expected: str, *, finite: bool = True) 
     """
     if isinstance(value, (str, bytes, bytearray)) or value is None:
         raise ValueError(f"{name} must be {expected}, got {_shown(value)}")
+    if isinstance(value, (list, tuple)) and _holds_bool(value):  # numpy would turn [False, 0.1] into [0.0, 0.1]
+        raise ValueError(f"{name} must be {expected}, got {_shown(value)} (booleans are not numbers here)")
     try:
         with np.errstate(all="ignore"):
             array = np.asarray(value)
@@ -125,6 +127,16 @@ def check_path(value: Any, name: str) -> Path:
             raise ValueError(f"{name} must be a non-empty path without NUL characters, got {value!r}")
         return path
     raise TypeError(f"{name} must be a path (str or os.PathLike), got {type(value).__name__}")
+
+
+def _holds_bool(value: list | tuple, depth: int = 0) -> bool:
+    """Whether a nested list/tuple holds a Python or numpy bool (nesting beyond 32 levels is refused later)."""
+    for item in value:
+        if isinstance(item, (bool, np.bool_)):
+            return True
+        if isinstance(item, (list, tuple)) and depth < 32 and _holds_bool(item, depth + 1):
+            return True
+    return False
 
 
 def _object_array_as_float(array: np.ndarray, name: str, expected: str, value: Any) -> np.ndarray:

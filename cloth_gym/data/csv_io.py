@@ -254,12 +254,15 @@ def _manifest_checksums(folder: Path, sample_paths: list[Path]) -> dict[str, tup
         return None
     try:
         manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
-        files = manifest["files"]
-        checksums = {str(name): (int(entry["bytes"]), str(entry["sha256"])) for name, entry in files.items()}
-        valid = manifest.get("format") == MANIFEST_FORMAT and manifest.get("version") == MANIFEST_VERSION
-    except (ValueError, KeyError, TypeError, AttributeError, UnicodeDecodeError) as error:
-        raise ValueError(f"{manifest_path}: not a valid export manifest ({type(error).__name__}: {error}); {_INCOMPLETE}") from None
-    if not valid:
+    except (ValueError, UnicodeDecodeError) as error:  # JSONDecodeError is a ValueError
+        raise ValueError(f"{manifest_path}: not a valid export manifest (not UTF-8 JSON: {error}); {_INCOMPLETE}") from None
+    checksums = _manifest_entries(manifest)
+    if checksums is None:
+        raise ValueError(
+            f"{manifest_path}: not a valid export manifest (expected a JSON object with \"files\": "
+            f"{{name: {{\"bytes\": int, \"sha256\": str}}}}); {_INCOMPLETE}"
+        )
+    if manifest.get("format") != MANIFEST_FORMAT or manifest.get("version") != MANIFEST_VERSION:
         raise ValueError(f"{manifest_path}: not a {MANIFEST_FORMAT} manifest version {MANIFEST_VERSION}; {_INCOMPLETE}")
     present = {path.name for path in sample_paths}
     missing, extra = sorted(set(checksums) - present), sorted(present - set(checksums))
@@ -269,6 +272,21 @@ def _manifest_checksums(folder: Path, sample_paths: list[Path]) -> dict[str, tup
             f"{_INCOMPLETE}"
         )
     return checksums
+
+
+def _manifest_entries(manifest: object) -> dict[str, tuple[int, str]] | None:
+    """{name: (bytes, sha256)} if ``manifest`` has the documented structure, else None."""
+    files = manifest.get("files") if isinstance(manifest, dict) else None
+    if not isinstance(files, dict):
+        return None
+    entries = {}
+    for name, entry in files.items():
+        size = entry.get("bytes") if isinstance(entry, dict) else None
+        digest = entry.get("sha256") if isinstance(entry, dict) else None
+        if isinstance(size, bool) or not isinstance(size, int) or not isinstance(digest, str):
+            return None
+        entries[name] = (size, digest)
+    return entries
 
 
 def _read_matrix(
