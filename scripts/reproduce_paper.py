@@ -14,6 +14,7 @@ cross-validation, the "Noisy mocap [9]" row.
     python scripts/reproduce_paper.py                         # the full grid (cached, resumable)
     python scripts/reproduce_paper.py --data-dir DIR          # the authors' CSV layout 8x8_rng_swing_{R}_deg/
     python scripts/reproduce_paper.py --backend ray           # on a Ray cluster (RAY_ADDRESS) or a local one
+    python scripts/reproduce_paper.py --quick --minari-dir DIR  # also export the datasets to Minari
 
 Quick grid (``--quick``): all four ranges, training sizes 5 and 10, 2 draws, 100 L-BFGS
 iterations, the four models; mocap: R in {30, 60, 90}, 10 sequences, leave-one-out, 100
@@ -72,6 +73,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="fit CGPDMs with the paper's exact objective (balance 1, no noise floor, joint latents)")
     parser.add_argument("--datasets", type=Path, default=None, help="where our datasets live (default OUT/data)")
     parser.add_argument("--docs", action="store_true", help="also copy the table and figures to docs/paper_*")
+    parser.add_argument("--minari-dir", type=Path, default=None,
+                        help="also export the simulated datasets to Minari under this folder (extra 'minari')")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     args = parser.parse_args(argv)
     grid = QUICK if args.quick else FULL
@@ -249,6 +252,12 @@ def main(argv: list[str] | None = None) -> int:
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     datasets, source = sim_datasets(args)
+    if args.minari_dir is not None:
+        from cloth_gym.data.minari_export import to_minari
+
+        for ds in datasets.values():
+            exported = to_minari(ds, root=args.minari_dir)
+            print(f"Minari: {exported.spec.dataset_id} ({exported.total_episodes} episodes) in {args.minari_dir}")
     jobs = sim_jobs(datasets, args.models, args.sizes, args.draws, args.n_test, args.max_iter, args.seed,
                     args.paper_objective)
     mocap = {}
