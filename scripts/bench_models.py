@@ -52,8 +52,13 @@ TARGET_FIT_S = 30.0
 PCA_DIMS = (3, 6, 10)
 NOMINAL_2SIGMA = 0.9545
 # Options tried by select_model besides d and structure: (model options, fit options) pairs.
+# Only the library defaults: on the held-edge frame they beat the world-frame cloth settings on
+# validation (R = 120°, P = 10, the 5 validation trajectories, mean node distance; advanced):
+#   d = 3: defaults 0.030 m; optimise_latents=False 0.111; dynamics_noise_floor=1.0 0.051;
+#          both (the README's best world-frame cloth setting) 0.042;
+#   d = 4: defaults 0.038; fixed 0.199; floor 1.0 0.040; both 0.070.
 SELECTION_GRID: list[tuple[dict[str, Any], dict[str, Any]]] = [
-    ({}, {}),  # the library defaults
+    ({}, {}),
 ]
 
 
