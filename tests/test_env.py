@@ -652,3 +652,28 @@ def test_pickled_env_resumes_in_a_fresh_process(tmp_path):
     out = tmp_path / "obs.npy"
     subprocess.run([sys.executable, "-c", script, str(out)], check=True, timeout=120, capture_output=True)
     np.testing.assert_array_equal(np.load(out), expected)  # rest shape settled anew, bit-identical
+
+
+def test_env_copies_never_copy_the_simulator(monkeypatch):
+    """Copying goes through the constructor arguments only, so it keeps working when ClothSim
+    itself refuses to be copied or pickled (it owns a PyBullet client)."""
+    import copy
+    import pickle
+
+    from cloth_gym.sim import ClothSim
+
+    def refuse(self, *args):
+        raise TypeError("ClothSim cannot be copied")
+
+    monkeypatch.setattr(ClothSim, "__deepcopy__", refuse, raising=False)
+    monkeypatch.setattr(ClothSim, "__reduce_ex__", refuse)
+    env = gym.make(TRANSPORT_ID)
+    try:
+        env.reset(seed=0)
+        env.step(np.array([0.1, 0.0]))
+        for twin in (copy.deepcopy(env), pickle.loads(pickle.dumps(env)), copy.copy(env.unwrapped)):
+            np.testing.assert_array_equal(twin.unwrapped.sim.mesh, env.unwrapped.sim.mesh)
+            twin.close()
+        env.step(np.zeros(2))
+    finally:
+        env.close()

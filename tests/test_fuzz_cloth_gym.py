@@ -177,6 +177,80 @@ def test_fuzz_compute_reward_arguments(transport_env, achieved):
     assert np.shape(reward) == np.shape(achieved)[:-1]
 
 
+ENV_ARGUMENTS = {
+    "episode_steps": st.one_of(st.integers(1, 200), junk_scalars, finite),
+    "action_dims": st.one_of(st.sampled_from(["yz", "xyz"]), junk_scalars, st.lists(st.text(max_size=2), max_size=2)),
+    "max_delta": st.one_of(st.floats(1e-3, 1.0), junk_scalars, finite),
+    "render_mode": st.one_of(st.none(), st.just("rgb_array"), junk_scalars, st.lists(st.none(), max_size=1)),
+    "render_size": st.one_of(st.tuples(st.integers(1, 64), st.integers(1, 64)), bad_vector(2)),
+    "config": st.one_of(st.none(), junk_scalars),
+}
+
+
+@settings(max_examples=40, deadline=None)
+@given(name=st.sampled_from(sorted(ENV_ARGUMENTS)), data=st.data())
+def test_fuzz_env_constructor_arguments(name, data):
+    value = data.draw(ENV_ARGUMENTS[name], label=name)
+    try:
+        env = ClothDynamicsEnv(**{name: value})
+    except (ValueError, TypeError) as error:
+        assert_clean(error, name)
+        return
+    try:
+        obs, _ = env.reset(seed=0)
+        assert obs in env.observation_space
+        obs, *_ = env.step(env.action_space.sample())
+        assert obs in env.observation_space
+    finally:
+        env.close()
+
+
+COLLECTION_ARGUMENTS = {
+    "ranges_deg": st.one_of(st.text(max_size=3), junk_scalars, st.lists(st.one_of(junk_no_huge_ints, st.floats(max_value=-1e-9), st.integers(max_value=-1),
+                                                  st.integers(min_value=2**1024)), min_size=1, max_size=2), st.just([])),
+    "n_trajectories": st.one_of(junk_no_huge_ints, st.integers(max_value=0), st.floats(0.5, 3.5)),
+    "seed": st.one_of(junk_no_huge_ints, st.integers(max_value=-1), st.floats(0.5, 3.5)),
+    "n_steps": st.one_of(junk_no_huge_ints, st.integers(max_value=0), st.floats(0.5, 3.5)),
+    "amplitude": st.one_of(junk_scalars, st.floats(max_value=0.0)),
+    "frequency_range": st.one_of(bad_vector(2), st.tuples(st.floats(1, 2), st.floats(0.01, 0.99))),
+    "config": st.one_of(st.text(max_size=3), st.dictionaries(st.text(max_size=3), st.floats(), max_size=2), st.integers()),
+    "workers": st.one_of(st.integers(max_value=0), st.floats(0.5, 3.5), st.text(max_size=2)),
+    "progress": st.one_of(st.integers(), st.text(max_size=2), st.none()),
+}
+
+
+@settings(max_examples=60, deadline=None)
+@given(name=st.sampled_from(sorted(COLLECTION_ARGUMENTS)), data=st.data())
+def test_fuzz_collect_datasets_refuses_bad_arguments_before_simulating(name, data):
+    from cloth_gym.data import collect_datasets
+
+    value = data.draw(COLLECTION_ARGUMENTS[name], label=name)
+    kwargs = {"ranges_deg": [30.0], "n_trajectories": 1, "n_steps": 1, "workers": 1, "progress": False, name: value}
+    with pytest.raises((ValueError, TypeError)) as caught:
+        collect_datasets(**kwargs)
+    assert_clean(caught.value, name)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(Y=st.one_of(bad_vector(MESH_DIM), hnp.arrays(np.float64, hnp.array_shapes(min_dims=1, max_dims=3, max_side=4))),
+       times=st.one_of(st.lists(st.integers(-2, 6), max_size=3), junk_scalars, st.lists(junk_scalars, max_size=2)),
+       dt=st.one_of(st.just(0.05), junk_scalars, finite))
+def test_fuzz_plot_arguments_are_checked_before_drawing(data_dir, Y, times, dt, monkeypatch):
+    from matplotlib.figure import Figure
+
+    from cloth_gym.plotting import plot_mesh_frames
+
+    drawn = []
+    monkeypatch.setattr(Figure, "savefig", lambda self, *args, **kwargs: drawn.append(True))  # no rendering cost
+    try:
+        plot_mesh_frames(Y, times, data_dir / "plot.png", dt=dt)
+    except (ValueError, TypeError) as error:
+        assert_clean(error, "Y", "times", "dt", "mesh dimension")
+        assert not drawn
+        return
+    assert drawn
+
+
 # ----------------------------------------------------------------------------- task and control arguments
 @FAST
 @given(goal_range=st.one_of(st.tuples(st.floats(0, 1), st.floats(0, 1)), bad_vector(2), st.tuples(finite, finite)),
@@ -360,8 +434,17 @@ def config_changes(draw, in_range: bool, cheap: bool = False) -> dict[str, Any]:
 CHEAP_LIMITS = {"n_side": 10, "solver_iterations": 100, "physics_hz": 1200.0, "settle_time": 1.0}
 
 
+RATES = {  # values that make physics_hz / control_hz an integer often enough
+    "physics_hz": [240.0, 480.0, 600.0, 1200.0, 2400.0, 4800.0],
+    "control_hz": [1.0, 2.0, 5.0, 10.0, 20.0, 40.0, 60.0, 120.0, 240.0],
+}
+
+
 def _in_range_value(field: str, cheap: bool) -> st.SearchStrategy:
     low, high, _ = RANGES[field]
+    if field in RATES:
+        limit = CHEAP_LIMITS.get(field, high) if cheap else high
+        return st.sampled_from([v for v in RATES[field] if low <= v <= limit])
     if cheap and field in CHEAP_LIMITS:
         high = min(high, CHEAP_LIMITS[field])
     if isinstance(DEFAULTS[field], int):
@@ -489,7 +572,7 @@ def _check_simulated_config(worker: SimWorker, changes: dict[str, Any], timeout:
     assert result["finite"], f"validated config {changes} returned a non-finite mesh: {result}"
 
 
-@settings(max_examples=3, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=3, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(changes=config_changes(in_range=True, cheap=True))
 def test_fuzz_validated_configs_simulate_in_a_subprocess(sim_worker, changes):
     _check_simulated_config(sim_worker, changes, timeout=60.0)

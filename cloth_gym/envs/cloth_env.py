@@ -37,7 +37,7 @@ import numpy as np
 from gymnasium import spaces
 
 from cloth_gym.sim import ClothConfig, ClothSim
-from cloth_gym.utils import as_real_array, check_int
+from cloth_gym.utils import as_real_array, check_int, check_real
 
 DEFAULT_EPISODE_STEPS = 100  # control steps: 5 s at 20 Hz, the paper's trajectory length
 DEFAULT_MAX_DELTA = 0.1  # m per control step, the released data's scale
@@ -307,15 +307,13 @@ def _check_init_args(
     """Raise ValueError/TypeError naming the first bad constructor argument."""
     if config is not None and not isinstance(config, ClothConfig):
         raise TypeError(f"config must be a ClothConfig or None, got {type(config).__name__}")
-    if isinstance(episode_steps, bool) or not isinstance(episode_steps, (int, np.integer)) or episode_steps < 1:
-        raise ValueError(f"episode_steps must be an integer >= 1 (control steps), got {episode_steps!r}")
-    if action_dims not in ACTION_DIMS:
+    check_int(episode_steps, "episode_steps", minimum=1, expected="an integer >= 1 (control steps)")
+    if not isinstance(action_dims, str) or action_dims not in ACTION_DIMS:
         raise ValueError(f"action_dims must be one of {sorted(ACTION_DIMS)}, got {action_dims!r}")
-    if isinstance(max_delta, bool) or not isinstance(max_delta, (int, float, np.number)) or not (
-        np.isfinite(max_delta) and max_delta > 0
+    check_real(max_delta, "max_delta", "a finite distance > 0 m per control step", minimum=0.0, strict=True)
+    if render_mode is not None and (
+        not isinstance(render_mode, str) or render_mode not in ClothEnv.metadata["render_modes"]
     ):
-        raise ValueError(f"max_delta must be a finite distance > 0 m per control step, got {max_delta!r}")
-    if render_mode is not None and render_mode not in ClothEnv.metadata["render_modes"]:
         raise ValueError(
             f"render_mode must be None or one of {ClothEnv.metadata['render_modes']}, got {render_mode!r}"
         )
