@@ -111,6 +111,23 @@ def _meters(env: Any, action: np.ndarray) -> np.ndarray:
     return np.asarray(action, dtype=np.float64) * scale
 
 
+class OpenLoop:
+    """Replays controls ``U`` [T, E] (m), one row per call (the last row after the end); ``reset()`` restarts."""
+
+    def __init__(self, U: Any) -> None:
+        self.U, self.t = np.asarray(U, dtype=np.float64), 0
+        if self.U.ndim != 2 or len(self.U) == 0:
+            raise ValueError(f"U must be a non-empty [T, E] array, got shape {self.U.shape}")
+
+    def reset(self) -> None:
+        self.t = 0
+
+    def __call__(self, obs: Any = None) -> np.ndarray:
+        u = self.U[min(self.t, len(self.U) - 1)]
+        self.t += 1
+        return u.astype(np.float32)
+
+
 def oscillation_policies(n: int, range_deg: float, seed: int, dt: float = 0.05) -> list[OscillationPolicy]:
     """``n`` seeded oscillation-law policies (the paper's data-collection controller)."""
     rng = np.random.default_rng(seed)

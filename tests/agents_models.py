@@ -13,26 +13,11 @@ import numpy as np
 
 from agents import ClothModel
 from agents.baselines import MinJerkController
-from agents.rollouts import EpisodeBatch, collect_oscillation_episodes, run_episodes
+from agents.rollouts import EpisodeBatch, OpenLoop, collect_oscillation_episodes, run_episodes
 from cgpdm import CGPDM
 from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask
 
 TASK = DeadlineTransportTask(deadline_steps=12)
-
-
-class OpenLoop:
-    """Replays controls U [T, E] (m), one row per call; ``reset()`` restarts."""
-
-    def __init__(self, U: np.ndarray) -> None:
-        self.U, self.t = np.asarray(U), 0
-
-    def reset(self) -> None:
-        self.t = 0
-
-    def __call__(self, obs: object = None) -> np.ndarray:
-        u = self.U[min(self.t, len(self.U) - 1)]
-        self.t += 1
-        return u.astype(np.float32)
 
 
 def training_episodes(task: DeadlineTransportTask = TASK, n_each: int = 2, seed: int = 0) -> EpisodeBatch:

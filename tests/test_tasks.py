@@ -146,3 +146,49 @@ def test_check_goal_offset():
     for bad in [(0.4, 0.0), (0.1,), (np.nan, 0.0)]:
         with pytest.raises(ValueError, match="goal_offset"):
             task.check_goal_offset(bad)
+
+
+# ----------------------------------------------------------------------------- deadline transport
+from cloth_gym.tasks import DeadlineTransportTask, mean_node_speed  # noqa: E402
+
+
+def test_deadline_reward_is_distance_plus_weighted_speed_numpy_and_torch(rng):
+    task = DeadlineTransportTask(speed_weight=0.2, dt=0.05)
+    a, b, prev = (rng.normal(size=(4, 3 * N_NODES)) for _ in range(3))
+    expected = -(mean_node_distance(a, b) + 0.2 * mean_node_distance(a, prev) / 0.05)
+    np.testing.assert_allclose(task.step_reward(a, b, prev), expected, rtol=1e-12)
+    as_torch = task.step_reward(*(torch.from_numpy(x) for x in (a, b, prev)))
+    np.testing.assert_allclose(as_torch.numpy(), expected, rtol=1e-12)
+
+
+def test_deadline_success_needs_both_distance_and_speed(rng):
+    task = DeadlineTransportTask(success_threshold=0.04, speed_threshold=0.1, dt=0.05)
+    goal = rng.normal(size=(N_NODES, 3))
+    near = goal + np.array([0.0, 0.03, 0.0])
+    slow_prev = near - np.array([0.0, 0.004, 0.0])  # 0.08 m/s
+    fast_prev = near - np.array([0.0, 0.006, 0.0])  # 0.12 m/s
+    far = goal + np.array([0.0, 0.05, 0.0])
+    assert task.step_success(near, goal, slow_prev)
+    assert not task.step_success(near, goal, fast_prev)
+    assert not task.step_success(far, goal, far)
+    assert mean_node_speed(near, fast_prev, 0.05) == pytest.approx(0.12)
+
+
+def test_deadline_goal_features_and_protocol():
+    task = DeadlineTransportTask(deadline_steps=20)
+    assert task.episode_steps == 20 and task.goal_dim == 3
+    np.testing.assert_allclose(task.goal_features(np.array([0.1, -0.2]), 5), [0.1, -0.2, 0.25])
+    feats = task.goal_features(torch.zeros(3, 2, dtype=torch.float64), torch.tensor([20.0, 10.0, 0.0]))
+    np.testing.assert_allclose(feats[:, 2].numpy(), [1.0, 0.5, 0.0])
+    assert not task.terminated(np.zeros((2, 192)), np.ones((2, 192))).any()
+    assert TransportTask().goal_dim == 2 and TransportTask().episode_steps == 100
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [({"deadline_steps": 0}, "deadline_steps"), ({"speed_threshold": 0.0}, "speed_threshold"),
+     ({"speed_weight": -1.0}, "speed_weight"), ({"dt": float("nan")}, "dt"), ({"goal_range": (1.0,)}, "goal_range")],
+)
+def test_bad_deadline_parameters_raise_value_error(kwargs, field):
+    with pytest.raises(ValueError, match=field):
+        DeadlineTransportTask(**kwargs)

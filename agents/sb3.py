@@ -1,0 +1,87 @@
+"""Stable-Baselines3 agents trained in the batched surrogate (or on the true sim, the model-free baseline).
+
+- :func:`train_in_surrogate`: PPO or SAC on :class:`agents.vec_surrogate.VecCGPDMSurrogate`
+  (actions normalised to [−1, 1]); the result runs on the true sim through
+  :class:`agents.wrappers.LatentObservationWrapper` as :class:`SB3Policy` (actions back in meters).
+- :func:`train_on_true_sim`: SAC (or PPO) directly on ``ClothDeadlineTransport-v0`` (its own
+  flat observation: mesh, node velocities, goal features), budget in true-sim steps.
+
+Both are seeded; ``progress=True`` shows SB3's progress bar (tqdm + rich).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from agents.vec_surrogate import VecCGPDMSurrogate
+from agents.wrappers import NormalizeAction
+from cloth_gym.envs import DEFAULT_MAX_DELTA
+
+ALGOS = ("ppo", "sac")
+
+
+def _algo_class(algo: str) -> Any:
+    from stable_baselines3 import PPO, SAC
+
+    if algo not in ALGOS:
+        raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
+    return PPO if algo == "ppo" else SAC
+
+
+def default_hyperparameters(algo: str, n_envs: int, episode_steps: int) -> dict[str, Any]:
+    """Settings that learn the deadline transport in the surrogate within ~10⁵–10⁶ steps on a CPU."""
+    if algo == "ppo":
+        n_steps = max(episode_steps, 2048 // n_envs)
+        return {"n_steps": n_steps, "batch_size": max(64, n_steps * n_envs // 4), "n_epochs": 5,
+                "gamma": 0.98, "learning_rate": 1e-3, "ent_coef": 0.0,
+                "policy_kwargs": {"net_arch": [128, 128]}}
+    return {"learning_rate": 1e-3, "buffer_size": 200_000, "batch_size": 512, "gamma": 0.98,
+            "train_freq": 1, "gradient_steps": max(1, n_envs // 8), "learning_starts": 2_000,
+            "policy_kwargs": {"net_arch": [128, 128]}}
+
+
+def train_in_surrogate(model: Any, task: Any = None, algo: str = "ppo", total_steps: int = 200_000,
+                       n_envs: int = 256, stochastic: bool = True, seed: int = 0, progress: bool = False,
+                       **hyperparameters: Any) -> Any:
+    """Train an SB3 ``algo`` in ``n_envs`` batched surrogate envs for ``total_steps`` surrogate steps.
+
+    ``stochastic=True`` samples the latent steps from the model's predictive (robustness to model
+    error). Extra keyword arguments override :func:`default_hyperparameters`. Returns the SB3 model.
+    """
+    cls = _algo_class(algo)
+    vec = VecCGPDMSurrogate(model, n_envs=n_envs, task=task, stochastic=stochastic, normalize_actions=True,
+                            seed=seed)
+    vec.seed(seed)
+    kwargs = {**default_hyperparameters(algo, n_envs, vec.core.episode_steps), **hyperparameters}
+    agent = cls("MlpPolicy", vec, seed=seed, verbose=0, device="cpu", **kwargs)
+    agent.learn(total_timesteps=int(total_steps), progress_bar=progress)
+    return agent
+
+
+def train_on_true_sim(task: Any = None, algo: str = "sac", total_steps: int = 2_000, seed: int = 0,
+                      progress: bool = False, **hyperparameters: Any) -> Any:
+    """Model-free baseline: SB3 ``algo`` on the true ``ClothDeadlineTransportEnv`` for ``total_steps`` steps."""
+    from cloth_gym.envs import ClothDeadlineTransportEnv
+
+    cls = _algo_class(algo)
+    env = NormalizeAction(ClothDeadlineTransportEnv(task=task))
+    kwargs = {**default_hyperparameters(algo, 1, env.unwrapped.episode_steps), **hyperparameters}
+    if algo == "sac":
+        kwargs.update(gradient_steps=hyperparameters.get("gradient_steps", 1),
+                      learning_starts=hyperparameters.get("learning_starts", min(500, total_steps // 4)))
+    agent = cls("MlpPolicy", env, seed=seed, verbose=0, device="cpu", **kwargs)
+    agent.learn(total_timesteps=int(total_steps), progress_bar=progress)
+    return agent
+
+
+class SB3Policy:
+    """An SB3 agent trained on normalised actions as a policy ``obs -> action in meters`` (deterministic)."""
+
+    def __init__(self, agent: Any, max_delta: float = DEFAULT_MAX_DELTA) -> None:
+        self.agent, self.max_delta = agent, float(max_delta)
+
+    def __call__(self, obs: Any) -> np.ndarray:
+        action, _ = self.agent.predict(np.asarray(obs, dtype=np.float32), deterministic=True)
+        return (np.clip(action, -1.0, 1.0) * self.max_delta).astype(np.float32)
