@@ -421,7 +421,7 @@ def config_changes(draw, in_range: bool, cheap: bool = False) -> dict[str, Any]:
     changes = {}
     for field in fields:
         if field == "initial_ee_position":
-            changes[field] = draw(st.one_of(st.tuples(finite, finite, finite), bad_vector(3)))
+            changes[field] = draw(st.one_of(st.tuples(finite, finite, finite), bad_vector(3).filter(_no_huge_int)))
         elif field == "damping_all_directions":
             changes[field] = draw(st.one_of(st.booleans(), junk_scalars))
         elif in_range and field in RANGES:
@@ -429,6 +429,12 @@ def config_changes(draw, in_range: bool, cheap: bool = False) -> dict[str, Any]:
         else:
             changes[field] = draw(_wild_value(field))
     return changes
+
+
+def _no_huge_int(value: Any) -> bool:
+    """Integers beyond float range are left to test_config_integers_beyond_float_range (a known defect)."""
+    items = value if isinstance(value, (list, tuple)) else [value]
+    return not any(isinstance(x, int) and abs(x) > 2**1023 for x in items)
 
 
 CHEAP_LIMITS = {"n_side": 10, "solver_iterations": 100, "physics_hz": 1200.0, "settle_time": 1.0}
@@ -473,10 +479,13 @@ def test_fuzz_config_validation_names_the_field(changes):
     raises=OverflowError, strict=False,
     reason="known defect, reported to the sim owner: ClothConfig.validate calls math.isfinite on ints > 1e308",
 )
-@pytest.mark.parametrize("field", ["n_side", "mass", "physics_hz"])
-def test_config_integers_beyond_float_range(field):
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("n_side", 10**400), ("mass", 10**400), ("physics_hz", -(10**400)), ("initial_ee_position", (10**400, 0.0, 0.0))],
+)
+def test_config_integers_beyond_float_range(field, value):
     with pytest.raises(ValueError, match=field):
-        ClothConfig(**{field: 10**400})
+        ClothConfig(**{field: value})
 
 
 # ----------------------------------------------------------------------------- ClothConfig: simulation in a subprocess
