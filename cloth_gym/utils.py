@@ -38,6 +38,8 @@ def atomic_open(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO]:
         text_kwargs = {"encoding": "utf-8", "newline": "\n"} if mode == "w" else {}
         with os.fdopen(fd, mode, **text_kwargs) as handle:
             yield handle
+            handle.flush()
+            os.fsync(handle.fileno())  # the content is on disk before the rename makes it visible
         os.chmod(tmp_name, 0o666 & ~_current_umask())  # mkstemp creates 0600 files
         os.replace(tmp_name, target)
     except BaseException:

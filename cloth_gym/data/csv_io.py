@@ -119,7 +119,10 @@ def _write_export(dataset: ClothDataset, staging: Path) -> None:
             files[name] = _write_matrix(staging / name, matrix)
     manifest = {"format": MANIFEST_FORMAT, "version": MANIFEST_VERSION,
                 "n_trajectories": dataset.n_trajectories, "files": files}
-    (staging / MANIFEST_NAME).write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n", encoding="utf-8")
+    with open(staging / MANIFEST_NAME, "w", encoding="utf-8") as handle:
+        handle.write(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
+        handle.flush()
+        os.fsync(handle.fileno())
 
 
 def _carry_over_other_files(folder: Path, staging: Path) -> None:
@@ -353,4 +356,6 @@ def _write_matrix(path: Path, matrix: np.ndarray) -> dict[str, int | str]:
     data = text.encode("utf-8")
     with open(path, "wb") as handle:
         handle.write(data)
+        handle.flush()
+        os.fsync(handle.fileno())
     return {"bytes": len(data), "sha256": hashlib.sha256(data).hexdigest()}
