@@ -78,6 +78,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--samples", type=int, default=16, help="sampled rollouts per test trajectory (calibration)")
     parser.add_argument("--scaling", type=int, nargs="*", default=[20, 40], help="P values for the fit-cost scaling")
     parser.add_argument("--scaling-iters", type=int, default=15, help="L-BFGS iterations of each scaling fit")
+    parser.add_argument("--scaling-only", action="store_true",
+                        help="only the fit-cost rows (R = 90° or the first range; a full P = train reference fit first)")
     parser.add_argument("--n-steps", type=int, default=100, help="control steps per trajectory (20 Hz)")
     parser.add_argument("--workers", type=int, default=1, help="simulation processes for data collection")
     parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
@@ -409,6 +411,8 @@ def main(argv: list[str] | None = None) -> None:
     n_extra = max([0, *(n - args.train for n in args.scaling)])
     scale_R = 90.0 if 90.0 in args.ranges else args.ranges[0]
     results, scale_rows = [], []
+    if args.scaling_only:
+        return scaling_only(scale_R, n_extra, args, argv)
     for R in args.ranges:
         n_total = args.train + args.val + args.test + (n_extra if R == scale_R else 0)
         Ys, Us = collect(R, n_total, args)
@@ -426,6 +430,33 @@ def main(argv: list[str] | None = None) -> None:
         scale_rows = scaling(scale_R, Ys, Us, args, reference.fit_cpu_s, reference.fit_iterations)
     print(write_outputs(results, scale_rows, scale_R, args, argv))
     print(f"\nWrote {args.out}/bench_models.md, .csv, _selection.csv, .png", file=sys.stderr)
+
+
+def scaling_only(R: float, n_extra: int, args: argparse.Namespace, argv: list[str] | None) -> None:
+    """--scaling-only: the full reference fit at P = train, then the capped scaling fits; prints and
+    writes ``bench_models_scaling.md``."""
+    from agents import ClothModel
+    from cgpdm import CGPDM
+    from cloth_gym.utils import atomic_open
+
+    Ys, Us = collect(R, args.train + args.val + args.test + n_extra, args)
+    warm_up(Ys, Us)
+    fit_kw = {"progress": not args.no_progress} | ({"max_iter": args.max_iter} if args.max_iter is not None else {})
+    model = ClothModel(CGPDM(3, "advanced", seed=args.seed), frame="held_edge")
+    wall, cpu = timed_fit(model, Ys[:args.train], Us[:args.train], **fit_kw)
+    rows = scaling(R, Ys, Us, args, cpu, len(model.model.loss_history) - 1)
+    lines = [f"Fit cost vs P (ClothModel(CGPDM d=3 advanced, defaults), held_edge, R = {R:g}°, one core; "
+             f"the P = {args.train} fit ran {len(model.model.loss_history) - 1} iterations in {cpu:.1f} CPU s, "
+             f"{wall:.0f} s wall)", "",
+             "| P | N | CPU s per L-BFGS iteration | iterations timed | projected fit [CPU s] | wall [s] |",
+             "|---|---|---|---|---|---|"]
+    lines += [f"| {r['P']} | {r['N']} | {r['s_per_iteration']:.2f} | {r['iterations']} | "
+              f"{r['projected_fit_s']:.0f} | {r['wall_s']:.0f} |" for r in rows]
+    text = "\n".join(lines)
+    print(text)
+    command = "python scripts/bench_models.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    with atomic_open(args.out / "bench_models_scaling.md", "w") as handle:
+        handle.write(f"`OMP_NUM_THREADS=1 {command.strip()}`\n\n{text}\n")
 
 
 def write_outputs(results: list[RangeResult], scale_rows: list[dict], scale_R: float, args: argparse.Namespace,
