@@ -474,6 +474,15 @@ def test_instability_truncates_with_flag_and_finite_observation(env_cls):
         assert t < env.episode_steps - 1  # ended early, not by the time limit
         if env_cls is ClothTransportEnv:
             assert info["is_success"] is False
+        import copy
+
+        twin = copy.deepcopy(env)  # the replay reproduces the blow-up too
+        try:
+            assert twin.sim.unstable and np.array_equal(twin.sim.mesh, env.sim.mesh)
+            with pytest.raises(ResetNeededError):
+                twin.step(np.zeros(2))
+        finally:
+            twin.close()
         with pytest.raises(ResetNeededError):
             env.step(np.zeros(2))
         obs, info = env.reset(seed=0)  # recovers: back at rest
