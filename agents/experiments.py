@@ -235,6 +235,8 @@ class FitResult:
         train_latents: [n_train, N, d] training latent trajectories (NaN if unavailable).
         test_latents: [n_test, T + 1, d] predicted latent trajectories of the test set.
         first_prediction: [T + 1, D] float32 predicted meshes of the first test trajectory.
+        cpu_s: CPU time of the fit + prediction in its process, s (NaN if not recorded): what
+            it would take on an idle core, unlike ``wall_s`` on a shared machine.
     """
 
     errors: np.ndarray
@@ -244,6 +246,7 @@ class FitResult:
     test_latents: np.ndarray
     first_prediction: np.ndarray
     cached: bool = field(default=False, compare=False)
+    cpu_s: float = float("nan")
 
 
 # --------------------------------------------------------------------------- models
@@ -311,13 +314,13 @@ def run_fit(job: FitJob, threads: int | None = 1) -> FitResult:
     if threads is not None:
         torch.set_num_threads(int(threads))
     try:
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         model, fit_kwargs = build_model(spec.model, spec.seed, spec.paper_objective, spec.max_iter)
         model.fit(list(job.Ys_train), list(job.Us_train), **fit_kwargs)
         T = lengths.pop() - 1
         U = np.stack([np.asarray(u, dtype=np.float64)[:T] for u in job.Us_test])
         X, Y = _rollout(model, U)
-        wall = time.perf_counter() - start
+        wall, cpu = time.perf_counter() - start, time.process_time() - cpu_start
     finally:
         torch.set_num_threads(previous)
     Y_true = np.stack([np.asarray(y, dtype=np.float64) for y in job.Ys_test])
@@ -325,7 +328,7 @@ def run_fit(job: FitJob, threads: int | None = 1) -> FitResult:
     return FitResult(
         errors=trajectory_errors(Y_true, Y), wall_s=float(wall), loss_history=history,
         train_latents=_training_latents(model, spec.n_train, len(job.Ys_train[0])),
-        test_latents=X.astype(np.float64), first_prediction=Y[0].astype(np.float32),
+        test_latents=X.astype(np.float64), first_prediction=Y[0].astype(np.float32), cpu_s=float(cpu),
     )
 
 
@@ -431,14 +434,16 @@ class FitCache:
                     return None
                 arrays = {name: npz[name] for name in self._ARRAYS}
                 wall = float(npz["wall_s"])
+                cpu = float(npz["cpu_s"]) if "cpu_s" in npz.files else float("nan")
         except (OSError, ValueError, KeyError, EOFError):
             return None
-        return FitResult(wall_s=wall, cached=True, **arrays)
+        return FitResult(wall_s=wall, cached=True, cpu_s=cpu, **arrays)
 
     def save(self, spec: FitSpec, result: FitResult) -> Path:
         path = self.path(spec)
         buffer = io.BytesIO()
         np.savez_compressed(buffer, spec_json=np.array(spec.to_json()), wall_s=np.float64(result.wall_s),
+                            cpu_s=np.float64(result.cpu_s),
                             **{name: getattr(result, name) for name in self._ARRAYS})
         with atomic_open(path, "wb") as handle:
             handle.write(buffer.getvalue())

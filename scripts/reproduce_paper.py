@@ -219,19 +219,25 @@ def timing_markdown(run, args, wall_total: float) -> str:
     ]
     if not fitted:
         return "\n".join(lines + ["(all fits cached: no timing to extrapolate from)"]) + "\n"
+    use_cpu = all(np.isfinite(r.cpu_s) for _, r in fitted)
     coeff = {}
     for model in {s.model for s, _ in fitted}:
-        samples = [r.wall_s / _cost_units(s.model, s.n_train, s.max_iter) for s, r in fitted if s.model == model]
+        samples = [(r.cpu_s if use_cpu else r.wall_s) / _cost_units(s.model, s.n_train, s.max_iter)
+                   for s, r in fitted if s.model == model]
         coeff[model] = float(np.median(samples))
     workers = args.workers or os.cpu_count() or 1
-    lines += ["", "| model | measured fits | mean fit [s] | full-grid fits (4 R × 4 sizes × 5 draws) | "
-              "full-grid CPU [s] (extrapolated) |", "|---|---|---|---|---|"]
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    basis = "CPU time per fit (load-independent)" if use_cpu else "wall time per fit (inflated on a busy machine)"
+    lines[0] += f" Load average at the end: {load:.1f}. Extrapolation basis: {basis}."
+    lines += ["", "| model | measured fits | mean fit wall [s] | mean fit CPU [s] | full-grid fits (4 R × 4 sizes × 5 draws) | "
+              "full-grid CPU [s] (extrapolated) |", "|---|---|---|---|---|---|"]
     total = 0.0
     for model, c in sorted(coeff.items()):
         cpu = sum(c * _cost_units(model, n, FULL["max_iter"]) for n in FULL["sizes"]) * FULL["draws"] * len(SIM_RANGES)
         total += cpu
         measured = [r.wall_s for s, r in fitted if s.model == model]
-        lines.append(f"| {MODEL_LABELS[model]} | {len(measured)} | {np.mean(measured):.1f} | "
+        cpu_times = [r.cpu_s for s, r in fitted if s.model == model]
+        lines.append(f"| {MODEL_LABELS[model]} | {len(measured)} | {np.mean(measured):.1f} | {np.mean(cpu_times):.1f} | "
                      f"{len(FULL['sizes']) * FULL['draws'] * len(SIM_RANGES)} | {cpu:.0f} |")
     lines += ["", f"Full simulated grid ({FULL['max_iter']} iterations, the models above): about "
               f"{total:.0f} CPU-s, i.e. **{total / workers / 60:.0f} min wall on {workers} workers** "
