@@ -33,6 +33,13 @@ def eval_goals(task: Any, seed: int, n: int) -> tuple[list[int], list[np.ndarray
     return seeds, [task.sample_goal_offset(np.random.default_rng(s)) for s in seeds]
 
 
+class OnRawEnv:
+    """Marks a policy that reads the raw true-env observation (e.g. SAC trained on the true sim)."""
+
+    def __init__(self, policy: Any) -> None:
+        self.policy = policy
+
+
 class ScriptedMinJerk(OpenLoop):
     """Open-loop min-jerk moves to a list of goals, one goal per episode (``reset()`` advances)."""
 
@@ -63,7 +70,9 @@ def evaluate_on_true_sim(policies: dict[str, Any], model: Any, task: Any, n_goal
     """Each policy on the same ``n_goals`` seeded goals of the true deadline-transport env.
 
     ``policies`` maps a name to a latent policy (``obs -> meters`` on the latent layout), or to the
-    string ``"scripted"`` (the open-loop min-jerk move, best duration 0.3 × deadline), or ``"random"``.
+    string ``"scripted"`` (the open-loop min-jerk move, best duration 0.3 × deadline), ``"random"``, or
+    an :class:`OnRawEnv` (a policy on the raw env's own observation). ``model`` may be None when no
+    latent policy is given.
     """
     seeds, goals = eval_goals(task, seed, n_goals)
     env = ClothDeadlineTransportEnv(task=task)
@@ -75,6 +84,8 @@ def evaluate_on_true_sim(policies: dict[str, Any], model: Any, task: Any, n_goal
             if isinstance(policy, str) and policy == SCRIPTED:
                 batch = run_episodes(env, ScriptedMinJerk(goals, task.episode_steps), seeds, goal_offsets=goals,
                                      progress=name if progress else False)
+            elif isinstance(policy, OnRawEnv):
+                batch = run_episodes(env, policy.policy, seeds, goal_offsets=goals, progress=name if progress else False)
             elif isinstance(policy, str) and policy == "random":
                 batch = run_episodes(env, RandomPolicy(seed=seed), seeds, goal_offsets=goals,
                                      progress=name if progress else False)

@@ -136,14 +136,22 @@ def run_mbrl(config: MBRLConfig, out_dir: str | Path, resume: bool = False,
         log, data = _load_state(out, config) if resume else ([], None)
         if data is None:
             data = initial_episodes(env, config.initial_episodes, config.seed, config.action_noise)
-            new = data
-        else:
-            new = EpisodeBatch()
         bar = tqdm(range(len(log), config.iterations), desc="MBRL iterations", disable=not progress)
+        previous_model = None
+        if log:  # resuming: the last model, or (if its file does not load) the same deterministic refit
+            previous_model = _try_load_model(out)
+            if previous_model is None:
+                n_fit = log[-1]["n_fit_episodes"]
+                previous_model = fit_cloth_model(data.Ys[:n_fit], data.Us[:n_fit], config.model_kind,
+                                                 config.latent_dim, config.max_iter, config.seed)
         for it in bar:
             start = time.perf_counter()
-            previous_model = _try_load_model(out) if new.Us and log else None
-            model_error = open_loop_error(previous_model, new) if previous_model is not None else float("nan")
+            model_error = float("nan")
+            if log:  # the previous model on the episodes added since it was fitted
+                n_fit = log[-1]["n_fit_episodes"]
+                new = EpisodeBatch(Ys=data.Ys[n_fit:], Us=data.Us[n_fit:])
+                model_error = open_loop_error(previous_model, new) if previous_model is not None else float("nan")
+            n_fit_episodes = len(data.Us)
             model = fit_cloth_model(data.Ys, data.Us, config.model_kind, config.latent_dim, config.max_iter,
                                     config.seed)
             wrapped = LatentObservationWrapper(env, model)
@@ -163,10 +171,11 @@ def run_mbrl(config: MBRLConfig, out_dir: str | Path, resume: bool = False,
                 "real_steps": int(real_steps), "eval_steps": evaluation.n_steps,
                 "model_error_new_episodes": model_error,
                 "filter_reconstruction_error": float(np.nanmean(evaluation.reconstruction_error)),
-                "n_training_episodes": len(data.Us), "wall_s": time.perf_counter() - start,
+                "n_fit_episodes": n_fit_episodes, "wall_s": time.perf_counter() - start,
             })
             model.save(out / "model.pt")
             _save_state(out, config, log, data)
+            previous_model = model
             bar.set_postfix(success=f"{summary['success_rate']:.2f}", steps=real_steps)
         return log
     finally:

@@ -7,7 +7,8 @@ step for the whole batch), scores them with the task's own reward on the decoded
 meshes, and refits the Gaussian to the ``n_elites`` best. The score of a sequence is
 
     Σ_t task.step_reward(mesh_t, goal, mesh_{t−1})
-    + terminal_weight · [ −distance_T / success_threshold − speed_T / speed_threshold ]   (if the deadline is in the horizon)
+    − terminal_weight · mean over the last ``terminal_steps`` steps t ≤ T of
+        [ distance_t / success_threshold + speed_t / speed_threshold ]          (if the deadline T is in the horizon)
     − variance_penalty · Σ_t mean_j v_x,j(t)                                              (stay where the model knows)
 
 :class:`MPCPolicy` re-plans every step from a latent observation ``[x | ee | goal features]``,
@@ -37,27 +38,33 @@ class CEMPlanner:
         model: fitted :class:`agents.ClothModel` (or a path).
         task: the task whose reward is optimised.
         horizon: planning horizon, control steps (capped by the steps left in the episode).
-        n_samples, n_elites, n_iters: CEM population, elite count and iterations per plan.
+        n_samples, n_elites, n_iters: CEM population, elite count (default: a tenth of the
+            population, at least 2) and iterations per plan.
         init_std: initial action std, m per step.
         momentum: weight of the previous Gaussian when refitting to the elites (0 = elites only).
         terminal_weight: weight of the normalised terminal cost at the deadline.
         variance_penalty: weight of the summed predictive latent variance (0 disables it).
         max_delta: action bound, m per step.
+        terminal_steps: the terminal cost is averaged over the last ``terminal_steps`` steps before
+            the deadline (> 1 asks the cloth to be settled a little early: robust to model error).
         knot_steps: the sampled perturbations are smooth: drawn every ``knot_steps`` steps and
             linearly interpolated in between (1 = white noise). Jittery actions shake the cloth.
         seed: seed of the sampling.
     """
 
     def __init__(self, model: Any, task: Any = None, horizon: int = 30, n_samples: int = 256,
-                 n_elites: int = 24, n_iters: int = 4, init_std: float = 0.05, momentum: float = 0.1,
+                 n_elites: int | None = None, n_iters: int = 4, init_std: float = 0.01, momentum: float = 0.1,
                  terminal_weight: float = 1.0, variance_penalty: float = 0.0,
-                 max_delta: float = DEFAULT_MAX_DELTA, knot_steps: int = 3, seed: int | None = 0) -> None:
+                 max_delta: float = DEFAULT_MAX_DELTA, terminal_steps: int = 1, knot_steps: int = 3,
+                 seed: int | None = 0) -> None:
         self.model = load_model(model)
         self.task = check_task(task)
         for name, value, low in [("horizon", horizon, 1), ("n_samples", n_samples, 2), ("n_iters", n_iters, 1),
-                                 ("knot_steps", knot_steps, 1)]:
+                                 ("knot_steps", knot_steps, 1), ("terminal_steps", terminal_steps, 1)]:
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
                 raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+        if n_elites is None:
+            n_elites = max(2, int(n_samples) // 10) if n_samples >= 4 else 1
         if not (1 <= n_elites <= n_samples):
             raise ValueError(f"n_elites must be in [1, n_samples={n_samples}], got {n_elites!r}")
         for name, value in [("init_std", init_std), ("max_delta", max_delta)]:
@@ -72,7 +79,7 @@ class CEMPlanner:
         self.init_std, self.momentum, self.max_delta = float(init_std), float(momentum), float(max_delta)
         self.terminal_weight, self.variance_penalty = float(terminal_weight), float(variance_penalty)
         self.E = int(self.model.control_dim)
-        self.knot_steps = int(knot_steps)
+        self.knot_steps, self.terminal_steps = int(knot_steps), int(terminal_steps)
         self.generator = torch.Generator().manual_seed(0 if seed is None else int(seed))
         self.rest_mesh = self.model.decode(torch.as_tensor(self.model.x0)[None],
                                            torch.as_tensor(self.model.ee0)[None])[0][0].double()
@@ -86,7 +93,9 @@ class CEMPlanner:
         E_pos = ee.expand(N, -1).clone()
         previous = self.model.decode(X[:1], E_pos[:1])[0].double().expand(N, -1)
         total = torch.zeros(N, dtype=torch.float64)
+        terminal = torch.zeros(N, dtype=torch.float64)
         task = self.task
+        k_terminal = min(self.terminal_steps, H)
         for t in range(H):
             mean, var = self.model.dynamics(X, U[:, t])
             X = mean.double()
@@ -95,14 +104,19 @@ class CEMPlanner:
             total = total + task.step_reward(mesh, goal, previous)
             if self.variance_penalty > 0:
                 total = total - self.variance_penalty * var.double().mean(dim=1)
-            if t < H - 1:
-                previous = mesh
+            if deadline_in_horizon and t >= H - k_terminal:
+                terminal = terminal + self._terminal_cost(mesh, goal, previous) / k_terminal
+            previous = mesh
         if deadline_in_horizon and self.terminal_weight > 0:
-            terminal = mean_node_distance(mesh, goal) / task.success_threshold
-            if isinstance(task, DeadlineTransportTask):
-                terminal = terminal + task.speed(mesh, previous) / task.speed_threshold
             total = total - self.terminal_weight * terminal
         return total
+
+    def _terminal_cost(self, mesh: torch.Tensor, goal: torch.Tensor, previous: torch.Tensor) -> torch.Tensor:
+        """distance / success_threshold (+ speed / speed_threshold for the deadline task), [N]."""
+        cost = mean_node_distance(mesh, goal) / self.task.success_threshold
+        if isinstance(self.task, DeadlineTransportTask):
+            cost = cost + self.task.speed(mesh, previous) / self.task.speed_threshold
+        return cost
 
     def plan(self, x: Any, ee: Any, goal_offset: Any, steps_left: int | None = None,
              init: np.ndarray | None = None) -> np.ndarray:

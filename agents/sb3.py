@@ -6,11 +6,12 @@
 - :func:`train_on_true_sim`: SAC (or PPO) directly on ``ClothDeadlineTransport-v0`` (its own
   flat observation: mesh, node velocities, goal features), budget in true-sim steps.
 
-Both are seeded; ``progress=True`` shows SB3's progress bar (tqdm + rich).
+Both are seeded; ``progress=True`` shows a tqdm bar over the training steps.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -56,13 +57,37 @@ def train_in_surrogate(model: Any, task: Any = None, algo: str = "ppo", total_st
     vec.seed(seed)
     kwargs = {**default_hyperparameters(algo, n_envs, vec.core.episode_steps), **hyperparameters}
     agent = cls("MlpPolicy", vec, seed=seed, verbose=0, device="cpu", **kwargs)
-    agent.learn(total_timesteps=int(total_steps), progress_bar=progress)
+    agent.learn(total_timesteps=int(total_steps), callback=_progress(progress, total_steps, f"{algo.upper()} in the surrogate"))
     return agent
 
 
+def _progress(enabled: bool, total: int, desc: str) -> Any:
+    """A tqdm bar over SB3 timesteps as a callback (SB3's own bar needs ``rich``), or None."""
+    if not enabled:
+        return None
+    from stable_baselines3.common.callbacks import BaseCallback
+    from tqdm.auto import tqdm
+
+    class _Bar(BaseCallback):
+        def _on_training_start(self) -> None:
+            self.bar = tqdm(total=int(total), desc=desc, unit="step")
+
+        def _on_step(self) -> bool:
+            self.bar.update(self.num_timesteps - self.bar.n)
+            return True
+
+        def _on_training_end(self) -> None:
+            self.bar.close()
+
+    return _Bar()
+
+
 def train_on_true_sim(task: Any = None, algo: str = "sac", total_steps: int = 2_000, seed: int = 0,
-                      progress: bool = False, **hyperparameters: Any) -> Any:
-    """Model-free baseline: SB3 ``algo`` on the true ``ClothDeadlineTransportEnv`` for ``total_steps`` steps."""
+                      progress: bool = False, eval_every: int | None = None,
+                      eval_fn: Callable[[Any, int], None] | None = None, **hyperparameters: Any) -> Any:
+    """Model-free baseline: SB3 ``algo`` on the true ``ClothDeadlineTransportEnv`` for ``total_steps`` steps.
+
+    ``eval_fn(agent, steps)`` is called every ``eval_every`` true-sim steps (learning curves)."""
     from cloth_gym.envs import ClothDeadlineTransportEnv
 
     cls = _algo_class(algo)
@@ -72,7 +97,20 @@ def train_on_true_sim(task: Any = None, algo: str = "sac", total_steps: int = 2_
         kwargs.update(gradient_steps=hyperparameters.get("gradient_steps", 1),
                       learning_starts=hyperparameters.get("learning_starts", min(500, total_steps // 4)))
     agent = cls("MlpPolicy", env, seed=seed, verbose=0, device="cpu", **kwargs)
-    agent.learn(total_timesteps=int(total_steps), progress_bar=progress)
+    callback = None
+    if eval_every is not None and eval_fn is not None:
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        class _Every(BaseCallback):
+            def _on_step(self) -> bool:
+                if self.num_timesteps % int(eval_every) == 0:
+                    eval_fn(self.model, self.num_timesteps)
+                return True
+
+        callback = _Every()
+    bar = _progress(progress, total_steps, f"{algo.upper()} on the true sim")
+    callbacks = [c for c in (callback, bar) if c is not None]
+    agent.learn(total_timesteps=int(total_steps), callback=callbacks or None)
     return agent
 
 

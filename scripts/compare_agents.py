@@ -1,0 +1,135 @@
+"""Model-based vs model-free on the deadline transport, judged on the true sim.
+
+- learning curves (true-sim success rate and final distance vs real env steps) of the model-based
+  loop (:mod:`agents.mbrl`, CEM MPC in a CGPDM ClothModel) and of SAC trained directly on the true
+  sim (budget ``--sac-steps``);
+- a final table on ``--goals`` seeded goals (mean ± 95 % CI): the loop's last agent, SAC on the true
+  sim, PPO trained in the CGPDM surrogate and in a PCALinear surrogate (same data, what the CGPDM
+  buys), the scripted min-jerk move and a random policy.
+
+    OMP_NUM_THREADS=1 python scripts/compare_agents.py --goals 50
+
+Writes ``learning_curves.png``, ``compare_agents.md``/``.csv`` and ``curves.json`` under ``--out-dir``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from agents.evaluation import SCRIPTED, OnRawEnv, eval_goals, evaluate_on_true_sim, markdown_table, write_tables
+from agents.mbrl import MBRLConfig, fit_cloth_model, mpc_agent, run_mbrl
+from agents.rollouts import EpisodeBatch, run_episodes
+from agents.sb3 import SB3Policy, train_in_surrogate, train_on_true_sim
+from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask
+from cloth_gym.utils import atomic_open
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--goals", type=int, default=50, help="seeded goals of the final table")
+    parser.add_argument("--curve-goals", type=int, default=10, help="goals per learning-curve point")
+    parser.add_argument("--iterations", type=int, default=2, help="model-based loop iterations")
+    parser.add_argument("--initial-episodes", type=int, default=6)
+    parser.add_argument("--sac-steps", type=int, default=2_000, help="true-sim steps of model-free SAC")
+    parser.add_argument("--sac-eval-every", type=int, default=500)
+    parser.add_argument("--ppo-steps", type=int, default=200_000, help="surrogate steps of PPO")
+    parser.add_argument("--n-samples", type=int, default=64, help="CEM samples of the MPC agent")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out-dir", type=Path, default=REPO_ROOT / "outputs" / "compare_agents")
+    return parser.parse_args(argv)
+
+
+def sac_curve(task, args) -> tuple[list[dict], object]:
+    seeds, goals = eval_goals(task, args.seed, args.curve_goals)
+    env = ClothDeadlineTransportEnv(task=task)
+    points: list[dict] = []
+
+    def evaluate(agent, steps):
+        batch = run_episodes(env, SB3Policy(agent), seeds, goal_offsets=goals)
+        points.append({"real_steps": steps, **{k: v for k, v in batch.summary().items() if k != "steps"}})
+        print(f"SAC on the true sim: {steps} steps -> success {points[-1]['success_rate']:.2f}", flush=True)
+
+    agent = train_on_true_sim(task, "sac", args.sac_steps, seed=args.seed, progress=True,
+                              eval_every=args.sac_eval_every, eval_fn=evaluate)
+    env.close()
+    return points, agent
+
+
+def plot_curves(curves: dict[str, list[dict]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    for name, pts in curves.items():
+        steps = [p["real_steps"] for p in pts]
+        axes[0].plot(steps, [p["success_rate"] for p in pts], "o-", label=name)
+        axes[1].plot(steps, [p["final_distance"] for p in pts], "o-", label=name)
+    axes[0].set_ylabel("true-sim success rate")
+    axes[1].set_ylabel("true-sim final distance (m)")
+    for ax in axes:
+        ax.set_xlabel("real (true-sim) env steps")
+        ax.set_xscale("log")
+        ax.grid(alpha=0.3)
+    axes[0].legend()
+    fig.tight_layout()
+    with atomic_open(path, "wb") as fh:
+        fig.savefig(fh, format="png", dpi=120)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    args = parse_args(argv)
+    torch.set_num_threads(1)
+    out = args.out_dir
+    task = DeadlineTransportTask()
+    start = time.perf_counter()
+    config = MBRLConfig(iterations=args.iterations, initial_episodes=args.initial_episodes,
+                        eval_goals=args.curve_goals, n_samples=args.n_samples, seed=args.seed)
+    log = run_mbrl(config, out / "mbrl", resume=True)
+    mbrl_points = [{"real_steps": r["real_steps"], "success_rate": r["success_rate"],
+                    "final_distance": r["final_distance"]} for r in log]
+    print(f"model-based loop: {time.perf_counter() - start:.0f} s", flush=True)
+    sac_points, sac_agent = sac_curve(task, args)
+    curves = {"model-based (CGPDM + CEM MPC)": mbrl_points, "SAC on the true sim": sac_points}
+    with atomic_open(out / "curves.json", "w") as fh:
+        json.dump(curves, fh, indent=1)
+    plot_curves(curves, out / "learning_curves.png")
+
+    with np.load(out / "mbrl" / "episodes.npz") as raw:
+        data = EpisodeBatch(Ys=[raw[f"Y{i}"] for i in range(int(raw["n"]))],
+                            Us=[raw[f"U{i}"] for i in range(int(raw["n"]))])
+    n_fit = log[-1]["n_fit_episodes"]  # the loop's last model: a deterministic fit on these episodes
+    cgpdm_model = fit_cloth_model(data.Ys[:n_fit], data.Us[:n_fit], kind="cgpdm", seed=args.seed)
+    data = EpisodeBatch(Ys=data.Ys[:n_fit], Us=data.Us[:n_fit])
+    pca_model = fit_cloth_model(data.Ys, data.Us, kind="pca", latent_dim=3)
+    ppo_cgpdm = train_in_surrogate(cgpdm_model, task, "ppo", args.ppo_steps, n_envs=512, seed=args.seed)
+    ppo_pca = train_in_surrogate(pca_model, task, "ppo", args.ppo_steps, n_envs=512, seed=args.seed)
+    steps = sum(len(U) for U in data.Us)  # real steps behind these models
+    rows = evaluate_on_true_sim({
+        f"model-based: CEM MPC in the CGPDM ({steps} real steps)": mpc_agent(cgpdm_model, task, args.n_samples,
+                                                                              seed=args.seed),
+        f"PPO in the CGPDM surrogate ({steps} real steps)": SB3Policy(ppo_cgpdm),
+        "scripted min-jerk": SCRIPTED,
+        "random": "random",
+        f"SAC on the true sim ({args.sac_steps} real steps)": OnRawEnv(SB3Policy(sac_agent)),
+    }, cgpdm_model, task, n_goals=args.goals, seed=args.seed)
+    rows += evaluate_on_true_sim({f"PPO in the PCALinear surrogate ({steps} real steps)": SB3Policy(ppo_pca)},
+                                 pca_model, task, n_goals=args.goals, seed=args.seed)
+    print("\n" + markdown_table(rows, task))
+    write_tables(rows, task, out / "compare_agents")
+    print(f"total {time.perf_counter() - start:.0f} s; wrote {out}")
+    return rows
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,59 @@
+"""The model-based loop on the deadline transport: collect, refit, plan in the model, judge on the true sim, repeat.
+
+See :mod:`agents.mbrl`. Writes ``log.json`` (per iteration: true-sim return, final distance, success
+rate, real steps so far, model error on the new episodes), ``episodes.npz`` and ``model.pt`` under
+``--out-dir`` after every iteration; ``--resume`` continues an interrupted run.
+
+    OMP_NUM_THREADS=1 python scripts/mbrl.py --iterations 3 --eval-goals 10
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import torch
+
+from agents.mbrl import MBRLConfig, run_mbrl
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    defaults = MBRLConfig()
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--iterations", type=int, default=defaults.iterations)
+    parser.add_argument("--initial-episodes", type=int, default=defaults.initial_episodes,
+                        help="true episodes of each kind (oscillation law, noisy min-jerk) before the first fit")
+    parser.add_argument("--episodes-per-iter", type=int, default=defaults.episodes_per_iter,
+                        help="agent + noise episodes added per iteration")
+    parser.add_argument("--eval-goals", type=int, default=defaults.eval_goals, help="true-sim evaluation goals")
+    parser.add_argument("--action-noise", type=float, default=defaults.action_noise, help="exploration std, m")
+    parser.add_argument("--inner", choices=["cgpdm", "pca"], default=defaults.model_kind)
+    parser.add_argument("--n-samples", type=int, default=defaults.n_samples, help="CEM samples")
+    parser.add_argument("--variance-penalty", type=float, default=defaults.variance_penalty)
+    parser.add_argument("--seed", type=int, default=defaults.seed)
+    parser.add_argument("--resume", action="store_true", help="continue from --out-dir's checkpoint")
+    parser.add_argument("--out-dir", type=Path, default=REPO_ROOT / "outputs" / "mbrl")
+    return parser.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    args = parse_args(argv)
+    torch.set_num_threads(1)
+    config = MBRLConfig(iterations=args.iterations, initial_episodes=args.initial_episodes,
+                        episodes_per_iter=args.episodes_per_iter, eval_goals=args.eval_goals,
+                        action_noise=args.action_noise, model_kind=args.inner, n_samples=args.n_samples,
+                        variance_penalty=args.variance_penalty, seed=args.seed)
+    log = run_mbrl(config, args.out_dir, resume=args.resume)
+    print("\n| iteration | real steps | success rate | final distance (m) | final speed (m/s) | return | "
+          "model error on new episodes (m) | filter recon. error (m) |\n|---|---|---|---|---|---|---|---|")
+    for row in log:
+        print(f"| {row['iteration']} | {row['real_steps']} | {row['success_rate']:.2f} | {row['final_distance']:.3f} | "
+              f"{row['final_speed']:.3f} | {row['true_return']:.2f} | {row['model_error_new_episodes']:.3f} | "
+              f"{row['filter_reconstruction_error']:.4f} |")
+    return log
+
+
+if __name__ == "__main__":
+    main()
