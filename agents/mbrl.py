@@ -88,10 +88,11 @@ def initial_episodes(env: Any, n: int, seed: int, action_noise: float = 0.02) ->
 
 
 def mpc_agent(model: Any, task: Any, n_samples: int = 96, n_iters: int = 3, variance_penalty: float = 0.0,
-              seed: int = 0) -> MPCPolicy:
-    """The model-based agent: CEM MPC over ``model`` re-planning every step."""
+              seed: int = 0, terminal_steps: int = 3) -> MPCPolicy:
+    """The model-based agent: CEM MPC over ``model`` re-planning every step (warm start: the min-jerk move;
+    terminal cost over the last 3 steps, which measured better on the true sim than the last step alone)."""
     planner = CEMPlanner(model, task, horizon=task.episode_steps, n_samples=n_samples, n_iters=n_iters,
-                         variance_penalty=variance_penalty, seed=seed)
+                         variance_penalty=variance_penalty, terminal_steps=terminal_steps, seed=seed)
     return MPCPolicy(planner)
 
 

@@ -17,20 +17,18 @@ Writes ``qualify_task.md`` / ``.csv`` under ``--out-dir`` and prints the table.
 from __future__ import annotations
 
 import argparse
-import csv
 import time
 from pathlib import Path
 
 import numpy as np
 
 from agents.baselines import MinJerkController, RandomPolicy
+from agents.evaluation import markdown_table, summarize, write_tables
 from agents.mbrl import eval_seeds, fit_cloth_model, initial_episodes, mpc_agent
 from agents.rollouts import OpenLoop, run_episodes
-from agents.stats import mean_ci
 from agents.surrogate import CGPDMSurrogateEnv
 from agents.wrappers import LatentObservationWrapper
 from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask
-from cloth_gym.utils import atomic_open
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
@@ -48,16 +46,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--skip-planner", action="store_true", help="only the scripted and random controllers")
     parser.add_argument("--out-dir", type=Path, default=REPO_ROOT / "outputs" / "qualify_task")
     return parser.parse_args(argv)
-
-
-def row(name: str, batch, wall: float) -> dict:
-    succ, dist, speed = (mean_ci(np.asarray(v, dtype=float)) for v in
-                         (batch.success, batch.final_distance, batch.final_speed))
-    recon = np.asarray(batch.reconstruction_error)
-    return {"controller": name, "success": succ.mean, "success_ci": succ.half_width, "final_distance_m": dist.mean,
-            "final_distance_ci": dist.half_width, "final_speed_mps": speed.mean, "final_speed_ci": speed.half_width,
-            "filter_recon_error_m": float(np.nanmean(recon)) if np.isfinite(recon).any() else float("nan"),
-            "episodes": len(batch.success), "wall_s": wall}
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
@@ -81,11 +69,11 @@ def main(argv: list[str] | None = None) -> list[dict]:
 
         start = time.perf_counter()
         batch = run_episodes(env, Scripted(), seeds, goal_offsets=goals, progress=f"min-jerk {fraction:g}")
-        rows.append(row(f"min-jerk, move = {fraction:g} × deadline", batch, time.perf_counter() - start))
+        rows.append(summarize(f"min-jerk, move = {fraction:g} × deadline", batch, time.perf_counter() - start))
         print(rows[-1], flush=True)
     start = time.perf_counter()
     batch = run_episodes(env, RandomPolicy(seed=args.seed), seeds, goal_offsets=goals, progress="random")
-    rows.append(row("random", batch, time.perf_counter() - start))
+    rows.append(summarize("random", batch, time.perf_counter() - start))
     if not args.skip_planner:
         start = time.perf_counter()
         data = initial_episodes(env, args.train_episodes, args.seed)
@@ -96,34 +84,16 @@ def main(argv: list[str] | None = None) -> list[dict]:
         start = time.perf_counter()
         wrapped = LatentObservationWrapper(env, model)
         batch = run_episodes(wrapped, agent, seeds, goal_offsets=goals, progress="MPC on the true sim")
-        rows.append(row(f"CEM MPC (CGPDM, {data.n_steps} true steps) on the true sim", batch,
+        rows.append(summarize(f"CEM MPC (CGPDM, {data.n_steps} true steps) on the true sim", batch,
                         time.perf_counter() - start))
         print(rows[-1], flush=True)
         start = time.perf_counter()
         surrogate = CGPDMSurrogateEnv(model, task=task)
         batch = run_episodes(surrogate, agent, seeds, goal_offsets=goals, progress="MPC in the surrogate")
-        rows.append(row("CEM MPC inside the surrogate (not the true sim)", batch, time.perf_counter() - start))
-    write_tables(rows, args.out_dir, task)
+        rows.append(summarize("CEM MPC inside the surrogate (not the true sim)", batch, time.perf_counter() - start))
+    print("\n" + markdown_table(rows, task))
+    write_tables(rows, task, args.out_dir / "qualify_task")
     return rows
-
-
-def write_tables(rows: list[dict], out_dir: Path, task: DeadlineTransportTask) -> None:
-    header = (f"Deadline transport ({task.deadline_steps} steps, goals ±{task.goal_range[0]} m × "
-              f"±{task.goal_range[1]} m; success: distance < {task.success_threshold} m and mean node speed "
-              f"< {task.speed_threshold} m/s at the last step); mean ± 95 % CI over {rows[0]['episodes']} goals\n\n"
-              "| controller | success rate | final distance (m) | final speed (m/s) | filter recon. error (m) | wall (s) |\n"
-              "|---|---|---|---|---|---|\n")
-    lines = [f"| {r['controller']} | {r['success']:.2f} ± {r['success_ci']:.2f} | {r['final_distance_m']:.3f} ± "
-             f"{r['final_distance_ci']:.3f} | {r['final_speed_mps']:.3f} ± {r['final_speed_ci']:.3f} | "
-             f"{r['filter_recon_error_m']:.4f} | {r['wall_s']:.0f} |" for r in rows]
-    text = header + "\n".join(lines) + "\n"
-    print("\n" + text)
-    with atomic_open(out_dir / "qualify_task.md", "w") as fh:
-        fh.write(text)
-    with atomic_open(out_dir / "qualify_task.csv", "w") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
 
 
 if __name__ == "__main__":

@@ -192,3 +192,37 @@ def test_deadline_goal_features_and_protocol():
 def test_bad_deadline_parameters_raise_value_error(kwargs, field):
     with pytest.raises(ValueError, match=field):
         DeadlineTransportTask(**kwargs)
+
+
+# ----------------------------------------------------------------------------- the deadline env
+def test_deadline_env_registered_checked_and_observation_layout():
+    import gymnasium as gym
+    from gymnasium.utils.env_checker import check_env
+
+    import cloth_gym  # noqa: F401
+    from cloth_gym import ClothDeadlineTransportEnv
+
+    task = DeadlineTransportTask(deadline_steps=4)
+    env = gym.make("cloth_gym/ClothDeadlineTransport-v0", task=task)
+    try:
+        assert isinstance(env.unwrapped, ClothDeadlineTransportEnv) and env.unwrapped.episode_steps == 4
+        check_env(env.unwrapped, skip_render_check=True)
+        obs, info = env.reset(seed=0, options={"goal_offset": (0.2, -0.1)})
+        assert obs.shape == (2 * 192 + 3,) and np.all(obs[192:384] == 0)
+        np.testing.assert_allclose(obs[384:], [0.2, -0.1, 1.0], atol=1e-6)
+        for t in range(4):
+            prev = obs[:192].astype(np.float64)
+            obs, reward, terminated, truncated, info = env.step(np.array([0.05, 0.0], dtype=np.float32))
+            np.testing.assert_allclose(obs[192:384], (obs[:192] - prev) / 0.05, atol=1e-3)
+            assert info["speed"] == pytest.approx(float(mean_node_speed(obs[:192].astype(np.float64), prev, 0.05)),
+                                                  rel=1e-5)
+            assert reward == pytest.approx(-(info["distance"] + task.speed_weight * info["speed"]), rel=1e-6)
+            assert truncated == (t == 3) and not terminated
+            assert obs[-1] == pytest.approx((3 - t) / 4)
+        assert info["is_success"] is False  # moved 0.2 m at the deadline, still moving
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="episode_steps"):
+        ClothDeadlineTransportEnv(episode_steps=10)
+    with pytest.raises(TypeError, match="task"):
+        ClothDeadlineTransportEnv(task=TransportTask())
