@@ -132,7 +132,14 @@ def load_cgpdm(cls: type[CGPDM], path: str | os.PathLike, device: str | torch.de
             stored[key] = check_stored(cached, f"cached tensor {key!r}", model.dtype)
         refresh_cache(model)  # from the stored parameters
         for key in CACHE_KEYS:
-            check_close(stored[key], getattr(model, f"_{key}"), f"cached tensor {key!r}", model.dtype)
+            recomputed = getattr(model, f"_{key}")
+            if key == "linear_encoder":
+                # A least-squares solution is not unique when Y is rank-deficient (N < D, constant
+                # columns): compare what it computes on the training data, which is unique.
+                check_close(model._Yc @ stored[key], model._Yc @ recomputed, f"cached tensor {key!r}",
+                            model.dtype)
+            else:
+                check_close(stored[key], recomputed, f"cached tensor {key!r}", model.dtype)
             setattr(model, f"_{key}", stored[key])
         history = body["history"]
         model.loss_history = [float(v) for v in history["loss_history"]]

@@ -31,6 +31,7 @@ __all__ = ["CACHE_KEYS", "RolloutMixin", "cache_shapes", "decode", "decode_mean"
            "refresh_cache"]
 
 #: The cached predictive tensors (attributes ``_<key>`` of a fitted CGPDM, stored in its model file).
+_ENCODER_RCOND = 1e-9  # singular values below this × the largest are dropped by the linear encoder
 CACHE_KEYS = ("L_y", "alpha_y", "L_x", "alpha_x", "Delta_train", "X_tilde_train", "linear_encoder")
 DECODE_CHUNK_ELEMENTS = 1 << 20  # rows × N per decoding chunk (≈ 8 MB of kernel in float64)
 
@@ -152,8 +153,10 @@ def refresh_cache(model: CGPDM) -> None:
     model._X_tilde_train = torch.cat([X_in, model._U_in], dim=1)
     model._L_x = linalg.cholesky(model.kernel_x(model._X_tilde_train), "K_x")
     model._alpha_x = linalg.cholesky_solve(model._L_x, model._Delta_train)
-    # Least-squares linear map Y_c -> X: one of encode's warm starts.
-    model._linear_encoder = torch.linalg.lstsq(model._Yc, X).solution
+    # Least-squares linear map Y_c -> X: one of encode's warm starts. SVD-based with a relative
+    # cutoff: Y_c is often rank-deficient (N < D, constant held-corner columns), and a rank
+    # decided at machine precision flips with BLAS rounding (threads, processes).
+    model._linear_encoder = torch.linalg.lstsq(model._Yc, X, rcond=_ENCODER_RCOND, driver="gelsd").solution
     model._fitted = True
 
 
