@@ -95,8 +95,9 @@ def test_surrogate_clips_actions_like_the_true_env(model):
 def test_both_envs_pass_gymnasium_and_sb3_check_env(model):
     surrogate = gym.make("cloth_gym/CGPDMSurrogate-v0", model=model, task=TASK)
     true = LatentObservationWrapper(gym.make("cloth_gym/ClothDeadlineTransport-v0", task=TASK), model)
-    for env in (surrogate, true):
-        gym_check_env(env.unwrapped if env is surrogate else env, skip_render_check=True)
+    for env in (surrogate, true):  # what gym.make returns (and the true env wrapped for latents)
+        gym_check_env(env, skip_render_check=True)
+        sb3_check_env(env, warn=True)
         sb3_check_env(NormalizeAction(env), warn=True)
 
 
