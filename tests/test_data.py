@@ -475,16 +475,15 @@ def test_rollout_follows_the_trajectory_convention():
 
 
 def test_collection_flags_unstable_trajectories_and_keeps_meshes_finite(tmp_path):
-    # Stiff undamped springs on a feather-light, unsettled cloth at 240 Hz: the explicit integrator blows up.
-    exploding = ClothConfig(
-        mass=1e-3, elastic_stiffness=1e5, damping_stiffness=0.0, bending_stiffness=1e5, air_drag=0.0, physics_hz=240.0, settle_time=0.0
-    )
-    dataset = collect_datasets([60.0], n_trajectories=2, seed=0, n_steps=30, config=exploding, workers=1, progress=False)[60.0]
+    # Every validated config is simulable, so the blow-up comes from the hands: 20 m jumps per
+    # 0.05 s step (400 m/s) leave the cloth behind, which the sim flags as unstable.
+    dataset = collect_datasets([60.0], n_trajectories=2, seed=0, n_steps=30, amplitude=20.0, workers=1,
+                               progress=False)[60.0]
     assert dataset.unstable.all()
     assert np.all(np.isfinite(dataset.Y))
     np.testing.assert_array_equal(dataset.Y[:, -1], dataset.Y[:, -2])  # rows after the blow-up hold the last finite mesh
     loaded = load_dataset(save_dataset(dataset, tmp_path / "unstable.npz"))
-    assert loaded.unstable.all() and loaded.config["cloth"]["elastic_stiffness"] == 1e5
+    assert loaded.unstable.all() and loaded.config["collection"]["amplitude_m"] == 20.0
 
 
 # --- frame plots -------------------------------------------------------------------------------

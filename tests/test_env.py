@@ -449,24 +449,19 @@ def test_custom_task_sets_goal_range_and_threshold():
 
 
 # ----------------------------------------------------------------------------- faults, rendering, lifecycle
-def _exploding_config() -> ClothConfig:
-    """Stiff undamped springs on a feather-light cloth at the lowest physics rate: the explicit
-    integrator blows up within a few physics steps. Settling lasts one physics step, so the
-    sim can be built and the blow-up happens inside ``env.step``."""
-    return ClothConfig(
-        mass=1e-3, elastic_stiffness=1e5, damping_stiffness=0.0, bending_stiffness=1e5, air_drag=0.0,
-        physics_hz=240.0, settle_time=1 / 240,
-    )
+# Every validated ClothConfig is simulable, so the blow-up comes from the hands: with
+# max_delta = 20 m per 0.05 s step (400 m/s) the cloth is left behind and flagged unstable.
+EXPLODING_DELTA = 20.0
 
 
 @pytest.mark.parametrize("env_cls", [ClothDynamicsEnv, ClothTransportEnv])
 def test_instability_truncates_with_flag_and_finite_observation(env_cls):
-    env = env_cls(config=_exploding_config())
+    env = env_cls(max_delta=EXPLODING_DELTA)
     try:
         obs, _ = env.reset(seed=0)
         rng = np.random.default_rng(0)
         for t in range(env.episode_steps):
-            obs, reward, terminated, truncated, info = env.step(rng.uniform(-0.1, 0.1, size=2))
+            obs, reward, terminated, truncated, info = env.step(rng.uniform(-EXPLODING_DELTA, EXPLODING_DELTA, size=2))
             assert np.all(np.isfinite(_flat(obs))) and obs in env.observation_space and np.isfinite(reward)
             if truncated:
                 break

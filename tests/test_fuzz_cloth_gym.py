@@ -475,10 +475,6 @@ def test_fuzz_config_validation_names_the_field(changes):
             assert math.isfinite(value), field
 
 
-@pytest.mark.xfail(
-    raises=OverflowError, strict=False,
-    reason="known defect, reported to the sim owner: ClothConfig.validate calls math.isfinite on ints > 1e308",
-)
 @pytest.mark.parametrize(
     ("field", "value"),
     [("n_side", 10**400), ("mass", 10**400), ("physics_hz", -(10**400)), ("initial_ee_position", (10**400, 0.0, 0.0))],

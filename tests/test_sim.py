@@ -161,22 +161,43 @@ def test_same_actions_give_identical_meshes_across_instances():
 
 
 # ---------------------------------------------------------------------- faults
-def test_instability_is_detected_and_never_returns_nan():
-    # Absurdly stiff springs at the lowest physics rate, started flat: explodes at once.
-    config = ClothConfig(physics_hz=240.0, elastic_stiffness=1e4, settle_time=0.0, air_drag=0.0)
-    with ClothSim(config) as cloth:
-        before = cloth.mesh
-        after = cloth.step(np.array([0.0, 0.1, 0.0]))
-        assert cloth.unstable
-        assert np.isfinite(after).all() and np.isfinite(cloth.mesh).all()
-        np.testing.assert_array_equal(after, before)  # the last sound mesh
-        with pytest.raises(RuntimeError, match="unstable"):
-            cloth.step(np.zeros(3))
-        cloth.reset()
-        assert not cloth.unstable and cloth.time == 0.0
+def test_instability_is_detected_and_never_returns_nan(sim):
+    # Every validated config is simulable; a 20 m jump of the hands in one 0.05 s step
+    # (400 m/s) leaves the cloth behind.
+    before = sim.reset()
+    after = sim.step(np.array([0.0, 20.0, 0.0]))
+    assert sim.unstable and "side lengths" in sim.unstable_reason
+    assert np.isfinite(after).all() and np.isfinite(sim.mesh).all()
+    np.testing.assert_array_equal(after, before)  # the last sound mesh
+    with pytest.raises(RuntimeError, match="unstable"):
+        sim.step(np.zeros(3))
+    sim.reset()
+    assert not sim.unstable and sim.time == 0.0
 
 
-def test_unsimulable_config_fails_while_settling_and_cleans_up():
+@pytest.mark.parametrize("config", [
+    dict(elastic_stiffness=1e4), dict(mass=0.1), dict(n_side=10), dict(bending_stiffness=1000.0),
+    dict(physics_hz=240.0, air_drag=0.0), dict(damping_stiffness=100.0), dict(control_hz=1.0, n_side=16),
+])
+def test_unsimulable_combinations_are_refused_naming_the_fields(config):
+    # Each field in range, the combination not (explicit springs diverge, or an env step takes seconds).
+    with pytest.raises(ValueError, match="physics_hz"):
+        ClothConfig(**config)
+
+
+def test_stiffness_limit_is_just_below_the_measured_divergence():
+    # (elastic + bending)·dt²/m_n: 0.593 ran 100 random steps at the action bound, 0.622 diverged.
+    assert ClothConfig().stiffness_number == pytest.approx(0.415, abs=1e-3)
+    assert ClothConfig(elastic_stiffness=720.0).stiffness_number < 0.55  # validates
+    with pytest.raises(ValueError, match="elastic_stiffness"):
+        ClothConfig(elastic_stiffness=740.0)
+
+
+def test_unsimulable_config_fails_while_settling_and_cleans_up(monkeypatch):
+    import cloth_gym.sim.config as config_module
+
+    # Bypass validation (an unsimulable config no longer validates) to check the settle guard.
+    monkeypatch.setattr(config_module, "MAX_STIFFNESS_NUMBER", float("inf"))
     pattern = os.path.join(tempfile.gettempdir(), "cloth_sim_*")
     temp_dirs = len(glob.glob(pattern))
     with pytest.raises(RuntimeError, match="settling"):
@@ -204,7 +225,7 @@ def test_bad_delta_is_rejected(sim, delta):
         ("settle_time", -1.0), ("settle_tolerance", 0.0), ("instability_distance", 1.0),
         # documented ranges: values that crashed, hung or froze PyBullet
         ("mass", 1e300), ("mass", 1e-9), ("n_side", 1000), ("physics_hz", 1e9), ("solver_iterations", 10**9),
-        ("elastic_stiffness", 1e12), ("settle_time", 1e9), ("control_hz", 1e-6), ("gravity", 1e6),
+        ("elastic_stiffness", 1e12), ("settle_time", 1e9), ("n_side", 10**400), ("mass", 10**400), ("control_hz", 1e-6), ("gravity", 1e6),
         ("initial_ee_position", (0.0, 0.0, 1e12)), ("initial_bow", 0.9), ("side_length", 1e6),
         # air drag
         ("air_drag", -1.0), ("air_drag", float("nan")), ("air_drag", "strong"), ("drag_nodes", "some"),
@@ -220,7 +241,7 @@ def test_config_is_hashable_and_derives_substeps():
     config = ClothConfig(initial_ee_position=[0, 0, 1])  # a list is stored as a tuple
     assert config.initial_ee_position == (0.0, 0.0, 1.0)
     assert hash(config) == hash(dataclasses.replace(config))
-    assert ClothConfig(physics_hz=240.0, control_hz=20.0, air_drag=0.0).substeps == 12
+    assert ClothConfig(physics_hz=240.0, control_hz=20.0, air_drag=0.0, elastic_stiffness=80.0, bending_stiffness=40.0).substeps == 12
     assert ClothConfig().substeps * ClothConfig().control_dt == pytest.approx(1 / 20 * ClothConfig().substeps)
     with pytest.raises(TypeError, match="ClothConfig"):
         ClothSim({"mass": 0.3})
@@ -371,3 +392,14 @@ def test_a_cloth_that_lets_go_of_its_hands_is_flagged(sim):
     assert np.isfinite(sim.mesh).all()
     sim.reset()
     assert not sim.unstable and sim.unstable_reason is None
+
+
+def test_copying_or_pickling_a_sim_is_refused_and_the_original_survives(sim):
+    import copy
+    import pickle
+
+    sim.reset()
+    for attempt in (copy.deepcopy, copy.copy, pickle.dumps):
+        with pytest.raises(TypeError, match="ClothSim"):
+            attempt(sim)
+    assert np.isfinite(sim.step(np.array([0.0, 0.05, 0.0]))).all()

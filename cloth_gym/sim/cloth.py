@@ -195,6 +195,14 @@ class ClothSim:
         """Id of the PyBullet physics client this instance owns (or owned, once closed)."""
         return self._client_id
 
+    def __deepcopy__(self, memo: dict) -> ClothSim:
+        raise TypeError("a ClothSim owns a PyBullet client and cannot be copied: build another with "
+                        "ClothSim(sim.config), or copy the Gymnasium env (ClothEnv supports deepcopy and pickle)")
+
+    def __reduce_ex__(self, protocol: int):
+        raise TypeError("a ClothSim owns a PyBullet client and cannot be pickled or copied: build another with "
+                        "ClothSim(sim.config), or pickle the Gymnasium env (ClothEnv supports deepcopy and pickle)")
+
     def __enter__(self) -> ClothSim:
         return self
 

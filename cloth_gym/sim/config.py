@@ -17,8 +17,8 @@ MAX_COORDINATE = 1e3  # m, for initial_ee_position
 # or is not a cloth any more; inside, a numerically failing cloth is caught by ClothSim
 # (``unstable``) instead of crashing.
 FIELD_RANGES: dict[str, tuple[float, float, bool]] = {
-    "n_side": (2, 32, False),  # nodes per side
-    "solver_iterations": (1, 1000, False),
+    "n_side": (2, 16, False),  # nodes per side
+    "solver_iterations": (1, 500, False),
     "side_length": (0.05, 10.0, False),  # m
     "mass": (1e-3, 100.0, False),  # kg
     "elastic_stiffness": (0.0, 1e5, True),  # N/m
@@ -35,6 +35,11 @@ FIELD_RANGES: dict[str, tuple[float, float, bool]] = {
     "settle_tolerance": (1e-9, 1.0, False),  # m (also <= side_length / 10)
     "instability_distance": (1.5, 100.0, True),  # side lengths; a sound cloth reaches ~1.12
 }
+# Stability of PyBullet's explicit spring integration, and a bound on the work of one env step;
+# see ClothConfig.stiffness_number. The defaults: 0.415, 7e-4, 1920.
+MAX_STIFFNESS_NUMBER = 0.55
+MAX_DAMPING_NUMBER = 2.0
+MAX_WORK_PER_CONTROL_STEP = 40_000
 # A proxy that removes more than this fraction of its node's velocity per physics step is an
 # overdamped constraint, not a drag: the linear-drag model stops holding.
 MAX_DRAG_FRACTION = 0.25
@@ -136,7 +141,7 @@ class ClothConfig:
             # A list would make the frozen config unhashable; store floats in a tuple.
             try:
                 coerced = tuple(float(v) for v in self.initial_ee_position)
-            except (TypeError, ValueError):
+            except (TypeError, ValueError, OverflowError):
                 coerced = self.initial_ee_position
             object.__setattr__(self, "initial_ee_position", coerced)
         self.validate()
@@ -205,7 +210,7 @@ class ClothConfig:
                 raise ValueError(f"{name} must be an integer, got {value!r}")
         for name in FIELD_RANGES:
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
+            if isinstance(value, bool) or not isinstance(value, numbers.Real) or not _finite(value):
                 raise ValueError(f"{name} must be a finite number, got {value!r}")
             _check_range(name, value, *FIELD_RANGES[name])
         if abs(self.initial_bow) > 0.5 * self.side_length:
@@ -221,6 +226,7 @@ class ClothConfig:
                 f"physics_hz={self.physics_hz!r}, control_hz={self.control_hz!r} (ratio {ratio:g})"
             )
         self._validate_drag()
+        self._validate_simulable()
         for name in ("damping_all_directions", "use_self_collision", "use_face_contact"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
@@ -231,6 +237,41 @@ class ClothConfig:
             raise ValueError(
                 f"initial_ee_position must be 3 finite coordinates within ±{MAX_COORDINATE:g} m, got {position!r}"
             )
+
+    @property
+    def stiffness_number(self) -> float:
+        """``(elastic_stiffness + bending_stiffness)·dt² / node_mass``: PyBullet integrates the
+        spring forces explicitly, which diverges above ≈ 0.6 (measured: 0.593 stable, 0.622
+        blows up while settling, whichever of stiffness, mass, nodes or rate is changed)."""
+        return (self.elastic_stiffness + self.bending_stiffness) * self.physics_dt ** 2 / self.node_mass
+
+    @property
+    def damping_number(self) -> float:
+        """``damping_stiffness·dt / node_mass`` (measured stable up to 1.8)."""
+        return self.damping_stiffness * self.physics_dt / self.node_mass
+
+    @property
+    def work_per_control_step(self) -> int:
+        """Node updates per control step, ``substeps · n_nodes`` (the cost of one env step)."""
+        return self.substeps * self.n_nodes
+
+    def _validate_simulable(self) -> None:
+        """Combinations of in-range fields that PyBullet cannot simulate, or only for hours."""
+        fields = "elastic_stiffness, bending_stiffness, mass, n_side, physics_hz"
+        if self.stiffness_number > MAX_STIFFNESS_NUMBER:
+            raise ValueError(
+                f"{fields}: (elastic + bending stiffness)·dt²/node mass = {self.stiffness_number:.3g} exceeds "
+                f"{MAX_STIFFNESS_NUMBER} (the explicit spring integration diverges): soften the springs, "
+                f"add mass, use fewer nodes or raise physics_hz")
+        if self.damping_number > MAX_DAMPING_NUMBER:
+            raise ValueError(
+                f"damping_stiffness, mass, n_side, physics_hz: damping_stiffness·dt/node mass = "
+                f"{self.damping_number:.3g} exceeds {MAX_DAMPING_NUMBER}")
+        if self.work_per_control_step > MAX_WORK_PER_CONTROL_STEP:
+            raise ValueError(
+                f"physics_hz, control_hz, n_side: {self.substeps} substeps × {self.n_nodes} nodes = "
+                f"{self.work_per_control_step} node updates per control step exceeds "
+                f"{MAX_WORK_PER_CONTROL_STEP} (one step would take seconds)")
 
     def _validate_drag(self) -> None:
         if self.drag_nodes not in DRAG_NODE_CHOICES:
@@ -251,6 +292,13 @@ class ClothConfig:
     @classmethod
     def field_names(cls) -> tuple[str, ...]:
         return tuple(f.name for f in fields(cls))
+
+
+def _finite(value: numbers.Real) -> bool:
+    try:
+        return math.isfinite(value)
+    except OverflowError:  # an int too large for a float
+        return False
 
 
 def _check_range(name: str, value: float, low: float, high: float, low_open: bool) -> None:
