@@ -61,9 +61,9 @@ The authors' public code subtracts 2N·Σ ln w instead of N·ln|W| = N·Σ ln w;
 follows the equations. The option ``dynamics_noise_floor = r`` reparameterises the dynamics
 noise as σ_x² = r·s(X, W_x) + exp(raw) (naive: α₄⁻¹ likewise, W_x = I), a lower bound that
 stops the dynamics GP from interpolating its training transitions; L_y, L_x keep the
-equations above at that σ_x² and L has no extra term. Default ``"auto"``: r = 0.3 for naive
-(better held-out open-loop error on cloth and pendulum), no floor for advanced (no gain on
-cloth); ``None`` is the paper's model (evidence: ``CGPDM`` docstring). The paper's exact fit
+equations above at that σ_x² and L has no extra term. Default ``"auto"``: no floor for
+either structure (best held-out open-loop error on the drag-damped cloth and the pendulum);
+``None`` is the paper's model (evidence: ``CGPDM`` docstring). The paper's exact fit
 is ``balance=1.0, dynamics_noise_floor=None``. Output columns that are constant in the training data (e.g. a held
 cloth corner that never moves along one axis) carry no likelihood: they are excluded from
 L_y (D counts the others) and predicted exactly at their constant value, variance 0.

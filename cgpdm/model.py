@@ -55,17 +55,17 @@ class CGPDM(ModelInputs, RolloutMixin, nn.Module):
             (no extra term); only the noise parameterisation changes. Without a floor the
             dynamics GP can interpolate the training transitions (σ_x → 0) and generalise
             poorly to unseen controls. ``None``: no bound, the paper's model; with
-            ``balance=1.0`` the paper's exact objective. ``"auto"`` (default): ``r = 0.3`` for
-            naive, ``None`` for advanced. Evidence (final open-loop error after 150 L-BFGS
-            iterations, mean over 3 training sets; PyBullet cloth R = 90°, P = 10 × 101, mean
-            node distance, PCA + linear 0.133 m): naive, λ = D/d: 0.565 m without, 0.373 m with
-            r = 0.3 (better on each set); naive, λ = 1: 0.461 → 0.386 (r = 0.3), 0.523 (r = 1);
-            advanced, λ = D/d: 0.228 without, 0.227 (r = 1), 0.220 (r = 3), 0.249 (r = 10,
-            2 sets), i.e. no gain. D = 60 pendulum (learning-test protocol, 3 sets),
-            CGPDM / PCA + linear RMSE: naive 0.355 → 0.227 (r = 0.3); advanced 0.379 →
-            0.295 (r = 1), 0.430 (r = 3). Advanced stays unbounded since the cloth gain is nil
-            with joint latent optimisation (these runs); with ``fit(optimise_latents=False)``
-            r = 1 is what makes fixed latents work on cloth (see :meth:`fit`).
+            ``balance=1.0`` the paper's exact objective. ``"auto"`` (default): ``None`` for both
+            structures. Evidence on the drag-damped PyBullet cloth (``scripts/study_balance.py
+            --cloth``, R = 90°, P = 10 × 101, 2 training sets, 150 L-BFGS iterations, final
+            open-loop mean node distance, PCA + linear 0.205 m; ``docs/defaults_study.csv``):
+            advanced, joint latents: 0.122 m without, 0.232 (r = 0.3), 0.214 (r = 1); fixed
+            latents 0.134 / 0.136 / 0.150; naive, fixed latents: 0.154 without, 0.209 (r = 0.3),
+            0.195 (r = 1); joint 0.342 / 0.275 / 0.266. D = 60 pendulum (learning-test protocol,
+            3 training sets, fixed latents), naive CGPDM / PCA + linear RMSE: 0.16–0.21 without,
+            0.30–0.32 with r = 0.3. (On the earlier undamped cloth r = 0.3 had helped naive with
+            joint latents, 0.565 → 0.373 m; that cloth is gone.) The floor stays available for
+            data where the dynamics GP interpolates its training transitions.
         seed: seeds the generator used by :meth:`rollout` sampling when no ``seed`` is given.
         device: torch device for all tensors (``"cpu"``, ``"cuda"``, ...).
         dtype: floating dtype of the GP math (float64 recommended).
@@ -119,7 +119,7 @@ class CGPDM(ModelInputs, RolloutMixin, nn.Module):
 
     @property
     def dynamics_noise_floor_value(self) -> float | None:
-        """The numeric ``r`` of ``dynamics_noise_floor`` (``"auto"``: naive 0.3, advanced ``None``)."""
+        """The numeric ``r`` of ``dynamics_noise_floor`` (``"auto"``: ``None`` for both structures)."""
         if self.dynamics_noise_floor == "auto":
             return AUTO_NOISE_FLOOR[self.structure]
         return self.dynamics_noise_floor
@@ -165,18 +165,14 @@ class CGPDM(ModelInputs, RolloutMixin, nn.Module):
                 ``L_y + λ·L_x`` over the hyperparameters only (fewer variables, same objective).
                 ``"auto"`` (default): ``False`` for naive, ``True`` for advanced (``True`` for
                 both when ``latent_warmup > 0``). Evidence (final open-loop error after 150 L-BFGS
-                iterations unless noted, default λ = D/d, mean over training sets):
-                PyBullet cloth R = 90°, P = 10 × 101, mean node distance, PCA + linear 0.131 m
-                (4 sets): naive (r = 0.3) 0.357 m jointly → 0.161 m fixed (better on 4/4);
-                advanced, r = None: 0.224 → 0.587 (fixed latents need a floor), r = 1:
-                0.211 → 0.162 (4/4). Lifted pendulum D = 192 (2 sets, PCA + linear 0.034 m):
-                naive 0.108 → 0.016; advanced r = None 0.0079 → 0.0056. D = 60 pendulum
+                iterations, default λ = D/d, no floor, mean over training sets): drag-damped
+                PyBullet cloth R = 90°, P = 10 × 101, mean node distance, PCA + linear 0.205 m
+                (2 sets, ``docs/defaults_study.csv``): naive 0.342 m jointly → 0.154 m fixed;
+                advanced 0.122 jointly → 0.134 fixed. Lifted pendulum D = 192 (2 sets, PCA +
+                linear 0.034 m): naive 0.108 → 0.016; advanced 0.0079 → 0.0056. D = 60 pendulum
                 (learning-test protocol, 5 sets, 100 iterations, RMSE, PCA + linear 0.075):
-                naive (r = 0.3) 0.0176 → 0.0247 (worse, still 3× better than the baseline);
-                advanced r = None 0.035 → 0.0088, r = 1: 0.023 → 0.038. Advanced keeps
-                joint optimisation because fixed latents only help it on cloth together with
-                ``dynamics_noise_floor=1.0``, which is worse on the pendulum; for cloth use
-                ``optimise_latents=False`` with ``CGPDM(..., dynamics_noise_floor=1.0)``.
+                advanced 0.035 → 0.0088. Advanced keeps joint optimisation, the paper's and the
+                best on cloth.
             latent_warmup: the first ``latent_warmup`` of the ``max_iter`` iterations keep ``X``
                 fixed (hyperparameters only); then L-BFGS restarts (fresh memory) over all
                 parameters (also when the warm-up converges early). Ignored with

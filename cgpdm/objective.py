@@ -30,7 +30,8 @@ __all__ = ["AUTO_NOISE_FLOOR", "hyperparameters", "initialise", "log_w_x", "loss
            "pca_init", "update_noise_floor"]
 
 # dynamics_noise_floor="auto": chosen on PyBullet cloth and the D = 60 pendulum (CGPDM docstring).
-AUTO_NOISE_FLOOR: dict[str, float | None] = {"naive": 0.3, "advanced": None}
+# "auto": no floor for either structure since the drag-damped cloth (CGPDM docstring has the evidence).
+AUTO_NOISE_FLOOR: dict[str, float | None] = {"naive": None, "advanced": None}
 
 
 def initialise(model: CGPDM, data: TrainingData) -> None:

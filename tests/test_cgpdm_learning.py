@@ -74,8 +74,8 @@ def test_naive_cgpdm_also_beats_pca_linear(pendulum, baseline_error):
     """Naive structure (isotropic kernels, W_x = I), default settings: < 0.6 × baseline.
 
     Measured ratio over 5 seeds before the dynamics noise floor: 0.08–0.25 (λ = 1) and 0.26–0.41
-    (λ = D/d); with the current defaults (λ = D/d, noise floor 0.3, latents fixed at PCA) this seed
-    0.30 (5 sets: mean 0.0247 / 0.075 ≈ 0.33).
+    (λ = D/d); with the current defaults (λ = D/d, no noise floor, latents fixed at PCA) 0.16–0.21
+    over 3 training sets (0.30–0.32 with a floor r = 0.3).
     """
     (Ys, Us), (_, Ut, Yc) = pendulum
     model = CGPDM(LATENT_DIM, "naive", seed=0).fit(Ys, Us, max_iter=MAX_ITER, progress=False)

@@ -352,16 +352,17 @@ def test_dynamics_noise_floor_bounds_the_fitted_noise_and_survives_save_load(dat
     assert np.array_equal(m.rollout(U, n_samples=3, seed=1)[0], loaded.rollout(U, n_samples=3, seed=1)[0])
 
 
-def test_auto_noise_floor_is_structure_dependent_and_saved(data, tmp_path: Path) -> None:
+def test_auto_noise_floor_is_off_and_an_explicit_floor_is_active_and_saved(data, tmp_path: Path) -> None:
     Ys, Us = data
-    assert CGPDM(structure="naive").dynamics_noise_floor_value == 0.3
+    assert CGPDM(structure="naive").dynamics_noise_floor_value is None
     assert CGPDM(structure="advanced").dynamics_noise_floor_value is None
-    naive = CGPDM(latent_dim=LATENT, structure="naive", seed=0).fit(Ys, Us, max_iter=3, progress=False)
+    naive = CGPDM(latent_dim=LATENT, structure="naive", dynamics_noise_floor=0.3, seed=0).fit(
+        Ys, Us, max_iter=3, progress=False)
     raw = naive.kernel_x.kernels[-1].log_variance.detach().exp()
     assert float(naive.hyperparameters()["alpha4"] ** -1) > float(raw)  # the floor is active
     naive.save(tmp_path / "naive.cgpdm")
     loaded = CGPDM.load(tmp_path / "naive.cgpdm")
-    assert loaded.dynamics_noise_floor == "auto" and loaded.dynamics_noise_floor_value == 0.3
+    assert loaded.dynamics_noise_floor == 0.3 and loaded.dynamics_noise_floor_value == 0.3
     assert torch.equal(loaded.hyperparameters()["alpha4"], naive.hyperparameters()["alpha4"])
 
 
