@@ -105,6 +105,8 @@ def _ordered_rows(records: Sequence[dict]) -> list[str]:
 def _cell(record: dict | None, digits: int) -> str:
     if record is None:
         return "—"
+    if abs(record["mean"]) < 0.05:
+        digits += 1  # small errors (e.g. the mocap row) get one more decimal
     half = record["ci95"]
     return f"{record['mean']:.{digits}f} ± {half:.{digits}f}" if math.isfinite(half) else f"{record['mean']:.{digits}f}"
 
@@ -143,7 +145,11 @@ def _stars_table(records: Sequence[dict], ranges: Sequence[float]) -> str:
         cells = []
         for r in ranges:
             rec = index.get((row, r))
-            cells.append("—" if rec is None else f"{rec['stars']} (p = {rec['p_value']:.2g})")
+            if rec is None:
+                cells.append("—")
+                continue
+            lower = "advanced" if rec["t_statistic"] < 0 else "naive"
+            cells.append(f"{rec['stars']} (p = {rec['p_value']:.2g}, {lower} lower)")
         lines.append(f"| {row} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -158,7 +164,7 @@ def summary_markdown(records: Sequence[dict], digits: int = 2, notes: str = "") 
         "\nCells: mean over all (training draw, test trajectory) errors ± half width of the "
         "Student-t 95 % interval over those errors (n = draws × tests, treated as independent; "
         "the CSV also has the interval over the per-draw means, `ci95_draw_means`). "
-        "'—': not run.\n",
+        "'—': not run. Errors below 0.05 m are shown with one more decimal.\n",
         "## The paper's Table 1 (Amadio et al., mean error in m ± 95 % CI)\n",
         _paper_table(ranges),
         "\n## Advanced vs naive: two-sided t-test (independent, equal variances), the paper's stars\n",

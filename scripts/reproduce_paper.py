@@ -213,12 +213,15 @@ def timing_markdown(run, args, wall_total: float) -> str:
     from agents.experiments import MODEL_LABELS
 
     fitted = [(s, r) for s, r in run.pairs() if not r.cached and s.experiment == "sim"]
+    if not fitted:  # all cached: extrapolate from the cached fits that recorded their CPU time
+        fitted = [(s, r) for s, r in run.pairs() if s.experiment == "sim" and np.isfinite(r.cpu_s)]
     lines = [
         f"Run: {run.n_fitted} fits run, {run.n_cached} from the cache; sweep wall {run.wall_s:.0f} s, "
-        f"script wall {wall_total:.0f} s; {args.workers or os.cpu_count()} workers on {os.cpu_count()} CPUs.",
+        f"script wall {wall_total:.0f} s; {args.workers or os.cpu_count()} workers on {os.cpu_count()} CPUs. "
+        "Per-fit times below: the fits run now, else the cached fits that recorded their CPU time.",
     ]
     if not fitted:
-        return "\n".join(lines + ["(all fits cached: no timing to extrapolate from)"]) + "\n"
+        return "\n".join(lines + ["(all fits cached without CPU times: nothing to extrapolate from)"]) + "\n"
     use_cpu = all(np.isfinite(r.cpu_s) for _, r in fitted)
     coeff = {}
     for model in {s.model for s, _ in fitted}:
