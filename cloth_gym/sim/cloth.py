@@ -22,7 +22,6 @@ _EE_MARKER_RADIUS = 0.03  # m, visual only
 _EE_MARKER_RGBA = (0.85, 0.2, 0.2, 1.0)
 _CLOTH_RGBA = (0.25, 0.45, 0.8, 1.0)
 HAND_TRACKING = 0.05  # side lengths a held corner may lag its end-effector before the cloth counts as lost
-_PROXY_RADIUS = 0.005  # m; collision-free, the radius only sets the (irrelevant) inertia
 
 
 class BulletHandles(NamedTuple):
@@ -307,22 +306,21 @@ class ClothSim:
         self._add_drag_proxies(engine_positions)
 
     def _add_drag_proxies(self, engine_positions: tuple) -> None:
-        """Anchor a velocity-zeroed rigid sphere to each drag node (see :class:`ClothConfig`).
+        """Anchor a velocity-zeroed rigid point mass to each drag node (see :class:`ClothConfig`).
 
-        The sphere starts at its node with zero velocity; ``linearDamping = 1`` makes Bullet
+        The proxy has no collision shape (nothing to collide, half the reset time of a collision-
+        filtered sphere, identical motion) and starts at its node with zero velocity; ``linearDamping = 1`` makes Bullet
         scale its velocity by ``(1 − 1)^dt = 0`` before every solve, so the two-way anchor
         takes the fraction ``m_p / (m_n + m_p)`` of the node's momentum each physics step.
         """
         cfg, client = self.config, self._client
         if not cfg.drag_node_indices:
             return
-        shape = client.createCollisionShape(p.GEOM_SPHERE, radius=_PROXY_RADIUS)
         for node in cfg.drag_node_indices:
             engine_node = int(self._perm[node])
             proxy = client.createMultiBody(
-                baseMass=cfg.proxy_mass, baseCollisionShapeIndex=shape,
+                baseMass=cfg.proxy_mass, baseCollisionShapeIndex=-1,
                 basePosition=engine_positions[engine_node], useMaximalCoordinates=1)
-            client.setCollisionFilterGroupMask(proxy, -1, 0, 0)
             client.changeDynamics(proxy, -1, linearDamping=1.0, angularDamping=1.0,
                                   activationState=p.ACTIVATION_STATE_DISABLE_SLEEPING)
             client.createSoftBodyAnchor(self._cloth, engine_node, proxy, -1)
