@@ -65,6 +65,7 @@ __all__ = [
     "SweepRun",
     "build_model",
     "data_digest",
+    "model_fingerprint",
     "draw_training_set",
     "loo_jobs",
     "run_fit",
@@ -276,6 +277,23 @@ def build_model(name: str, seed: int = 0, paper_objective: bool = False, max_ite
     raise ValueError(f"model must be one of {MODEL_NAMES}, got {name!r}")
 
 
+def model_fingerprint(spec: FitSpec) -> str:
+    """JSON of the resolved settings of the spec's model (library defaults included), stored with
+    each cached fit: a cached fit made under other defaults (e.g. after a library upgrade
+    changed ``dynamics_noise_floor="auto"``) is refitted rather than reused."""
+    model, fit_kwargs = build_model(spec.model, spec.seed, spec.paper_objective, spec.max_iter)
+    inner = _inner(model)
+    settings: dict[str, Any] = {"class": type(model).__name__, "inner": type(inner).__name__,
+                                "frame": getattr(model, "frame", None), "fit": fit_kwargs}
+    if hasattr(inner, "dynamics_noise_floor_value"):
+        from cgpdm.fitting import AUTO_OPTIMISE_LATENTS
+
+        settings.update(structure=inner.structure, balance=inner.balance,
+                        floor=inner.dynamics_noise_floor_value,
+                        optimise_latents=fit_kwargs.get("optimise_latents", AUTO_OPTIMISE_LATENTS[inner.structure]))
+    return json.dumps(settings, sort_keys=True, default=str)
+
+
 def _inner(model: Any) -> Any:
     return getattr(model, "model", model) if type(model).__name__ == "ClothModel" else model
 
@@ -432,6 +450,8 @@ class FitCache:
             with np.load(path, allow_pickle=False) as npz:
                 if str(npz["spec_json"]) != spec.to_json():
                     return None
+                if "model_fingerprint" in npz.files and str(npz["model_fingerprint"]) != model_fingerprint(spec):
+                    return None  # made under other model settings / library defaults
                 arrays = {name: npz[name] for name in self._ARRAYS}
                 wall = float(npz["wall_s"])
                 cpu = float(npz["cpu_s"]) if "cpu_s" in npz.files else float("nan")
@@ -443,7 +463,7 @@ class FitCache:
         path = self.path(spec)
         buffer = io.BytesIO()
         np.savez_compressed(buffer, spec_json=np.array(spec.to_json()), wall_s=np.float64(result.wall_s),
-                            cpu_s=np.float64(result.cpu_s),
+                            cpu_s=np.float64(result.cpu_s), model_fingerprint=np.array(model_fingerprint(spec)),
                             **{name: getattr(result, name) for name in self._ARRAYS})
         with atomic_open(path, "wb") as handle:
             handle.write(buffer.getvalue())

@@ -95,6 +95,16 @@ def test_loo_jobs_hold_out_each_sequence_once():
     assert all(len(j.spec.train) == 9 and j.spec.test[0] not in j.spec.train for j in jobs)
 
 
+def test_cached_fit_under_other_model_settings_is_refitted(tmp_path, monkeypatch):
+    jobs = sim_jobs(tiny_datasets(), ("naive",), sizes=(3,), n_draws=1, n_test=2, max_iter=2)
+    run_fits(jobs, tmp_path, workers=1, progress=False)
+    assert FitCache(tmp_path).load(jobs[0].spec) is not None
+    import agents.experiments as experiments
+
+    monkeypatch.setattr(experiments, "model_fingerprint", lambda spec: "other library defaults")
+    assert FitCache(tmp_path).load(jobs[0].spec) is None
+
+
 def test_cache_key_changes_with_data_and_corrupt_files_are_ignored(tmp_path):
     spec = FitSpec("sim", 30.0, "naive", 2, 0, (0, 1), (2,), 1, 0, data_digest(np.zeros((3, 2, 6)), np.zeros((3, 2, 2))))
     other = FitSpec("sim", 30.0, "naive", 2, 0, (0, 1), (2,), 1, 0, data_digest(np.ones((3, 2, 6)), np.zeros((3, 2, 2))))
