@@ -1,4 +1,4 @@
-"""Quickstart: the project's main job, end to end, in about a minute on 2 cores.
+"""Quickstart: the project's whole pipeline at small scale (a few minutes on 2 cores).
 
 It
 1. collects a small oscillation dataset with the PyBullet cloth (2 ranges × 8 trajectories
@@ -6,10 +6,16 @@ It
 2. saves a PNG strip of true cloth frames from one oscillation;
 3. fits an advanced CGPDM (d = 3) on 6 trajectories of the R = 30° range, predicts the
    2 held-out trajectories open loop from their control sequences alone, prints the
-   paper's error (mean node distance, m) and saves the model and a true-vs-predicted strip.
+   paper's error (mean node distance, m) and saves the model and a true-vs-predicted strip;
+4. the agent: collects true episodes of the deadline-transport task, fits the cloth model
+   (``agents.ClothModel``, CGPDM in the held-edge frame), trains PPO in the batched learned
+   surrogate, evaluates it on the TRUE simulator beside the scripted min-jerk move and a random
+   policy on seeded goals, prints the table (also .md/.csv) and saves a GIF of the agent on the
+   true cloth.
 
-    python scripts/quickstart.py            # writes under outputs/quickstart/
-    python scripts/quickstart.py --docs     # also refreshes the README figure docs/cloth_frames.png
+    python scripts/quickstart.py                  # writes under outputs/quickstart/
+    python scripts/quickstart.py --agent-steps 0  # steps 1-3 only (about 30 s)
+    python scripts/quickstart.py --docs           # also refreshes the README figure docs/cloth_frames.png
 """
 
 from __future__ import annotations
@@ -43,6 +49,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--seed", type=int, default=0, help="base seed of every random choice")
     parser.add_argument("--workers", type=int, default=None, help="processes for data collection (default: all CPUs)")
     parser.add_argument("--docs", action="store_true", help="also write the README figure docs/cloth_frames.png")
+    parser.add_argument("--agent-steps", type=int, default=150_000,
+                        help="PPO steps in the surrogate (0 skips the agent part; default 150000)")
+    parser.add_argument("--goals", type=int, default=10, help="seeded true-sim evaluation goals (default 10)")
     return parser.parse_args(argv)
 
 
@@ -88,6 +97,55 @@ def fit_and_predict(dataset: ClothDataset, out_dir: Path, seed: int) -> list[Pat
     return [model_path, frames_path]
 
 
+def train_and_evaluate_agent(out_dir: Path, seed: int, steps: int, n_goals: int) -> list[Path]:
+    """Fit the cloth model on true deadline-transport episodes, train PPO in its surrogate, judge it on the true sim."""
+    from agents import SB3Policy, evaluate_on_true_sim, fit_cloth_model, initial_episodes, train_in_surrogate
+    from agents.evaluation import write_tables
+    from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask
+
+    task = DeadlineTransportTask()
+    env = ClothDeadlineTransportEnv(task=task)
+    try:
+        data = initial_episodes(env, 8, seed=seed)  # 8 oscillation + 8 noisy min-jerk episodes
+    finally:
+        env.close()
+    model = fit_cloth_model(data.Ys, data.Us, seed=seed)
+    model_path = model.save(out_dir / "cloth_model_deadline.pt")
+    print(f"\nClothModel (CGPDM d = 3, held-edge frame) fitted on {len(data.Ys)} true episodes")
+    agent = train_in_surrogate(model, task, "ppo", steps, n_envs=512, seed=seed, progress=True)
+    policy = SB3Policy(agent)
+    rows = evaluate_on_true_sim({"PPO trained in the CGPDM surrogate": policy, "scripted min-jerk": "scripted",
+                                 "random": "random"}, model, task, n_goals=n_goals, seed=seed)
+    md_path, csv_path = write_tables(rows, task, out_dir / "agent_vs_baselines")
+    print("\n" + md_path.read_text())
+    return [model_path, md_path, csv_path, save_agent_gif(model, task, policy, out_dir / "agent_true_cloth.gif", seed)]
+
+
+def save_agent_gif(model, task, policy, path: Path, seed: int) -> Path:
+    """GIF of one true-sim episode of ``policy`` (latent observations from the filter wrapper)."""
+    from PIL import Image
+
+    from agents import LatentObservationWrapper
+    from cloth_gym import ClothDeadlineTransportEnv
+    from cloth_gym.utils import atomic_open
+
+    env = LatentObservationWrapper(ClothDeadlineTransportEnv(task=task, render_mode="rgb_array"), model)
+    try:
+        obs, _ = env.reset(seed=seed)
+        frames = [env.render()]
+        done = False
+        while not done:
+            obs, _, terminated, truncated, _ = env.step(policy(obs))
+            frames.append(env.render())
+            done = terminated or truncated
+    finally:
+        env.close()
+    images = [Image.fromarray(frame) for frame in frames]
+    with atomic_open(path, "wb") as handle:
+        images[0].save(handle, format="GIF", save_all=True, append_images=images[1:], duration=100, loop=0)
+    return path
+
+
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     datasets, written = collect_small_dataset(args.out_dir, args.seed, args.workers)
@@ -97,6 +155,8 @@ def main(argv: list[str] | None = None) -> None:
     if args.docs:
         written.append(save_cloth_frames(showcase, REPO_ROOT / "docs" / "cloth_frames.png"))
     written += fit_and_predict(datasets[min(datasets)], args.out_dir, args.seed)
+    if args.agent_steps > 0:
+        written += train_and_evaluate_agent(args.out_dir, args.seed, args.agent_steps, args.goals)
     print("\nWrote:\n" + "\n".join(f"  {path}" for path in written))
 
 
