@@ -49,8 +49,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--seed", type=int, default=0, help="base seed of every random choice")
     parser.add_argument("--workers", type=int, default=None, help="processes for data collection (default: all CPUs)")
     parser.add_argument("--docs", action="store_true", help="also write the README figure docs/cloth_frames.png")
-    parser.add_argument("--agent-steps", type=int, default=150_000,
-                        help="PPO steps in the surrogate (0 skips the agent part; default 150000)")
+    parser.add_argument("--agent-steps", type=int, default=300_000,
+                        help="PPO steps in the surrogate (0 skips the agent part; default 300000)")
     parser.add_argument("--goals", type=int, default=10, help="seeded true-sim evaluation goals (default 10)")
     return parser.parse_args(argv)
 
