@@ -25,6 +25,12 @@ FORMAT_VERSION = 1
 _REQUIRED_KEYS = ("format", "format_version", "library_version", "config", "tensors", "history")
 
 
+def _current_umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def write_payload(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
     """Atomically write ``payload`` (with the format tag added) to ``path``; returns the path."""
     path = Path(path)
@@ -38,6 +44,7 @@ def write_payload(path: str | os.PathLike, payload: dict[str, Any]) -> Path:
             torch.save(body, handle)
             handle.flush()
             os.fsync(handle.fileno())
+        os.chmod(tmp, 0o666 & ~_current_umask())  # mkstemp creates 0600 files; honour the umask
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

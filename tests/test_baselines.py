@@ -213,3 +213,16 @@ def test_load_model_dispatches_on_the_file_class(model: PCALinear, data, tmp_pat
     torch.save(body, tmp_path / "mystery.cgpdm")
     with pytest.raises(ValueError, match="unknown model class 'Mystery'"):
         cgpdm.load_model(tmp_path / "mystery.cgpdm")
+
+
+def test_saved_model_files_honour_the_umask(tmp_path):
+    import os
+
+    from cgpdm.serialization import write_payload
+
+    mask = os.umask(0o022)
+    try:
+        path = write_payload(tmp_path / "m.pt", {"x": 1})
+    finally:
+        os.umask(mask)
+    assert path.stat().st_mode & 0o777 == 0o644
