@@ -34,11 +34,12 @@ import numpy as np
 import torch
 
 from cgpdm.serialization import read_payload, write_payload
+from cloth_gym.sim.mesh import held_nodes
 
 __all__ = ["FRAMES", "HELD_NODES", "ClothModel", "ClothRollout", "check_sequences", "register_inner_model"]
 
 FRAMES = ("held_edge", "world")
-HELD_NODES = (56, 63)  # the held corners of the 8×8 cloth (top row, first and last column)
+HELD_NODES = held_nodes(8)  # the held corners of the 8×8 cloth (top row, first and last column)
 EE0_TOLERANCE_M = 1e-3  # initial held edges farther apart than this are averaged (and warned about)
 _FILE_KIND = "agents.ClothModel"
 _FILE_VERSION = 1

@@ -30,6 +30,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from cloth_gym.sim.mesh import held_nodes
+
 __all__ = [
     "PREPROCESSING_VERSION",
     "MocapNoise",
@@ -41,7 +43,7 @@ __all__ = [
     "synthesise_mocap_dataset",
 ]
 
-HELD_CORNERS = (56, 63)
+HELD_CORNERS = held_nodes(8)  # the corners the robot holds on the 8×8 cloth
 PREPROCESSING_VERSION = 2  # bumped whenever preprocess_mocap / synthesise_mocap change their numbers
 
 

@@ -284,6 +284,27 @@ class ClothEnv(gym.Env):
         return {}
 
 
+MAX_EPISODE_STEPS = 10**7  # control steps (about 6 days at 20 Hz)
+
+
+class GoalOffsetMixin:
+    """Shared by the goal-offset tasks: the goal is the rest mesh translated by ``goal_offset``
+    (ΔY, ΔZ), drawn by ``task.sample_goal_offset`` or given as ``reset(options={"goal_offset": …})``."""
+
+    def _extra_travel(self) -> np.ndarray:
+        return np.array([0.0, *self.task.goal_range])
+
+    def _goal_for(self, offset: np.ndarray) -> np.ndarray:
+        return self.task.goal_mesh(self.sim.rest_mesh, offset).reshape(-1).astype(np.float32)
+
+    def _reset_goal(self, options: dict[str, Any]) -> None:
+        if "goal_offset" in options:
+            self.goal_offset = self.task.check_goal_offset(options["goal_offset"])
+        else:
+            self.goal_offset = self.task.sample_goal_offset(self.np_random)
+        self.goal = self._goal_for(self.goal_offset)
+
+
 class ClothDynamicsEnv(ClothEnv):
     """The paper's data-collection setting: no task, reward 0.0, observation = flat mesh [192].
 
@@ -308,6 +329,8 @@ def _check_init_args(
     if config is not None and not isinstance(config, ClothConfig):
         raise TypeError(f"config must be a ClothConfig or None, got {type(config).__name__}")
     check_int(episode_steps, "episode_steps", minimum=1, expected="an integer >= 1 (control steps)")
+    if episode_steps > MAX_EPISODE_STEPS:  # beyond, the observation bounds overflow float
+        raise ValueError(f"episode_steps must be <= {MAX_EPISODE_STEPS} control steps, got {episode_steps}")
     if not isinstance(action_dims, str) or action_dims not in ACTION_DIMS:
         raise ValueError(f"action_dims must be one of {sorted(ACTION_DIMS)}, got {action_dims!r}")
     check_real(max_delta, "max_delta", "a finite distance > 0 m per control step", minimum=0.0, strict=True)

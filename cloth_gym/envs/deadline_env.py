@@ -23,11 +23,11 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from cloth_gym.envs.cloth_env import ClothEnv
+from cloth_gym.envs.cloth_env import ClothEnv, GoalOffsetMixin
 from cloth_gym.tasks import DeadlineTransportTask
 
 
-class ClothDeadlineTransportEnv(ClothEnv):
+class ClothDeadlineTransportEnv(GoalOffsetMixin, ClothEnv):
     """Registered as ``cloth_gym/ClothDeadlineTransport-v0``.
 
     Args:
@@ -56,18 +56,8 @@ class ClothDeadlineTransportEnv(ClothEnv):
         self.goal = self._goal_for(self.goal_offset)
         self._previous = self.goal.copy()
 
-    def _extra_travel(self) -> np.ndarray:
-        return np.array([0.0, *self.task.goal_range])
-
-    def _goal_for(self, offset: np.ndarray) -> np.ndarray:
-        return self.task.goal_mesh(self.sim.rest_mesh, offset).reshape(-1).astype(np.float32)
-
     def _task_reset(self, options: dict[str, Any]) -> None:
-        if "goal_offset" in options:
-            self.goal_offset = self.task.check_goal_offset(options["goal_offset"])
-        else:
-            self.goal_offset = self.task.sample_goal_offset(self.np_random)
-        self.goal = self._goal_for(self.goal_offset)
+        self._reset_goal(options)
         self._previous = self.sim.mesh.reshape(-1).astype(np.float32)
 
     def _task_observation(self, mesh: np.ndarray) -> np.ndarray:

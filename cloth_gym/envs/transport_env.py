@@ -24,7 +24,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from cloth_gym.envs.cloth_env import ClothEnv
+from cloth_gym.envs.cloth_env import ClothEnv, GoalOffsetMixin
 from cloth_gym.tasks import TransportTask
 from cloth_gym.utils import as_real_array
 
@@ -34,7 +34,7 @@ except ImportError:  # pragma: no cover
     torch = None  # type: ignore[assignment]
 
 
-class ClothTransportEnv(ClothEnv):
+class ClothTransportEnv(GoalOffsetMixin, ClothEnv):
     """Bring the hanging cloth to rest at a goal offset of the held edge.
 
     Registered as ``cloth_gym/ClothTransport-v0``. ``task`` is a :class:`TransportTask`
@@ -79,18 +79,8 @@ class ClothTransportEnv(ClothEnv):
             ) from None
         return self.task.reward(achieved, desired)
 
-    def _extra_travel(self) -> np.ndarray:
-        return np.array([0.0, *self.task.goal_range])
-
-    def _goal_for(self, offset: np.ndarray) -> np.ndarray:
-        return self.task.goal_mesh(self.sim.rest_mesh, offset).reshape(-1).astype(np.float32)
-
     def _task_reset(self, options: dict[str, Any]) -> None:
-        if "goal_offset" in options:
-            self.goal_offset = self.task.check_goal_offset(options["goal_offset"])
-        else:
-            self.goal_offset = self.task.sample_goal_offset(self.np_random)
-        self.goal = self._goal_for(self.goal_offset)
+        self._reset_goal(options)
 
     def _task_observation(self, mesh: np.ndarray) -> dict[str, np.ndarray]:
         return {"observation": mesh, "achieved_goal": mesh.copy(), "desired_goal": self.goal.copy()}

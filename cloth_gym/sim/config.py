@@ -6,6 +6,8 @@ import math
 import numbers
 from dataclasses import dataclass, fields
 
+from cloth_gym.sim.mesh import held_nodes
+
 _SUBSTEP_TOLERANCE = 1e-9
 DRAG_NODE_CHOICES = ("checkerboard", "all")
 # Physics rates at which the drag proxies were measured stable (10 × 300 random steps at the
@@ -180,7 +182,7 @@ class ClothConfig:
         """Documented indices of the nodes that carry a drag proxy (empty without drag)."""
         if self.air_drag == 0:
             return ()
-        held = {self.n_side * (self.n_side - 1), self.n_nodes - 1}
+        held = held_nodes(self.n_side)
         free = [k for k in range(self.n_nodes) if k not in held]
         if self.drag_nodes == "all":
             return tuple(free)
