@@ -90,7 +90,8 @@ def bad_vector(n: int) -> st.SearchStrategy:
         st.lists(st.one_of(junk_scalars, finite), min_size=n, max_size=n).filter(
             lambda v: not all(_is_real_number(x) for x in v)),
         any_array.filter(lambda a: not (a.shape == (n,) and a.dtype.kind in "iuf" and np.all(np.isfinite(a)))),
-        nested_junk,
+        # nested lists may happen to be n real numbers, i.e. a valid vector
+        nested_junk.filter(lambda v: not (isinstance(v, list) and len(v) == n and all(map(_is_real_number, v)))),
     )
 
 
