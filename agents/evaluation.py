@@ -101,7 +101,9 @@ def evaluate_on_true_sim(policies: dict[str, Any], model: Any, task: Any, n_goal
 
 def markdown_table(rows: list[dict[str, Any]], task: Any) -> str:
     """The rows as a Markdown table with the task's success criterion in its caption."""
-    caption = (f"Deadline transport on the true sim ({task.deadline_steps} steps, goals ±{task.goal_range[0]} m × "
+    min_y = getattr(task, "min_offset_y", 0.0)
+    y_range = f"|ΔY| in [{min_y:g}, {task.goal_range[0]:g}] m" if min_y > 0 else f"±{task.goal_range[0]} m"
+    caption = (f"Deadline transport on the true sim ({task.deadline_steps} steps, goals {y_range} × "
                f"±{task.goal_range[1]} m; success: distance < {task.success_threshold} m and mean node speed < "
                f"{task.speed_threshold} m/s at the last step); mean ± 95 % CI over {rows[0]['episodes']} goals")
     lines = [caption, "", "| controller | success rate | final distance (m) | final speed (m/s) | return | "

@@ -223,12 +223,15 @@ class DeadlineTransportTask:
     ``scripts/qualify_task.py``). Reward per step = − distance − ``speed_weight`` · speed
     (m; ``speed_weight`` in s). Episodes never terminate early.
 
-    A latent observation carries ``goal_features`` = (ΔY, ΔZ, steps left / deadline_steps).
+    Goals are drawn uniformly in the box ``±goal_range``; ``min_offset_y`` > 0 (m) leaves out the
+    small moves, |ΔY| < ``min_offset_y``, that any controller settles in time (user goals inside the
+    box stay allowed). A latent observation carries ``goal_features`` = (ΔY, ΔZ, steps left / deadline_steps).
     """
 
     goal_range: tuple[float, float] = (0.5, 0.3)
     success_threshold: float = 0.04
     speed_threshold: float = 0.08
+    min_offset_y: float = 0.0
     deadline_steps: int = 20
     speed_weight: float = 0.1
     dt: float = DEFAULT_CONTROL_DT
@@ -244,6 +247,11 @@ class DeadlineTransportTask:
         if not (isinstance(self.speed_weight, (int, float, np.number)) and np.isfinite(self.speed_weight)
                 and self.speed_weight >= 0):
             raise ValueError(f"speed_weight must be a finite number >= 0 s, got {self.speed_weight!r}")
+        if isinstance(self.min_offset_y, bool) or not isinstance(self.min_offset_y, (int, float, np.number)) or not (
+            0 <= self.min_offset_y <= self.goal_range[0]
+        ):
+            raise ValueError(f"min_offset_y must be a number in [0, goal_range[0] = {self.goal_range[0]}] m, "
+                             f"got {self.min_offset_y!r}")
         if isinstance(self.deadline_steps, bool) or not isinstance(self.deadline_steps, (int, np.integer)) \
                 or self.deadline_steps < 1:
             raise ValueError(f"deadline_steps must be an integer >= 1 (control steps), got {self.deadline_steps!r}")
@@ -258,7 +266,17 @@ class DeadlineTransportTask:
         """k = 3: (ΔY, ΔZ) goal offset (m) and the fraction of the episode left."""
         return 3
 
-    sample_goal_offset = TransportTask.sample_goal_offset
+    def sample_goal_offset(self, rng: np.random.Generator) -> np.ndarray:
+        """Draw a goal offset (ΔY, ΔZ) [2] float64, m: |ΔY| uniform in [``min_offset_y``, goal_range[0]]
+        with a random sign, ΔZ uniform in ±goal_range[1] (``min_offset_y = 0``: uniform in the box
+        ±goal_range, the same draws as :meth:`TransportTask.sample_goal_offset`)."""
+        if not isinstance(rng, np.random.Generator):
+            raise TypeError(f"rng must be a np.random.Generator, got {type(rng).__name__}")
+        if self.min_offset_y == 0:  # the box of TransportTask (the same goals for the same rng)
+            return TransportTask.sample_goal_offset(self, rng)
+        dy = rng.uniform(self.min_offset_y, self.goal_range[0]) * rng.choice((-1.0, 1.0))
+        return np.array([dy, rng.uniform(-self.goal_range[1], self.goal_range[1])])
+
     check_goal_offset = TransportTask.check_goal_offset
     goal_mesh = TransportTask.goal_mesh
     distance = TransportTask.distance

@@ -9,28 +9,59 @@ On the same seeded goals of ``cloth_gym/ClothDeadlineTransport-v0`` it measures 
    sim (also reporting the filter's reconstruction error), and the same planner inside the surrogate;
 3. a seeded random policy.
 
-    OMP_NUM_THREADS=1 python scripts/qualify_task.py --goals 50
+A task qualifies when the best min-jerk duration succeeds on < 50 % of the goals and the planner
+on the true sim on > 80 %. Besides the table it writes every episode's final distance and speed
+(``qualify_task_goals.csv``) and a sweep of the success thresholds over those finals
+(``qualify_task_sweep.md``: which (distance, speed) thresholds would qualify; the planner's
+behaviour was optimised for the configured thresholds, so its column is indicative off them).
 
-Writes ``qualify_task.md`` / ``.csv`` under ``--out-dir`` and prints the table.
+    OMP_NUM_THREADS=1 python scripts/qualify_task.py --goals 50
+    OMP_NUM_THREADS=1 python scripts/qualify_task.py --goals 20 --task goal_range=0.3,0.15 --task min_offset_y=0.15
+
+Writes ``qualify_task.md`` / ``.csv``, ``qualify_task_goals.csv`` and ``qualify_task_sweep.md`` under
+``--out-dir`` and prints the tables.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
+import dataclasses
 import time
 from pathlib import Path
 
 import numpy as np
 
-from agents.baselines import MinJerkController, RandomPolicy
-from agents.evaluation import markdown_table, summarize, write_tables
+from agents.baselines import RandomPolicy
+from agents.evaluation import ScriptedMinJerk, markdown_table, summarize, write_tables
 from agents.mbrl import eval_seeds, fit_cloth_model, initial_episodes, mpc_agent
-from agents.rollouts import OpenLoop, run_episodes
+from agents.rollouts import EpisodeBatch, run_episodes
 from agents.surrogate import CGPDMSurrogateEnv
 from agents.wrappers import LatentObservationWrapper
 from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask
+from cloth_gym.utils import atomic_open
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
+SWEEP_DISTANCES = (0.03, 0.04, 0.05, 0.06)  # m
+SWEEP_SPEEDS = (0.04, 0.06, 0.08, 0.10, 0.12)  # m/s
+TRUE_SIM_PLANNER = "CEM MPC on the true sim"
+
+
+def parse_task(pairs: list[str]) -> DeadlineTransportTask:
+    """``["name=value", ...]`` -> DeadlineTransportTask (goal_range as ``dy,dz``); unknown names raise ValueError."""
+    names = {f.name for f in dataclasses.fields(DeadlineTransportTask)}
+    kwargs: dict[str, object] = {}
+    for pair in pairs:
+        name, sep, text = pair.partition("=")
+        if not sep or name not in names:
+            raise ValueError(f"--task expects name=value with a DeadlineTransportTask field {sorted(names)}, got {pair!r}")
+        if name == "goal_range":
+            kwargs[name] = tuple(float(v) for v in text.split(","))
+        elif name == "deadline_steps":
+            kwargs[name] = int(text)
+        else:
+            kwargs[name] = float(text)
+    return DeadlineTransportTask(**kwargs)
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -41,58 +72,89 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="min-jerk move durations as fractions of the deadline")
     parser.add_argument("--train-episodes", type=int, default=8,
                         help="true episodes of each kind (oscillation, noisy min-jerk) to fit the model on")
-    parser.add_argument("--n-samples", type=int, default=96, help="CEM samples per iteration")
+    parser.add_argument("--n-samples", type=int, default=384, help="CEM samples per iteration")
     parser.add_argument("--n-iters", type=int, default=3, help="CEM iterations per plan")
+    parser.add_argument("--terminal-steps", type=int, default=3, help="steps the planner's terminal cost averages")
+    parser.add_argument("--task", action="append", default=[], metavar="NAME=VALUE",
+                        help="DeadlineTransportTask field override (repeatable), e.g. speed_threshold=0.06")
     parser.add_argument("--skip-planner", action="store_true", help="only the scripted and random controllers")
     parser.add_argument("--out-dir", type=Path, default=REPO_ROOT / "outputs" / "qualify_task")
     return parser.parse_args(argv)
 
 
+def threshold_sweep(batches: dict[str, EpisodeBatch], scripted: list[str]) -> str:
+    """Markdown: success of the best scripted controller and of the true-sim planner under other thresholds."""
+    lines = ["Success rates re-scored from the recorded final distance and speed under other thresholds "
+             "(best min-jerk duration | CEM MPC on the true sim; ✓ = qualifies: < 0.50 and > 0.80)", "",
+             "| distance < (m) | " + " | ".join(f"speed < {s:g} m/s" for s in SWEEP_SPEEDS) + " |",
+             "|---|" + "---|" * len(SWEEP_SPEEDS)]
+    planner = batches.get(TRUE_SIM_PLANNER)
+    for dist in SWEEP_DISTANCES:
+        cells = []
+        for speed in SWEEP_SPEEDS:
+            def rate(batch: EpisodeBatch) -> float:
+                return float(np.mean((np.asarray(batch.final_distance) < dist) & (np.asarray(batch.final_speed) < speed)))
+            best = max(rate(batches[name]) for name in scripted)
+            if planner is None:
+                cells.append(f"{best:.2f} | –")
+                continue
+            mpc = rate(planner)
+            cells.append(f"{best:.2f} \\| {mpc:.2f}{' ✓' if best < 0.5 and mpc > 0.8 else ''}")
+        lines.append(f"| {dist:g} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_goal_csv(batches: dict[str, EpisodeBatch], path: Path) -> None:
+    with atomic_open(path, "w") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["controller", "goal_dy_m", "goal_dz_m", "final_distance_m", "final_speed_mps", "success"])
+        for name, batch in batches.items():
+            for goal, dist, speed, ok in zip(batch.goals, batch.final_distance, batch.final_speed, batch.success):
+                writer.writerow([name, f"{goal[0]:.4f}", f"{goal[1]:.4f}", f"{dist:.5f}", f"{speed:.5f}", int(ok)])
+
+
 def main(argv: list[str] | None = None) -> list[dict]:
     args = parse_args(argv)
-    task = DeadlineTransportTask()
+    task = parse_task(args.task)
     env = ClothDeadlineTransportEnv(task=task)
     seeds = eval_seeds(args.seed, args.goals)
     goals = [task.sample_goal_offset(np.random.default_rng(s)) for s in seeds]
-    rows = []
-    for fraction in args.fractions:
-        controller = MinJerkController(task.episode_steps, fraction)
+    rows, batches, scripted = [], {}, []
 
-        class Scripted(OpenLoop):
-            def __init__(self):
-                self.i = -1
-                super().__init__(np.zeros((1, 2)))
-
-            def reset(self):
-                self.i += 1
-                self.U, self.t = controller.plan(goals[self.i]), 0
-
-        start = time.perf_counter()
-        batch = run_episodes(env, Scripted(), seeds, goal_offsets=goals, progress=f"min-jerk {fraction:g}")
-        rows.append(summarize(f"min-jerk, move = {fraction:g} × deadline", batch, time.perf_counter() - start))
+    def record(name: str, batch: EpisodeBatch, start: float) -> None:
+        batches[name] = batch
+        rows.append(summarize(name, batch, time.perf_counter() - start))
         print(rows[-1], flush=True)
+
+    for fraction in args.fractions:
+        start, name = time.perf_counter(), f"min-jerk, move = {fraction:g} × deadline"
+        scripted.append(name)
+        record(name, run_episodes(env, ScriptedMinJerk(goals, task.episode_steps, fraction), seeds,
+                                  goal_offsets=goals, progress=f"min-jerk {fraction:g}"), start)
     start = time.perf_counter()
-    batch = run_episodes(env, RandomPolicy(seed=args.seed), seeds, goal_offsets=goals, progress="random")
-    rows.append(summarize("random", batch, time.perf_counter() - start))
+    record("random", run_episodes(env, RandomPolicy(seed=args.seed), seeds, goal_offsets=goals, progress="random"), start)
     if not args.skip_planner:
         start = time.perf_counter()
         data = initial_episodes(env, args.train_episodes, args.seed)
         model = fit_cloth_model(data.Ys, data.Us, seed=args.seed)
         print(f"model fitted on {len(data.Us)} true episodes ({data.n_steps} steps) in "
               f"{time.perf_counter() - start:.0f} s", flush=True)
-        agent = mpc_agent(model, task, args.n_samples, args.n_iters, seed=args.seed)
+        agent = mpc_agent(model, task, args.n_samples, args.n_iters, seed=args.seed, terminal_steps=args.terminal_steps)
         start = time.perf_counter()
-        wrapped = LatentObservationWrapper(env, model)
-        batch = run_episodes(wrapped, agent, seeds, goal_offsets=goals, progress="MPC on the true sim")
-        rows.append(summarize(f"CEM MPC (CGPDM, {data.n_steps} true steps) on the true sim", batch,
-                        time.perf_counter() - start))
-        print(rows[-1], flush=True)
+        record(TRUE_SIM_PLANNER, run_episodes(LatentObservationWrapper(env, model), agent, seeds, goal_offsets=goals,
+                                              progress="MPC on the true sim"), start)
+        rows[-1]["controller"] = f"{TRUE_SIM_PLANNER} (CGPDM, {data.n_steps} true steps)"
         start = time.perf_counter()
-        surrogate = CGPDMSurrogateEnv(model, task=task)
-        batch = run_episodes(surrogate, agent, seeds, goal_offsets=goals, progress="MPC in the surrogate")
-        rows.append(summarize("CEM MPC inside the surrogate (not the true sim)", batch, time.perf_counter() - start))
-    print("\n" + markdown_table(rows, task))
+        record("CEM MPC inside the surrogate (not the true sim)",
+               run_episodes(CGPDMSurrogateEnv(model, task=task), agent, seeds, goal_offsets=goals,
+                            progress="MPC in the surrogate"), start)
+    sweep = threshold_sweep(batches, scripted)
+    print("\n" + markdown_table(rows, task) + "\n" + sweep)
+    args.out_dir.mkdir(parents=True, exist_ok=True)
     write_tables(rows, task, args.out_dir / "qualify_task")
+    write_goal_csv(batches, args.out_dir / "qualify_task_goals.csv")
+    with atomic_open(args.out_dir / "qualify_task_sweep.md", "w") as fh:
+        fh.write(sweep)
     return rows
 
 

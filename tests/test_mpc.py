@@ -45,6 +45,17 @@ def test_score_is_the_task_reward_of_the_decoded_rollout(model):
     np.testing.assert_allclose(score, expected, rtol=1e-6)
 
 
+@pytest.mark.parametrize("deadline", [True, False])
+def test_batched_rollout_score_equals_the_stepwise_score(model, deadline):
+    planner = _planner(model, terminal_steps=2, terminal_weight=0.5)
+    U = torch.as_tensor(np.random.default_rng(1).uniform(-0.05, 0.05, size=(3, 4, 2)))
+    x0, ee0 = torch.as_tensor(model.x0), torch.as_tensor(model.ee0)
+    goal = TASK.goal_mesh(planner.rest_mesh, torch.tensor([0.2, -0.1], dtype=torch.float64))
+    fast = planner.score(x0, ee0, goal, U, deadline_in_horizon=deadline)
+    stepwise = planner._score_stepwise(x0, ee0, goal, U, deadline_in_horizon=deadline)
+    np.testing.assert_allclose(fast.numpy(), stepwise.numpy(), rtol=1e-9, atol=1e-9)
+
+
 def test_plan_respects_bounds_and_is_seeded(model):
     a = _planner(model).plan(model.x0, model.ee0, [0.3, 0.1], steps_left=5)
     b = _planner(model).plan(model.x0, model.ee0, [0.3, 0.1], steps_left=5)

@@ -184,10 +184,27 @@ def test_deadline_goal_features_and_protocol():
     assert TransportTask().goal_dim == 2 and TransportTask().episode_steps == 100
 
 
+def test_deadline_goals_skip_small_offsets_with_min_offset_y():
+    task = DeadlineTransportTask(goal_range=(0.3, 0.15), min_offset_y=0.15)
+    rng = np.random.default_rng(0)
+    goals = np.array([task.sample_goal_offset(rng) for _ in range(400)])
+    assert np.all((np.abs(goals[:, 0]) >= 0.15) & (np.abs(goals[:, 0]) <= 0.3)) and np.all(np.abs(goals[:, 1]) <= 0.15)
+    assert 0.35 < np.mean(goals[:, 0] > 0) < 0.65  # both signs
+    task.check_goal_offset([0.05, 0.0])  # a user goal inside the box stays allowed
+
+
+def test_deadline_goals_without_min_offset_are_the_transport_box_draws():
+    box, deadline = TransportTask(goal_range=(0.5, 0.3)), DeadlineTransportTask(goal_range=(0.5, 0.3))
+    for seed in range(5):
+        np.testing.assert_array_equal(deadline.sample_goal_offset(np.random.default_rng(seed)),
+                                      box.sample_goal_offset(np.random.default_rng(seed)))
+
+
 @pytest.mark.parametrize(
     ("kwargs", "field"),
     [({"deadline_steps": 0}, "deadline_steps"), ({"speed_threshold": 0.0}, "speed_threshold"),
-     ({"speed_weight": -1.0}, "speed_weight"), ({"dt": float("nan")}, "dt"), ({"goal_range": (1.0,)}, "goal_range")],
+     ({"speed_weight": -1.0}, "speed_weight"), ({"dt": float("nan")}, "dt"), ({"goal_range": (1.0,)}, "goal_range"),
+     ({"min_offset_y": 0.6}, "min_offset_y"), ({"min_offset_y": -0.1}, "min_offset_y")],
 )
 def test_bad_deadline_parameters_raise_value_error(kwargs, field):
     with pytest.raises(ValueError, match=field):
