@@ -83,8 +83,9 @@ def test_dynamics_spaces_and_dtypes(dynamics_env):
     np.testing.assert_allclose(env.action_space.low, -0.1, rtol=1e-7)
     obs, info = env.reset(seed=0)
     assert obs.dtype == np.float32 and obs in env.observation_space
-    assert set(info) >= {"ee_position", "time", "sim_unstable"}
+    assert set(info) >= {"ee_position", "time", "sim_unstable", "unstable_reason"}
     assert info["ee_position"].shape == (3,) and info["time"] == 0.0 and info["sim_unstable"] is False
+    assert info["unstable_reason"] is None
     obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
     assert obs.dtype == np.float32 and obs in env.observation_space
     assert reward == 0.0 and terminated is False and truncated is False
@@ -466,6 +467,7 @@ def test_instability_truncates_with_flag_and_finite_observation(env_cls):
             if truncated:
                 break
         assert info["sim_unstable"] is True and truncated and not terminated
+        assert isinstance(info["unstable_reason"], str) and info["unstable_reason"]
         assert t < env.episode_steps - 1  # ended early, not by the time limit
         if env_cls is ClothTransportEnv:
             assert info["is_success"] is False
@@ -481,7 +483,7 @@ def test_instability_truncates_with_flag_and_finite_observation(env_cls):
         with pytest.raises(ResetNeededError):
             env.step(np.zeros(2))
         obs, info = env.reset(seed=0)  # recovers: back at rest
-        assert np.all(np.isfinite(_flat(obs))) and info["sim_unstable"] is False
+        assert np.all(np.isfinite(_flat(obs))) and info["sim_unstable"] is False and info["unstable_reason"] is None
     finally:
         env.close()
 

@@ -17,7 +17,9 @@ unstable the episode is truncated early with ``info["sim_unstable"] = True``; th
 then holds the last finite mesh, clipped into the observation box, never NaN.
 
 ``info`` on every reset/step: ``ee_position`` [3] float32 (midpoint of the held edge, m),
-``time`` (s since reset), ``sim_unstable`` (bool).
+``time`` (s since reset), ``sim_unstable`` (bool), ``unstable_reason`` (str naming what failed:
+non-finite nodes, a node too far from the hands, a slipped corner, or the mesh leaving the
+observation box; ``None`` while sound).
 
 Copying: ``copy.deepcopy(env)`` and ``pickle`` give an independent env in the same state
 (its own PyBullet client; the same episode, step count, goal and random-generator state):
@@ -219,9 +221,15 @@ class ClothEnv(gym.Env):
             "ee_position": self.sim.ee_position.astype(np.float32),
             "time": float(self.sim.time),
             "sim_unstable": unstable,
+            "unstable_reason": self._unstable_reason(unstable),
         }
         info.update(self._task_info(mesh, unstable=unstable, final=final))
         return info
+
+    def _unstable_reason(self, unstable: bool) -> str | None:
+        if not unstable:
+            return None
+        return self.sim.unstable_reason or "a node left the observation box"
 
     # ----------------------------------------------------------------- copy / pickle
     def __getstate__(self) -> dict[str, Any]:
