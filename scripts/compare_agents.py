@@ -9,7 +9,8 @@
 
     OMP_NUM_THREADS=1 python scripts/compare_agents.py --goals 50
 
-Writes ``learning_curves.png``, ``compare_agents.md``/``.csv`` and ``curves.json`` under ``--out-dir``.
+Writes ``learning_curves.png``, ``compare_agents.md``/``.csv``, ``curves.json`` and the SAC agent
+(``sac_true_sim.zip``) under ``--out-dir``.
 """
 
 from __future__ import annotations
@@ -40,6 +41,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--initial-episodes", type=int, default=6)
     parser.add_argument("--sac-steps", type=int, default=2_000, help="true-sim steps of model-free SAC")
     parser.add_argument("--sac-eval-every", type=int, default=500)
+    parser.add_argument("--sac-batch-size", type=int, default=None, help="SAC minibatch (default: agents.sb3's 512)")
+    parser.add_argument("--sac-train-freq", type=int, default=1,
+                        help="true-sim steps per SAC gradient step (1: one update per step)")
     parser.add_argument("--ppo-steps", type=int, default=200_000, help="surrogate steps of PPO")
     parser.add_argument("--n-samples", type=int, default=64, help="CEM samples of the MPC agent")
     parser.add_argument("--seed", type=int, default=0)
@@ -57,9 +61,13 @@ def sac_curve(task, args) -> tuple[list[dict], object]:
         points.append({"real_steps": steps, **{k: v for k, v in batch.summary().items() if k != "steps"}})
         print(f"SAC on the true sim: {steps} steps -> success {points[-1]['success_rate']:.2f}", flush=True)
 
+    overrides = {"train_freq": args.sac_train_freq}
+    if args.sac_batch_size is not None:
+        overrides["batch_size"] = args.sac_batch_size
     agent = train_on_true_sim(task, "sac", args.sac_steps, seed=args.seed, progress=True,
-                              eval_every=args.sac_eval_every, eval_fn=evaluate)
+                              eval_every=args.sac_eval_every, eval_fn=evaluate, **overrides)
     env.close()
+    agent.save(args.out_dir / "sac_true_sim.zip")
     return points, agent
 
 
