@@ -16,9 +16,10 @@ cross-validation, the "Noisy mocap [9]" row.
     python scripts/reproduce_paper.py --backend ray           # on a Ray cluster (RAY_ADDRESS) or a local one
     python scripts/reproduce_paper.py --quick --minari-dir DIR  # also export the datasets to Minari
 
-Quick grid (``--quick``): all four ranges, training sizes 5 and 10, 2 draws, 100 L-BFGS
-iterations, the four models; mocap: R in {30, 60, 90}, 10 sequences, leave-one-out, 100
-iterations. Full grid: sizes 5/10/15/20, 5 draws, 200 iterations.
+Quick grid (``--quick``): all four ranges, 25 trajectories per range (10 test, training sets
+drawn from the other 15), training sizes 5 and 10, 2 draws, 100 L-BFGS iterations, the four
+models; mocap: R in {30, 60, 90}, 5 sequences, leave-one-out, 100 iterations. Full grid: 50
+trajectories per range, sizes 5/10/15/20, 5 draws, 200 iterations; mocap 10 sequences.
 
 Writes under ``--out`` (default outputs/paper): table.md / table.csv (our table in the
 paper's layout, the paper's Table 1, t-test stars, extra columns), boxplot_sim.png,
@@ -41,11 +42,11 @@ from pathlib import Path
 import numpy as np
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
-FULL = {"sizes": (5, 10, 15, 20), "draws": 5, "max_iter": 200}
-QUICK = {"sizes": (5, 10), "draws": 2, "max_iter": 100}
+FULL = {"sizes": (5, 10, 15, 20), "draws": 5, "max_iter": 200, "n_trajectories": 50, "mocap_sequences": 10}
+QUICK = {"sizes": (5, 10), "draws": 2, "max_iter": 100, "n_trajectories": 25, "mocap_sequences": 5}
 SIM_RANGES = (30.0, 60.0, 90.0, 120.0)
 MOCAP_RANGES = (30.0, 60.0, 90.0)
-N_TRAJECTORIES, N_TEST, N_MOCAP = 50, 10, 10
+N_TRAJECTORIES, N_TEST, N_MOCAP = FULL["n_trajectories"], 10, FULL["mocap_sequences"]
 COST_EXPONENT = 2.3  # fit time ~ n_train^2.3 × iterations (bench_cgpdm: 4.2 s, 19 s, 99 s at P = 5, 10, 20)
 
 
@@ -65,9 +66,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--sizes", nargs="+", type=int, default=None, help="training sizes (overrides the grid)")
     parser.add_argument("--draws", type=int, default=None, help="draws per size (overrides the grid)")
     parser.add_argument("--max-iter", type=int, default=None, help="L-BFGS iterations (overrides the grid)")
-    parser.add_argument("--n-trajectories", type=int, default=N_TRAJECTORIES, help="trajectories per range (ours)")
+    parser.add_argument("--n-trajectories", type=int, default=None,
+                        help=f"trajectories per range (ours; default {N_TRAJECTORIES}, --quick 25)")
     parser.add_argument("--n-test", type=int, default=N_TEST, help="held-out test trajectories per range")
-    parser.add_argument("--mocap-sequences", type=int, default=N_MOCAP, help="noisy mocap sequences per range")
+    parser.add_argument("--mocap-sequences", type=int, default=None,
+                        help=f"noisy mocap sequences per range (default {N_MOCAP}, --quick 5)")
     parser.add_argument("--no-mocap", action="store_true", help="skip the real-data (noisy mocap) protocol")
     parser.add_argument("--paper-objective", action="store_true",
                         help="fit CGPDMs with the paper's exact objective (balance 1, no noise floor, joint latents)")
@@ -81,6 +84,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args.sizes = tuple(args.sizes or grid["sizes"])
     args.draws = args.draws or grid["draws"]
     args.max_iter = grid["max_iter"] if args.max_iter is None else args.max_iter
+    args.n_trajectories = args.n_trajectories or grid["n_trajectories"]
+    args.mocap_sequences = args.mocap_sequences or grid["mocap_sequences"]
     return args
 
 

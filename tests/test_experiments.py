@@ -171,3 +171,14 @@ def test_ray_backend_gives_the_local_numbers(tmp_path):
     assert remote.n_fitted == 2
     for a, b in zip(local.results, remote.results):
         np.testing.assert_array_equal(a.errors, b.errors)
+
+
+def test_script_grids_resolve_their_data_sizes_and_overrides_win():
+    spec = importlib.util.spec_from_file_location("reproduce_paper", SCRIPT)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    quick, full = script.parse_args(["--quick"]), script.parse_args([])
+    assert (quick.sizes, quick.draws, quick.n_trajectories, quick.mocap_sequences) == ((5, 10), 2, 25, 5)
+    assert (full.sizes, full.draws, full.n_trajectories, full.mocap_sequences) == ((5, 10, 15, 20), 5, 50, 10)
+    mine = script.parse_args(["--quick", "--n-trajectories", "40", "--mocap-sequences", "7"])
+    assert (mine.n_trajectories, mine.mocap_sequences) == (40, 7)
