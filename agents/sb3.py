@@ -3,7 +3,7 @@
 - :func:`train_in_surrogate`: PPO or SAC on :class:`agents.vec_surrogate.VecCGPDMSurrogate`
   (actions normalised to [−1, 1]); the result runs on the true sim through
   :class:`agents.wrappers.LatentObservationWrapper` as :class:`SB3Policy` (actions back in meters).
-- :func:`train_on_true_sim`: SAC (or PPO) directly on ``ClothDeadlineTransport-v0`` (its own
+- :func:`train_on_true_sim`: SAC (or PPO) directly on ``ClothDeadlineTransport-v1`` (its own
   flat observation: mesh, node velocities, goal features), budget in true-sim steps.
 
 Both are seeded; ``progress=True`` shows a tqdm bar over the training steps.

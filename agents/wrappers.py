@@ -1,7 +1,7 @@
 """Wrappers that let one policy run on the surrogate and on the true cloth env unchanged.
 
 - :class:`LatentObservationWrapper`: the true env (``ClothTransport-v0`` or
-  ``ClothDeadlineTransport-v0``) seen through the latent observation layout of
+  ``ClothDeadlineTransport-v1``) seen through the latent observation layout of
   :class:`agents.surrogate.CGPDMSurrogateEnv`, ``[x (d) | ee (3) | goal features (k)]`` float32.
   x is *filtered*: at reset the model's initial latent is the prior; after each action the
   previous estimate is pushed through the model's dynamics, ``(x_prior, v) = dynamics(x, u)``,

@@ -4,8 +4,12 @@ Importing the package registers
 
 - ``cloth_gym/ClothDynamics-v0`` -> :class:`ClothDynamicsEnv` (no task, reward 0, data collection)
 - ``cloth_gym/ClothTransport-v0`` -> :class:`ClothTransportEnv` (goal-conditioned anti-sway transport)
-- ``cloth_gym/ClothDeadlineTransport-v0`` -> :class:`ClothDeadlineTransportEnv` (large offset, at the
-  goal *and* settled at a deadline: the cloth's dynamics decide success)
+- ``cloth_gym/ClothDeadlineTransport-v1`` -> :class:`ClothDeadlineTransportEnv` (a 0.15–0.3 m move,
+  at the goal *and* settled at a 1 s deadline: the cloth's dynamics decide success; the default
+  :class:`DeadlineTransportTask`)
+- ``cloth_gym/ClothDeadlineTransport-v0`` -> the same env with :data:`DEADLINE_TRANSPORT_V0`, the first
+  parameters (goals anywhere in ±0.5 m × ±0.3 m, distance < 0.04 m), on which a smooth min-jerk
+  move did as well as the planner; kept to reproduce results measured on it
 - ``cloth_gym/CGPDMSurrogate-v0`` -> ``agents.surrogate:CGPDMSurrogateEnv`` (the learned surrogate;
   needs ``model=``; registered by entry-point string, so ``import cloth_gym`` imports neither
   torch models nor ``agents``)
@@ -44,6 +48,7 @@ from cloth_gym.tasks import (
 ENV_IDS = {
     "cloth_gym/ClothDynamics-v0": "cloth_gym.envs:ClothDynamicsEnv",
     "cloth_gym/ClothTransport-v0": "cloth_gym.envs:ClothTransportEnv",
+    "cloth_gym/ClothDeadlineTransport-v1": "cloth_gym.envs:ClothDeadlineTransportEnv",
     "cloth_gym/ClothDeadlineTransport-v0": "cloth_gym.envs:ClothDeadlineTransportEnv",
     "cloth_gym/CGPDMSurrogate-v0": "agents.surrogate:CGPDMSurrogateEnv",
 }
@@ -54,18 +59,27 @@ ENV_IDS = {
 _ADDITIONAL_WRAPPERS = {"cloth_gym/ClothTransport-v0": (GoalEnvInterface.wrapper_spec(),)}
 
 
+# v0 of the deadline transport: the first, non-qualifying parameters (any goal in ±0.5 m × ±0.3 m,
+# distance < 0.04 m), kept so that the results measured on it can be reproduced; v1 = the defaults.
+DEADLINE_TRANSPORT_V0 = DeadlineTransportTask(goal_range=(0.5, 0.3), min_offset_y=0.0, success_threshold=0.04,
+                                              speed_threshold=0.08)
+_KWARGS = {"cloth_gym/ClothDeadlineTransport-v0": {"task": DEADLINE_TRANSPORT_V0}}
+
+
 def _register_envs() -> None:
     """Register the envs once; re-importing (e.g. in vector-env workers) is a no-op."""
     for env_id, entry_point in ENV_IDS.items():
         if env_id not in gym.registry:
             gym.register(
-                id=env_id, entry_point=entry_point, additional_wrappers=_ADDITIONAL_WRAPPERS.get(env_id, ())
+                id=env_id, entry_point=entry_point, additional_wrappers=_ADDITIONAL_WRAPPERS.get(env_id, ()),
+                kwargs=_KWARGS.get(env_id, {}),
             )
 
 
 _register_envs()
 
 __all__ = [
+    "DEADLINE_TRANSPORT_V0",
     "ENV_IDS",
     "ClothConfig",
     "ClothDeadlineTransportEnv",

@@ -228,10 +228,10 @@ class DeadlineTransportTask:
     box stay allowed). A latent observation carries ``goal_features`` = (ΔY, ΔZ, steps left / deadline_steps).
     """
 
-    goal_range: tuple[float, float] = (0.5, 0.3)
-    success_threshold: float = 0.04
+    goal_range: tuple[float, float] = (0.3, 0.15)
+    success_threshold: float = 0.03
     speed_threshold: float = 0.08
-    min_offset_y: float = 0.0
+    min_offset_y: float = 0.15
     deadline_steps: int = 20
     speed_weight: float = 0.1
     dt: float = DEFAULT_CONTROL_DT

@@ -3,7 +3,7 @@
 Fits a small CGPDM ClothModel on a few true deadline-transport episodes (or loads ``--model``),
 then times random-action steps of
 
-- the true env ``cloth_gym/ClothDeadlineTransport-v0`` (PyBullet),
+- the true env ``cloth_gym/ClothDeadlineTransport-v1`` (PyBullet),
 - the single surrogate ``cloth_gym/CGPDMSurrogate-v0``,
 - :class:`agents.vec_surrogate.VecCGPDMSurrogate` with ``--n-envs`` envs (one batched model call per step),
 
@@ -67,7 +67,7 @@ def main(argv: list[str] | None = None) -> list[tuple[str, int, float]]:
     args = parse_args(argv)
     torch.set_num_threads(args.threads)
     task = DeadlineTransportTask()
-    true_env = gym.make("cloth_gym/ClothDeadlineTransport-v0", task=task)
+    true_env = gym.make("cloth_gym/ClothDeadlineTransport-v1", task=task)
     if args.model:
         from agents import ClothModel
 
@@ -78,7 +78,7 @@ def main(argv: list[str] | None = None) -> list[tuple[str, int, float]]:
         base.close()
         model = fit_cloth_model(data.Ys, data.Us, seed=args.seed)
     n_train = sum(len(Y) for Y in getattr(model.model, "latent_trajectories", [])) or "?"
-    rows = [("true env (PyBullet) ClothDeadlineTransport-v0", 1, time_env(true_env, args.seconds, args.seed))]
+    rows = [("true env (PyBullet) ClothDeadlineTransport-v1", 1, time_env(true_env, args.seconds, args.seed))]
     surrogate = gym.make("cloth_gym/CGPDMSurrogate-v0", model=model, task=task)
     rows.append(("surrogate CGPDMSurrogate-v0", 1, time_env(surrogate, args.seconds, args.seed)))
     for n in sorted({1, args.n_envs}):

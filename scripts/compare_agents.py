@@ -8,6 +8,7 @@
   buys), the scripted min-jerk move and a random policy.
 
     OMP_NUM_THREADS=1 python scripts/compare_agents.py --goals 50
+    # or in stages: --stage mbrl & --stage sac in two processes, then --stage table
 
 Writes ``learning_curves.png``, ``compare_agents.md``/``.csv``, ``curves.json`` and the SAC agent
 (``sac_true_sim.zip``) under ``--out-dir``.
@@ -47,6 +48,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--ppo-steps", type=int, default=200_000, help="surrogate steps of PPO")
     parser.add_argument("--n-samples", type=int, default=64, help="CEM samples of the MPC agent")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--stage", choices=("all", "mbrl", "sac", "table"), default="all",
+                        help="run one stage (each is saved under --out-dir; 'mbrl' and 'sac' can run in parallel "
+                             "processes, 'table' then reuses both)")
     parser.add_argument("--out-dir", type=Path, default=REPO_ROOT / "outputs" / "compare_agents")
     return parser.parse_args(argv)
 
@@ -99,16 +103,28 @@ def main(argv: list[str] | None = None) -> list[dict]:
     args = parse_args(argv)
     torch.set_num_threads(1)
     out = args.out_dir
+    out.mkdir(parents=True, exist_ok=True)
     task = DeadlineTransportTask()
     start = time.perf_counter()
-    config = MBRLConfig(iterations=args.iterations, initial_episodes=args.initial_episodes,
-                        eval_goals=args.curve_goals, n_samples=args.n_samples, seed=args.seed)
-    log = run_mbrl(config, out / "mbrl", resume=True)
+    if args.stage in ("all", "mbrl"):
+        config = MBRLConfig(iterations=args.iterations, initial_episodes=args.initial_episodes,
+                            eval_goals=args.curve_goals, n_samples=args.n_samples, seed=args.seed)
+        run_mbrl(config, out / "mbrl", resume=True)
+        print(f"model-based loop: {time.perf_counter() - start:.0f} s", flush=True)
+    if args.stage in ("all", "sac"):
+        sac_points, _ = sac_curve(task, args)
+        with atomic_open(out / "sac_curve.json", "w") as fh:
+            json.dump(sac_points, fh, indent=1)
+    if args.stage in ("mbrl", "sac"):
+        return []
+    from stable_baselines3 import SAC
+
+    sac_agent = SAC.load(out / "sac_true_sim.zip", device="cpu")
+    log = json.loads((out / "mbrl" / "log.json").read_text())["log"]
     mbrl_points = [{"real_steps": r["real_steps"], "success_rate": r["success_rate"],
                     "final_distance": r["final_distance"]} for r in log]
-    print(f"model-based loop: {time.perf_counter() - start:.0f} s", flush=True)
-    sac_points, sac_agent = sac_curve(task, args)
-    curves = {"model-based (CGPDM + CEM MPC)": mbrl_points, "SAC on the true sim": sac_points}
+    curves = {"model-based (CGPDM + CEM MPC)": mbrl_points,
+              "SAC on the true sim": json.loads((out / "sac_curve.json").read_text())}
     with atomic_open(out / "curves.json", "w") as fh:
         json.dump(curves, fh, indent=1)
     plot_curves(curves, out / "learning_curves.png")

@@ -1,6 +1,6 @@
 """Does the cloth's dynamics decide the deadline-transport task? Scripted min-jerk vs a model-based planner.
 
-On the same seeded goals of ``cloth_gym/ClothDeadlineTransport-v0`` it measures the success rate of
+On the same seeded goals of ``cloth_gym/ClothDeadlineTransport-v1`` it measures the success rate of
 
 1. the scripted smooth controller (:class:`agents.baselines.MinJerkController`) for several move
    durations (fractions of the deadline), open loop on the true sim;

@@ -63,7 +63,7 @@ def test_run_episodes_records_applied_controls_and_meshes():
 def test_short_sb3_run_in_the_surrogate_beats_random_on_the_true_sim():
     model = tiny_model()
     agent = train_in_surrogate(model, TASK, "ppo", total_steps=40_000, n_envs=256, seed=0)
-    env = LatentObservationWrapper(gym.make("cloth_gym/ClothDeadlineTransport-v0", task=TASK), model)
+    env = LatentObservationWrapper(gym.make("cloth_gym/ClothDeadlineTransport-v1", task=TASK), model)
     seeds = list(range(5))
     trained = run_episodes(env, SB3Policy(agent), seeds)
     rand = run_episodes(env, RandomPolicy(seed=0), seeds)

@@ -94,7 +94,7 @@ def test_surrogate_clips_actions_like_the_true_env(model):
 
 def test_both_envs_pass_gymnasium_and_sb3_check_env(model):
     surrogate = gym.make("cloth_gym/CGPDMSurrogate-v0", model=model, task=TASK)
-    true = LatentObservationWrapper(gym.make("cloth_gym/ClothDeadlineTransport-v0", task=TASK), model)
+    true = LatentObservationWrapper(gym.make("cloth_gym/ClothDeadlineTransport-v1", task=TASK), model)
     for env in (surrogate, true):  # what gym.make returns (and the true env wrapped for latents)
         gym_check_env(env, skip_render_check=True)
         sb3_check_env(env, warn=True)
@@ -103,7 +103,7 @@ def test_both_envs_pass_gymnasium_and_sb3_check_env(model):
 
 def test_wrapper_and_surrogate_observation_spaces_match_and_filter_tracks_mesh(model):
     surrogate = CGPDMSurrogateEnv(model, task=TASK)
-    true = LatentObservationWrapper(gym.make("cloth_gym/ClothDeadlineTransport-v0", task=TASK), model)
+    true = LatentObservationWrapper(gym.make("cloth_gym/ClothDeadlineTransport-v1", task=TASK), model)
     assert true.observation_space == surrogate.observation_space
     obs_s, info_s = surrogate.reset(seed=4)
     obs_t, info_t = true.reset(seed=4)

@@ -194,7 +194,7 @@ def test_deadline_goals_skip_small_offsets_with_min_offset_y():
 
 
 def test_deadline_goals_without_min_offset_are_the_transport_box_draws():
-    box, deadline = TransportTask(goal_range=(0.5, 0.3)), DeadlineTransportTask(goal_range=(0.5, 0.3))
+    box, deadline = TransportTask(goal_range=(0.5, 0.3)), DeadlineTransportTask(goal_range=(0.5, 0.3), min_offset_y=0.0)
     for seed in range(5):
         np.testing.assert_array_equal(deadline.sample_goal_offset(np.random.default_rng(seed)),
                                       box.sample_goal_offset(np.random.default_rng(seed)))
@@ -212,6 +212,26 @@ def test_bad_deadline_parameters_raise_value_error(kwargs, field):
 
 
 # ----------------------------------------------------------------------------- the deadline env
+def test_deadline_v1_is_the_default_task_and_v0_keeps_the_first_parameters():
+    import gymnasium as gym
+
+    from cloth_gym import DEADLINE_TRANSPORT_V0
+
+    v1 = gym.make("cloth_gym/ClothDeadlineTransport-v1")
+    with pytest.warns(DeprecationWarning, match="out of date"):
+        v0 = gym.make("cloth_gym/ClothDeadlineTransport-v0")
+    try:
+        assert v1.unwrapped.task == DeadlineTransportTask()
+        assert v1.unwrapped.task.min_offset_y == 0.15 and v1.unwrapped.task.success_threshold == 0.03
+        assert v0.unwrapped.task == DEADLINE_TRANSPORT_V0
+        assert DEADLINE_TRANSPORT_V0.goal_range == (0.5, 0.3) and DEADLINE_TRANSPORT_V0.success_threshold == 0.04
+        v1.reset(seed=0)
+        assert 0.15 <= abs(v1.unwrapped.goal_offset[0]) <= 0.3
+    finally:
+        v1.close()
+        v0.close()
+
+
 def test_deadline_env_registered_checked_and_observation_layout():
     import gymnasium as gym
     from gymnasium.utils.env_checker import check_env
@@ -220,7 +240,7 @@ def test_deadline_env_registered_checked_and_observation_layout():
     from cloth_gym import ClothDeadlineTransportEnv
 
     task = DeadlineTransportTask(deadline_steps=4)
-    env = gym.make("cloth_gym/ClothDeadlineTransport-v0", task=task)
+    env = gym.make("cloth_gym/ClothDeadlineTransport-v1", task=task)
     try:
         assert isinstance(env.unwrapped, ClothDeadlineTransportEnv) and env.unwrapped.episode_steps == 4
         check_env(env.unwrapped, skip_render_check=True)

@@ -3,9 +3,9 @@
 The task (:class:`cloth_gym.tasks.DeadlineTransportTask`) fixes the episode length
 (``task.deadline_steps``, default 20 control steps = 1 s) and decides success on the last
 step only: mean node distance to the goal mesh below ``task.success_threshold`` *and* mean
-node speed below ``task.speed_threshold``. At reset a goal offset (ΔY, ΔZ) is drawn
-uniformly in ±``task.goal_range`` (default ±0.5 m × ±0.3 m) from the env's seeded
-``np_random``, or given as ``reset(options={"goal_offset": (dy, dz)})``.
+node speed below ``task.speed_threshold``. At reset a goal offset (ΔY, ΔZ) is drawn by
+``task.sample_goal_offset`` (default: |ΔY| uniform in [0.15, 0.3] m with a random sign, ΔZ in
+±0.15 m) from the env's seeded ``np_random``, or given as ``reset(options={"goal_offset": (dy, dz)})``.
 
 Observation: one flat ``Box`` float32 [2·D + 3] = [mesh (D = 192, m), node velocities
 (D, m/s, (mesh_t − mesh_{t−1}) / dt, zero at reset), goal features (ΔY, ΔZ in m, fraction of
@@ -28,7 +28,8 @@ from cloth_gym.tasks import DeadlineTransportTask
 
 
 class ClothDeadlineTransportEnv(GoalOffsetMixin, ClothEnv):
-    """Registered as ``cloth_gym/ClothDeadlineTransport-v0``.
+    """Registered as ``cloth_gym/ClothDeadlineTransport-v1`` (the default task) and ``-v0``
+    (``cloth_gym.DEADLINE_TRANSPORT_V0``, the first, non-qualifying parameters).
 
     Args:
         task: a :class:`DeadlineTransportTask` (None: the defaults); its ``deadline_steps``
