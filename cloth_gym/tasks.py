@@ -270,10 +270,10 @@ class DeadlineTransportTask:
         """Draw a goal offset (ΔY, ΔZ) [2] float64, m: |ΔY| uniform in [``min_offset_y``, goal_range[0]]
         with a random sign, ΔZ uniform in ±goal_range[1] (``min_offset_y = 0``: uniform in the box
         ±goal_range, the same draws as :meth:`TransportTask.sample_goal_offset`)."""
-        if not isinstance(rng, np.random.Generator):
-            raise TypeError(f"rng must be a np.random.Generator, got {type(rng).__name__}")
         if self.min_offset_y == 0:  # the box of TransportTask (the same goals for the same rng)
             return TransportTask.sample_goal_offset(self, rng)
+        if not isinstance(rng, np.random.Generator):
+            raise TypeError(f"rng must be a np.random.Generator, got {type(rng).__name__}")
         dy = rng.uniform(self.min_offset_y, self.goal_range[0]) * rng.choice((-1.0, 1.0))
         return np.array([dy, rng.uniform(-self.goal_range[1], self.goal_range[1])])
 

@@ -9,6 +9,7 @@ and the expected form.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import numbers
 import os
@@ -162,3 +163,24 @@ def _shown(value: Any, limit: int = 80) -> str:
         text = f"<{type(value).__name__}>"
     text = " ".join(text.split())  # numpy reprs span lines
     return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def field_overrides(cls: type, pairs: list[str], option: str) -> dict[str, object]:
+    """Command-line ``["name=value", ...]`` -> keyword arguments of the dataclass ``cls``, each value
+    typed like the field's default (bool: 1/true/yes; tuple: comma-separated floats). ``option``
+    (e.g. ``"--set"``) names the flag in the ValueError for an unknown or malformed pair."""
+    defaults = cls()
+    names = sorted(f.name for f in dataclasses.fields(cls))
+    overrides: dict[str, object] = {}
+    for pair in pairs:
+        name, sep, text = pair.partition("=")
+        if not sep or name not in names:
+            raise ValueError(f"{option} expects name=value with a {cls.__name__} field name {names}, got {pair!r}")
+        default = getattr(defaults, name)
+        if isinstance(default, bool):
+            overrides[name] = text.lower() in ("1", "true", "yes")
+        elif isinstance(default, tuple):
+            overrides[name] = tuple(float(v) for v in text.split(","))
+        else:
+            overrides[name] = type(default)(text)
+    return overrides

@@ -25,6 +25,7 @@ from tqdm import tqdm
 from cloth_gym.controls import oscillation_controls, sample_oscillation_params
 from cloth_gym.data import AUTHORS_RESPONSE, response_statistics
 from cloth_gym.sim import ClothConfig, ClothSim, edge_strain
+from cloth_gym.utils import field_overrides
 
 N_STEPS = 100
 REST_CHECK_SECONDS = 3.0
@@ -117,24 +118,6 @@ def markdown_table(rows: list[dict[str, float]]) -> str:
     return "\n".join(lines)
 
 
-def parse_overrides(pairs: list[str]) -> dict[str, object]:
-    """``["name=value", ...]`` -> ClothConfig keyword arguments (values typed like the defaults)."""
-    defaults = ClothConfig()
-    overrides: dict[str, object] = {}
-    for pair in pairs:
-        name, sep, text = pair.partition("=")
-        if not sep or name not in ClothConfig.field_names():
-            raise ValueError(f"--set expects name=value with a ClothConfig field name, got {pair!r}")
-        default = getattr(defaults, name)
-        if isinstance(default, bool):
-            overrides[name] = text.lower() in ("1", "true", "yes")
-        elif isinstance(default, tuple):
-            overrides[name] = tuple(float(v) for v in text.split(","))
-        else:
-            overrides[name] = type(default)(text)
-    return overrides
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--trajectories", type=int, default=30, help="trajectories per range (default 30)")
@@ -145,7 +128,7 @@ def main() -> None:
     args = parser.parse_args()
     if args.trajectories < 1:
         raise ValueError(f"--trajectories must be >= 1, got {args.trajectories}")
-    config = ClothConfig(**parse_overrides(args.set))
+    config = ClothConfig(**field_overrides(ClothConfig, args.set, "--set"))
     if args.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {args.workers}")
     rows = calibrate(config, args.trajectories, args.seed, args.workers)

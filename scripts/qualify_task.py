@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import dataclasses
 import time
 from pathlib import Path
 
@@ -39,7 +38,7 @@ from agents.rollouts import EpisodeBatch, run_episodes
 from agents.surrogate import CGPDMSurrogateEnv
 from agents.wrappers import LatentObservationWrapper
 from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask
-from cloth_gym.utils import atomic_open
+from cloth_gym.utils import atomic_open, field_overrides
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 SWEEP_DISTANCES = (0.03, 0.04, 0.05, 0.06)  # m
@@ -49,19 +48,7 @@ TRUE_SIM_PLANNER = "CEM MPC on the true sim"
 
 def parse_task(pairs: list[str]) -> DeadlineTransportTask:
     """``["name=value", ...]`` -> DeadlineTransportTask (goal_range as ``dy,dz``); unknown names raise ValueError."""
-    names = {f.name for f in dataclasses.fields(DeadlineTransportTask)}
-    kwargs: dict[str, object] = {}
-    for pair in pairs:
-        name, sep, text = pair.partition("=")
-        if not sep or name not in names:
-            raise ValueError(f"--task expects name=value with a DeadlineTransportTask field {sorted(names)}, got {pair!r}")
-        if name == "goal_range":
-            kwargs[name] = tuple(float(v) for v in text.split(","))
-        elif name == "deadline_steps":
-            kwargs[name] = int(text)
-        else:
-            kwargs[name] = float(text)
-    return DeadlineTransportTask(**kwargs)
+    return DeadlineTransportTask(**field_overrides(DeadlineTransportTask, pairs, "--task"))
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -89,16 +76,18 @@ def threshold_sweep(batches: dict[str, EpisodeBatch], scripted: list[str]) -> st
              "| distance < (m) | " + " | ".join(f"speed < {s:g} m/s" for s in SWEEP_SPEEDS) + " |",
              "|---|" + "---|" * len(SWEEP_SPEEDS)]
     planner = batches.get(TRUE_SIM_PLANNER)
+
+    def rate(batch: EpisodeBatch, dist: float, speed: float) -> float:
+        return float(np.mean((np.asarray(batch.final_distance) < dist) & (np.asarray(batch.final_speed) < speed)))
+
     for dist in SWEEP_DISTANCES:
         cells = []
         for speed in SWEEP_SPEEDS:
-            def rate(batch: EpisodeBatch) -> float:
-                return float(np.mean((np.asarray(batch.final_distance) < dist) & (np.asarray(batch.final_speed) < speed)))
-            best = max(rate(batches[name]) for name in scripted)
+            best = max(rate(batches[name], dist, speed) for name in scripted)
             if planner is None:
-                cells.append(f"{best:.2f} | –")
+                cells.append(f"{best:.2f} \\| –")
                 continue
-            mpc = rate(planner)
+            mpc = rate(planner, dist, speed)
             cells.append(f"{best:.2f} \\| {mpc:.2f}{' ✓' if best < 0.5 and mpc > 0.8 else ''}")
         lines.append(f"| {dist:g} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -22,8 +20,7 @@ from agents.experiments import (
     trajectory_errors,
 )
 from tests.synthetic import lifted_cloth_sequences
-
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "reproduce_paper.py"
+from tests.test_scripts import load_script
 
 
 def tiny_datasets(n: int = 6, n_steps: int = 12, seed: int = 0) -> dict[float, SimpleNamespace]:
@@ -138,9 +135,7 @@ def test_script_tiny_sweep_end_to_end(tmp_path):
     data = tiny_datasets(n=5, n_steps=10)[30.0]
     nan = np.full(5, np.nan)
     export_csv(ClothDataset(data.Y, data.U, nan, nan, nan, np.zeros(5, bool), 30.0), tmp_path / "authors")
-    spec = importlib.util.spec_from_file_location("reproduce_paper", SCRIPT)
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
+    script = load_script("reproduce_paper")
     out = tmp_path / "out"
     argv = ["--data-dir", str(tmp_path / "authors"), "--out", str(out), "--ranges", "30", "--sizes", "3",
             "--draws", "1", "--n-test", "2", "--max-iter", "3", "--models", "advanced", "naive", "--no-mocap",
@@ -174,9 +169,7 @@ def test_ray_backend_gives_the_local_numbers(tmp_path):
 
 
 def test_script_grids_resolve_their_data_sizes_and_overrides_win():
-    spec = importlib.util.spec_from_file_location("reproduce_paper", SCRIPT)
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
+    script = load_script("reproduce_paper")
     quick, full = script.parse_args(["--quick"]), script.parse_args([])
     assert (quick.sizes, quick.draws, quick.n_trajectories, quick.mocap_sequences) == ((5, 10), 2, 25, 5)
     assert (full.sizes, full.draws, full.n_trajectories, full.mocap_sequences) == ((5, 10, 15, 20), 5, 50, 10)

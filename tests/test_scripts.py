@@ -26,7 +26,8 @@ def test_script_help_runs(script: Path):
     assert "usage" in result.stdout.lower()
 
 
-def _load_script(name: str):
+def load_script(name: str):
+    """Import ``scripts/<name>.py`` as a module (scripts are not a package)."""
     import importlib.util
 
     spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py")
@@ -38,7 +39,7 @@ def _load_script(name: str):
 def test_qualify_task_overrides_and_threshold_sweep():
     from agents.rollouts import EpisodeBatch
 
-    qualify = _load_script("qualify_task")
+    qualify = load_script("qualify_task")
     task = qualify.parse_task(["goal_range=0.3,0.15", "min_offset_y=0.1", "deadline_steps=12"])
     assert task.goal_range == (0.3, 0.15) and task.min_offset_y == 0.1 and task.deadline_steps == 12
     with pytest.raises(ValueError, match="DeadlineTransportTask field"):
@@ -53,3 +54,17 @@ def test_qualify_task_overrides_and_threshold_sweep():
     assert "✓" not in cells[qualify.SWEEP_SPEEDS.index(0.04)]  # 0.05 m/s is not below 0.04
     row_006 = next(line for line in sweep.splitlines() if line.startswith("| 0.06 |"))
     assert "✓" not in row_006  # the scripted controller succeeds there
+
+
+def test_calibrate_overrides_are_typed_like_the_config_defaults():
+    calibrate = load_script("calibrate_cloth")
+    from cloth_gym.sim import ClothConfig
+    from cloth_gym.utils import field_overrides
+
+    kwargs = field_overrides(ClothConfig, ["air_drag=0", "use_self_collision=yes", "solver_iterations=20",
+                                           "initial_ee_position=0,0.1,1.5"], "--set")
+    assert kwargs == {"air_drag": 0.0, "use_self_collision": True, "solver_iterations": 20,
+                      "initial_ee_position": (0.0, 0.1, 1.5)}
+    assert calibrate.field_overrides is field_overrides
+    with pytest.raises(ValueError, match="--set expects name=value with a ClothConfig field"):
+        field_overrides(ClothConfig, ["stiffness=3"], "--set")
