@@ -213,44 +213,82 @@ def _cost_units(model: str, n_train: int, max_iter: int) -> float:
     return float(n_train) if model == "pca_linear" else float(n_train) ** COST_EXPONENT * max(max_iter, 1)
 
 
-def timing_markdown(run, args, wall_total: float) -> str:
-    """Measured wall times and the full grid's wall time extrapolated from this run's fits."""
+def _fit_seconds(result) -> float:
+    return result.cpu_s if np.isfinite(result.cpu_s) else result.wall_s
+
+
+def measured_markdown(pairs: list) -> list[str]:
+    """Table of the given (spec, result) fits per experiment, model and training size:
+    count, mean wall, mean CPU (wall where no CPU time was recorded) and their total."""
     from agents.experiments import MODEL_LABELS
 
-    fitted = [(s, r) for s, r in run.pairs() if not r.cached and s.experiment == "sim"]
-    if not fitted:  # all cached: extrapolate from the cached fits that recorded their CPU time
-        fitted = [(s, r) for s, r in run.pairs() if s.experiment == "sim" and np.isfinite(r.cpu_s)]
-    lines = [
-        f"Run: {run.n_fitted} fits run, {run.n_cached} from the cache; sweep wall {run.wall_s:.0f} s, "
-        f"script wall {wall_total:.0f} s; {args.workers or os.cpu_count()} workers on {os.cpu_count()} CPUs. "
-        "Per-fit times below: the fits run now, else the cached fits that recorded their CPU time.",
-    ]
-    if not fitted:
-        return "\n".join(lines + ["(all fits cached without CPU times: nothing to extrapolate from)"]) + "\n"
-    use_cpu = all(np.isfinite(r.cpu_s) for _, r in fitted)
-    coeff = {}
-    for model in {s.model for s, _ in fitted}:
-        samples = [(r.cpu_s if use_cpu else r.wall_s) / _cost_units(s.model, s.n_train, s.max_iter)
-                   for s, r in fitted if s.model == model]
-        coeff[model] = float(np.median(samples))
+    cells: dict[tuple[str, str, int], list] = {}
+    for spec, result in pairs:
+        cells.setdefault((spec.experiment, spec.model, spec.n_train), []).append(result)
+    lines = ["| experiment | model | n train | fits | mean fit wall [s] | mean fit CPU [s] | total CPU [s] |",
+             "|---|---|---|---|---|---|---|"]
+    for (experiment, model, n_train), results in sorted(cells.items()):
+        cpu = [_fit_seconds(r) for r in results]
+        lines.append(f"| {experiment} | {MODEL_LABELS[model]} | {n_train} | {len(results)} | "
+                     f"{np.mean([r.wall_s for r in results]):.1f} | {np.mean(cpu):.1f} | {np.sum(cpu):.0f} |")
+    total = sum(_fit_seconds(r) for _, r in pairs)
+    lines += ["", f"Total over these {len(pairs)} fits: **{total:.0f} CPU-s** "
+              f"(≈ {total / 2 / 60:.0f} min wall on 2 free cores, ≈ {total / 60:.0f} min on one)."]
+    return lines
+
+
+def full_grid_cpu(pairs: list) -> tuple[dict[str, float], dict[str, int]]:
+    """Per model: the simulated full grid's CPU-s — measured means for the (model, size) cells this
+    run has at the full grid's iterations, c·n^k·iterations (c the model's median) for the others —
+    and how many of its cells were measured."""
+    n_cell = FULL["draws"] * len(SIM_RANGES)
+    cpu: dict[str, float] = {}
+    measured_cells: dict[str, int] = {}
+    for model in sorted({s.model for s, _ in pairs}):
+        mine = [(s, r) for s, r in pairs if s.model == model]
+        c = float(np.median([_fit_seconds(r) / _cost_units(model, s.n_train, s.max_iter) for s, r in mine]))
+        cpu[model], measured_cells[model] = 0.0, 0
+        for n in FULL["sizes"]:
+            at_size = [_fit_seconds(r) for s, r in mine if s.n_train == n and s.max_iter == FULL["max_iter"]]
+            if at_size:
+                cpu[model] += float(np.mean(at_size)) * n_cell
+                measured_cells[model] += 1
+            else:
+                cpu[model] += c * _cost_units(model, n, FULL["max_iter"]) * n_cell
+    return cpu, measured_cells
+
+
+def timing_markdown(run, args, wall_total: float) -> str:
+    """Measured fit times (per model and size) and the full simulated grid's CPU time: measured
+    where this run has the full grid's cells, else extrapolated from its fits."""
+    from agents.experiments import MODEL_LABELS
+
     workers = args.workers or os.cpu_count() or 1
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    basis = "CPU time per fit (load-independent)" if use_cpu else "wall time per fit (inflated on a busy machine)"
-    lines[0] += f" Load average at the end: {load:.1f}. Extrapolation basis: {basis}."
-    lines += ["", "| model | measured fits | mean fit wall [s] | mean fit CPU [s] | full-grid fits (4 R × 4 sizes × 5 draws) | "
-              "full-grid CPU [s] (extrapolated) |", "|---|---|---|---|---|---|"]
-    total = 0.0
-    for model, c in sorted(coeff.items()):
-        cpu = sum(c * _cost_units(model, n, FULL["max_iter"]) for n in FULL["sizes"]) * FULL["draws"] * len(SIM_RANGES)
-        total += cpu
-        measured = [r.wall_s for s, r in fitted if s.model == model]
-        cpu_times = [r.cpu_s for s, r in fitted if s.model == model]
-        lines.append(f"| {MODEL_LABELS[model]} | {len(measured)} | {np.mean(measured):.1f} | {np.mean(cpu_times):.1f} | "
-                     f"{len(FULL['sizes']) * FULL['draws'] * len(SIM_RANGES)} | {cpu:.0f} |")
-    lines += ["", f"Full simulated grid ({FULL['max_iter']} iterations, the models above): about "
-              f"{total:.0f} CPU-s, i.e. **{total / workers / 60:.0f} min wall on {workers} workers** "
-              f"(extrapolated as c·n^{COST_EXPONENT}·iterations per GP model and c·n for PCA + linear, c the median over this run's fits; "
-              "fits are one thread each and the wall time is the CPU time over the workers)."]
+    lines = [
+        f"Run: {run.n_fitted} fits run, {run.n_cached} from the cache; sweep wall {run.wall_s:.0f} s, "
+        f"script wall {wall_total:.0f} s; {workers} workers on {os.cpu_count()} CPUs; load average at the end "
+        f"{load:.1f}. CPU time per fit is load-independent (the wall time is not on a shared machine).",
+    ]
+    pairs = list(run.pairs())
+    if not pairs:
+        return "\n".join(lines + ["", "(no fits)"]) + "\n"
+    lines += ["", "All fits of this grid (run now or cached):", ""] + measured_markdown(pairs)
+    sim = [(s, r) for s, r in pairs if s.experiment == "sim"]
+    if not sim:
+        return "\n".join(lines) + "\n"
+    cpu, measured_cells = full_grid_cpu(sim)
+    lines += ["", f"| model | full-grid fits (4 R × 4 sizes × 5 draws) | full-grid CPU [s] | sizes measured |",
+              "|---|---|---|---|"]
+    n_fits = len(FULL["sizes"]) * FULL["draws"] * len(SIM_RANGES)
+    for model, seconds in cpu.items():
+        lines.append(f"| {MODEL_LABELS[model]} | {n_fits} | {seconds:.0f} | {measured_cells[model]} of {len(FULL['sizes'])} |")
+    total = sum(cpu.values())
+    lines += ["", f"Full simulated grid ({FULL['max_iter']} iterations, the models above): about {total:.0f} CPU-s, "
+              f"i.e. **{total / workers / 60:.0f} min wall on {workers} free cores** (fits are one thread each; the "
+              f"wall time is the CPU time over the workers). Sizes not measured at {FULL['max_iter']} iterations are "
+              f"extrapolated as c·n^{COST_EXPONENT}·iterations per GP model and c·n for PCA + linear (c the model's "
+              "median over this run's fits)."]
     return "\n".join(lines) + "\n"
 
 
