@@ -64,6 +64,7 @@ __all__ = [
     "FitSpec",
     "SweepRun",
     "build_model",
+    "cell_key",
     "data_digest",
     "model_fingerprint",
     "draw_training_set",
@@ -483,6 +484,7 @@ class SweepRun:
     n_fitted: int
     wall_s: float
     fit_seconds: float  # sum of the fitted jobs' own wall times (CPU-time proxy)
+    n_missing: int = 0  # jobs neither cached nor run (``cached_only``): their cells are left out
 
     def pairs(self) -> Iterator[tuple[FitSpec, FitResult]]:
         return zip(self.specs, self.results)
@@ -545,6 +547,7 @@ def run_fits(
     threads: int | None = None,
     progress: bool = True,
     on_result: Callable[[FitSpec, FitResult], Any] | None = None,
+    cached_only: bool = False,
 ) -> SweepRun:
     """Run the fits not yet in the cache (in parallel), cache each as it finishes.
 
@@ -555,9 +558,12 @@ def run_fits(
         workers: parallel fits (default: all CPUs).
         threads: torch threads per fit (default: ``max(1, cpus // workers)``).
         on_result: called with each (spec, result) as it becomes available.
+        cached_only: run nothing: report on a sweep still running elsewhere, or an interrupted one.
 
     Returns:
-        :class:`SweepRun` with one result per job, in the order of ``jobs``.
+        :class:`SweepRun` with one result per job, in the order of ``jobs``; with ``cached_only``,
+        only the jobs of the cells (experiment, size, range, model) whose fits are all cached, so
+        that no table mixes complete and partial cells (``n_missing`` counts the uncached jobs).
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
@@ -569,6 +575,8 @@ def run_fits(
     results: list[FitResult | None] = [cache.load(job.spec) if cache else None for job in jobs]
     todo = sorted((i for i, r in enumerate(results) if r is None), key=lambda i: -_cost(jobs[i].spec))
     n_cached = len(jobs) - len(todo)
+    if cached_only:
+        return _cached_cells(jobs, results, len(todo), time.perf_counter() - start)
     fit_seconds = 0.0
     if on_result is not None:
         for job, result in zip(jobs, results):
@@ -591,12 +599,23 @@ def run_fits(
                     time.perf_counter() - start, fit_seconds)
 
 
+def cell_key(spec: FitSpec) -> tuple[str, int, float, str]:
+    """(experiment, n_train, R, model): the table cell a fit belongs to."""
+    return spec.experiment, spec.n_train, spec.range_deg, spec.model
+
+
+def _cached_cells(jobs: Sequence[FitJob], results: list[FitResult | None], n_missing: int, wall_s: float) -> SweepRun:
+    incomplete = {cell_key(job.spec) for job, result in zip(jobs, results) if result is None}
+    kept = [(job.spec, result) for job, result in zip(jobs, results) if cell_key(job.spec) not in incomplete]
+    return SweepRun([spec for spec, _ in kept], [result for _, result in kept], len(kept), 0, wall_s, 0.0, n_missing)
+
+
 def group_errors(run: SweepRun | Iterable[tuple[FitSpec, FitResult]]) -> dict[tuple[str, int, float, str], np.ndarray]:
     """{(experiment, n_train, R, model): [draws, n_test] errors, draws sorted} of a sweep."""
     pairs = run.pairs() if isinstance(run, SweepRun) else run
     cells: dict[tuple[str, int, float, str], list[tuple[int, np.ndarray]]] = {}
     for spec, result in pairs:
-        cells.setdefault((spec.experiment, spec.n_train, spec.range_deg, spec.model), []).append(
+        cells.setdefault(cell_key(spec), []).append(
             (spec.draw, np.asarray(result.errors)))
     grouped = {}
     for key, draws in cells.items():

@@ -196,3 +196,28 @@ def test_full_grid_cpu_uses_measured_cells_and_extrapolates_the_rest():
     assert cpu["naive"] == pytest.approx(expected)
     table = "\n".join(script.measured_markdown(pairs))
     assert "| sim | naive | 5 | 2 | 40.0 | 20.0 | 40 |" in table and "140 CPU-s" in table
+
+
+def test_cached_only_reports_complete_cells_and_runs_nothing(tmp_path):
+    jobs = sim_jobs(tiny_datasets(), ("advanced", "naive"), sizes=(3,), n_draws=2, n_test=2, max_iter=3)
+    naive = [job for job in jobs if job.spec.model == "naive"]
+    run_fits(naive + [next(job for job in jobs if job.spec.model == "advanced")], tmp_path, workers=1, progress=False)
+    report = run_fits(jobs, tmp_path, workers=1, progress=False, cached_only=True)
+    assert (report.n_fitted, report.n_missing, len(list(tmp_path.glob("*.npz")))) == (0, 1, 3)
+    assert {spec.model for spec in report.specs} == {"naive"}  # advanced has 1 of its 2 draws: left out
+    assert group_errors(report)["sim", 3, 30.0, "naive"].shape == (2, 2)
+
+
+def test_script_report_only_without_cached_cells_fails_clearly(tmp_path, capsys):
+    from cloth_gym.data import ClothDataset, export_csv
+
+    data = tiny_datasets(n=5, n_steps=10)[30.0]
+    nan = np.full(5, np.nan)
+    export_csv(ClothDataset(data.Y, data.U, nan, nan, nan, np.zeros(5, bool), 30.0), tmp_path / "authors")
+    script = load_script("reproduce_paper")
+    argv = ["--data-dir", str(tmp_path / "authors"), "--out", str(tmp_path / "out"), "--ranges", "30", "--sizes", "3",
+            "--draws", "1", "--n-test", "2", "--max-iter", "3", "--models", "naive", "--no-mocap", "--no-progress",
+            "--report-only"]
+    assert script.main(argv) == 2
+    assert "nothing to report" in capsys.readouterr().err
+    assert not list((tmp_path / "out").glob("cache/*.npz"))
