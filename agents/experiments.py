@@ -61,6 +61,7 @@ __all__ = [
     "FitCache",
     "FitJob",
     "FitResult",
+    "FIT_COST_EXPONENT",
     "FitSpec",
     "SweepRun",
     "build_model",
@@ -68,6 +69,7 @@ __all__ = [
     "data_digest",
     "model_fingerprint",
     "draw_training_set",
+    "fit_cost_units",
     "loo_jobs",
     "run_fit",
     "run_fits",
@@ -490,8 +492,14 @@ class SweepRun:
         return zip(self.specs, self.results)
 
 
-def _cost(spec: FitSpec) -> float:
-    return float(spec.n_train) ** 2.3 * max(spec.max_iter, 1)  # GP fit cost grows ~ N^2–N^3
+#: GP fit time grows ~ n_train^2.3 × iterations (bench_cgpdm: 4.2 s, 19 s, 99 s at P = 5, 10, 20).
+FIT_COST_EXPONENT = 2.3
+
+
+def fit_cost_units(model: str, n_train: int, max_iter: int) -> float:
+    """Relative fit cost: n^FIT_COST_EXPONENT × iterations for the GP models, n for PCA + linear
+    (closed form). Orders the sweep (largest first) and extrapolates its timing."""
+    return float(n_train) if model == "pca_linear" else float(n_train) ** FIT_COST_EXPONENT * max(max_iter, 1)
 
 
 def _run_job_in_worker(job: FitJob, threads: int) -> FitResult:
@@ -573,7 +581,8 @@ def run_fits(
     start = time.perf_counter()
     cache = FitCache(cache_dir) if cache_dir is not None else None
     results: list[FitResult | None] = [cache.load(job.spec) if cache else None for job in jobs]
-    todo = sorted((i for i, r in enumerate(results) if r is None), key=lambda i: -_cost(jobs[i].spec))
+    todo = sorted((i for i, r in enumerate(results) if r is None),
+                  key=lambda i: -fit_cost_units(jobs[i].spec.model, jobs[i].spec.n_train, jobs[i].spec.max_iter))
     n_cached = len(jobs) - len(todo)
     if cached_only:
         return _cached_cells(jobs, results, len(todo), time.perf_counter() - start)

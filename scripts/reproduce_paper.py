@@ -48,7 +48,6 @@ QUICK = {"sizes": (5, 10), "draws": 2, "max_iter": 100, "n_trajectories": 25, "m
 SIM_RANGES = (30.0, 60.0, 90.0, 120.0)
 MOCAP_RANGES = (30.0, 60.0, 90.0)
 N_TRAJECTORIES, N_TEST, N_MOCAP = FULL["n_trajectories"], 10, FULL["mocap_sequences"]
-COST_EXPONENT = 2.3  # fit time ~ n_train^2.3 × iterations (bench_cgpdm: 4.2 s, 19 s, 99 s at P = 5, 10, 20)
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -212,11 +211,6 @@ def write_figures(run, datasets: dict, out: Path, grouped: dict) -> list[Path]:
 # --------------------------------------------------------------------------- timing
 
 
-def _cost_units(model: str, n_train: int, max_iter: int) -> float:
-    """Relative fit cost: n^2.3 × iterations for the GP models, n for PCA + linear (closed form)."""
-    return float(n_train) if model == "pca_linear" else float(n_train) ** COST_EXPONENT * max(max_iter, 1)
-
-
 def _fit_seconds(result) -> float:
     return result.cpu_s if np.isfinite(result.cpu_s) else result.wall_s
 
@@ -245,12 +239,14 @@ def full_grid_cpu(pairs: list) -> tuple[dict[str, float], dict[str, int]]:
     """Per model: the simulated full grid's CPU-s — measured means for the (model, size) cells this
     run has at the full grid's iterations, c·n^k·iterations (c the model's median) for the others —
     and how many of its cells were measured."""
+    from agents.experiments import fit_cost_units
+
     n_cell = FULL["draws"] * len(SIM_RANGES)
     cpu: dict[str, float] = {}
     measured_cells: dict[str, int] = {}
     for model in sorted({s.model for s, _ in pairs}):
         mine = [(s, r) for s, r in pairs if s.model == model]
-        c = float(np.median([_fit_seconds(r) / _cost_units(model, s.n_train, s.max_iter) for s, r in mine]))
+        c = float(np.median([_fit_seconds(r) / fit_cost_units(model, s.n_train, s.max_iter) for s, r in mine]))
         cpu[model], measured_cells[model] = 0.0, 0
         for n in FULL["sizes"]:
             at_size = [_fit_seconds(r) for s, r in mine if s.n_train == n and s.max_iter == FULL["max_iter"]]
@@ -258,14 +254,14 @@ def full_grid_cpu(pairs: list) -> tuple[dict[str, float], dict[str, int]]:
                 cpu[model] += float(np.mean(at_size)) * n_cell
                 measured_cells[model] += 1
             else:
-                cpu[model] += c * _cost_units(model, n, FULL["max_iter"]) * n_cell
+                cpu[model] += c * fit_cost_units(model, n, FULL["max_iter"]) * n_cell
     return cpu, measured_cells
 
 
 def timing_markdown(run, args, wall_total: float) -> str:
     """Measured fit times (per model and size) and the full simulated grid's CPU time: measured
     where this run has the full grid's cells, else extrapolated from its fits."""
-    from agents.experiments import MODEL_LABELS
+    from agents.experiments import FIT_COST_EXPONENT, MODEL_LABELS
 
     workers = args.workers or os.cpu_count() or 1
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
@@ -291,7 +287,7 @@ def timing_markdown(run, args, wall_total: float) -> str:
     lines += ["", f"Full simulated grid ({FULL['max_iter']} iterations, the models above): about {total:.0f} CPU-s, "
               f"i.e. **{total / workers / 60:.0f} min wall on {workers} free cores** (fits are one thread each; the "
               f"wall time is the CPU time over the workers). Sizes not measured at {FULL['max_iter']} iterations are "
-              f"extrapolated as c·n^{COST_EXPONENT}·iterations per GP model and c·n for PCA + linear (c the model's "
+              f"extrapolated as c·n^{FIT_COST_EXPONENT}·iterations per GP model and c·n for PCA + linear (c the model's "
               "median over this run's fits)."]
     return "\n".join(lines) + "\n"
 
