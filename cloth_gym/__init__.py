@@ -14,8 +14,14 @@ Importing the package registers
   needs ``model=``; registered by entry-point string, so ``import cloth_gym`` imports neither
   torch models nor ``agents``)
 
-Both count their own episode length (kwarg ``episode_steps``, default 100 = 5 s at 20 Hz),
-so no ``TimeLimit`` is registered.
+The true-sim envs count their own episode length (``episode_steps``, default 100 = 5 s at 20 Hz;
+the deadline envs: ``task.deadline_steps``, 20 = 1 s) and truncate after it. Their specs carry the
+same number as ``max_episode_steps`` (:data:`MAX_EPISODE_STEPS`), the RL convention: ``gym.make``
+adds a ``TimeLimit`` that ends the episode on the same step as the env does (one
+``truncated=True``, never two limits disagreeing). For another length pass both, e.g.
+``gym.make(id, episode_steps=n, max_episode_steps=n)`` (deadline envs: ``task=DeadlineTransportTask(
+deadline_steps=n), max_episode_steps=n``); ``max_episode_steps=-1`` leaves the ``TimeLimit`` out.
+The surrogate's length comes from the ``task`` it is made with, so its spec has none.
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ from cloth_gym.controls import (
     sample_oscillation_params,
 )
 from cloth_gym.envs import (
+    DEFAULT_EPISODE_STEPS,
     ClothDeadlineTransportEnv,
     ClothDynamicsEnv,
     ClothEnv,
@@ -65,6 +72,14 @@ DEADLINE_TRANSPORT_V0 = DeadlineTransportTask(goal_range=(0.5, 0.3), min_offset_
                                               speed_threshold=0.08)
 _KWARGS = {"cloth_gym/ClothDeadlineTransport-v0": {"task": DEADLINE_TRANSPORT_V0}}
 
+# Registered spec.max_episode_steps: exactly the length each env counts itself (see the module docstring).
+MAX_EPISODE_STEPS = {
+    "cloth_gym/ClothDynamics-v0": DEFAULT_EPISODE_STEPS,
+    "cloth_gym/ClothTransport-v0": DEFAULT_EPISODE_STEPS,
+    "cloth_gym/ClothDeadlineTransport-v1": DeadlineTransportTask().deadline_steps,
+    "cloth_gym/ClothDeadlineTransport-v0": DEADLINE_TRANSPORT_V0.deadline_steps,
+}
+
 
 def _register_envs() -> None:
     """Register the envs once; re-importing (e.g. in vector-env workers) is a no-op."""
@@ -72,7 +87,7 @@ def _register_envs() -> None:
         if env_id not in gym.registry:
             gym.register(
                 id=env_id, entry_point=entry_point, additional_wrappers=_ADDITIONAL_WRAPPERS.get(env_id, ()),
-                kwargs=_KWARGS.get(env_id, {}),
+                kwargs=_KWARGS.get(env_id, {}), max_episode_steps=MAX_EPISODE_STEPS.get(env_id),
             )
 
 
@@ -81,6 +96,7 @@ _register_envs()
 __all__ = [
     "DEADLINE_TRANSPORT_V0",
     "ENV_IDS",
+    "MAX_EPISODE_STEPS",
     "ClothConfig",
     "ClothDeadlineTransportEnv",
     "ClothDynamicsEnv",

@@ -55,12 +55,12 @@ def _flat(obs) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- registration, spaces
-def test_registered_ids_build_the_envs_without_an_outer_time_limit():
+def test_registered_ids_build_the_envs_with_a_time_limit_equal_to_their_own_length():
     for env_id, cls in [(DYNAMICS_ID, ClothDynamicsEnv), (TRANSPORT_ID, ClothTransportEnv)]:
         env = gym.make(env_id)
         try:
             assert isinstance(env.unwrapped, cls)
-            assert env.spec.max_episode_steps is None  # the env counts its own steps
+            assert env.spec.max_episode_steps == env.unwrapped.episode_steps  # tests/test_registration.py
         finally:
             env.close()
 

@@ -9,11 +9,14 @@ import weakref
 from typing import ClassVar, NamedTuple
 
 import numpy as np
-import pybullet as p
-from pybullet_utils import bullet_client
 
 from cloth_gym.sim.config import ClothConfig
 from cloth_gym.sim.mesh import grid_positions, grid_triangles, held_nodes, match_nodes, write_obj
+from cloth_gym.sim.quiet import quiet_native_output
+
+with quiet_native_output():  # PyBullet prints its build time on import
+    import pybullet as p
+    from pybullet_utils import bullet_client
 
 _NODE_MATCH_TOLERANCE = 1e-4  # m; PyBullet stores the OBJ vertices in single precision
 _IDENTITY_QUATERNION = (0.0, 0.0, 0.0, 1.0)
@@ -65,7 +68,8 @@ class ClothSim:
         self._obj_path = os.path.join(self._workdir, "cloth.obj")
         write_obj(self._obj_path, grid_positions(config.n_side, config.side_length),
                   grid_triangles(config.n_side))
-        self._client: bullet_client.BulletClient | None = bullet_client.BulletClient(p.DIRECT)
+        with quiet_native_output():  # PyBullet prints 'argv[0]=' on every connect
+            self._client: bullet_client.BulletClient | None = bullet_client.BulletClient(p.DIRECT)
         self._client_id: int = self._client._client
         self._finalizer = weakref.finalize(self, shutil.rmtree, self._workdir, ignore_errors=True)
 
