@@ -12,10 +12,17 @@ controller (:mod:`cloth_gym.controls`) and ``initial_episodes`` scripted min-jer
 4. collects ``episodes_per_iter`` more true episodes with the agent plus Gaussian action noise,
 
 and logs per iteration the true-sim mean return, final distance, success rate, the real steps so
-far (every true-sim step counts: collection and evaluation), and the model error. The log
-(``log.json``), the data (``episodes.npz``) and the model (``model.pt``) are written atomically
-after every iteration; ``run_mbrl(..., resume=True)`` continues from them (same config; only
-``iterations`` may grow).
+far (every true-sim step counts: collection and evaluation), and the model error.
+
+Checkpoint: after every iteration the config, the log, the episodes and the model are written as
+ONE file, ``checkpoint.npz`` (one atomic write: an interrupted run leaves the previous iteration's
+checkpoint whole), read back without pickle (``allow_pickle=False``; the model through
+:meth:`agents.ClothModel.load`, ``weights_only``). ``run_mbrl(..., resume=True)`` continues from it
+(same config; only ``iterations`` may grow) after checking its parts against each other (episode
+count, real-step count, the model's mesh and control sizes); a missing, corrupt or inconsistent
+checkpoint is a ValueError naming it. ``log.json``, ``episodes.npz`` and ``model.pt`` are written
+next to it as readable exports of the same state; nothing reads them back (:func:`load_checkpoint`
+is the way in).
 """
 
 from __future__ import annotations
@@ -23,6 +30,7 @@ from __future__ import annotations
 import dataclasses
 import io
 import json
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -38,7 +46,7 @@ from agents.rollouts import EpisodeBatch, OpenLoop, collect_oscillation_episodes
 from agents.wrappers import LatentObservationWrapper
 from cloth_gym.envs import ClothDeadlineTransportEnv
 from cloth_gym.tasks import DeadlineTransportTask, mean_node_distance
-from cloth_gym.utils import atomic_open
+from cloth_gym.utils import as_real_array, atomic_open
 
 
 def make_inner_model(kind: str = "cgpdm", latent_dim: int = 3, seed: int = 0) -> Any:
@@ -134,17 +142,10 @@ def run_mbrl(config: MBRLConfig, out_dir: str | Path, resume: bool = False,
     factory = agent_factory or (lambda m, t: mpc_agent(m, t, config.n_samples, config.n_iters,
                                                        config.variance_penalty, config.seed))
     try:
-        log, data = _load_state(out, config) if resume else ([], None)
+        log, data, previous_model = _load_state(out, config) if resume else ([], None, None)
         if data is None:
             data = initial_episodes(env, config.initial_episodes, config.seed, config.action_noise)
         bar = tqdm(range(len(log), config.iterations), desc="MBRL iterations", disable=not progress)
-        previous_model = None
-        if log:  # resuming: the last model, or (if its file does not load) the same deterministic refit
-            previous_model = _try_load_model(out)
-            if previous_model is None:
-                n_fit = log[-1]["n_fit_episodes"]
-                previous_model = fit_cloth_model(data.Ys[:n_fit], data.Us[:n_fit], config.model_kind,
-                                                 config.latent_dim, config.max_iter, config.seed)
         for it in bar:
             start = time.perf_counter()
             model_error = float("nan")
@@ -174,8 +175,7 @@ def run_mbrl(config: MBRLConfig, out_dir: str | Path, resume: bool = False,
                 "filter_reconstruction_error": float(np.nanmean(evaluation.reconstruction_error)),
                 "n_fit_episodes": n_fit_episodes, "wall_s": time.perf_counter() - start,
             })
-            model.save(out / "model.pt")
-            _save_state(out, config, log, data)
+            _save_state(out, config, log, data, model)
             previous_model = model
             bar.set_postfix(success=f"{summary['success_rate']:.2f}", steps=real_steps)
         return log
@@ -183,35 +183,122 @@ def run_mbrl(config: MBRLConfig, out_dir: str | Path, resume: bool = False,
         env.close()
 
 
-def _try_load_model(out: Path) -> Any:
+CHECKPOINT = "checkpoint.npz"
+_LOG_KEYS = ("iteration", "real_steps", "n_fit_episodes")
+
+
+def _save_state(out: Path, config: MBRLConfig, log: list[dict[str, Any]], data: EpisodeBatch, model: Any) -> None:
+    """Write the checkpoint (config, log, episodes, model) as one atomic file, then the readable exports."""
+    state = json.dumps({"config": dataclasses.asdict(config), "log": log}, indent=1)
+    with tempfile.TemporaryDirectory() as tmp:
+        model_bytes = model.save(Path(tmp) / "model.pt").read_bytes()
+    episodes = {**{f"Y{i}": Y for i, Y in enumerate(data.Ys)}, **{f"U{i}": U for i, U in enumerate(data.Us)},
+                "n": np.array(len(data.Us))}
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **episodes, state=np.frombuffer(state.encode("utf-8"), dtype=np.uint8),
+                        model=np.frombuffer(model_bytes, dtype=np.uint8))
+    with atomic_open(out / CHECKPOINT, "wb") as fh:  # the commit point: everything below is an export
+        fh.write(buffer.getvalue())
+    with atomic_open(out / "log.json", "w") as fh:
+        fh.write(state)
+    exported = io.BytesIO()
+    np.savez_compressed(exported, **episodes)
+    with atomic_open(out / "episodes.npz", "wb") as fh:
+        fh.write(exported.getvalue())
+    with atomic_open(out / "model.pt", "wb") as fh:
+        fh.write(model_bytes)
+
+
+def _load_state(out: Path, config: MBRLConfig) -> tuple[list[dict[str, Any]], EpisodeBatch | None, Any]:
+    """``(log, data, model)`` of the checkpoint in ``out`` written with ``config`` (``iterations`` may
+    differ); ``([], None, None)`` when ``out`` holds no run yet. ValueError for anything else."""
+    path = out / CHECKPOINT
+    if not path.exists():
+        leftovers = [name for name in ("log.json", "episodes.npz", "model.pt") if (out / name).exists()]
+        if leftovers:
+            raise ValueError(f"resume: {out} holds {leftovers} but no {CHECKPOINT} (written by an older "
+                             "version, or edited): they cannot be verified as one state; use a new out_dir")
+        return [], None, None
+    stored, log, data, model = load_checkpoint(out)
+    wanted = json.loads(json.dumps(dataclasses.asdict(config)))
+    if {k: v for k, v in stored.items() if k != "iterations"} != {k: v for k, v in wanted.items() if k != "iterations"}:
+        raise ValueError(f"resume: {path} was written with a different config; use a new out_dir")
+    return log, data, model
+
+
+def load_checkpoint(out_dir: str | Path) -> tuple[dict[str, Any], list[dict[str, Any]], EpisodeBatch, Any]:
+    """``(config dict, log, episodes, model)`` of the checkpoint :func:`run_mbrl` wrote in ``out_dir``.
+
+    Nothing is unpickled. Raises ValueError naming the checkpoint when it is missing, unreadable
+    (truncated, bit-flipped), lacks a part, or its parts disagree (episode count, real steps, the
+    model's mesh/control sizes vs the episodes').
+    """
+    path = Path(out_dir) / CHECKPOINT
+    where = f"MBRL checkpoint {str(path)!r}"
+    if not path.is_file():
+        raise ValueError(f"{where} does not exist")
+    try:
+        with np.load(path, allow_pickle=False) as raw:
+            parts = {key: raw[key] for key in raw.files}
+    except Exception as exc:  # zipfile, zlib and numpy raise several types for damaged files
+        raise ValueError(f"{where} is unreadable (truncated or corrupt): {type(exc).__name__}: {exc}") from None
+    try:
+        state = json.loads(_bytes_part(parts, "state").decode("utf-8"))
+        config, log = state["config"], state["log"]
+        data = _episodes_part(parts)
+        model = _model_part(_bytes_part(parts, "model"))
+        _check_consistent(config, log, data, model)
+    except (KeyError, TypeError, ValueError, UnicodeDecodeError, OSError) as exc:
+        raise ValueError(f"{where} is corrupt or inconsistent: {type(exc).__name__}: {exc}") from None
+    return config, log, data, model
+
+
+def _bytes_part(parts: dict[str, np.ndarray], key: str) -> bytes:
+    array = parts[key]
+    if array.dtype != np.uint8 or array.ndim != 1:
+        raise ValueError(f"part {key!r} must be a 1-D uint8 array")
+    return array.tobytes()
+
+
+def _episodes_part(parts: dict[str, np.ndarray]) -> EpisodeBatch:
+    """The episodes: ``n`` pairs ``Y{i}`` [T+1, D], ``U{i}`` [T, E], real and finite."""
+    n = parts["n"]
+    if n.shape != () or n.dtype.kind not in "iu" or int(n) < 0:
+        raise ValueError("part 'n' must be a non-negative integer")
+    Ys, Us = [], []
+    for i in range(int(n)):
+        Y = as_real_array(parts[f"Y{i}"], f"part Y{i}", "a finite [T+1, D] mesh array")
+        U = as_real_array(parts[f"U{i}"], f"part U{i}", "a finite [T, E] control array")
+        if Y.ndim != 2 or U.ndim != 2 or Y.shape[0] != U.shape[0] + 1:
+            raise ValueError(f"parts Y{i} {Y.shape} and U{i} {U.shape} must be [T+1, D] and [T, E]")
+        Ys.append(parts[f"Y{i}"])
+        Us.append(parts[f"U{i}"])
+    return EpisodeBatch(Ys=Ys, Us=Us)
+
+
+def _model_part(model_bytes: bytes) -> Any:
     from agents.cloth_model import ClothModel
 
-    try:
-        return ClothModel.load(out / "model.pt")
-    except (OSError, ValueError):
-        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        model_path = Path(tmp) / "model.pt"
+        model_path.write_bytes(model_bytes)
+        return ClothModel.load(model_path)
 
 
-def _save_state(out: Path, config: MBRLConfig, log: list[dict[str, Any]], data: EpisodeBatch) -> None:
-    with atomic_open(out / "log.json", "w") as fh:
-        json.dump({"config": dataclasses.asdict(config), "log": log}, fh, indent=1)
-    buffer = io.BytesIO()
-    np.savez_compressed(buffer, **{f"Y{i}": Y for i, Y in enumerate(data.Ys)},
-                        **{f"U{i}": U for i, U in enumerate(data.Us)}, n=np.array(len(data.Us)))
-    with atomic_open(out / "episodes.npz", "wb") as fh:
-        fh.write(buffer.getvalue())
-
-
-def _load_state(out: Path, config: MBRLConfig) -> tuple[list[dict[str, Any]], EpisodeBatch | None]:
-    log_path, data_path = out / "log.json", out / "episodes.npz"
-    if not (log_path.exists() and data_path.exists()):
-        return [], None
-    stored = json.loads(log_path.read_text())
-    wanted = json.loads(json.dumps(dataclasses.asdict(config)))
-    if {k: v for k, v in stored["config"].items() if k != "iterations"} != \
-            {k: v for k, v in wanted.items() if k != "iterations"}:
-        raise ValueError(f"resume: {log_path} was written with a different config; use a new out_dir")
-    with np.load(data_path) as raw:
-        n = int(raw["n"])
-        data = EpisodeBatch(Ys=[raw[f"Y{i}"] for i in range(n)], Us=[raw[f"U{i}"] for i in range(n)])
-    return stored["log"], data
+def _check_consistent(config: Any, log: Any, data: EpisodeBatch, model: Any) -> None:
+    """The log's last row counts exactly the stored episodes and steps; the model fits their shapes."""
+    if not isinstance(config, dict) or not isinstance(log, list) or not log:
+        raise ValueError("the state must hold a config dict and a non-empty log list")
+    if any(not isinstance(row, dict) or any(type(row.get(k)) is not int for k in _LOG_KEYS) for row in log):
+        raise ValueError(f"every log row must hold the integers {_LOG_KEYS}")
+    if [row["iteration"] for row in log] != list(range(len(log))):
+        raise ValueError("the log's iterations are not 0, 1, …")
+    last = log[-1]
+    if last["real_steps"] != data.n_steps:
+        raise ValueError(f"the log counts {last['real_steps']} real steps, the episodes hold {data.n_steps}")
+    if not 0 < last["n_fit_episodes"] <= len(data.Us):
+        raise ValueError(f"the log's model was fitted on {last['n_fit_episodes']} episodes; {len(data.Us)} are stored")
+    if any(Y.shape[1] != model.observation_dim for Y in data.Ys) or \
+            any(U.shape[1] != model.control_dim for U in data.Us):
+        raise ValueError(f"the model (D = {model.observation_dim}, E = {model.control_dim}) does not match "
+                         "the stored episodes' mesh/control sizes")

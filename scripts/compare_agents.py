@@ -10,8 +10,10 @@
     OMP_NUM_THREADS=1 python scripts/compare_agents.py --goals 50
     # or in stages: --stage mbrl & --stage sac in two processes, then --stage table
 
-Writes ``learning_curves.png``, ``compare_agents.md``/``.csv``, ``curves.json`` and the SAC agent
-(``sac_true_sim.zip``) under ``--out-dir``.
+Writes ``learning_curves.png``, ``compare_agents.md``/``.csv``, ``curves.json`` and the SAC agent's
+policy (``sac_true_sim.pt``: weights + JSON settings, :mod:`agents.policy_io`; reloaded without
+unpickling, unlike SB3's ``.zip``) under ``--out-dir``. ``--stage table`` reads the loop's state only
+from its verified checkpoint (:func:`agents.mbrl.load_checkpoint`).
 """
 
 from __future__ import annotations
@@ -21,17 +23,18 @@ import json
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from agents.evaluation import SCRIPTED, OnRawEnv, eval_goals, evaluate_on_true_sim, markdown_table, write_tables
-from agents.mbrl import MBRLConfig, fit_cloth_model, mpc_agent, run_mbrl
+from agents.mbrl import MBRLConfig, fit_cloth_model, load_checkpoint, mpc_agent, run_mbrl
+from agents.policy_io import load_policy, save_policy
 from agents.rollouts import EpisodeBatch, run_episodes
 from agents.sb3 import SB3Policy, train_in_surrogate, train_on_true_sim
 from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask
 from cloth_gym.utils import atomic_open
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
+SAC_POLICY = "sac_true_sim.pt"  # agents.policy_io format (never an SB3 .zip: that unpickles on load)
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -71,7 +74,7 @@ def sac_curve(task, args) -> tuple[list[dict], object]:
     agent = train_on_true_sim(task, "sac", args.sac_steps, seed=args.seed, progress=True,
                               eval_every=args.sac_eval_every, eval_fn=evaluate, **overrides)
     env.close()
-    agent.save(args.out_dir / "sac_true_sim.zip")
+    save_policy(agent, args.out_dir / SAC_POLICY)
     return points, agent
 
 
@@ -117,10 +120,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
             json.dump(sac_points, fh, indent=1)
     if args.stage in ("mbrl", "sac"):
         return []
-    from stable_baselines3 import SAC
-
-    sac_agent = SAC.load(out / "sac_true_sim.zip", device="cpu")
-    log = json.loads((out / "mbrl" / "log.json").read_text())["log"]
+    sac_agent = load_policy(out / SAC_POLICY)
+    _, log, data, _ = load_checkpoint(out / "mbrl")
     mbrl_points = [{"real_steps": r["real_steps"], "success_rate": r["success_rate"],
                     "final_distance": r["final_distance"]} for r in log]
     curves = {"model-based (CGPDM + CEM MPC)": mbrl_points,
@@ -129,9 +130,6 @@ def main(argv: list[str] | None = None) -> list[dict]:
         json.dump(curves, fh, indent=1)
     plot_curves(curves, out / "learning_curves.png")
 
-    with np.load(out / "mbrl" / "episodes.npz") as raw:
-        data = EpisodeBatch(Ys=[raw[f"Y{i}"] for i in range(int(raw["n"]))],
-                            Us=[raw[f"U{i}"] for i in range(int(raw["n"]))])
     n_fit = log[-1]["n_fit_episodes"]  # the loop's last model: a deterministic fit on these episodes
     cgpdm_model = fit_cloth_model(data.Ys[:n_fit], data.Us[:n_fit], kind="cgpdm", seed=args.seed)
     data = EpisodeBatch(Ys=data.Ys[:n_fit], Us=data.Us[:n_fit])
