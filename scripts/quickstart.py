@@ -15,7 +15,10 @@ It
 
     python scripts/quickstart.py                  # writes under outputs/quickstart/
     python scripts/quickstart.py --agent-steps 0  # steps 1-3 only (about 30 s)
-    python scripts/quickstart.py --docs           # also refreshes the README figure docs/cloth_frames.png
+    python scripts/quickstart.py --docs           # also refreshes docs/cloth_frames.png and docs/quickstart_output.md
+
+Every table it prints is also written to ``<out-dir>/summary.md`` (``--docs``: copied to
+docs/quickstart_output.md, which the README includes; tests/test_docs.py checks it against a rerun).
 """
 
 from __future__ import annotations
@@ -41,6 +44,13 @@ QUICKSTART_RANGES_DEG = (30.0, 90.0)
 QUICKSTART_N_TRAJECTORIES = 8
 N_TRAIN = 6  # of the R = 30° trajectories; the rest are held out
 N_FRAMES = 9
+SUMMARY: list[str] = []  # what report() printed, written to <out-dir>/summary.md
+
+
+def report(text: str = "") -> None:
+    """Print ``text`` and keep it for summary.md (the README's generated quickstart block)."""
+    print(text)
+    SUMMARY.append(text)
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -48,7 +58,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--out-dir", type=Path, default=REPO_ROOT / "outputs" / "quickstart", help="output folder")
     parser.add_argument("--seed", type=int, default=0, help="base seed of every random choice")
     parser.add_argument("--workers", type=int, default=None, help="processes for data collection (default: all CPUs)")
-    parser.add_argument("--docs", action="store_true", help="also write the README figure docs/cloth_frames.png")
+    parser.add_argument("--docs", action="store_true",
+                        help="also write docs/cloth_frames.png and docs/quickstart_output.md (the README's block)")
     parser.add_argument("--agent-steps", type=int, default=300_000,
                         help="PPO steps in the surrogate (0 skips the agent part; default 300000)")
     parser.add_argument("--goals", type=int, default=10, help="seeded true-sim evaluation goals (default 10)")
@@ -81,18 +92,20 @@ def fit_and_predict(dataset: ClothDataset, out_dir: Path, seed: int) -> list[Pat
     """Fit a CGPDM on the first N_TRAIN trajectories, predict the others open loop."""
     model = CGPDM(latent_dim=3, structure="advanced", seed=seed)
     model.fit(list(dataset.Y[:N_TRAIN]), list(dataset.U[:N_TRAIN]))
-    print(f"\nCGPDM fitted on {N_TRAIN} trajectories (R = {dataset.range_deg:g}°): "
-          f"{len(model.loss_history)} L-BFGS iterations, final loss {model.loss_history[-1]:.1f}")
-    print("\n| held-out trajectory | mean node distance (m) |\n|---|---|")
+    report(f"\nCGPDM (d = 3, advanced) fitted on {N_TRAIN} trajectories (R = {dataset.range_deg:g}°): "
+           f"{len(model.loss_history) - 1} L-BFGS iterations; final training objective L_y + λ·L_x = "
+           f"{model.loss_history[-1]:.1f} (the negative log-likelihood in nats, up to a constant; lower is better)")
+    report("\nOpen-loop prediction of the held-out trajectories from their controls alone:\n\n"
+           "| held-out trajectory | mean node distance (m) |\n|---|---|")
     for index in range(N_TRAIN, dataset.n_trajectories):
         Y_hat = model.predict(dataset.U[index, :-1])
-        print(f"| {index} | {mean_node_distance(dataset.Y[index], Y_hat):.3f} |")
+        report(f"| {index} | {mean_node_distance(dataset.Y[index], Y_hat):.3f} |")
     model_path = out_dir / "cgpdm_r30.pt"
     model.save(model_path)
     times = np.linspace(0, dataset.n_states - 1, N_FRAMES).round().astype(int)
     frames_path = plot_mesh_frames(
         dataset.Y[N_TRAIN], times, out_dir / "cgpdm_prediction.png", predicted=Y_hat,
-        title=f"Held-out trajectory {N_TRAIN}: true (top) vs CGPDM open-loop prediction (bottom)",
+        title=f"Held-out trajectory {N_TRAIN} (R = {dataset.range_deg:g}°): true (top) vs CGPDM open-loop prediction (bottom)",
     )
     return [model_path, frames_path]
 
@@ -117,7 +130,7 @@ def train_and_evaluate_agent(out_dir: Path, seed: int, steps: int, n_goals: int)
     rows = evaluate_on_true_sim({"PPO trained in the CGPDM surrogate": policy, "scripted min-jerk": "scripted",
                                  "random": "random"}, model, task, n_goals=n_goals, seed=seed)
     md_path, csv_path = write_tables(rows, task, out_dir / "agent_vs_baselines")
-    print("\n" + md_path.read_text())
+    report("\n" + md_path.read_text())
     return [model_path, md_path, csv_path, save_agent_gif(model, task, policy, out_dir / "agent_true_cloth.gif", seed)]
 
 
@@ -149,7 +162,8 @@ def save_agent_gif(model, task, policy, path: Path, seed: int) -> Path:
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     datasets, written = collect_small_dataset(args.out_dir, args.seed, args.workers)
-    print(summary_markdown(datasets))
+    report(f"Simulated oscillation datasets (seed {args.seed}; travel and rise: mean ± std over the trajectories, m):\n")
+    report(summary_markdown(datasets))
     showcase = datasets[max(datasets)]  # the widest range moves in both Y and Z
     written.append(save_cloth_frames(showcase, args.out_dir / "cloth_frames.png"))
     if args.docs:
@@ -157,7 +171,19 @@ def main(argv: list[str] | None = None) -> None:
     written += fit_and_predict(datasets[min(datasets)], args.out_dir, args.seed)
     if args.agent_steps > 0:
         written += train_and_evaluate_agent(args.out_dir, args.seed, args.agent_steps, args.goals)
+    written.append(write_summary(args.out_dir / "summary.md"))
+    if args.docs:
+        written.append(write_summary(REPO_ROOT / "docs" / "quickstart_output.md"))
     print("\nWrote:\n" + "\n".join(f"  {path}" for path in written))
+
+
+def write_summary(path: Path) -> Path:
+    """Everything report() printed, as one markdown file (atomic)."""
+    from cloth_gym.utils import atomic_open
+
+    with atomic_open(path, "w") as handle:
+        handle.write("\n".join(SUMMARY).strip() + "\n")
+    return path
 
 
 if __name__ == "__main__":
