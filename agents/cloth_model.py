@@ -22,7 +22,11 @@ with predictive variance 0.
 
 from __future__ import annotations
 
+import copy
+import hashlib
 import inspect
+import json
+import math
 import os
 import tempfile
 import warnings
@@ -34,15 +38,20 @@ import numpy as np
 import torch
 
 from cgpdm.serialization import read_payload, write_payload
+from cgpdm.validation import check_device
 from cloth_gym.sim.mesh import held_nodes
+from cloth_gym.utils import as_real_array, check_int
 
 __all__ = ["FRAMES", "HELD_NODES", "ClothModel", "ClothRollout", "check_sequences", "register_inner_model"]
 
 FRAMES = ("held_edge", "world")
 HELD_NODES = held_nodes(8)  # the held corners of the 8×8 cloth (top row, first and last column)
-EE0_TOLERANCE_M = 1e-3  # initial held edges farther apart than this are averaged (and warned about)
+EE0_TOLERANCE_M = 1e-3  # starts farther than this from their mean: calls that default ee0 to the mean warn
+FRAME_TOLERANCE_M = 1e-6  # a loaded inner model's mean held edge must match the file's frame within this
 _FILE_KIND = "agents.ClothModel"
-_FILE_VERSION = 1
+_FILE_VERSION = 2  # 2: per-sequence starts, the mean held edge and a digest over every part
+_CONFIG_TYPES = {"kind": str, "kind_version": int, "frame": str, "held_nodes": list, "inner_class": str,
+                 "observation_dim": int, "control_dim": int, "side": float, "ee0_spread": float, "digest": str}
 _REQUIRED_METHODS = ("fit", "predict", "rollout", "decode", "encode", "dynamics", "save", "load")
 _INNER_REGISTRY: dict[str, type] = {}
 
@@ -99,11 +108,19 @@ class ClothModel:
             ``"world"`` (the paper's setting). See the module docstring.
         held_nodes: indices of the held mesh nodes (default the corners 56 and 63).
 
-    After :meth:`fit`: :attr:`ee0` [3] is the training sequences' common initial held-edge
-    position (if they differ by more than 1 mm, their mean, with a warning), :attr:`held_offsets`
+    After :meth:`fit`: :attr:`train_starts` [P, 3] are the training sequences' own initial held-edge
+    positions (each from its first mesh's held nodes: real recordings do not start at one point),
+    :attr:`ee0` [3] their mean, the default start of :meth:`predict`/:meth:`rollout` when no ``ee0``
+    is given (a call that relies on it while the starts differ by more than 1 mm warns: pass each
+    sequence's own start, e.g. ``held_edge_of(Y[0])``), :attr:`held_offsets`
     [n_held, 3] the held nodes' positions relative to the held edge (two nodes:
     ``∓(side/2, 0, 0)``, ordered by X, with ``side`` the mean distance between them in the
     training meshes; otherwise the mean offsets), :attr:`side` that distance (m).
+
+    Every method validates all its inputs before it changes anything: a call that raises leaves
+    the model as it was (a failed :meth:`fit` keeps the previous fit, inner model included).
+    Inputs are real arrays (:func:`cloth_gym.utils.as_real_array`: complex, string, boolean and
+    ragged inputs are refused, naming the argument); empty batches (B = 0) give empty results.
     """
 
     def __init__(self, model: Any, frame: str = "held_edge", held_nodes: Sequence[int] = HELD_NODES) -> None:
@@ -169,6 +186,12 @@ class ClothModel:
         return self._ee0.copy()
 
     @property
+    def train_starts(self) -> np.ndarray:
+        """[P, 3] each training sequence's initial held-edge position (mean of its first mesh's held nodes), m."""
+        self._require_fitted()
+        return self._starts.copy()
+
+    @property
     def ee0_spread(self) -> float:
         """Largest distance (m) of a training sequence's initial held edge from :attr:`ee0`."""
         self._require_fitted()
@@ -204,7 +227,7 @@ class ClothModel:
         ee = _held_mean(Y, self._held) if ee is None else _finite_array(ee, "ee")
         if ee.shape != Y.shape[:-1] + (3,):
             raise ValueError(f"ee must have shape {Y.shape[:-1] + (3,)} for Y of shape {Y.shape}, got {ee.shape}")
-        return (Y.reshape(*Y.shape[:-1], -1, 3) - ee[..., None, :]).reshape(Y.shape)
+        return (_nodes(Y) - ee[..., None, :]).reshape(Y.shape)
 
     def to_world(self, Y_frame: ArrayLike, ee: ArrayLike) -> np.ndarray:
         """Inner-frame meshes [..., D] and held-edge positions ``ee`` [..., 3] -> world meshes
@@ -248,41 +271,50 @@ class ClothModel:
         """
         Y_list, U_list = check_sequences(Ys, Us, "Ys", "Us", self._held)
         ee_list = [_held_mean(Y, self._held) for Y in Y_list]
-        self._D, self._E = Y_list[0].shape[1], U_list[0].shape[1]
-        self._set_geometry(Y_list, ee_list)
+        D, E = Y_list[0].shape[1], U_list[0].shape[1]
+        geometry = self._geometry(Y_list, ee_list)
         inner_Ys = [self._frame_meshes(Y, ee) for Y, ee in zip(Y_list, ee_list)]
         if validation is not None:
             if not (isinstance(validation, (tuple, list)) and len(validation) == 2):
                 raise ValueError("validation must be a pair (Ys_val, Us_val)")
             val_Y, val_U = check_sequences(validation[0], validation[1], "validation Ys", "validation Us",
-                                           self._held, expect=(self._D, self._E))
+                                           self._held, expect=(D, E))
             fit_kwargs["validation"] = ([self._frame_meshes(Y, _held_mean(Y, self._held)) for Y in val_Y], val_U)
-        self._model.fit(inner_Ys, U_list, **fit_kwargs)
-        inner_D = getattr(self._model, "observation_dim", self._D)
-        if inner_D != self._D:
-            raise ValueError(f"the inner model reports D = {inner_D} after fitting on D = {self._D} meshes")
+        self._fit_inner(inner_Ys, U_list, D, fit_kwargs)
+        self._D, self._E = D, E
+        self._ee0, self._ee0_spread, self._offsets, self._side, self._starts, self._edge_mean = geometry
         self._fitted = True
         return self
 
-    def _set_geometry(self, Y_list: list[np.ndarray], ee_list: list[np.ndarray]) -> None:
-        """ee0, its spread, the held offsets and the side from the training meshes."""
+    def _fit_inner(self, inner_Ys: list[np.ndarray], U_list: list[np.ndarray], D: int,
+                   fit_kwargs: dict[str, Any]) -> None:
+        """The inner fit; if it raises (or reports another D), the inner model is put back as it was."""
+        try:
+            snapshot = copy.deepcopy(self._model)
+        except Exception:  # an inner model that cannot be copied: it must itself leave its state on failure
+            snapshot = None
+        try:
+            self._model.fit(inner_Ys, U_list, **fit_kwargs)
+            inner_D = getattr(self._model, "observation_dim", D)
+            if inner_D != D:
+                raise ValueError(f"the inner model reports D = {inner_D} after fitting on D = {D} meshes")
+        except BaseException:
+            if snapshot is not None:
+                self._model = snapshot
+            raise
+
+    def _geometry(self, Y_list: list[np.ndarray], ee_list: list[np.ndarray]) -> tuple:
+        """``(ee0, spread, held offsets, side, starts [P, 3], mean held edge [3])`` of the training meshes."""
         starts = np.stack([ee[0] for ee in ee_list])
-        self._ee0 = starts.mean(0)
-        self._ee0_spread = float(np.linalg.norm(starts - self._ee0, axis=1).max())
-        if self._ee0_spread > EE0_TOLERANCE_M:
-            warnings.warn(f"the training sequences start from different held-edge positions (up to "
-                          f"{self._ee0_spread * 1000:.1f} mm from their mean); ee0 defaults to the mean",
-                          stacklevel=3)
+        ee0 = starts.mean(0)
+        spread = float(np.linalg.norm(starts - ee0, axis=1).max())
         held = np.concatenate([Y.reshape(Y.shape[0], -1, 3)[:, list(self._held)] for Y in Y_list])  # [N, h, 3]
         ee = np.concatenate(ee_list)
         offsets = (held - ee[:, None]).mean(0)
-        self._side = float(np.linalg.norm(held[:, -1] - held[:, 0], axis=1).mean()) if len(self._held) > 1 else 0.0
+        side = float(np.linalg.norm(held[:, -1] - held[:, 0], axis=1).mean()) if len(self._held) > 1 else 0.0
         if len(self._held) == 2:
-            sign = np.where(offsets[:, 0] >= offsets[::-1, 0], 1.0, -1.0)
-            sign = np.array([-1.0, 1.0]) if sign[0] == sign[1] else sign
-            offsets = np.zeros((2, 3))
-            offsets[:, 0] = sign * self._side / 2
-        self._offsets = offsets
+            offsets = _corner_offsets(offsets, side)
+        return ee0, spread, offsets, side, starts, ee.mean(0)
 
     # ------------------------------------------------------------------ prediction
 
@@ -292,7 +324,8 @@ class ClothModel:
 
         Args:
             U: [T, E] controls (m per step).
-            ee0: [3] initial held-edge position (m); default :attr:`ee0`.
+            ee0: [3] this sequence's initial held-edge position (m), e.g. ``held_edge_of(Y[0])`` of
+                a recorded sequence; default :attr:`ee0` (the training starts' mean).
             return_var: also return the inner model's decoder variance (m²), held nodes 0.
 
         Returns:
@@ -314,27 +347,42 @@ class ClothModel:
         Args:
             U: [B, T, E] controls.
             x0: initial latent state [d] or [B, d]; default the inner model's ``x0``.
-            ee0: initial held edge [3] or [B, 3] (m); default :attr:`ee0`.
+            ee0: initial held edge [3] (shared) or [B, 3] (each sequence's own start, e.g.
+                ``held_edge_of(Y[:, 0])``), m; default :attr:`ee0`.
             n_samples: ``None`` (mean propagation) or ``S`` sampled latent trajectories per sequence.
             seed: seed of the samples (``None``: the inner model's generator).
 
         Returns:
-            :class:`ClothRollout` ``(X, Y, ee)``; shapes there.
+            :class:`ClothRollout` ``(X, Y, ee)``; shapes there (B = 0 gives empty arrays).
         """
         self._require_fitted()
         U = self._check_controls(U, "U", exact_ndim=3)
         ee = self.held_edge_path(U, self._initial_edge(ee0, U.shape[:1]))  # [B, T+1, 3]
+        if U.shape[0] == 0:
+            return self._empty_rollout(U, x0, n_samples, seed)
         X, Y_inner = self._model.rollout(U, x0=x0, n_samples=n_samples, seed=seed)
         X, Y_inner = np.asarray(X, dtype=np.float64), np.asarray(Y_inner, dtype=np.float64)
         if n_samples is not None:
             ee = np.broadcast_to(ee[:, None], Y_inner.shape[:-1] + (3,))
         return ClothRollout(X=X, Y=self._place(Y_inner, ee), ee=np.array(ee))
 
+    def _empty_rollout(self, U: np.ndarray, x0: ArrayLike | None, n_samples: int | None,
+                       seed: int | None) -> ClothRollout:
+        """The B = 0 rollout (empty arrays of the documented shapes), after checking the other arguments."""
+        d, T = self.latent_dim, U.shape[1]
+        if x0 is not None and _finite_array(x0, "x0").shape not in ((d,), (0, d)):
+            raise ValueError(f"x0 must have shape [{d}] or [B=0, {d}], got {np.shape(x0)}")
+        lead = (0,) if n_samples is None else (0, check_int(n_samples, "n_samples", minimum=1))
+        if seed is not None:
+            check_int(seed, "seed", minimum=0)
+        return ClothRollout(X=np.zeros(lead + (T + 1, d)), Y=np.zeros(lead + (T + 1, self._D)),
+                            ee=np.zeros(lead + (T + 1, 3)))
+
     # ------------------------------------------------------------------ latent interface
 
     def encode(self, Y: ArrayLike, ee: ArrayLike | None = None, x_prior: ArrayLike | None = None,
                prior_var: float | ArrayLike | None = None, **kwargs: Any) -> torch.Tensor:
-        """Latent states of world meshes ``Y`` [B, D] -> torch [B, d] (the inner ``encode`` on the
+        """Latent states of world meshes ``Y`` [B, D] -> torch [B, d] (B = 0: empty; the inner ``encode`` on the
         frame's meshes). ``ee`` [B, 3]: the held edge (default the mean of the held nodes of ``Y``;
         unused in the world frame). Other arguments go to the inner ``encode``."""
         self._require_fitted()
@@ -346,6 +394,8 @@ class ClothModel:
             if ee.shape != (Y.shape[0], 3):
                 raise ValueError(f"ee must have shape [B={Y.shape[0]}, 3], got {ee.shape}")
         inner_Y = self._frame_meshes(Y, _held_mean(Y, self._held) if ee is None else ee)
+        if Y.shape[0] == 0:  # an empty batch: empty latents (the inner encode is not asked about B = 0)
+            return torch.zeros((0, self.latent_dim), dtype=getattr(self._model, "dtype", torch.float64))
         return self._model.encode(inner_Y, x_prior=x_prior, prior_var=prior_var, **kwargs)
 
     def decode(self, X: ArrayLike, ee: ArrayLike) -> tuple[torch.Tensor, torch.Tensor]:
@@ -366,8 +416,9 @@ class ClothModel:
     # ------------------------------------------------------------------ persistence
 
     def save(self, path: str | os.PathLike) -> Path:
-        """Write frame, held nodes, ``ee0``, geometry and the inner model (its own file's bytes,
-        with its class name) to one file, atomically. Returns the path."""
+        """Write frame, held nodes, ``ee0``, the training starts, geometry and the inner model (its own
+        file's bytes, with its class name) to one file, atomically, with a SHA-256 digest over every
+        part (:meth:`load` refuses a file whose parts were changed apart). Returns the path."""
         self._require_fitted()
         name = next((n for n, cls in _registry().items() if type(self._model) is cls), None)
         if name is None:
@@ -383,7 +434,10 @@ class ClothModel:
                   "held_nodes": list(self._held), "inner_class": name, "observation_dim": self._D,
                   "control_dim": self._E, "side": self._side, "ee0_spread": self._ee0_spread}
         tensors = {"ee0": torch.from_numpy(self._ee0.copy()), "held_offsets": torch.from_numpy(self._offsets.copy()),
+                   "train_starts": torch.from_numpy(self._starts.copy()),
+                   "edge_mean": torch.from_numpy(self._edge_mean.copy()),
                    "inner_file": torch.frombuffer(bytearray(inner_bytes), dtype=torch.uint8)}
+        config["digest"] = _digest(config, tensors)
         return write_payload(path, {"library_version": __version__, "config": config, "tensors": tensors,
                                     "history": {}})
 
@@ -391,11 +445,18 @@ class ClothModel:
     def load(cls, path: str | os.PathLike, device: str | torch.device = "cpu") -> ClothModel:
         """Read a file written by :meth:`save`; the loaded model predicts bit-identically.
 
+        Every config field and tensor is checked (type, dtype, shape, range), the parts against
+        their digest, and the inner model against the file (its D, E and latent size; its mean
+        held edge against the frame: ~0 in the held-edge frame, the training meshes' mean held
+        edge in the world frame).
+
         Raises:
             FileNotFoundError: no file at ``path``.
+            TypeError / ValueError: ``device`` is not a device (naming ``device``), checked first.
             ValueError: corrupt, foreign (e.g. a bare CGPDM file) or inconsistent file, or an
-                unknown inner class.
+                unknown inner class (each message names the file).
         """
+        device = check_device(device)
         body = read_payload(path)
         config, tensors = body["config"], body["tensors"]
         where = f"{str(path)!r}"
@@ -403,13 +464,12 @@ class ClothModel:
             raise ValueError(f"{where} is not a ClothModel file (a bare inner-model file? load it with its class)")
         if config.get("kind_version") != _FILE_VERSION:
             raise ValueError(f"{where} has ClothModel file version {config.get('kind_version')!r}; "
-                             f"this library reads {_FILE_VERSION}")
+                             f"this library reads {_FILE_VERSION} (save the model again)")
         try:
-            inner_cls = _registry()[config["inner_class"]]
-        except KeyError as exc:
-            raise ValueError(f"{where}: unknown inner model class {config.get('inner_class')!r}; "
-                             f"known: {sorted(_registry())}") from exc
-        try:
+            _check_file_parts(config, tensors)
+            inner_cls = _registry().get(config["inner_class"])
+            if inner_cls is None:
+                raise ValueError(f"unknown inner model class {config['inner_class']!r}; known: {sorted(_registry())}")
             with tempfile.TemporaryDirectory() as tmp:
                 inner_path = Path(tmp) / "inner.pt"
                 inner_path.write_bytes(tensors["inner_file"].numpy().tobytes())
@@ -417,28 +477,56 @@ class ClothModel:
                 inner = inner_cls.load(inner_path, device=device) if accepts_device else inner_cls.load(inner_path)
             model = cls(inner, frame=config["frame"], held_nodes=config["held_nodes"])
             model._restore(config, tensors)
-        except (KeyError, TypeError, ValueError) as exc:
+        except (KeyError, TypeError, ValueError, OSError) as exc:
             raise ValueError(f"{where} is an inconsistent ClothModel file: {type(exc).__name__}: {exc}") from exc
         return model
 
     def _restore(self, config: dict[str, Any], tensors: dict[str, torch.Tensor]) -> None:
-        D, E = int(config["observation_dim"]), int(config["control_dim"])
+        """Take the (already type-checked) file parts after checking them against the inner model."""
+        D, E = config["observation_dim"], config["control_dim"]
         _check_mesh_dim(D, self._held, "observation_dim")
         if E not in (2, 3):
             raise ValueError(f"control_dim must be 2 or 3, got {E}")
-        ee0 = tensors["ee0"].numpy().astype(np.float64)
-        offsets = tensors["held_offsets"].numpy().astype(np.float64)
-        if ee0.shape != (3,) or offsets.shape != (len(self._held), 3):
-            raise ValueError(f"ee0 {ee0.shape} / held_offsets {offsets.shape} have the wrong shape")
-        if not (np.isfinite(ee0).all() and np.isfinite(offsets).all() and np.isfinite(config["side"])):
-            raise ValueError("ee0, held_offsets or side is not finite")
+        ee0, offsets = tensors["ee0"].numpy().copy(), tensors["held_offsets"].numpy().copy()
+        starts, edge_mean = tensors["train_starts"].numpy().copy(), tensors["edge_mean"].numpy().copy()
+        if offsets.shape != (len(self._held), 3):
+            raise ValueError(f"held_offsets has shape {offsets.shape}, expected {(len(self._held), 3)}")
+        side, spread = config["side"], config["ee0_spread"]
+        if not (math.isfinite(side) and side >= 0 and math.isfinite(spread) and spread >= 0):
+            raise ValueError(f"side {side!r} and ee0_spread {spread!r} must be finite and >= 0")
+        if not np.array_equal(ee0, starts.mean(0)) or \
+                spread != float(np.linalg.norm(starts - ee0, axis=1).max()):
+            raise ValueError("ee0 / ee0_spread do not match train_starts")
+        if len(self._held) == 2 and not np.array_equal(offsets, _corner_offsets(offsets, side)):
+            raise ValueError(f"held_offsets {offsets.tolist()} are not ∓(side/2, 0, 0) with side = {side}")
         for attr, expected in (("observation_dim", D), ("control_dim", E)):
             value = getattr(self._model, attr, expected)
             if value != expected:
                 raise ValueError(f"the inner model has {attr} = {value}, the file says {expected}")
+        self._check_inner_frame(D, edge_mean, offsets)
         self._D, self._E, self._ee0, self._offsets = D, E, ee0, offsets
-        self._side, self._ee0_spread = float(config["side"]), float(config["ee0_spread"])
+        self._side, self._ee0_spread, self._starts, self._edge_mean = float(side), float(spread), starts, edge_mean
         self._fitted = True
+
+    def _check_inner_frame(self, D: int, edge_mean: np.ndarray, offsets: np.ndarray) -> None:
+        """The inner model's training mean (``Y_mean`` [D], if it has one) has its held edge where the
+        frame puts it: at 0 (held-edge frame) or at the training meshes' mean held edge (world)."""
+        try:
+            Y_mean = np.asarray(getattr(self._model, "Y_mean"), dtype=np.float64)
+        except Exception:  # an inner model without a training mean: nothing to compare
+            return
+        if Y_mean.shape != (D,):
+            raise ValueError(f"the inner model's Y_mean has shape {Y_mean.shape}, expected ({D},)")
+        expected = np.zeros(3) if self._frame == "held_edge" else edge_mean
+        found = _held_mean(Y_mean, self._held)
+        if not np.all(np.abs(found - expected) <= FRAME_TOLERANCE_M):
+            raise ValueError(f"the inner model's mean held edge {found.round(4).tolist()} m does not belong to the "
+                             f"{self._frame!r} frame of held_nodes {list(self._held)} (expected "
+                             f"{expected.round(4).tolist()} m): frame, held_nodes or inner model changed")
+        corners = _nodes(Y_mean)[list(self._held), 0]
+        if len(self._held) == 2 and np.sign(corners[1] - corners[0]) != np.sign(offsets[1, 0] - offsets[0, 0]):
+            raise ValueError(f"held_nodes {list(self._held)} are ordered against the inner model's corners "
+                             "(held_nodes reordered, or held_offsets flipped)")
 
     # ------------------------------------------------------------------ internals
 
@@ -453,14 +541,14 @@ class ClothModel:
         """World meshes [..., D] minus their held edge [..., 3] (held_edge frame), or a copy (world)."""
         if self._frame == "world":
             return Y.copy()
-        return (Y.reshape(*Y.shape[:-1], -1, 3) - ee[..., None, :]).reshape(Y.shape)
+        return (_nodes(Y) - ee[..., None, :]).reshape(Y.shape)
 
     def _place(self, Y_inner: np.ndarray | torch.Tensor, ee: np.ndarray | torch.Tensor) -> np.ndarray | torch.Tensor:
         """Inner-frame meshes [..., D] + held edge [..., 3] -> world meshes, held nodes on ``ee + offsets``."""
         is_torch = isinstance(Y_inner, torch.Tensor)
         offsets = torch.as_tensor(self._offsets, dtype=Y_inner.dtype, device=Y_inner.device) if is_torch \
             else self._offsets
-        nodes = Y_inner.reshape(*Y_inner.shape[:-1], -1, 3)
+        nodes = _nodes(Y_inner)
         if self._frame == "held_edge":
             nodes = nodes + ee[..., None, :]
         else:
@@ -469,7 +557,7 @@ class ClothModel:
         return nodes.reshape(Y_inner.shape)
 
     def _zero_held(self, var: np.ndarray | torch.Tensor) -> np.ndarray | torch.Tensor:
-        nodes = var.reshape(*var.shape[:-1], -1, 3)
+        nodes = _nodes(var)
         nodes = nodes.clone() if isinstance(var, torch.Tensor) else nodes.copy()
         nodes[..., list(self._held), :] = 0.0
         return nodes.reshape(var.shape)
@@ -478,6 +566,11 @@ class ClothModel:
         """``ee0`` as [*lead, 3] (default :attr:`ee0`); shape [3] broadcasts."""
         if ee0 is None:
             self._require_fitted()
+            if self._ee0_spread > EE0_TOLERANCE_M:
+                warnings.warn(f"the training sequences start from different held-edge positions (up to "
+                              f"{self._ee0_spread * 1000:.1f} mm from their mean) and no ee0 was given: starting "
+                              "from their mean; pass each sequence's own start (e.g. held_edge_of(Y[0]))",
+                              stacklevel=4)
             return np.broadcast_to(self._ee0, lead + (3,)).copy()
         ee0 = _finite_array(ee0, "ee0")
         if ee0.shape == (3,):
@@ -550,13 +643,57 @@ def _check_mesh_dim(D: int, held: tuple[int, ...], name: str) -> None:
                          "(the 8×8 cloth has D = 192)")
 
 
+def _digest(config: dict[str, Any], tensors: dict[str, torch.Tensor]) -> str:
+    """SHA-256 over the config (without ``digest``, canonical JSON) and every tensor's name, dtype, shape and bytes."""
+    h = hashlib.sha256(json.dumps({k: v for k, v in config.items() if k != "digest"}, sort_keys=True).encode())
+    for name in sorted(tensors):
+        t = tensors[name].detach().cpu().contiguous()
+        h.update(f"{name}|{t.dtype}|{tuple(t.shape)}|".encode())
+        h.update(t.numpy().tobytes())
+    return h.hexdigest()
+
+
+_TENSOR_DTYPES = {"ee0": torch.float64, "held_offsets": torch.float64, "train_starts": torch.float64,
+                  "edge_mean": torch.float64, "inner_file": torch.uint8}
+
+
+def _check_file_parts(config: dict[str, Any], tensors: Any) -> None:
+    """Every config field and tensor of a ClothModel file has its type, dtype, shape and range, and
+    the digest matches (ValueError naming the field otherwise)."""
+    if set(config) != set(_CONFIG_TYPES):
+        raise ValueError(f"config fields {sorted(config)} differ from {sorted(_CONFIG_TYPES)}")
+    for key, kind in _CONFIG_TYPES.items():
+        if type(config[key]) is not kind:
+            raise ValueError(f"config {key} must be a {kind.__name__}, got {config[key]!r}")
+    if config["frame"] not in FRAMES:
+        raise ValueError(f"config frame must be one of {FRAMES}, got {config['frame']!r}")
+    _check_held_nodes(config["held_nodes"])
+    if not isinstance(tensors, dict) or set(tensors) != set(_TENSOR_DTYPES):
+        raise ValueError(f"tensors must be {sorted(_TENSOR_DTYPES)}")
+    for key, dtype in _TENSOR_DTYPES.items():
+        t = tensors[key]
+        if not isinstance(t, torch.Tensor) or t.dtype != dtype:
+            raise ValueError(f"tensor {key} must be {dtype}")
+        if dtype == torch.float64 and not torch.isfinite(t).all():
+            raise ValueError(f"tensor {key} is not finite")
+    shapes = {"ee0": (3,), "edge_mean": (3,)}
+    for key, shape in shapes.items():
+        if tuple(tensors[key].shape) != shape:
+            raise ValueError(f"tensor {key} has shape {tuple(tensors[key].shape)}, expected {shape}")
+    if tensors["train_starts"].ndim != 2 or tensors["train_starts"].shape[0] < 1 or tensors["train_starts"].shape[1] != 3:
+        raise ValueError(f"tensor train_starts has shape {tuple(tensors['train_starts'].shape)}, expected [P >= 1, 3]")
+    if tensors["inner_file"].ndim != 1:
+        raise ValueError("tensor inner_file must be 1-D bytes")
+    if config["digest"] != _digest(config, tensors):
+        raise ValueError("its parts do not match their digest (a field, tensor or the inner model was changed)")
+
+
 def _finite_array(value: ArrayLike, name: str) -> np.ndarray:
+    """``value`` as a finite float64 array through the shared check (:func:`cloth_gym.utils.as_real_array`:
+    complex, str, bool, None and ragged inputs refused, naming ``name``); NaN/inf: ValueError naming ``name``."""
     if isinstance(value, torch.Tensor):
-        value = value.detach().cpu().numpy()
-    try:
-        array = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise TypeError(f"{name} must be a numeric array, got {type(value).__name__}") from exc
+        value = value.detach().cpu()
+    array = as_real_array(value, name, "a real numeric array", finite=False)
     if not np.isfinite(array).all():
         raise ValueError(f"{name} contains NaN or inf")
     return array
@@ -564,7 +701,21 @@ def _finite_array(value: ArrayLike, name: str) -> np.ndarray:
 
 def _held_mean(Y: np.ndarray, held: tuple[int, ...]) -> np.ndarray:
     """[..., D] -> mean of the held nodes [..., 3]."""
-    return Y.reshape(*Y.shape[:-1], -1, 3)[..., list(held), :].mean(-2)
+    return _nodes(Y)[..., list(held), :].mean(-2)
+
+
+def _nodes(Y: np.ndarray | torch.Tensor) -> np.ndarray | torch.Tensor:
+    """[..., D] -> [..., D/3, 3] (a view; explicit node count, so empty batches reshape too)."""
+    return Y.reshape(*Y.shape[:-1], Y.shape[-1] // 3, 3)
+
+
+def _corner_offsets(offsets: np.ndarray, side: float) -> np.ndarray:
+    """Two held corners' offsets from the held edge: ``∓(side/2, 0, 0)``, ordered as the measured ``offsets`` [2, 3]."""
+    sign = np.where(offsets[:, 0] >= offsets[::-1, 0], 1.0, -1.0)
+    sign = np.array([-1.0, 1.0]) if sign[0] == sign[1] else sign
+    corners = np.zeros((2, 3))
+    corners[:, 0] = sign * side / 2
+    return corners
 
 
 def _pad_deltas(U: np.ndarray) -> np.ndarray:

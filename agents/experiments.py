@@ -11,7 +11,8 @@ Protocol
   range (train on 9, test on 1, ×10).
 * **Error** (:func:`trajectory_errors`): every test trajectory is predicted open loop from
   its control sequence alone, starting from the model's mean training initial latent
-  (``model.x0``; for :class:`agents.ClothModel` also its ``ee0``); the error of a
+  (``model.x0``; an :class:`agents.ClothModel` starts the held edge where the test trajectory's
+  first mesh has it, see ``_rollout``); the error of a
   trajectory is the mean over its time steps and the 64 nodes of the Euclidean distance
   between the true and the predicted node, in meters.
 
@@ -53,7 +54,7 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from cloth_gym.utils import atomic_open
+from cloth_gym.utils import atomic_open, read_npz
 
 __all__ = [
     "MODEL_LABELS",
@@ -256,6 +257,9 @@ class FitResult:
 # --------------------------------------------------------------------------- models
 
 
+START_SNAP_M = 1e-9  # m: test starts this close to a ClothModel's ee0 start from ee0 (bit-identical to before)
+
+
 def build_model(name: str, seed: int = 0, paper_objective: bool = False, max_iter: int = 200) -> tuple[Any, dict[str, Any]]:
     """A fresh, unfitted model of sweep column ``name`` and its ``fit`` keyword arguments."""
     if name in ("advanced", "naive"):
@@ -310,9 +314,17 @@ def _training_latents(model: Any, n_train: int, n_states: int) -> np.ndarray:
     return stacked
 
 
-def _rollout(model: Any, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Open-loop mean rollout [B, T, E] -> (X [B, T+1, d], Y [B, T+1, D]) from the model's x0 (and ee0)."""
-    out = model.rollout(U)
+def _rollout(model: Any, U: np.ndarray, Y0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Open-loop mean rollout [B, T, E] -> (X [B, T+1, d], Y [B, T+1, D]) from the model's x0; a
+    ClothModel starts each test sequence from its own held edge (of its first mesh ``Y0`` [B, D]) —
+    real recordings start millimetres apart — or, where every start is within
+    :data:`START_SNAP_M` of the model's ``ee0`` (simulated data), from ``ee0`` itself."""
+    if type(model).__name__ == "ClothModel":
+        starts = model.held_edge_of(Y0)
+        own = not np.all(np.abs(starts - model.ee0) <= START_SNAP_M)
+        out = model.rollout(U, ee0=starts if own else model.ee0)
+    else:
+        out = model.rollout(U)
     if hasattr(out, "X"):
         return np.asarray(out.X), np.asarray(out.Y)
     X, Y = out
@@ -340,7 +352,7 @@ def run_fit(job: FitJob, threads: int | None = 1) -> FitResult:
         model.fit(list(job.Ys_train), list(job.Us_train), **fit_kwargs)
         T = lengths.pop() - 1
         U = np.stack([np.asarray(u, dtype=np.float64)[:T] for u in job.Us_test])
-        X, Y = _rollout(model, U)
+        X, Y = _rollout(model, U, np.stack([np.asarray(y, dtype=np.float64)[0] for y in job.Ys_test]))
         wall, cpu = time.perf_counter() - start, time.process_time() - cpu_start
     finally:
         torch.set_num_threads(previous)
@@ -445,20 +457,24 @@ class FitCache:
         return self.directory / f"{spec.key()}.npz"
 
     def load(self, spec: FitSpec) -> FitResult | None:
-        """The cached result of ``spec``, or None if absent, unreadable or for another spec."""
+        """The cached result of ``spec``, or None (refit) if absent, unreadable (truncated, bit-flipped:
+        :func:`cloth_gym.utils.read_npz` checks every member's CRC), for another spec or model
+        settings, or holding arrays of the wrong dtype or shape for ``spec``."""
         path = self.path(spec)
         if not path.is_file():
             return None
         try:
-            with np.load(path, allow_pickle=False) as npz:
-                if str(npz["spec_json"]) != spec.to_json():
-                    return None
-                if "model_fingerprint" in npz.files and str(npz["model_fingerprint"]) != model_fingerprint(spec):
-                    return None  # made under other model settings / library defaults
-                arrays = {name: npz[name] for name in self._ARRAYS}
-                wall = float(npz["wall_s"])
-                cpu = float(npz["cpu_s"]) if "cpu_s" in npz.files else float("nan")
-        except (OSError, ValueError, KeyError, EOFError):
+            npz = read_npz(path)
+            if str(npz["spec_json"]) != spec.to_json():
+                return None
+            if "model_fingerprint" in npz and str(npz["model_fingerprint"]) != model_fingerprint(spec):
+                return None  # made under other model settings / library defaults
+            arrays = {name: npz[name] for name in self._ARRAYS}
+            wall = float(npz["wall_s"])
+            cpu = float(npz["cpu_s"]) if "cpu_s" in npz else float("nan")
+        except (ValueError, KeyError, TypeError):
+            return None
+        if not _cached_arrays_fit(spec, arrays):
             return None
         return FitResult(wall_s=wall, cached=True, cpu_s=cpu, **arrays)
 
@@ -471,6 +487,16 @@ class FitCache:
         with atomic_open(path, "wb") as handle:
             handle.write(buffer.getvalue())
         return path
+
+
+def _cached_arrays_fit(spec: FitSpec, arrays: dict[str, np.ndarray]) -> bool:
+    """Whether cached arrays are real floats of the shapes a fit of ``spec`` produces."""
+    if any(a.dtype.kind != "f" for a in arrays.values()):
+        return False
+    n_test = len(spec.test)
+    return (arrays["errors"].shape == (n_test,) and arrays["loss_history"].ndim == 1
+            and arrays["train_latents"].ndim == 3 and arrays["test_latents"].ndim == 3
+            and arrays["test_latents"].shape[0] == n_test and arrays["first_prediction"].ndim == 2)
 
 
 # --------------------------------------------------------------------------- execution

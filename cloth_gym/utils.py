@@ -14,7 +14,9 @@ import math
 import numbers
 import os
 import tempfile
-from collections.abc import Iterator
+import zipfile
+import zlib
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any
@@ -120,6 +122,67 @@ def check_int(value: Any, name: str, minimum: int | None = None, expected: str |
     if minimum is not None and value < minimum:
         raise ValueError(f"{name} must be {form}, got {_shown(value)}")
     return int(value)
+
+
+def check_action(value: Any, shape: tuple[int, ...], name: str = "action") -> np.ndarray:
+    """An env action (or a batch of them) as a finite float64 array of exactly ``shape``; ValueError
+    naming ``name`` for complex, string, boolean, ragged or non-finite input (:func:`as_real_array`)
+    or another shape (never broadcast or reinterpreted: 3 action rows for 4 envs are refused)."""
+    action = as_real_array(value, name, f"a finite real array of shape {list(shape)}")
+    if action.shape != tuple(shape):
+        raise ValueError(f"{name} must have shape {list(shape)}, got {list(action.shape)}")
+    return action
+
+
+def cli_int(minimum: int, expected: str | None = None) -> Callable[[str], int]:
+    """An argparse ``type=`` for integer flags >= ``minimum``: a zero or negative count is refused when
+    the flag is parsed (argparse names the flag), never replaced by a default or found after a run."""
+    import argparse
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(expected or f"must be an integer >= {minimum}, got {value}")
+        return value
+
+    parse.__name__ = f"int>={minimum}"
+    return parse
+
+
+#: What numpy, zipfile and zlib raise for a truncated, bit-flipped or foreign ``.npz``.
+NPZ_READ_ERRORS = (zipfile.BadZipFile, zlib.error, OSError, EOFError, ValueError, KeyError)
+
+
+def read_npz(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """Every member of the ``.npz`` archive at ``path``, read in full (CRCs checked) with
+    ``allow_pickle=False`` (object arrays refused: nothing on disk runs code).
+
+    Raises FileNotFoundError if there is no file, and ValueError naming the file (and the member
+    that fails, if one does) for anything that is not a readable archive of plain arrays.
+    """
+    path = check_path(path, "path")
+    if not path.is_file():
+        raise FileNotFoundError(f"no .npz file at {str(path)!r}")
+    try:
+        archive = np.load(path, allow_pickle=False)
+    except NPZ_READ_ERRORS as error:
+        raise ValueError(f"{path}: not a readable .npz file ({error})") from None
+    if not isinstance(archive, np.lib.npyio.NpzFile):
+        raise ValueError(f"{path}: not a readable .npz file (holds a single {type(archive).__name__}, "
+                         "not an .npz archive of named arrays)")
+    with archive:
+        members = {}
+        for key in archive.files:
+            try:
+                members[key] = archive[key]
+            except ValueError as error:  # e.g. object arrays, refused with allow_pickle=False
+                raise ValueError(f"{path}: {key} cannot be read ({error})") from None
+            except NPZ_READ_ERRORS as error:
+                raise ValueError(f"{path}: not a readable .npz file ({key}: {error})") from None
+    return members
 
 
 def check_path(value: Any, name: str) -> Path:

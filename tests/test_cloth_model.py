@@ -217,12 +217,13 @@ def test_three_component_controls_and_ee0_spread(cloth):
     Ys, Us = cloth
     shifted = Ys[1] + np.tile([0.004, 0.0, 0.0], 64)  # a 4 mm offset start, moved along +X by ΔX
     Us3 = [np.c_[np.zeros(31), Us[0]], np.c_[np.zeros(31), Us[1]]]
-    with pytest.warns(UserWarning, match="different held-edge positions"):
-        model = ClothModel(CGPDM(2, seed=0)).fit([Ys[0], shifted], Us3, **FIT)
+    model = ClothModel(CGPDM(2, seed=0)).fit([Ys[0], shifted], Us3, **FIT)  # each start is its own
+    np.testing.assert_allclose(model.train_starts, [[0.0, 0.0, 1.5], [0.004, 0.0, 1.5]], atol=1e-12)
     np.testing.assert_allclose(model.ee0, [0.002, 0.0, 1.5], atol=1e-12)
     assert model.control_dim == 3 and model.ee0_spread == pytest.approx(0.002)
     U = np.c_[np.full(30, 0.01), Us[2][:-1]]
-    path = model.held_edge_path(U)
+    with pytest.warns(UserWarning, match="different held-edge positions"):  # relying on the mean start
+        path = model.held_edge_path(U)
     np.testing.assert_allclose(path[-1] - path[0], U.sum(0), atol=1e-14)
 
 

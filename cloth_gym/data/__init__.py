@@ -20,8 +20,11 @@ from cloth_gym.data.mocap import (
     synthesise_mocap_dataset,
 )
 from cloth_gym.data.dataset import (
+    DX_ABS_TOL_M,
+    DX_REL_TOL,
     FORMAT_VERSION,
     ClothDataset,
+    check_named_range,
     load_dataset,
     load_dataset_dir,
     npz_filename,
@@ -33,7 +36,10 @@ from cloth_gym.data.dataset import (
 )
 
 __all__ = [
+    "DX_ABS_TOL_M",
+    "DX_REL_TOL",
     "FORMAT_VERSION",
+    "check_named_range",
     "MocapNoise",
     "MocapRecording",
     "MocapSequence",

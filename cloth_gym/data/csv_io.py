@@ -163,7 +163,9 @@ def load_csv(folder: str | os.PathLike) -> ClothDataset:
 
     Returns a :class:`ClothDataset` with Y [P, N, 3·n²], U [P, N, 3] = (ΔX, ΔY, ΔZ) as
     stored (use :meth:`ClothDataset.with_yz_controls` for E = 2), R and n from the folder
-    name, unknown oscillation parameters as NaN, ``unstable`` all False and ``seed`` None.
+    name, unknown oscillation parameters as NaN, ``unstable`` all False and ``seed`` None;
+    ``config["input_files"]`` lists each trajectory's input file (named in later errors, e.g.
+    a ΔX beyond :func:`cloth_gym.data.select_yz`'s round-off tolerance).
     """
     folder = check_path(folder, "folder")
     if not folder.is_dir():
@@ -192,7 +194,7 @@ def load_csv(folder: str | os.PathLike) -> ClothDataset:
     return ClothDataset(
         Y=np.stack(states), U=np.stack(inputs), gamma=unknown, f_y=unknown.copy(), f_z=unknown.copy(),
         unstable=np.zeros(n_traj, dtype=bool), range_deg=range_deg, seed=None,
-        config={"source": "csv", "folder": folder.name},
+        config={"source": "csv", "folder": folder.name, "input_files": [str(path) for _, path in pairs]},
     )
 
 

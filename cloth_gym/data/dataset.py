@@ -33,15 +33,13 @@ from __future__ import annotations
 
 import json
 import os
-import zipfile
-import zlib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from cloth_gym.utils import as_real_array, atomic_open, check_int, check_path, check_real
+from cloth_gym.utils import as_real_array, atomic_open, check_int, check_path, check_real, read_npz
 
 FORMAT_VERSION = 1
 _ARRAY_KEYS = ("Y", "U", "gamma", "f_y", "f_z", "unstable")
@@ -125,9 +123,11 @@ class ClothDataset:
             ) from None
         if pick.size == 0:
             raise ValueError(f"indices must select at least one trajectory, got {indices!r}")
+        files = self.source_files()
+        config = self.config if files is None else {**self.config, "input_files": [files[i] for i in pick]}
         return replace(
             self, Y=self.Y[pick], U=self.U[pick], gamma=self.gamma[pick],
-            f_y=self.f_y[pick], f_z=self.f_z[pick], unstable=self.unstable[pick],
+            f_y=self.f_y[pick], f_z=self.f_z[pick], unstable=self.unstable[pick], config=config,
         )
 
     def stable(self) -> ClothDataset:
@@ -135,24 +135,68 @@ class ClothDataset:
         return self.subset(~self.unstable)
 
     def with_yz_controls(self) -> ClothDataset:
-        """This dataset with E = 2 controls (ΔY, ΔZ); see :func:`select_yz`."""
-        return replace(self, U=select_yz(self.U))
+        """This dataset with E = 2 controls (ΔY, ΔZ); see :func:`select_yz` (its errors name the
+        trajectory's source file when ``config`` records them, as :func:`cloth_gym.data.load_csv` does)."""
+        return replace(self, U=select_yz(self.U, self.source_files()))
+
+    def source_files(self) -> list[str] | None:
+        """[P] the file each trajectory's controls were read from (``config["input_files"]`` of an
+        imported dataset, kept through :meth:`subset`), or None if not recorded."""
+        files = self.config.get("input_files")
+        if isinstance(files, list) and len(files) == self.n_trajectories and all(isinstance(f, str) for f in files):
+            return list(files)
+        return None
 
 
-def select_yz(U: np.ndarray) -> np.ndarray:
-    """(ΔY, ΔZ) controls [..., 2] from controls [..., 2] (returned as is) or [..., 3] (ΔX, ΔY, ΔZ).
+# ΔX that real recordings carry as float round-off (the authors' release: up to ~1e-11 m) is zero
+# within this tolerance: |ΔX| <= max(DX_ABS_TOL_M, DX_REL_TOL · the trajectory's largest |ΔY|, |ΔZ|).
+DX_ABS_TOL_M = 1e-8  # m: 10 nm, far below any real motion (the paper's controls are ~0.1 m per step)
+DX_REL_TOL = 1e-6  # relative to the trajectory's control magnitude
 
-    Raises ValueError if ΔX is not identically zero: the paper's oscillations lie in the
-    Y–Z plane, and dropping a non-zero ΔX would silently change the data.
+
+def select_yz(U: np.ndarray, files: list[str] | None = None) -> np.ndarray:
+    """(ΔY, ΔZ) controls [..., 2] from controls [..., 2] (returned as is) or [..., 3] (ΔX, ΔY, ΔZ), m.
+
+    A ΔX within the documented tolerance counts as zero (float round-off of real exports):
+    ``|ΔX| <= max(DX_ABS_TOL_M, DX_REL_TOL · m)`` with ``m`` the largest ``|ΔY|``, ``|ΔZ|`` of
+    the same trajectory (the rows along axis −2; for a single row [3], that row). Beyond it —
+    or a non-finite ΔX — ValueError naming the trajectory, the step and the value (and, with
+    ``files`` [P] for U [P, N, 3], the trajectory's source file): the paper's oscillations lie in
+    the Y–Z plane, and dropping a real ΔX would silently change the data. The result for an
+    accepted U is ``U[..., 1:]`` exactly.
     """
     U = as_real_array(U, "U", "controls [..., 2] (ΔY, ΔZ) or [..., 3] (ΔX, ΔY, ΔZ) in m", finite=False)
     if U.ndim == 0 or U.shape[-1] not in (2, 3):
         raise ValueError(f"U must have a last axis of 2 (ΔY, ΔZ) or 3 (ΔX, ΔY, ΔZ), got shape {U.shape}")
-    if U.shape[-1] == 2:
-        return U
-    if np.any(U[..., 0] != 0):
-        raise ValueError(f"U has non-zero ΔX (max |ΔX| = {np.max(np.abs(U[..., 0])):.3g} m); cannot reduce to (ΔY, ΔZ)")
+    if U.shape[-1] == 2 or U.size == 0:
+        return U if U.shape[-1] == 2 else U[..., 1:]
+    beyond = ~(np.abs(U[..., 0]) <= _dx_tolerance(U))  # NaN compares False: refused too
+    if np.any(beyond):
+        raise ValueError(_dx_problem(U, beyond, files))
     return U[..., 1:]
+
+
+def _dx_tolerance(U: np.ndarray) -> np.ndarray:
+    """[...] the ΔX tolerance of each row of U [..., 3] (broadcast along its trajectory), m."""
+    with np.errstate(invalid="ignore"):
+        yz = np.abs(U[..., 1:]).max(axis=-1)
+        scale = yz.max(axis=-1, keepdims=True) if U.ndim >= 2 else yz
+    return np.maximum(DX_ABS_TOL_M, DX_REL_TOL * scale)
+
+
+def _dx_problem(U: np.ndarray, beyond: np.ndarray, files: list[str] | None) -> str:
+    """The message for the largest offending ΔX: where it is, its value and the tolerance there."""
+    dx = np.where(beyond, np.nan_to_num(np.abs(U[..., 0]), nan=np.inf), -1.0)
+    where = np.unravel_index(int(np.argmax(dx)), dx.shape)
+    value, tolerance = U[..., 0][where], np.broadcast_to(_dx_tolerance(U), dx.shape)[where]
+    trajectory = where[:-1] if U.ndim >= 3 else ()
+    place = f"trajectory {trajectory[0] if len(trajectory) == 1 else trajectory}, " if trajectory else ""
+    place += f"step {where[-1]}" if U.ndim >= 2 else "the row"
+    source = f" ({files[trajectory[0]]})" if files is not None and len(trajectory) == 1 and \
+        len(files) == U.shape[0] else ""
+    return (f"U has a non-zero ΔX beyond the round-off tolerance at {place}{source}: ΔX = {value:.3g} m "
+            f"(tolerance {tolerance:.3g} m = max({DX_ABS_TOL_M:g} m, {DX_REL_TOL:g} × the trajectory's "
+            f"largest |ΔY|, |ΔZ|)); cannot reduce to (ΔY, ΔZ)")
 
 
 def n_side_from_dim(dim: int) -> int:
@@ -213,34 +257,13 @@ def load_dataset(path: str | os.PathLike) -> ClothDataset:
     path = check_path(path, "path")
     if not path.is_file():
         raise FileNotFoundError(f"no dataset file at {str(path)!r}")
-    try:
-        npz = np.load(path, allow_pickle=False)
-        if not isinstance(npz, np.lib.npyio.NpzFile):
-            raise ValueError(f"holds a single {type(npz).__name__}, not an .npz archive of named arrays")
-        with npz:
-            present = sorted(npz.files)
-            raw = {key: _read_member(npz, key) for key in NPZ_KEYS if key in npz.files}
-    except _Unreadable as error:
-        raise ValueError(f"{path}: {error}") from None
-    except (zipfile.BadZipFile, zlib.error, OSError, EOFError, ValueError) as error:
-        raise ValueError(f"{path}: not a readable .npz file ({error})") from None
+    members = read_npz(path)
+    present = sorted(members)
+    raw = {key: members[key] for key in NPZ_KEYS if key in members}
     missing = [key for key in NPZ_KEYS if key not in raw]
     if missing:
         raise ValueError(f"{path}: not a cloth dataset, missing keys {missing} (has {present})")
     return _dataset_from_arrays(raw, path)
-
-
-class _Unreadable(ValueError):
-    """One member of the archive cannot be read (the message names it)."""
-
-
-def _read_member(npz: Any, key: str) -> np.ndarray:
-    try:
-        return npz[key]
-    except ValueError as error:  # e.g. object arrays, refused with allow_pickle=False
-        raise _Unreadable(f"{key} cannot be read ({error})") from None
-    except (zipfile.BadZipFile, zlib.error, OSError, EOFError) as error:
-        raise _Unreadable(f"not a readable .npz file ({key}: {error})") from None
 
 
 def _dataset_from_arrays(raw: dict[str, np.ndarray], path: Path) -> ClothDataset:
@@ -343,12 +366,25 @@ def response_statistics(Y: np.ndarray) -> dict[str, np.ndarray]:
     }
 
 
+def check_named_range(dataset: ClothDataset, path: str | os.PathLike) -> ClothDataset:
+    """``dataset`` if the file name ``path`` it was read from names its range and mesh size
+    (ends with :func:`npz_filename`, e.g. ``mocap_8x8_rng_swing_30_deg.npz``); ValueError naming the
+    file otherwise (a file named for R = 60 holding R = 30 data is never used as R = 60)."""
+    expected = npz_filename(dataset.range_deg, dataset.n_side)
+    if not Path(path).name.endswith(expected):
+        raise ValueError(f"{path}: holds R = {format_range(dataset.range_deg)}° data of an {dataset.n_side}×"
+                         f"{dataset.n_side} mesh, but its name does not end with {expected!r}")
+    return dataset
+
+
 def load_dataset_dir(directory: str | os.PathLike) -> dict[float, ClothDataset]:
     """Every ``*_rng_swing_*_deg.npz`` directly in ``directory`` (see :func:`npz_filename`), keyed by R (sorted)."""
     directory = check_path(directory, "directory")
     if not directory.is_dir():
         raise FileNotFoundError(f"no dataset folder at {str(directory)!r}")
-    datasets = [load_dataset(path) for path in sorted(directory.glob("*_rng_swing_*_deg.npz"))]
+    datasets = []
+    for path in sorted(directory.glob("*_rng_swing_*_deg.npz")):
+        datasets.append(check_named_range(load_dataset(path), path))
     if not datasets:
         raise ValueError(f"{directory} holds no dataset files named like '8x8_rng_swing_30_deg.npz'")
     by_range = {ds.range_deg: ds for ds in datasets}

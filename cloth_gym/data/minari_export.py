@@ -61,7 +61,7 @@ def _import_minari():
 
 
 def _episodes(dataset: ClothDataset, EpisodeBuffer) -> list[Any]:
-    U = select_yz(dataset.U)
+    U = select_yz(dataset.U, dataset.source_files())
     buffers = []
     for i in range(dataset.n_trajectories):
         steps = dataset.n_states - 1
