@@ -51,25 +51,29 @@ N_TRAJECTORIES, N_TEST, N_MOCAP = FULL["n_trajectories"], 10, FULL["mocap_sequen
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """The command line; every count is checked as it is parsed (``cloth_gym.utils.cli_int``: 0 is refused,
+    never replaced by the grid's default), and the grid's consistency before anything runs."""
+    from cloth_gym.utils import cli_int
+
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--data-dir", type=Path, default=None,
                         help="folder in the authors' CSV layout (8x8_rng_swing_{R}_deg/...); default: our own datasets")
     parser.add_argument("--out", type=Path, default=REPO_ROOT / "outputs" / "paper", help="results folder")
     parser.add_argument("--quick", action="store_true", help="the reduced grid (see the module docstring)")
     parser.add_argument("--backend", choices=("local", "ray"), default="local", help="where fits run")
-    parser.add_argument("--workers", type=int, default=None, help="parallel fits (default: all CPUs)")
-    parser.add_argument("--threads", type=int, default=None, help="torch threads per fit (default: CPUs / workers)")
-    parser.add_argument("--seed", type=int, default=0, help="seeds splits, draws, models and data")
+    parser.add_argument("--workers", type=cli_int(1), default=None, help="parallel fits (default: all CPUs)")
+    parser.add_argument("--threads", type=cli_int(1), default=None, help="torch threads per fit (default: CPUs / workers)")
+    parser.add_argument("--seed", type=cli_int(0), default=0, help="seeds splits, draws, models and data")
     parser.add_argument("--models", nargs="+", default=["advanced", "naive", "best", "pca_linear"],
                         choices=["advanced", "naive", "best", "pca_linear"], help="sweep columns")
     parser.add_argument("--ranges", nargs="+", type=float, default=list(SIM_RANGES), help="R values, degrees")
-    parser.add_argument("--sizes", nargs="+", type=int, default=None, help="training sizes (overrides the grid)")
-    parser.add_argument("--draws", type=int, default=None, help="draws per size (overrides the grid)")
-    parser.add_argument("--max-iter", type=int, default=None, help="L-BFGS iterations (overrides the grid)")
-    parser.add_argument("--n-trajectories", type=int, default=None,
+    parser.add_argument("--sizes", nargs="+", type=cli_int(1), default=None, help="training sizes (overrides the grid)")
+    parser.add_argument("--draws", type=cli_int(1), default=None, help="draws per size (overrides the grid)")
+    parser.add_argument("--max-iter", type=cli_int(0), default=None, help="L-BFGS iterations (overrides the grid)")
+    parser.add_argument("--n-trajectories", type=cli_int(2), default=None,
                         help=f"trajectories per range (ours; default {N_TRAJECTORIES}, --quick 25)")
-    parser.add_argument("--n-test", type=int, default=N_TEST, help="held-out test trajectories per range")
-    parser.add_argument("--mocap-sequences", type=int, default=None,
+    parser.add_argument("--n-test", type=cli_int(1), default=N_TEST, help="held-out test trajectories per range")
+    parser.add_argument("--mocap-sequences", type=cli_int(2), default=None,
                         help=f"noisy mocap sequences per range (default {N_MOCAP}, --quick 5)")
     parser.add_argument("--no-mocap", action="store_true", help="skip the real-data (noisy mocap) protocol")
     parser.add_argument("--paper-objective", action="store_true",
@@ -84,11 +88,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     args = parser.parse_args(argv)
     grid = QUICK if args.quick else FULL
-    args.sizes = tuple(args.sizes or grid["sizes"])
-    args.draws = args.draws or grid["draws"]
-    args.max_iter = grid["max_iter"] if args.max_iter is None else args.max_iter
-    args.n_trajectories = args.n_trajectories or grid["n_trajectories"]
-    args.mocap_sequences = args.mocap_sequences or grid["mocap_sequences"]
+    for name in ("sizes", "draws", "max_iter", "n_trajectories", "mocap_sequences"):  # None: the grid's value
+        if getattr(args, name) is None:
+            setattr(args, name, grid[name])
+    args.sizes = tuple(args.sizes)
+    if args.data_dir is None and args.n_test + max(args.sizes) > args.n_trajectories:
+        parser.error(f"--n-test {args.n_test} + the largest --sizes {max(args.sizes)} exceed --n-trajectories "
+                     f"{args.n_trajectories}: the training sets are drawn from the other trajectories")
     return args
 
 
@@ -104,10 +110,11 @@ def _current_cloth_json() -> dict:
 
 def sim_datasets(args: argparse.Namespace) -> tuple[dict, str]:
     """{R: dataset with E = 2 controls} and a description of the source."""
-    from cloth_gym.data import collect_datasets, load_csv_ranges, load_dataset, npz_filename, save_dataset
+    from cloth_gym.data import (check_named_range, collect_datasets, load_csv_ranges, load_dataset, npz_filename,
+                                save_dataset)
 
     if args.data_dir is not None:
-        loaded = load_csv_ranges(args.data_dir)
+        loaded = load_csv_ranges(args.data_dir)  # reads only; nothing under --data-dir is written
         missing = [r for r in args.ranges if r not in loaded]
         if missing:
             raise SystemExit(f"--data-dir {args.data_dir} has no folder for R = {missing} (has {sorted(loaded)})")
@@ -117,12 +124,16 @@ def sim_datasets(args: argparse.Namespace) -> tuple[dict, str]:
     for r in args.ranges:
         path = folder / npz_filename(r)
         if path.is_file():
-            ds = load_dataset(path)
+            ds = check_named_range(load_dataset(path), path)
             fresh = ds.config.get("cloth") == cloth and ds.seed == args.seed and ds.n_trajectories == args.n_trajectories
             if fresh:
                 datasets[r] = ds
                 continue
         stale.append(r)
+    if stale and args.report_only:
+        raise SystemExit(f"--report-only fits and writes nothing, but the datasets for R = {stale} in {folder} are "
+                         "missing or were made with other settings; run without --report-only (or point --datasets "
+                         "at the sweep's data)")
     if stale:
         print(f"collecting {args.n_trajectories} trajectories for R = {stale} (seed {args.seed}) into {folder}")
         for r, ds in collect_datasets(stale, args.n_trajectories, args.seed, workers=args.workers,
@@ -138,18 +149,21 @@ def sim_datasets(args: argparse.Namespace) -> tuple[dict, str]:
 
 def mocap_datasets(args: argparse.Namespace) -> dict:
     """{R: synthesised, preprocessed noisy mocap dataset with (ΔY, ΔZ) controls}, cached as .npz."""
-    from cloth_gym.data import load_dataset, save_dataset
+    from cloth_gym.data import check_named_range, load_dataset, save_dataset
     from cloth_gym.data.mocap import PREPROCESSING_VERSION, synthesise_mocap_dataset
 
     folder = args.datasets or args.out / "data"
     cloth, out = _current_cloth_json(), {}
     for r in MOCAP_RANGES:
         path = folder / f"mocap_8x8_rng_swing_{r:g}_deg.npz"
-        ds = load_dataset(path) if path.is_file() else None
+        ds = check_named_range(load_dataset(path), path) if path.is_file() else None
         sim_cloth = (ds.config.get("simulation", {}).get("cloth", {}) if ds is not None else {})
         same = ds is not None and ds.seed == args.seed and ds.n_trajectories == args.mocap_sequences and \
             ds.config.get("preprocessing_version") == PREPROCESSING_VERSION and \
             {k: v for k, v in sim_cloth.items() if k != "control_hz"} == {k: v for k, v in cloth.items() if k != "control_hz"}
+        if not same and args.report_only:
+            raise SystemExit(f"--report-only fits and writes nothing, but {path} is missing or was made with other "
+                             "settings; run without --report-only (or --no-mocap)")
         if not same:
             ds = synthesise_mocap_dataset(r, args.mocap_sequences, seed=args.seed, workers=args.workers,
                                           progress=not args.no_progress)
@@ -179,13 +193,13 @@ def write_figures(run, datasets: dict, out: Path, grouped: dict) -> list[Path]:
     from cloth_gym.plotting import plot_mesh_frames
 
     written = []
-    structures = tuple(m for m in ("advanced", "naive") if any(k[3] == m for k in grouped))
+    present = tuple(m for m in ("advanced", "naive", "best", "pca_linear") if any(k[3] == m for k in grouped))
+    structures = tuple(m for m in ("advanced", "naive") if m in present) or present  # e.g. --models pca_linear
     if any(k[0] == "sim" for k in grouped):
         written.append(plot_boxplots(grouped, "sim", out / "boxplot_sim.png", structures,
                                      title="Simulated cloth: open-loop test errors, advanced vs naive"))
-        extra = tuple(m for m in ("advanced", "naive", "best", "pca_linear") if any(k[3] == m for k in grouped))
-        if len(extra) > len(structures):
-            written.append(plot_boxplots(grouped, "sim", out / "boxplot_sim_all.png", extra,
+        if len(present) > len(structures):
+            written.append(plot_boxplots(grouped, "sim", out / "boxplot_sim_all.png", present,
                                          title="Simulated cloth: all sweep columns"))
     if any(k[0] == "mocap" for k in grouped):
         written.append(plot_boxplots(grouped, "mocap", out / "boxplot_mocap.png", structures,
