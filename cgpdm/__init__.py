@@ -62,11 +62,10 @@ follows the equations. The option ``dynamics_noise_floor = r`` reparameterises t
 noise as σ_x² = r·s(X, W_x) + exp(raw) (naive: α₄⁻¹ likewise, W_x = I), a lower bound that
 stops the dynamics GP from interpolating its training transitions; L_y, L_x keep the
 equations above at that σ_x² and L has no extra term. Default ``"auto"``: no floor for
-either structure (best held-out open-loop error on the drag-damped cloth and the pendulum);
-``None`` is the paper's model (evidence: ``CGPDM`` docstring). The paper's exact fit
-is ``balance=1.0, dynamics_noise_floor=None``. Output columns that are constant in the training data (e.g. a held
-cloth corner that never moves along one axis) carry no likelihood: they are excluded from
-L_y (D counts the others) and predicted exactly at their constant value, variance 0.
+either structure; ``None`` is the paper's model. The paper's exact fit is
+``balance=1.0, dynamics_noise_floor=None``. Output columns that are constant in the training
+data (e.g. a held cloth corner that never moves along one axis) carry no likelihood: they are
+excluded from L_y (D counts the others) and predicted exactly at their constant value, variance 0.
 
 Prediction
 ----------
@@ -83,13 +82,18 @@ Baseline
 x = Vᵀ(y − Y_mean), dynamics Δ = A x + B u + c by least squares, variances the regression and
 reconstruction residuals; a yardstick every study can swap in for ``CGPDM``.
 
-Modules
+Modules (a one-way stack: each layer imports only the layers above it in this list)
 -------
-``model`` (the ``CGPDM`` class, composing:) ``objective`` (parameterisation, L_y, L_x), ``fitting``
-(L-BFGS loop, validation, early stopping), ``prediction`` (predictive cache, dynamics, decode,
-predict/rollout, shared with the baseline), ``inference`` (encode), ``persistence`` (save/load,
-``load_model`` for any model file), ``validation`` (input checks shared by all models), ``baselines``,
-``kernels``, ``linalg`` (Cholesky only), ``pca``, ``metrics``, ``serialization`` (file format).
+1. primitives: ``linalg`` (Cholesky only), ``kernels``, ``pca``, ``metrics``, ``serialization``
+   (file format), ``benchmarks`` (the synthetic pendulum systems), ``protocol`` (the model contract);
+2. ``validation``: argument checks shared by all models;
+3. ``data``: ``TrainingData`` (prepared once per fit) and the array checks of every model;
+4. ``parameters``: ``GPDMParameters``, the ``nn.Module`` of X, ln w_y, ln w_x and both kernels;
+5. ``objective`` (L_y, L_x) and ``posterior`` (the predictive cache and equations);
+6. ``fitting`` (``FitOptions``, L-BFGS loop, early stopping), ``inference`` (encode), ``rollout``
+   (predict/rollout shared by all models);
+7. ``persistence``: save/load helpers, the model-class registry and ``load_model``;
+8. ``model`` (``CGPDM``) and ``baselines`` (``PCALinear``): thin classes over the layers above.
 
 Usage
 -----
@@ -102,25 +106,28 @@ Usage
 
 from __future__ import annotations
 
+from cgpdm._version import __version__
 from cgpdm.baselines import PCALinear
 from cgpdm.kernels import Kernel, Linear, Scale, SquaredExponential, Sum, WhiteNoise
 from cgpdm.linalg import CholeskyError
 from cgpdm.metrics import mean_node_distance, prediction_error, rmse
 from cgpdm.model import CGPDM
 from cgpdm.persistence import load_model
+from cgpdm.protocol import LatentDynamicsModel
 
-__version__ = "0.1.0"
 
 __all__ = [
     "CGPDM",
     "CholeskyError",
     "Kernel",
+    "LatentDynamicsModel",
     "Linear",
     "PCALinear",
     "Scale",
     "SquaredExponential",
     "Sum",
     "WhiteNoise",
+    "__version__",
     "load_model",
     "mean_node_distance",
     "prediction_error",

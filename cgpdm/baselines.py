@@ -8,20 +8,18 @@ linear latent dynamics ``x_{t+1} − x_t = A x_t + B u_t + c``, fit in closed fo
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 import torch
 
+from cgpdm.data import TrainingData
+from cgpdm.fitting import FitOptions
 from cgpdm.pca import principal_axes
-from cgpdm.prediction import RolloutMixin
 from cgpdm.persistence import (DTYPES, check_close, check_stored, data_tensors, read_model_payload,
-                               read_training_data, wrap_load_errors)
-from cgpdm.serialization import write_payload
-from cgpdm.validation import (ArrayLike, ModelInputs, TrainingData, check_dtype, check_encode_options,
-                              check_device, check_fit_options, check_latent_dim, check_seed,
-                              output_scales)
+                               read_training_data, register_model_class, wrap_load_errors, write_model)
+from cgpdm.rollout import RolloutMixin
+from cgpdm.validation import ArrayLike, check_device, check_dtype, check_encode_options, check_latent_dim, check_seed
 
 __all__ = ["PCALinear"]
 
@@ -29,7 +27,8 @@ _MODEL_CLASS = "PCALinear"
 _PARAMETER_KEYS = ("Y_mean", "components", "X", "coef", "dynamics_var", "observation_var")
 
 
-class PCALinear(ModelInputs, RolloutMixin):
+@register_model_class(_MODEL_CLASS)
+class PCALinear(RolloutMixin):
     """PCA + least-squares linear dynamics, the same API as :class:`cgpdm.CGPDM`.
 
     Model (symbols as in the :mod:`cgpdm` glossary; ``V`` [D, d] the first ``d`` principal axes
@@ -63,72 +62,68 @@ class PCALinear(ModelInputs, RolloutMixin):
         self.loss_history: list[float] = []  # no iterative fit: kept empty for API parity
         self.validation_history: list[tuple[int, float]] = []
         self.n_loss_evaluations = 0
+        self._data: TrainingData | None = None
         self._fitted = False
+
+    @property
+    def n_iterations(self) -> int:
+        """0: the fit is closed-form (API parity with :attr:`cgpdm.CGPDM.n_iterations`)."""
+        return 0
+
+    @property
+    def Y_mean(self) -> np.ndarray:
+        """[D] training mean (numpy), the offset of the decoding ``y = Y_mean + V x``."""
+        self._require_data()
+        return self._Y_mean.cpu().numpy()
+
+    def _latents(self) -> torch.Tensor:
+        return self.X
+
+    def _training_steps(self) -> torch.Tensor:
+        return self._Delta_train
 
     # ------------------------------------------------------------------ fitting
 
-    def fit(
-        self,
-        Ys: Sequence[ArrayLike],
-        Us: Sequence[ArrayLike] | None = None,
-        *,
-        max_iter: int = 200,
-        tol: float = 1e-9,
-        validation: tuple[Sequence[ArrayLike], Sequence[ArrayLike] | None] | None = None,
-        validation_every: int = 10,
-        validation_metric: str = "auto",
-        patience: int | None = None,
-        callback: Callable[[int, Any], Any] | None = None,
-        progress: bool = True,
-        history_size: int = 100,
-        optimise_latents: bool | str = "auto",
-        latent_warmup: int = 0,
-    ) -> PCALinear:
+    def fit(self, Ys: Any, Us: Any = None, **options: Any) -> PCALinear:
         """Fit in closed form on ``P`` sequences: Ys [N_p, D], Us [N_p − 1, E] or [N_p, E] (last
         row unused), ``None`` for E = 0 — exactly the data :meth:`cgpdm.CGPDM.fit` takes.
 
-        The optimiser options of :meth:`cgpdm.CGPDM.fit` (``max_iter``, ``tol``, ``patience``,
-        ``callback``, ``progress``, ``history_size``, ``optimise_latents``, ``latent_warmup``) are
-        validated the same way and otherwise ignored (nothing is iterated; ``callback`` is never
-        called). With ``validation=(Ys_val, Us_val)`` the open-loop error of the fitted model
-        (``validation_metric``) is recorded once in :attr:`validation_history` as ``(0, error)``.
+        ``options`` are those of :class:`cgpdm.fitting.FitOptions`, validated the same way
+        (TypeError for an unknown one), so the two models swap in for each other; only
+        ``validation`` and ``validation_metric`` act here: with ``validation=(Ys_val, Us_val)``
+        the open-loop error of the fitted model is recorded once in :attr:`validation_history`
+        as ``(0, error)``. The optimiser options have no effect (nothing is iterated;
+        ``callback`` is never called).
 
         Returns:
             ``self``.
         """
-        check_fit_options(max_iter, tol, validation_every, optimise_latents, latent_warmup, history_size, patience,
-                          progress, callback, validation_metric)
+        opts = FitOptions.from_kwargs(options)
         data = self._prepare_training_data(Ys, Us)
-        val = self._prepare_validation(validation, data)
+        val = self._prepare_validation(opts.validation, data)
         self._fit_closed_form(data)
-        self.validation_history = [] if val is None else [(0, self._validation_error(val, validation_metric))]
+        self.validation_history = [] if val is None else [(0, self._validation_error(val, opts.validation_metric))]
         return self
 
     @torch.no_grad()
     def _fit_closed_form(self, data: TrainingData) -> None:
         """PCA of the training data, then the least-squares dynamics and both residual variances."""
-        self._set_data(data)
-        Yc = data.Y - self._Y_mean
-        Yc = Yc * self._active  # constant columns carry no signal: exactly zero loadings
+        self._data = data
+        Yc = data.Yc * data.active  # constant columns carry no signal: exactly zero loadings
         V = principal_axes(Yc, self.latent_dim)
         X = Yc @ V
         inputs, Delta = self._regression(X)
         coef = _least_squares(inputs, Delta)
-        self._set_parameters(Y_mean=self._Y_mean, components=V, X=X, coef=coef,
+        self._set_parameters(Y_mean=data.Y_mean, components=V, X=X, coef=coef,
                              dynamics_var=(Delta - inputs @ coef).square().mean(0),
                              observation_var=(Yc - X @ V.T).square().mean(0))
 
-    def _set_data(self, data: TrainingData) -> None:
-        self._data = data
-        self._in_idx, self._out_idx = self._step_indices()
-        self._Y_mean = data.Y.mean(0)
-        _, self._active = output_scales(data.Y - self._Y_mean)
-
     def _regression(self, X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``([x_t; u_t; 1] [N − P, d + E + 1], Δ [N − P, d])`` of latent trajectories X [N, d]."""
-        X_in = X[self._in_idx]
+        data = self.data
+        X_in = X[data.in_idx]
         ones = X.new_ones(X_in.shape[0], 1)
-        return torch.cat([X_in, self._data.U[self._in_idx], ones], dim=1), X[self._out_idx] - X_in
+        return torch.cat([X_in, data.U_in, ones], dim=1), X[data.out_idx] - X_in
 
     def _set_parameters(self, **tensors: torch.Tensor) -> None:
         self._Y_mean = tensors["Y_mean"]
@@ -137,7 +132,7 @@ class PCALinear(ModelInputs, RolloutMixin):
         self._coef = tensors["coef"]
         self._dynamics_var = tensors["dynamics_var"]
         self._observation_var = tensors["observation_var"]
-        self._Delta_train = self.X[self._out_idx] - self.X[self._in_idx]
+        self._Delta_train = self.X[self.data.out_idx] - self.X[self.data.in_idx]
         self._fitted = True
 
     # ------------------------------------------------------------------ prediction
@@ -200,27 +195,24 @@ class PCALinear(ModelInputs, RolloutMixin):
         if prior is None:
             return x
         mu, var = prior
-        noise = self._observation_var[self._active].mean()
+        noise = self._observation_var[self.data.active].mean()
         return (var * x + noise * mu) / (var + noise)
 
     # ------------------------------------------------------------------ persistence
 
-    def save(self, path: str | os.PathLike) -> None:
+    def save(self, path: str | os.PathLike[str]) -> None:
         """Write the fitted model to one file, atomically (see :mod:`cgpdm.serialization`)."""
         self._require_fitted()
-        from cgpdm import __version__
-
         tensors = {f"param.{k}": getattr(self, "X" if k == "X" else f"_{k}").detach().cpu()
                    for k in _PARAMETER_KEYS}
-        tensors.update(data_tensors(self._data))
+        tensors.update(data_tensors(self.data))
         config = {"model_class": _MODEL_CLASS, "latent_dim": self.latent_dim, "seed": self.seed,
                   "dtype": str(self.dtype).removeprefix("torch.")}
         history = {"validation_history": [[int(i), float(e)] for i, e in self.validation_history]}
-        write_payload(path, {"library_version": __version__, "config": config, "tensors": tensors,
-                             "history": history})
+        write_model(path, config, tensors, history)
 
     @classmethod
-    def load(cls, path: str | os.PathLike, device: str | torch.device = "cpu") -> PCALinear:
+    def load(cls, path: str | os.PathLike[str], device: str | torch.device = "cpu") -> PCALinear:
         """Read a model written by :meth:`save`; it predicts bit-identically (the fitted tensors
         are stored, and checked against a refit of the stored training data, to
         :data:`cgpdm.persistence.CACHE_RTOL`).
@@ -234,7 +226,7 @@ class PCALinear(ModelInputs, RolloutMixin):
             return cls._from_payload(body["config"], body["tensors"], body["history"], device)
 
     @classmethod
-    def _from_payload(cls, config: dict, tensors: dict[str, torch.Tensor], history: dict,
+    def _from_payload(cls, config: dict[str, Any], tensors: dict[str, torch.Tensor], history: dict[str, Any],
                       device: str | torch.device) -> PCALinear:
         dtype = DTYPES[config["dtype"]]
         model = cls(latent_dim=config["latent_dim"], seed=config["seed"], device=device, dtype=dtype)
@@ -250,7 +242,7 @@ class PCALinear(ModelInputs, RolloutMixin):
             check_stored(value, f"stored {key!r}", dtype)
             check_close(value, expected, f"stored {key!r}", dtype, against="a refit of the stored training data")
             stored[key] = value
-        model._set_data(refit._data)
+        model._data = refit.data
         model._set_parameters(**stored)
         model.validation_history = [(int(i), float(e)) for i, e in history["validation_history"]]
         return model

@@ -1,76 +1,70 @@
-"""Latent inference for a :class:`cgpdm.CGPDM`: ``encode`` (MAP latents of observations, an
-optional Gaussian prior), solved for all rows at once by a vectorised dense BFGS with per-row
-Armijo backtracking (:func:`batched_bfgs`) from several warm starts (:func:`warm_starts`).
+"""Latent inference for a CGPDM: ``encode`` (MAP latents of observations, an optional Gaussian
+prior), solved for all rows at once by a vectorised dense BFGS with per-row Armijo backtracking
+(:func:`batched_bfgs`) from several warm starts (:func:`warm_starts`).
+
+The functions take the model's parts: its :class:`~cgpdm.parameters.ParameterSet`,
+:class:`~cgpdm.data.TrainingData` and :class:`~cgpdm.posterior.Posterior`.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import torch
 
 from cgpdm import linalg
-from cgpdm.validation import ArrayLike, check_encode_options
+from cgpdm.data import TrainingData
+from cgpdm.parameters import ParameterSet
+from cgpdm.posterior import Posterior
 
-if TYPE_CHECKING:
-    from cgpdm.model import CGPDM
-
-__all__ = ["ENCODE_CANDIDATES", "EncodeObjective", "batched_bfgs", "encode", "value_and_grad", "warm_starts"]
+__all__ = ["ENCODE_CANDIDATES", "EncodeObjective", "batched_bfgs", "Prior", "encode", "value_and_grad", "warm_starts"]
 
 ENCODE_CANDIDATES = 8  # nearest training latents scored by encode's objective for its best start
 
+#: ``encode``'s Gaussian prior on the latents: ``(mean [B, d], var [B, d])`` or ``None``.
+Prior = tuple[torch.Tensor, torch.Tensor] | None
 
-def encode(
-    model: CGPDM,
-    Y: ArrayLike,
-    x_prior: ArrayLike | None = None,
-    prior_var: float | ArrayLike | None = None,
-    use_variance: bool = False,
-    n_starts: int = 1,
-    max_iter: int = 100,
-) -> torch.Tensor:
-    """:meth:`cgpdm.CGPDM.encode` (arguments documented there): batched BFGS from warm starts."""
-    model._require_fitted()
-    check_encode_options(use_variance, n_starts, max_iter)
-    Y_t = model._as_matrix(Y, "Y", model.observation_dim)
-    B = Y_t.shape[0]
-    prior = model._encode_prior(x_prior, prior_var, B)
-    starts, candidates = warm_starts(model, Y_t, n_starts)  # [B, K, d], [B, k, d]
+
+def encode(params: ParameterSet, data: TrainingData, post: Posterior, Y: torch.Tensor, prior: Prior,
+           use_variance: bool = False, n_starts: int = 1, max_iter: int = 100) -> torch.Tensor:
+    """Checked observations Y [B, D] and prior ``(mean [B, d], var [B, d])`` or ``None`` -> MAP
+    latents [B, d] (the objective: :class:`EncodeObjective`; arguments: :meth:`cgpdm.CGPDM.encode`)."""
+    B, d = Y.shape[0], params.latent_dim
+    starts, candidates = warm_starts(params, data, post, Y, n_starts)  # [B, K, d], [B, k, d]
     k = candidates.shape[1]
-    scorer = EncodeObjective(model, Y_t.repeat_interleave(k, 0), None if prior is None else
-                              (prior[0].repeat_interleave(k, 0), prior[1].repeat_interleave(k, 0)), use_variance)
+    scorer = EncodeObjective(params, data, post, Y.repeat_interleave(k, 0), None if prior is None else
+                             (prior[0].repeat_interleave(k, 0), prior[1].repeat_interleave(k, 0)), use_variance)
     with torch.no_grad():
-        scored = scorer(candidates.reshape(B * k, model.latent_dim)).reshape(B, k).argmin(dim=1)
-    starts = torch.cat([candidates[torch.arange(B, device=model.device), scored][:, None], starts], dim=1)
+        scored = scorer(candidates.reshape(B * k, d)).reshape(B, k).argmin(dim=1)
+    rows = torch.arange(B, device=Y.device)
+    starts = torch.cat([candidates[rows, scored][:, None], starts], dim=1)
     if prior is not None:
         starts = torch.cat([prior[0][:, None], starts], dim=1)
     K = starts.shape[1]
     repeated = None if prior is None else (prior[0].repeat_interleave(K, 0), prior[1].repeat_interleave(K, 0))
-    objective = EncodeObjective(model, Y_t.repeat_interleave(K, 0), repeated, use_variance)
-    X_all = batched_bfgs(objective, starts.reshape(B * K, model.latent_dim), max_iter=max_iter)
+    objective = EncodeObjective(params, data, post, Y.repeat_interleave(K, 0), repeated, use_variance)
+    X_all = batched_bfgs(objective, starts.reshape(B * K, d), max_iter=max_iter)
     with torch.no_grad():
         best = objective(X_all).reshape(B, K).argmin(dim=1)
-    return X_all.reshape(B, K, model.latent_dim)[torch.arange(B, device=model.device), best]
-
+    return X_all.reshape(B, K, d)[rows, best]
 
 
 @torch.no_grad()
-def warm_starts(model: CGPDM, Y: torch.Tensor, n_starts: int) -> tuple[torch.Tensor, torch.Tensor]:
+def warm_starts(params: ParameterSet, data: TrainingData, post: Posterior, Y: torch.Tensor,
+                n_starts: int) -> tuple[torch.Tensor, torch.Tensor]:
     """``(starts [B, K, d], candidates [B, k, d])``: the starts are the linear encoding and the
     training latents whose observations are nearest to each row of ``Y`` (``W_y``-weighted),
     at most one per training sequence so that they are diverse; the candidates are the latents
     of the ``k = ENCODE_CANDIDATES`` nearest training observations overall, for
     :meth:`encode` to score with its objective (the nearest in ``Y`` is not always the best
     start: a local minimum on ~1 % of held-out meshes)."""
-    w = model.log_w_y.detach().exp() * model._active
-    dist = torch.cdist((Y - model._Y_mean) * w, model._Yc * w)  # [B, N]
-    best_per_seq = torch.stack([dist[:, s:e].argmin(dim=1) + s for s, e in model._bounds()], dim=1)
+    w = params.log_w_y.detach().exp() * data.active
+    dist = torch.cdist((Y - data.Y_mean) * w, data.Yc * w)  # [B, N]
+    best_per_seq = torch.stack([dist[:, s:e].argmin(dim=1) + s for s, e in data.bounds], dim=1)
     seq_dist = dist.gather(1, best_per_seq)  # [B, P]
     K = min(n_starts, seq_dist.shape[1])
     order = seq_dist.topk(K, dim=1, largest=False).indices
-    linear = ((Y - model._Y_mean) @ model._linear_encoder)[:, None]  # reaches off-manifold latents
+    linear = ((Y - data.Y_mean) @ post.linear_encoder)[:, None]  # reaches off-manifold latents
     nearest = dist.topk(min(ENCODE_CANDIDATES, dist.shape[1]), dim=1, largest=False).indices
-    X_train = model.X.detach()
+    X_train = params.X.detach()
     return torch.cat([linear, X_train[best_per_seq.gather(1, order)]], dim=1), X_train[nearest]
 
 
@@ -79,29 +73,29 @@ class EncodeObjective:
     """Per-row negative log posterior ``−ln p(y_b | x_b) − ln N(x_b; μ_b, Σ_b)`` (constants dropped);
     ``p(y | x)`` is ``N(μ_y(x), σ_y² W_y⁻²)``, or the full predictive with ``v_y(x)`` if ``use_variance``."""
 
-    def __init__(self, model: CGPDM, Y: torch.Tensor, prior: tuple[torch.Tensor, torch.Tensor] | None,
-                 use_variance: bool = False):
-        self.model = model
+    def __init__(self, params: ParameterSet, data: TrainingData, post: Posterior, Y: torch.Tensor,
+                 prior: Prior, use_variance: bool = False) -> None:
+        self.kernel_y = params.kernel_y
+        self.L_y = post.L_y
         self.use_variance = bool(use_variance)
-        active = model._active
-        self.w = model.log_w_y.detach().exp()[active]
-        self.Yc = (Y - model._Y_mean)[:, active]
-        self.alpha = model._alpha_y[:, active]
+        active = data.active
+        self.w = params.log_w_y.detach().exp()[active]
+        self.Yc = (Y - data.Y_mean)[:, active]
+        self.alpha = post.alpha_y[:, active]
         self.n_out = int(active.sum())
         self.prior = prior
-        self.X_train = model.X.detach()
+        self.X_train = params.X.detach()
         x = self.X_train[:1]  # σ_y²: the variance of an observation given a noise-free latent map
-        self.noise_var = (model.kernel_y.diag(x) - model.kernel_y.cross(x, x).diagonal())[0]
+        self.noise_var = (self.kernel_y.diag(x) - self.kernel_y.cross(x, x).diagonal())[0]
 
     def __call__(self, x: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
         """x [B', d] (rows ``rows`` of the batch, default all) -> objective [B']."""
-        m = self.model
-        k = m.kernel_y.cross(x, self.X_train)
+        k = self.kernel_y.cross(x, self.X_train)
         mean = k @ self.alpha
         Yc = self.Yc if rows is None else self.Yc[rows]
         residual = 0.5 * ((Yc - mean) * self.w).square().sum(1)
         if self.use_variance:
-            v = (m.kernel_y.diag(x) - linalg.solve_lower(m._L_y, k.T).square().sum(0)).clamp_min(1e-300)
+            v = (self.kernel_y.diag(x) - linalg.solve_lower(self.L_y, k.T).square().sum(0)).clamp_min(1e-300)
             f = residual / v + 0.5 * self.n_out * torch.log(v)
         else:
             f = residual / self.noise_var
@@ -111,7 +105,8 @@ class EncodeObjective:
         return f
 
 
-def value_and_grad(f: EncodeObjective, x: torch.Tensor, rows: torch.Tensor | None = None):
+def value_and_grad(f: EncodeObjective, x: torch.Tensor,
+                   rows: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     with torch.enable_grad():
         x = x.detach().requires_grad_(True)
         value = f(x, rows)

@@ -1,14 +1,10 @@
 """The Controlled Gaussian Process Dynamical Model (symbols: see the :mod:`cgpdm` glossary).
 
-:class:`CGPDM` is a thin ``nn.Module`` that holds the parameters and composes the parts, each in
-its own module (the way GPyTorch keeps model, likelihood, marginal likelihood and optimiser apart):
-
-* :mod:`cgpdm.objective`: parameterisation (PCA latents, kernels) and ``L_y``, ``L_x``;
-* :mod:`cgpdm.fitting`: the L-BFGS loop, cached closure, validation and early stopping;
-* :mod:`cgpdm.prediction`: the predictive cache, ``dynamics``, ``decode``, ``predict``, ``rollout``;
-* :mod:`cgpdm.inference`: ``encode`` (batched BFGS);
-* :mod:`cgpdm.persistence`: ``save``/``load``;
-* :mod:`cgpdm.validation`: the input checks shared with :class:`cgpdm.baselines.PCALinear`.
+:class:`CGPDM` is a thin ``nn.Module`` over the layers of this package: it checks its inputs
+(:mod:`cgpdm.data`), creates its :class:`~cgpdm.parameters.GPDMParameters` from the prepared
+training data, minimises :mod:`cgpdm.objective` with :mod:`cgpdm.fitting`, caches a
+:class:`~cgpdm.posterior.Posterior` for prediction, encodes with :mod:`cgpdm.inference`, rolls out
+with :class:`~cgpdm.rollout.RolloutMixin` and saves/loads through :mod:`cgpdm.persistence`.
 """
 
 from __future__ import annotations
@@ -16,26 +12,32 @@ from __future__ import annotations
 import math
 import numbers
 import os
-from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
 
-from cgpdm import fitting, inference, objective, persistence, prediction
-from cgpdm.inference import EncodeObjective as _EncodeObjective  # noqa: F401  (historical name)
-from cgpdm.objective import AUTO_NOISE_FLOOR
-from cgpdm.prediction import RolloutMixin
-from cgpdm.validation import (ArrayLike, ModelInputs, TrainingData, check_device, check_dtype, check_latent_dim,
-                              check_seed)
+from cgpdm import inference
+from cgpdm.data import TrainingData, ValidationData
+from cgpdm.fitting import FitHistory, FitOptions, Problem, optimise
+from cgpdm.inference import EncodeObjective, Prior
+from cgpdm.kernels import Sum
+from cgpdm.objective import balance_value, loss_terms, noise_floor_value
+from cgpdm.parameters import STRUCTURES, GPDMParameters, hyperparameters, n_hyperparameters
+from cgpdm.persistence import (DTYPES, check_close, check_stored, data_tensors, read_model_payload,
+                               read_training_data, register_model_class, wrap_load_errors, write_model)
+from cgpdm.posterior import CACHE_KEYS, Posterior, decode, decode_mean, dynamics, dynamics_mean
+from cgpdm.rollout import RolloutMixin
+from cgpdm.validation import ArrayLike, check_device, check_dtype, check_encode_options, check_latent_dim, check_seed
 
 __all__ = ["CGPDM", "STRUCTURES"]
 
-STRUCTURES = ("naive", "advanced")
+_MODEL_CLASS = "CGPDM"
 
 
-class CGPDM(ModelInputs, RolloutMixin, nn.Module):
+@register_model_class(_MODEL_CLASS)
+class CGPDM(RolloutMixin, nn.Module):
     """Controlled GPDM: latent map ``y = g(x) + n_y`` and dynamics ``x⁺ − x = h(x, u) + n_x``.
 
     Args:
@@ -50,26 +52,27 @@ class CGPDM(ModelInputs, RolloutMixin, nn.Module):
             ``s = (Π_j mean_t (Δ_tj·w_x,j)²)^{1/d}``, the geometric mean over latent dimensions
             of the second moment of the GP targets ``Δ·W_x`` (naive: ``W_x = I``). Implemented
             as the reparameterisation ``σ_x² = r·s(X, W_x) + exp(raw)``, differentiable in
-            ``X`` and ``W_x`` (a fixed absolute floor is defeated: the fit inflates ``W_x``
-            by 10–50× and the floor becomes negligible). The objective stays ``L_y + λ·L_x``
-            (no extra term); only the noise parameterisation changes. Without a floor the
-            dynamics GP can interpolate the training transitions (σ_x → 0) and generalise
-            poorly to unseen controls. ``None``: no bound, the paper's model; with
-            ``balance=1.0`` the paper's exact objective. ``"auto"`` (default): ``None`` for both
-            structures. Evidence on the drag-damped PyBullet cloth (``scripts/study_balance.py
-            --cloth``, R = 90°, P = 10 × 101, 2 training sets, 150 L-BFGS iterations, final
-            open-loop mean node distance, PCA + linear 0.205 m; ``docs/defaults_study.csv``):
-            advanced, joint latents: 0.122 m without, 0.232 (r = 0.3), 0.214 (r = 1); fixed
-            latents 0.134 / 0.136 / 0.150; naive, fixed latents: 0.154 without, 0.209 (r = 0.3),
-            0.195 (r = 1); joint 0.342 / 0.275 / 0.266. D = 60 pendulum (learning-test protocol,
-            3 training sets, fixed latents), naive CGPDM / PCA + linear RMSE: 0.16–0.21 without,
-            0.30–0.32 with r = 0.3. (On the earlier undamped cloth r = 0.3 had helped naive with
-            joint latents, 0.565 → 0.373 m; that cloth is gone.) The floor stays available for
-            data where the dynamics GP interpolates its training transitions.
+            ``X`` and ``W_x``, so the bound scales with ``W_x``. The objective stays
+            ``L_y + λ·L_x`` (no extra term); only the noise parameterisation changes. It stops
+            the dynamics GP from interpolating its training transitions (σ_x → 0). ``None``: no
+            bound, the paper's model (with ``balance=1.0`` the paper's exact objective).
+            ``"auto"`` (default): :data:`cgpdm.objective.AUTO_NOISE_FLOOR` (``None`` for both).
         seed: seeds the generator used by :meth:`rollout` sampling when no ``seed`` is given.
         device: torch device for all tensors (``"cpu"``, ``"cuda"``, ...).
         dtype: floating dtype of the GP math (float64 recommended).
+
+    After :meth:`fit`: :attr:`history` (:class:`cgpdm.fitting.FitHistory`: ``loss_history`` has
+    ``n_iterations + 1`` entries, the objective before the first L-BFGS iteration and after each),
+    the trainable parameters (``X`` [N, d], ``log_w_y`` [D], advanced ``log_w_x`` [d],
+    ``kernel_y``, ``kernel_x``, created by :class:`~cgpdm.parameters.GPDMParameters` and
+    registered here under those names) and the predictive cache :attr:`posterior`.
     """
+
+    X: nn.Parameter
+    log_w_y: nn.Parameter
+    log_w_x: nn.Parameter
+    kernel_y: Sum
+    kernel_x: Sum
 
     def __init__(
         self,
@@ -95,97 +98,119 @@ class CGPDM(ModelInputs, RolloutMixin, nn.Module):
         check_dtype(dtype)
         self.latent_dim = int(latent_dim)
         self.structure = structure
-        self.balance = "auto" if _is_auto(balance) else float(balance)
-        self.dynamics_noise_floor = dynamics_noise_floor if dynamics_noise_floor is None \
+        self.balance: float | str = "auto" if _is_auto(balance) else float(balance)
+        self.dynamics_noise_floor: float | str | None = dynamics_noise_floor if dynamics_noise_floor is None \
             or _is_auto(dynamics_noise_floor) else float(dynamics_noise_floor)
         self.seed = check_seed(seed)
         self.device = check_device(device)
         self.dtype = dtype
         self._generator = torch.Generator(device=self.device).manual_seed(self.seed)
-        self.loss_history: list[float] = []
-        self.validation_history: list[tuple[int, float]] = []
-        self.n_loss_evaluations = 0
+        self.history = FitHistory()
+        self._data: TrainingData | None = None
+        self._posterior: Posterior | None = None
         self._fitted = False
 
     # ------------------------------------------------------------------ properties
 
     @property
+    def posterior(self) -> Posterior:
+        """The predictive cache (:class:`~cgpdm.posterior.Posterior`) of the fitted model."""
+        if self._posterior is None:
+            raise RuntimeError("the model is not fitted yet: call fit(Ys, Us) first")
+        return self._posterior
+
+    @property
+    def loss_history(self) -> list[float]:
+        """The objective before the first L-BFGS iteration and after each (``n_iterations + 1`` values)."""
+        return self.history.loss
+
+    @property
+    def validation_history(self) -> list[tuple[int, float]]:
+        """``(iteration, error)`` per validation check of the last fit."""
+        return self.history.validation
+
+    @property
+    def n_loss_evaluations(self) -> int:
+        """Objective evaluations of the last fit (with gradient; line-search trials included)."""
+        return self.history.n_evaluations
+
+    @property
+    def n_iterations(self) -> int:
+        """L-BFGS iterations of the last fit: ``len(loss_history) − 1`` (0 before any)."""
+        return self.history.iterations
+
+    @property
     def balance_value(self) -> float:
         """The numeric ``λ`` used in ``L_y + λ·L_x``."""
-        self._require_data()
-        if self.balance == "auto":
-            return float(self._active.sum().item()) / self.latent_dim
-        return float(self.balance)
+        return balance_value(self.balance, self.data, self.latent_dim)
 
     @property
     def dynamics_noise_floor_value(self) -> float | None:
         """The numeric ``r`` of ``dynamics_noise_floor`` (``"auto"``: ``None`` for both structures)."""
-        if self.dynamics_noise_floor == "auto":
-            return AUTO_NOISE_FLOOR[self.structure]
-        return self.dynamics_noise_floor
+        return noise_floor_value(self.dynamics_noise_floor, self.structure)
+
+    @property
+    def noise_floor(self) -> float | None:
+        """:attr:`dynamics_noise_floor_value` (the name of :class:`~cgpdm.parameters.ParameterSet`)."""
+        return self.dynamics_noise_floor_value
+
+    def _adopt(self, params: GPDMParameters) -> None:
+        """Register the parameters and kernels of ``params`` on this module under their names."""
+        for name, parameter in params.named_parameters(recurse=False):
+            self.register_parameter(name, parameter)
+        for name, module in params.named_children():
+            self.add_module(name, module)
+
+    def _latents(self) -> torch.Tensor:
+        return self.X
+
+    def _training_steps(self) -> torch.Tensor:
+        return self.posterior.Delta_train
 
     # ------------------------------------------------------------------ fitting
 
-    def fit(
-        self,
-        Ys: Sequence[ArrayLike],
-        Us: Sequence[ArrayLike] | None = None,
-        *,
-        max_iter: int = 200,
-        tol: float = 1e-9,
-        validation: tuple[Sequence[ArrayLike], Sequence[ArrayLike] | None] | None = None,
-        validation_every: int = 10,
-        validation_metric: str = "auto",
-        patience: int | None = None,
-        callback: Callable[[int, CGPDM], Any] | None = None,
-        progress: bool = True,
-        history_size: int = 100,
-        optimise_latents: bool | str = "auto",
-        latent_warmup: int = 0,
-    ) -> CGPDM:
+    def fit(self, Ys: Any, Us: Any = None, **options: Any) -> CGPDM:
         """Initialise ``X`` by PCA and minimise ``L_y + λ·L_x`` with L-BFGS (strong Wolfe).
 
         Args:
             Ys: ``P`` observation sequences, each [N_p, D] (N_p ≥ 2; lengths may differ).
             Us: ``P`` control sequences, each [N_p − 1, E] or [N_p, E] (last row unused);
                 ``None`` for plain GPDM (E = 0).
-            max_iter: L-BFGS iterations (0: initialise only).
-            tol: stop when the relative objective decrease of an iteration is ≤ ``tol``.
-            validation: optional ``(Ys_val, Us_val)``; every ``validation_every`` iterations
-                the open-loop prediction error (``validation_metric``, see
-                :func:`cgpdm.metrics.prediction_error`) from :attr:`x0` is recorded in
-                :attr:`validation_history` and the best parameters are restored at the end.
-            patience: with ``validation``, stop after this many checks without improvement
-                (``None``: run to ``max_iter``/``tol`` and keep the best).
-            callback: ``callback(iteration, model)`` after each iteration (caches are fresh).
-            progress: show a tqdm bar with the loss.
-            history_size: L-BFGS memory.
-            optimise_latents: ``True`` (the paper): minimise over ``X`` and all hyperparameters
-                jointly. ``False``: keep ``X`` at its PCA initialisation and minimise the same
-                ``L_y + λ·L_x`` over the hyperparameters only (fewer variables, same objective).
-                ``"auto"`` (default): ``False`` for naive, ``True`` for advanced (``True`` for
-                both when ``latent_warmup > 0``). Evidence (final open-loop error after 150 L-BFGS
-                iterations, default λ = D/d, no floor, mean over training sets): drag-damped
-                PyBullet cloth R = 90°, P = 10 × 101, mean node distance, PCA + linear 0.205 m
-                (2 sets, ``docs/defaults_study.csv``): naive 0.342 m jointly → 0.154 m fixed;
-                advanced 0.122 jointly → 0.134 fixed. Lifted pendulum D = 192 (2 sets, PCA +
-                linear 0.034 m): naive 0.108 → 0.016; advanced 0.0079 → 0.0056. D = 60 pendulum
-                (learning-test protocol, 5 sets, 100 iterations, RMSE, PCA + linear 0.075):
-                advanced 0.035 → 0.0088. Advanced keeps joint optimisation, the paper's and the
-                best on cloth.
-            latent_warmup: the first ``latent_warmup`` of the ``max_iter`` iterations keep ``X``
-                fixed (hyperparameters only); then L-BFGS restarts (fresh memory) over all
-                parameters (also when the warm-up converges early). Ignored with
-                ``optimise_latents=False``; ``0``: no warm-up. On cloth it lands between
-                the two (advanced, r = 1, 50 of 150, 2 sets: 0.178 m vs 0.164 fixed, 0.242 joint).
+            **options: the keyword options of :class:`cgpdm.fitting.FitOptions` (``max_iter``,
+                ``tol``, ``validation``, ``validation_every``, ``validation_metric``, ``patience``,
+                ``callback``, ``progress``, ``history_size``, ``optimise_latents``,
+                ``latent_warmup``); TypeError for any other.
 
         Returns:
-            ``self``.
+            ``self``; :attr:`loss_history` then has :attr:`n_iterations` + 1 entries.
         """
-        return fitting.fit(self, Ys, Us, max_iter=max_iter, tol=tol, validation=validation,
-                           validation_every=validation_every, validation_metric=validation_metric, patience=patience,
-                           callback=callback, progress=progress, history_size=history_size,
-                           optimise_latents=optimise_latents, latent_warmup=latent_warmup)
+        opts = FitOptions.from_kwargs(options)
+        data = self._prepare_training_data(Ys, Us)
+        val = self._prepare_validation(opts.validation, data)
+        self._data = data
+        self._adopt(GPDMParameters(data, self.latent_dim, self.structure, self.noise_floor))
+        self.history = FitHistory()
+        self._refresh_cache()
+        if opts.max_iter > 0:
+            try:
+                optimise(self._problem(opts, val), opts, self.history, opts.frozen_iterations(self.structure),
+                         desc=f"CGPDM fit ({self.structure})")
+            finally:
+                self.X.requires_grad_(True)
+        self._refresh_cache()
+        return self
+
+    def _problem(self, opts: FitOptions, val: ValidationData) -> Problem:
+        """The fit as :func:`cgpdm.fitting.optimise` sees it."""
+        callback, metric = opts.callback, opts.validation_metric
+        return Problem(module=self, latents=self.X, loss=self.loss, refresh=self._refresh_cache,
+                       validation_error=None if val is None else lambda: self._validation_error(val, metric),
+                       callback=None if callback is None else lambda iteration: callback(iteration, self))
+
+    def _refresh_cache(self) -> None:
+        """Factorise K_y, K_x once and cache the predictive factors."""
+        self._posterior = Posterior.compute(self, self.data)
+        self._fitted = True
 
     def loss_terms(self) -> tuple[torch.Tensor, torch.Tensor]:
         """``(L_y, L_x)`` at the current parameters, exactly the paper's equations (no balance):
@@ -197,7 +222,7 @@ class CGPDM(ModelInputs, RolloutMixin, nn.Module):
         this follows the equations. Constant output columns are excluded (``D`` counts the
         others). Differentiable w.r.t. ``X`` and all raw hyperparameters.
         """
-        return objective.loss_terms(self)
+        return loss_terms(self, self.data)
 
     def loss(self) -> torch.Tensor:
         """The optimised objective ``L_y + λ·L_x`` (scalar, differentiable)."""
@@ -217,14 +242,16 @@ class CGPDM(ModelInputs, RolloutMixin, nn.Module):
         ``phi`` [d+E+1], ``sigma_x``; naive: ``w_y`` [D], ``beta1``, ``beta2``, ``alpha1``,
         ``alpha2``, ``alpha3``, ``alpha4`` (``W_x = I`` is fixed).
         """
-        return objective.hyperparameters(self)
+        self._require_data()
+        return hyperparameters(self)
 
     def n_hyperparameters(self) -> tuple[int, int]:
         """``(len θ_y, len θ_x)``: trainable hyperparameter counts (latent states excluded).
 
         advanced: ``θ_y = D + d + 1``, ``θ_x = d + (d+E) + (d+E+1) + 1``; naive: ``D + 2``, ``4``.
         """
-        return objective.n_hyperparameters(self)
+        self._require_data()
+        return n_hyperparameters(self)
 
     # ------------------------------------------------------------------ prediction
 
@@ -239,7 +266,9 @@ class CGPDM(ModelInputs, RolloutMixin, nn.Module):
             ``(mean [B, d], var [B, d])`` torch tensors; ``mean = x + k_xᵀ K_x⁻¹ Δ`` and
             ``var = v_x / w_x²`` with ``v_x = k_x(x̃, x̃) − k_xᵀ K_x⁻¹ k_x`` including σ_x².
         """
-        return prediction.dynamics(self, x, u)
+        self._require_fitted()
+        x_t = self._as_matrix(x, "x", self.latent_dim)
+        return dynamics(self, self.posterior, x_t, self._controls_for(u, x_t.shape[0]))
 
     def decode(self, X: ArrayLike) -> tuple[torch.Tensor, torch.Tensor]:
         """Latent map ``p(y | x) = N(μ_y, v_y·W_y⁻²)`` for a batch of latent states.
@@ -252,34 +281,26 @@ class CGPDM(ModelInputs, RolloutMixin, nn.Module):
             ``v_y = k_y(x, x) − k_yᵀ K_y⁻¹ k_y`` includes the noise σ_y² (β₂⁻¹); constant
             output columns have mean = their training value and var = 0.
         """
-        return prediction.decode(self, X)
-
+        self._require_fitted()
+        return decode(self, self.data, self.posterior, self._as_matrix(X, "X", self.latent_dim))
 
     def _dynamics_mean(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        return prediction.dynamics_mean(self, x, u)
+        return dynamics_mean(self, self.posterior, x, u)
 
     def _decode_mean(self, X: torch.Tensor) -> torch.Tensor:
-        return prediction.decode_mean(self, X)
+        return decode_mean(self, self.data, self.posterior, X)
 
     # ------------------------------------------------------------------ encoding
 
-    def encode(
-        self,
-        Y: ArrayLike,
-        x_prior: ArrayLike | None = None,
-        prior_var: float | ArrayLike | None = None,
-        use_variance: bool = False,
-        n_starts: int = 1,
-        max_iter: int = 100,
-    ) -> torch.Tensor:
+    def encode(self, Y: ArrayLike, x_prior: ArrayLike | None = None, prior_var: float | ArrayLike | None = None,
+               use_variance: bool = False, n_starts: int = 1, max_iter: int = 100) -> torch.Tensor:
         """Latent states of observations: ``argmin_x ½‖(y − μ_y(x)) W_y‖²/σ_y² [− ln N(x; x_prior, prior_var)]``.
 
         That is the MAP latent under the observation model ``y ~ N(μ_y(x), σ_y² W_y⁻²)``
         (the GP mean as the latent map, its noise level as the likelihood width), optionally
         with a Gaussian prior, e.g. the dynamics prediction from the previous step. Each row is
         an independent problem, solved jointly by a vectorised BFGS with per-row Armijo
-        backtracking from several warm starts (training latents whose observations are nearest
-        to ``y`` in the ``W_y``-weighted norm, and ``x_prior``); the best optimum is kept.
+        backtracking from several warm starts; the best optimum is kept.
 
         Args:
             Y: [B, D] observations.
@@ -287,58 +308,105 @@ class CGPDM(ModelInputs, RolloutMixin, nn.Module):
             prior_var: prior variance, a float, [d] or [B, d] (e.g. the dynamics variance);
                 default: the per-dimension variance of the training steps Δ.
             use_variance: ``True`` maximises the full GP predictive density ``ln p(y | x)``
-                with its ``x``-dependent variance ``v_y(x)`` instead. Not the default: for
-                noisy or unseen observations (residual² > D·v_y) that objective *rewards*
-                moving away from the training latents, where ``v_y`` grows, and the
-                encoding runs off towards the mean pose. (On held-out noisy pendulum
-                meshes, D = 60: decode(encode(y)) RMSE 0.052 with it vs 0.011 without.)
+                with its ``x``-dependent variance ``v_y(x)`` instead. For observations far from
+                the training data (residual² > D·v_y) that objective rewards moving away from
+                the training latents, where ``v_y`` grows.
             n_starts: warm starts per row from the training data: the latent of the nearest
-                training observation in each of the ``n_starts`` nearest training sequences.
-                More starts are always used: a least-squares linear encoding of ``y``, the
-                best-scoring (by this objective) of the latents of the 8 nearest training
-                observations, and ``x_prior`` if given. The best optimum is returned; each
-                start costs one more optimisation, and more starts help only for observations
-                far from the data.
+                training observation (``W_y``-weighted) in each of the ``n_starts`` nearest
+                training sequences. Always added: a least-squares linear encoding of ``y``, the
+                best-scoring (by this objective) of the latents of the
+                :data:`cgpdm.inference.ENCODE_CANDIDATES` nearest training observations, and
+                ``x_prior`` if given. Each start costs one more optimisation.
             max_iter: BFGS iterations.
 
         Returns:
             [B, d] torch tensor.
         """
-        return inference.encode(self, Y, x_prior, prior_var, use_variance, n_starts, max_iter)
+        self._require_fitted()
+        check_encode_options(use_variance, n_starts, max_iter)
+        Y_t = self._as_matrix(Y, "Y", self.observation_dim)
+        prior = self._encode_prior(x_prior, prior_var, Y_t.shape[0])
+        return inference.encode(self, self.data, self.posterior, Y_t, prior, use_variance, n_starts, max_iter)
 
     # ------------------------------------------------------------------ persistence
 
-    def save(self, path: str | os.PathLike) -> None:
+    def save(self, path: str | os.PathLike[str]) -> None:
         """Write the fitted model to one file, atomically (see :mod:`cgpdm.serialization`)."""
-        persistence.save_cgpdm(self, path)
+        self._require_fitted()
+        tensors = {f"param.{k}": v.detach().cpu() for k, v in self.state_dict().items()}
+        tensors.update({f"cache.{k}": v.detach().cpu() for k, v in self.posterior.tensors().items()})
+        tensors.update(data_tensors(self.data))
+        config = {"model_class": _MODEL_CLASS, "latent_dim": self.latent_dim, "structure": self.structure,
+                  "balance": self.balance, "dynamics_noise_floor": self.dynamics_noise_floor,
+                  "seed": self.seed, "dtype": str(self.dtype).removeprefix("torch.")}
+        history = {"loss_history": [float(v) for v in self.loss_history],
+                   "validation_history": [[int(i), float(e)] for i, e in self.validation_history],
+                   "n_loss_evaluations": int(self.n_loss_evaluations)}
+        write_model(path, config, tensors, history)
 
     @classmethod
-    def load(cls, path: str | os.PathLike, device: str | torch.device = "cpu") -> CGPDM:
-        """Read a model written by :meth:`save`; it predicts bit-identically (cached factors are stored).
+    def load(cls, path: str | os.PathLike[str], device: str | torch.device = "cpu") -> CGPDM:
+        """Read a model written by :meth:`save`; it predicts bit-identically (the cache is stored).
+
+        The file is checked against itself: the training data as :meth:`fit` would, every
+        parameter and cached tensor finite and of the right shape and dtype, and the cache equal
+        to one recomputed from the parameters (to :data:`cgpdm.persistence.CACHE_RTOL`).
 
         Raises:
             ValueError: corrupt, truncated, foreign or inconsistent file.
         """
-        return persistence.load_cgpdm(cls, path, device)
+        device = check_device(device)  # a bad argument is not a bad file
+        body = read_model_payload(path, _MODEL_CLASS)
+        with wrap_load_errors(path, _MODEL_CLASS):
+            model = cls._from_payload(body["config"], body["tensors"], body["history"], device)
+        model._fitted = True
+        return model
 
-    # ------------------------------------------------------------------ internals (delegates)
+    @classmethod
+    def _from_payload(cls, config: dict[str, Any], tensors: dict[str, torch.Tensor], history: dict[str, Any],
+                      device: torch.device) -> CGPDM:
+        model = cls(latent_dim=config["latent_dim"], structure=config["structure"], balance=config["balance"],
+                    dynamics_noise_floor=config.get("dynamics_noise_floor"), seed=config["seed"], device=device,
+                    dtype=DTYPES[config["dtype"]])
+        data = read_training_data(model, tensors)
+        model._data = data
+        model._adopt(GPDMParameters(data, model.latent_dim, model.structure, model.noise_floor))
+        state = {k.removeprefix("param."): v for k, v in tensors.items() if k.startswith("param.")}
+        for key, value in state.items():
+            check_stored(value, f"parameter {key!r}", model.dtype)
+        model.load_state_dict(state, strict=True)
+        stored = _stored_cache(tensors, Posterior.shapes(data, model.latent_dim), model.device, model.dtype)
+        model._refresh_cache()  # from the stored parameters
+        recomputed = model.posterior.tensors()
+        for key in CACHE_KEYS:
+            if key == "linear_encoder":
+                # A least-squares solution is not unique when Y is rank-deficient (N < D, constant
+                # columns): compare what it computes on the training data, which is unique.
+                check_close(data.Yc @ stored[key], data.Yc @ recomputed[key], f"cached tensor {key!r}", model.dtype)
+            else:
+                check_close(stored[key], recomputed[key], f"cached tensor {key!r}", model.dtype)
+        model._posterior = Posterior(**stored)
+        model.history = FitHistory(loss=[float(v) for v in history["loss_history"]],
+                                   validation=[(int(i), float(e)) for i, e in history["validation_history"]],
+                                   n_evaluations=int(history["n_loss_evaluations"]))
+        return model
 
-    def _initialise(self, data: TrainingData) -> None:
-        """Store the data, PCA-initialise X and set up kernels and hyperparameters."""
-        objective.initialise(self, data)
 
-    def _update_noise_floor(self, Delta: torch.Tensor, log_w_x: torch.Tensor) -> None:
-        objective.update_noise_floor(self, Delta, log_w_x)
+def _EncodeObjective(model: CGPDM, Y: torch.Tensor, prior: Prior, use_variance: bool = False) -> EncodeObjective:
+    """:class:`cgpdm.inference.EncodeObjective` of a fitted model (the historical name)."""
+    return EncodeObjective(model, model.data, model.posterior, Y, prior, use_variance)
 
-    def _log_w_x(self) -> torch.Tensor:
-        return objective.log_w_x(self)
 
-    def _cache_shapes(self) -> dict[str, tuple[int, ...]]:
-        return prediction.cache_shapes(self)
-
-    def _refresh_cache(self) -> None:
-        """Factorise K_y, K_x once and cache α = K⁻¹·targets for all predictions."""
-        prediction.refresh_cache(self)
+def _stored_cache(tensors: dict[str, torch.Tensor], shapes: dict[str, tuple[int, ...]], device: torch.device,
+                  dtype: torch.dtype) -> dict[str, torch.Tensor]:
+    """The file's cached factors, each of the expected shape, dtype and finite."""
+    stored = {}
+    for key in CACHE_KEYS:
+        cached = tensors[f"cache.{key}"].to(device)
+        if cached.shape != shapes[key]:
+            raise ValueError(f"cached tensor {key!r} has shape {tuple(cached.shape)}, expected {shapes[key]}")
+        stored[key] = check_stored(cached, f"cached tensor {key!r}", dtype)
+    return stored
 
 
 def _is_auto(value: object) -> bool:
@@ -347,3 +415,4 @@ def _is_auto(value: object) -> bool:
 
 def _is_real(value: object) -> bool:
     return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+

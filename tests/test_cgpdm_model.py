@@ -338,7 +338,7 @@ def test_dynamics_noise_floor_bounds_the_fitted_noise_and_survives_save_load(dat
     hp = m.hyperparameters()
     noise = hp["sigma_x"] ** 2 if structure == "advanced" else 1.0 / hp["alpha4"]
     w_x = hp.get("w_x", torch.ones(LATENT))
-    whitened = (m._Delta_train * w_x).square().mean(0)
+    whitened = (m.posterior.Delta_train * w_x).square().mean(0)
     assert float(noise) >= r * float(whitened.log().mean().exp()) * (1 - 1e-12)
     unbounded = CGPDM(latent_dim=LATENT, structure=structure, dynamics_noise_floor=None, seed=0).fit(
         Ys, Us, max_iter=15, progress=False)
