@@ -96,7 +96,7 @@ def plot_mesh_frames(
                 axes.text2D(-0.05, 0.5, labels[row], transform=axes.transAxes, rotation=90, va="center", fontsize=10)
     if title:
         figure.suptitle(title, fontsize=11)
-    handles = [Line2D([], [], color=TRUE_COLOR, label=f"{labels[0]} cloth")]
+    handles = [Line2D([], [], color=TRUE_COLOR, label="cloth" if predicted is None else f"{labels[0]} cloth")]
     if predicted is not None:
         handles += [Line2D([], [], color=PREDICTED_COLOR, label=labels[1]),
                     Line2D([], [], color=GHOST_COLOR, label=f"{labels[0]} cloth behind the {labels[1]} (for comparison)")]

@@ -26,16 +26,16 @@ from cloth_gym.data import (
     save_dataset,
     summary_markdown,
 )
-from cloth_gym.utils import atomic_open
+from cloth_gym.utils import atomic_open, cli_int
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--ranges", type=float, nargs="+", default=list(PAPER_RANGES_DEG), help="oscillation ranges R, degrees")
-    parser.add_argument("--n-traj", type=int, default=PAPER_N_TRAJECTORIES, help="trajectories per range")
-    parser.add_argument("--n-steps", type=int, default=PAPER_N_STEPS, help="control steps per trajectory (20 Hz)")
-    parser.add_argument("--seed", type=int, default=0, help="base seed")
+    parser.add_argument("--n-traj", type=cli_int(1), default=PAPER_N_TRAJECTORIES, help="trajectories per range")
+    parser.add_argument("--n-steps", type=cli_int(1), default=PAPER_N_STEPS, help="control steps per trajectory (20 Hz)")
+    parser.add_argument("--seed", type=cli_int(0), default=0, help="base seed")
     parser.add_argument("--out-dir", type=Path, default=Path("data"), help="output folder")
-    parser.add_argument("--workers", type=int, default=None, help="processes (default: all CPUs)")
+    parser.add_argument("--workers", type=cli_int(1), default=None, help="processes (default: all CPUs)")
     parser.add_argument("--csv", action="store_true", help="also export the authors' CSV layout")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return parser.parse_args(argv)
@@ -62,7 +62,7 @@ def reference_table(ranges: list[float]) -> str:
     if not rows:
         return ""
     header = "| R [deg] | P | bottom-edge travel Y [m] | bottom-edge travel Z [m] | rise [m] |\n|---|---|---|---|---|"
-    return "Authors' release, for comparison (shared/calibration.md):\n\n" + header + "\n" + "\n".join(rows)
+    return "Authors' release, for comparison (docs/simulator.md):\n\n" + header + "\n" + "\n".join(rows)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -104,7 +104,7 @@ def fit_and_predict(dataset: ClothDataset, out_dir: Path, seed: int) -> list[Pat
     model.save(model_path)
     times = np.linspace(0, dataset.n_states - 1, N_FRAMES).round().astype(int)
     frames_path = plot_mesh_frames(
-        dataset.Y[N_TRAIN], times, out_dir / "cgpdm_prediction.png", predicted=Y_hat,
+        dataset.Y[N_TRAIN], times, out_dir / "cgpdm_prediction.png", predicted=model.predict(dataset.U[N_TRAIN, :-1]),
         title=f"Held-out trajectory {N_TRAIN} (R = {dataset.range_deg:g}°): true (top) vs CGPDM open-loop prediction (bottom)",
     )
     return [model_path, frames_path]
