@@ -40,6 +40,7 @@ from gymnasium import spaces
 
 from cloth_gym.envs import DEFAULT_MAX_DELTA
 from cloth_gym.tasks import DEFAULT_CONTROL_DT, DeadlineTransportTask, TransportTask, mean_node_speed
+from cloth_gym.utils import check_action
 
 TASK_TYPES = (TransportTask, DeadlineTransportTask)
 
@@ -166,9 +167,7 @@ class SurrogateBatch:
         success on the final step, False otherwise), ``distance``, ``speed`` (m/s),
         ``latent_variance`` [n, d], ``mesh_variance`` [n, D].
         """
-        u = torch.as_tensor(np.asarray(actions, dtype=np.float64)).reshape(self.n, -1)
-        if u.shape[1] != self.E or not bool(torch.isfinite(u).all()):
-            raise ValueError(f"actions must be finite with shape [{self.n}, {self.E}], got {tuple(u.shape)}")
+        u = torch.from_numpy(check_action(actions, (self.n, self.E), "actions"))  # real, finite, exact shape
         u = u.clamp(-self.max_delta, self.max_delta)
         mean, var = self.model.dynamics(self.X, u)
         if self.stochastic:
@@ -249,9 +248,7 @@ class CGPDMSurrogateEnv(gym.Env):
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._over:
             raise gym.error.ResetNeeded("call reset() before step(): the episode has not started or has ended")
-        arr = np.asarray(action, dtype=np.float64)
-        if arr.shape != self.action_space.shape:
-            raise ValueError(f"action must have shape {self.action_space.shape}, got {arr.shape}")
+        arr = check_action(action, self.action_space.shape, "action")  # as the true env: no complex/str/bool
         out = self.core.step(arr[None])
         terminated, truncated = bool(out["terminated"][0]), bool(out["truncated"][0])
         self._over = terminated or truncated

@@ -28,6 +28,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from agents.surrogate import SurrogateBatch, latent_observation_space
 from cloth_gym.envs import DEFAULT_MAX_DELTA
+from cloth_gym.utils import check_action
 
 
 class VecCGPDMSurrogate(VecEnv):
@@ -74,7 +75,7 @@ class VecCGPDMSurrogate(VecEnv):
         return self.core.observations()
 
     def step_async(self, actions: np.ndarray) -> None:
-        actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)
+        actions = check_action(actions, (self.num_envs, self.core.E), "actions")  # one real row per env
         self._actions = actions * self.core.max_delta if self.normalize_actions else actions
 
     def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:

@@ -22,6 +22,7 @@ from agents.evaluation import SCRIPTED, evaluate_on_true_sim, markdown_table, wr
 from agents.mbrl import fit_cloth_model, initial_episodes
 from agents.sb3 import SB3Policy, train_in_surrogate
 from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask
+from cloth_gym.utils import cli_int
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
@@ -31,7 +32,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--algo", choices=["ppo", "sac"], default="ppo")
     parser.add_argument("--steps", type=int, default=300_000, help="surrogate steps of training")
     parser.add_argument("--n-envs", type=int, default=512, help="batched surrogate envs")
-    parser.add_argument("--goals", type=int, default=50, help="seeded true-sim evaluation goals")
+    parser.add_argument("--goals", type=cli_int(1), default=50,
+                        help="seeded true-sim evaluation goals (>= 1; checked before training)")
     parser.add_argument("--train-episodes", type=int, default=8, help="true episodes of each kind to fit on")
     parser.add_argument("--inner", choices=["cgpdm", "pca"], default="cgpdm", help="inner latent model")
     parser.add_argument("--model", type=Path, default=None, help="load this ClothModel instead of fitting")

@@ -31,6 +31,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from cloth_gym.sim.mesh import held_nodes
+from cloth_gym.utils import as_real_array, check_real
 
 __all__ = [
     "PREPROCESSING_VERSION",
@@ -45,6 +46,7 @@ __all__ = [
 
 HELD_CORNERS = held_nodes(8)  # the corners the robot holds on the 8×8 cloth
 PREPROCESSING_VERSION = 2  # bumped whenever preprocess_mocap / synthesise_mocap change their numbers
+MAX_GRID_SAMPLES = 1_000_000  # output rows of preprocess_mocap (≈ 14 h at 20 Hz): beyond, rate_hz or the span is wrong
 
 
 @dataclass(frozen=True)
@@ -109,8 +111,8 @@ class MocapNoise:
 
 
 def _check_stream(name: str, t: np.ndarray, values: np.ndarray, columns: int | None, max_gap_s: float) -> tuple[np.ndarray, np.ndarray]:
-    t = np.asarray(t, dtype=np.float64)
-    values = np.asarray(values, dtype=np.float64)
+    t = as_real_array(t, f"{name} timestamps", "a 1-D array of times in s", finite=False)
+    values = as_real_array(values, f"{name} positions", "an array of positions in m", finite=False)
     if t.ndim != 1 or t.size < 2:
         raise ValueError(f"{name}: timestamps must be a 1-D array of >= 2 samples, got shape {t.shape}")
     if values.ndim != 2 or values.shape[0] != t.size or (columns is not None and values.shape[1] != columns):
@@ -147,11 +149,17 @@ def moving_average(t: np.ndarray, values: np.ndarray, window_s: float) -> tuple[
     by the offset times the speed — 4 mm at 0.4 m/s with the default jitter). Windows with
     identical sample sets are merged (M' ≤ M; ``t_mean`` strictly increasing).
     ``window_s = 0`` returns the samples unchanged.
+
+    The sums run on times relative to ``t[0]`` (added back to ``t_mean``), so the result does not
+    depend on the time origin: absolute (epoch) timestamps keep their sub-millisecond spacing.
     """
-    t = np.asarray(t, dtype=np.float64)
-    values = np.asarray(values, dtype=np.float64)
-    if not (np.isfinite(window_s) and window_s >= 0):
-        raise ValueError(f"window_s must be a finite number >= 0 s, got {window_s!r}")
+    t = as_real_array(t, "t", "a 1-D array of times in s")
+    values = as_real_array(values, "values", "an array [M, C] of positions in m")
+    window_s = check_real(window_s, "window_s", "a finite number >= 0 s", minimum=0.0)
+    if t.ndim != 1 or values.ndim != 2 or values.shape[0] != t.size or t.size == 0:
+        raise ValueError(f"t [M] and values [M, C] must share M >= 1, got {t.shape} and {values.shape}")
+    origin = t[0]
+    t = t - origin
     half = np.minimum(np.minimum(window_s / 2, t - t[0]), t[-1] - t)
     low = np.searchsorted(t, t - half - 1e-12, side="left")
     high = np.searchsorted(t, t + half + 1e-12, side="right")
@@ -160,7 +168,7 @@ def moving_average(t: np.ndarray, values: np.ndarray, window_s: float) -> tuple[
     counts = (high - low)[:, None]
     value_sums = np.vstack([np.zeros((1, values.shape[1])), np.cumsum(values, axis=0)])
     time_sums = np.r_[0.0, np.cumsum(t)]
-    return (time_sums[high] - time_sums[low]) / counts[:, 0], (value_sums[high] - value_sums[low]) / counts
+    return origin + (time_sums[high] - time_sums[low]) / counts[:, 0], (value_sums[high] - value_sums[low]) / counts
 
 
 def _interpolate(t_grid: np.ndarray, t: np.ndarray, values: np.ndarray) -> np.ndarray:
@@ -184,7 +192,8 @@ def preprocess_mocap(
     Args:
         t_ee: [K] end-effector timestamps, s, strictly increasing; ee: [K, 3] positions, m.
         t_mesh: [M] mesh timestamps, s, strictly increasing; mesh: [M, D] meshes, m.
-        rate_hz: output rate (the paper: 20 Hz).
+        rate_hz: output rate (the paper: 20 Hz); any real scalar (numpy too) > 0 whose grid stays
+            within :data:`MAX_GRID_SAMPLES` rows.
         window_s: moving-average window, s (0: no smoothing).
         max_gap_s: largest allowed interval between consecutive samples of a stream, s.
         duration_s: output span, s (N = round(duration·rate) + 1 samples from the common
@@ -193,23 +202,30 @@ def preprocess_mocap(
     Returns:
         :class:`MocapSequence` (t [N], Y [N, D], ee [N, 3], U [N, 3]).
 
+    Timestamps may have any origin (e.g. epoch seconds): everything is computed on times relative to
+    the earlier stream's first sample, and ``t`` is returned on the input's clock.
+
     Raises:
-        ValueError naming the stream and sample on non-monotonic or non-finite timestamps,
-        NaN positions, a gap longer than ``max_gap_s``, bad shapes, or a span too short.
+        ValueError naming the argument (``rate_hz``, ``window_s``, ``max_gap_s``, ``duration_s``:
+        real scalars, no bool/str/None) or the stream and sample on non-monotonic or non-finite
+        timestamps, NaN positions, complex/string values, a gap longer than ``max_gap_s``, bad
+        shapes, a span too short, or a grid beyond :data:`MAX_GRID_SAMPLES`.
     """
-    for name, value in (("rate_hz", rate_hz), ("max_gap_s", max_gap_s)):
-        if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
-            raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+    rate_hz = check_real(rate_hz, "rate_hz", "a finite number > 0 Hz", minimum=0.0, strict=True)
+    max_gap_s = check_real(max_gap_s, "max_gap_s", "a finite number > 0 s", minimum=0.0, strict=True)
+    window_s = check_real(window_s, "window_s", "a finite number >= 0 s", minimum=0.0)
+    if duration_s is not None:
+        duration_s = check_real(duration_s, "duration_s", "None or a finite number > 0 s", minimum=0.0, strict=True)
     t_ee, ee = _check_stream("end-effector stream", t_ee, ee, 3, max_gap_s)
     t_mesh, mesh = _check_stream("mesh stream", t_mesh, mesh, None, max_gap_s)
+    origin = min(t_ee[0], t_mesh[0])  # all arithmetic on times relative to it (epoch timestamps stay exact)
+    t_ee, t_mesh = t_ee - origin, t_mesh - origin
     start, stop = max(t_ee[0], t_mesh[0]), min(t_ee[-1], t_mesh[-1])
-    available = int(np.floor((stop - start) * rate_hz + 1e-9)) + 1
+    available = _grid_samples((stop - start) * rate_hz, "the streams' overlap", rate_hz)
     if duration_s is None:
         n = available
     else:
-        if not (isinstance(duration_s, (int, float)) and np.isfinite(duration_s) and duration_s > 0):
-            raise ValueError(f"duration_s must be None or a finite number > 0 s, got {duration_s!r}")
-        n = int(round(duration_s * rate_hz)) + 1
+        n = _grid_samples(duration_s * rate_hz, f"duration_s = {duration_s} s", rate_hz, rounded=True)
         if n > available:
             raise ValueError(f"duration_s = {duration_s} s needs {n} samples at {rate_hz} Hz but the streams "
                              f"overlap for only {stop - start:.4f} s ({available} samples)")
@@ -219,7 +235,16 @@ def preprocess_mocap(
     ee_sync = _interpolate(grid, *moving_average(t_ee, ee, window_s))
     Y = _interpolate(grid, *moving_average(t_mesh, mesh, window_s))
     U = np.vstack([np.diff(ee_sync, axis=0), np.zeros((1, 3))])
-    return MocapSequence(t=grid, Y=Y, ee=ee_sync, U=U)
+    return MocapSequence(t=origin + grid, Y=Y, ee=ee_sync, U=U)
+
+
+def _grid_samples(span_samples: float, what: str, rate_hz: float, rounded: bool = False) -> int:
+    """Grid rows for a span of ``span_samples`` sample intervals (floor + 1, or round + 1); ValueError
+    naming ``rate_hz`` beyond :data:`MAX_GRID_SAMPLES` (never a MemoryError)."""
+    if not span_samples + 1 <= MAX_GRID_SAMPLES:
+        raise ValueError(f"rate_hz = {rate_hz:g} Hz over {what} gives {span_samples:.3g} grid samples, more than "
+                         f"MAX_GRID_SAMPLES = {MAX_GRID_SAMPLES}; lower rate_hz (the paper: 20 Hz)")
+    return (int(round(span_samples)) if rounded else int(np.floor(span_samples + 1e-9))) + 1
 
 
 # --------------------------------------------------------------------------- synthesis
