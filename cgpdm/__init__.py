@@ -115,7 +115,6 @@ from cgpdm.model import CGPDM
 from cgpdm.persistence import load_model
 from cgpdm.protocol import LatentDynamicsModel
 
-
 __all__ = [
     "CGPDM",
     "CholeskyError",

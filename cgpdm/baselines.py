@@ -16,10 +16,26 @@ import torch
 from cgpdm.data import TrainingData
 from cgpdm.fitting import FitOptions
 from cgpdm.pca import principal_axes
-from cgpdm.persistence import (DTYPES, check_close, check_stored, data_tensors, read_model_payload,
-                               read_training_data, register_model_class, wrap_load_errors, write_model)
+from cgpdm.persistence import (
+    DTYPES,
+    check_close,
+    check_stored,
+    data_tensors,
+    read_model_payload,
+    read_training_data,
+    register_model_class,
+    wrap_load_errors,
+    write_model,
+)
 from cgpdm.rollout import RolloutMixin
-from cgpdm.validation import ArrayLike, check_device, check_dtype, check_encode_options, check_latent_dim, check_seed
+from cgpdm.validation import (
+    ArrayLike,
+    check_device,
+    check_dtype,
+    check_encode_options,
+    check_latent_dim,
+    check_seed,
+)
 
 __all__ = ["PCALinear"]
 

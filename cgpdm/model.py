@@ -24,12 +24,40 @@ from cgpdm.fitting import FitHistory, FitOptions, Problem, optimise
 from cgpdm.inference import EncodeObjective, Prior
 from cgpdm.kernels import Sum
 from cgpdm.objective import balance_value, loss_terms, noise_floor_value
-from cgpdm.parameters import STRUCTURES, GPDMParameters, hyperparameters, n_hyperparameters
-from cgpdm.persistence import (DTYPES, check_close, check_stored, data_tensors, read_model_payload,
-                               read_training_data, register_model_class, wrap_load_errors, write_model)
-from cgpdm.posterior import CACHE_KEYS, Posterior, decode, decode_mean, dynamics, dynamics_mean
+from cgpdm.parameters import (
+    STRUCTURES,
+    GPDMParameters,
+    hyperparameters,
+    n_hyperparameters,
+)
+from cgpdm.persistence import (
+    DTYPES,
+    check_close,
+    check_stored,
+    data_tensors,
+    read_model_payload,
+    read_training_data,
+    register_model_class,
+    wrap_load_errors,
+    write_model,
+)
+from cgpdm.posterior import (
+    CACHE_KEYS,
+    Posterior,
+    decode,
+    decode_mean,
+    dynamics,
+    dynamics_mean,
+)
 from cgpdm.rollout import RolloutMixin
-from cgpdm.validation import ArrayLike, check_device, check_dtype, check_encode_options, check_latent_dim, check_seed
+from cgpdm.validation import (
+    ArrayLike,
+    check_device,
+    check_dtype,
+    check_encode_options,
+    check_latent_dim,
+    check_seed,
+)
 
 __all__ = ["CGPDM", "STRUCTURES"]
 

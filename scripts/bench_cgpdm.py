@@ -15,6 +15,7 @@ over the process's peak after imports and data loading. Timings are wall clock, 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import platform
@@ -23,12 +24,13 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 
 TARGET_FIT_10_S = 30.0
 TARGET_ROLLOUT_LATENT_S = 0.5
@@ -85,7 +87,7 @@ def _model_kwargs(args: argparse.Namespace) -> dict:
 
 def case_fit(args: argparse.Namespace, P: int) -> dict:
     from cgpdm import CGPDM, mean_node_distance
-    from tests.synthetic import open_loop_error
+    from cgpdm.benchmarks import open_loop_error
 
     data = _load_data(args.workdir)
     Ys, Us = data["Y_train"][:P], data["U_train"][:P]
@@ -213,15 +215,23 @@ def spawn(args: argparse.Namespace, case: str, workdir: Path) -> dict:
 
 
 def write_data(args: argparse.Namespace, workdir: Path) -> str:
-    from tests.synthetic import benchmark_sequences
+    from cgpdm.benchmarks import benchmark_sequences
 
     n_train = max(args.sizes + [ROLLOUT_MODEL_P])
-    Ys, Us, _ = benchmark_sequences(n_train, seed=args.seed, cloth=args.cloth)
-    Yt, Ut, Yt_clean = benchmark_sequences(args.n_test, seed=args.seed + 1000, cloth=args.cloth)
+    simulator = _cloth_simulator() if args.cloth else None
+    Ys, Us, _ = benchmark_sequences(n_train, seed=args.seed, simulator=simulator)
+    Yt, Ut, Yt_clean = benchmark_sequences(args.n_test, seed=args.seed + 1000, simulator=simulator)
     np.savez(workdir / "data.npz", Y_train=np.stack(Ys), U_train=np.stack(Us), Y_test=np.stack(Yt_clean),
              U_test=np.stack(Ut))
     return (f"PyBullet cloth (cloth_gym default config), R = 90°, A = 0.1 m, E = {Us[0].shape[1]}" if args.cloth
-            else "lifted pendulum (tests.synthetic.SheetEmbedding, noise 2 mm), E = 1")
+            else "lifted pendulum (cgpdm.benchmarks.SheetEmbedding, noise 2 mm), E = 1")
+
+
+def _cloth_simulator() -> Callable[..., Any]:
+    """PyBullet cloth (default ``ClothConfig``) at R = 90° under the paper's oscillation law."""
+    from cloth_gym.data import collect_dataset
+
+    return functools.partial(collect_dataset, 90.0)
 
 
 def _status(ok: bool) -> str:

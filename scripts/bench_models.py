@@ -41,9 +41,6 @@ from typing import Any
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
 PAPER_TABLE1_M = {30.0: 0.06, 60.0: 0.09, 90.0: 0.11, 120.0: 0.16}  # advanced CGPDM, Sim [10], Table 1
 HORIZONS_S = (0.5, 1.0, 2.5, 5.0)
 TARGET_ERROR_M = 0.04

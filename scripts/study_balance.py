@@ -33,9 +33,9 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import io
 import math
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,11 +44,10 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from cgpdm import CGPDM, PCALinear, mean_node_distance  # noqa: E402
-from cloth_gym.utils import atomic_open  # noqa: E402
-from tests.synthetic import benchmark_sequences, open_loop_error  # noqa: E402
+from cgpdm import CGPDM, PCALinear, mean_node_distance
+from cgpdm.benchmarks import benchmark_sequences, open_loop_error
+from cloth_gym.data import collect_dataset
+from cloth_gym.utils import atomic_open
 
 STRUCTURES = ("advanced", "naive")
 LATENTS = {"auto": "auto", "joint": True, "fixed": False}  # --latents label -> fit(optimise_latents=...)
@@ -278,7 +277,9 @@ def load_sequences(args: argparse.Namespace):
                 raise ValueError(f"--data-cache {args.data_cache} holds (cloth, pool, n_test) = {npz['meta'].tolist()}, "
                                  f"not {meta.tolist()}")
             return tuple(tuple(list(npz[f"{part}_{key}"]) for key in ("Y", "U", "Y_clean")) for part in ("pool", "test"))
-    parts = benchmark_sequences(args.pool, seed=1, cloth=args.cloth), benchmark_sequences(args.n_test, seed=2, cloth=args.cloth)
+    simulator = functools.partial(collect_dataset, 90.0) if args.cloth else None  # PyBullet cloth, R = 90°
+    parts = (benchmark_sequences(args.pool, seed=1, simulator=simulator),
+             benchmark_sequences(args.n_test, seed=2, simulator=simulator))
     if args.data_cache is not None:
         arrays = {f"{part}_{key}": np.stack(seqs) for part, triple in zip(("pool", "test"), parts)
                   for key, seqs in zip(("Y", "U", "Y_clean"), triple)}

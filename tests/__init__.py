@@ -1,1 +1,1 @@
-"""Test suite; a package so tests and scripts can share ``tests.synthetic``."""
+"""Test suite (a package so test modules can share helpers such as ``tests.synthetic``)."""

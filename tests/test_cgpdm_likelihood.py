@@ -12,9 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from cgpdm import CGPDM, CholeskyError, Linear, Scale, SquaredExponential, WhiteNoise
-from cgpdm import linalg
-
+from cgpdm import CGPDM, CholeskyError, Linear, Scale, SquaredExponential, WhiteNoise, linalg
 
 
 @pytest.fixture(autouse=True)
@@ -44,7 +42,7 @@ def _randomised_model(structure: str, lengths: list[int], E: int = E, seed: int 
     model = CGPDM(latent_dim=d, structure=structure, seed=seed, **options).fit(Ys, Us, max_iter=0, progress=False)
     gen = torch.Generator().manual_seed(seed + 1)
     with torch.no_grad():
-        for name, p in model.named_parameters():
+        for _name, p in model.named_parameters():
             p.add_(0.3 * torch.randn(p.shape, generator=gen))
     model._refresh_cache()
     return model

@@ -30,7 +30,7 @@ from cloth_gym.data import (
     select_yz,
 )
 from cloth_gym.plotting import plot_mesh_frames
-from cloth_gym.sim import ClothConfig, ClothSim
+from cloth_gym.sim import ClothSim
 
 N_SIDE = 8
 D = 3 * N_SIDE * N_SIDE

@@ -476,3 +476,19 @@ def test_preprocess_mocap_does_not_depend_on_the_time_origin(t0):
     assert np.all(np.isfinite(shifted.Y)) and shifted.Y.shape == base.Y.shape
     # the only difference is the input clock's own rounding: ulp(t0) s at the cloth's speed (< 1.5 m/s)
     assert np.abs(shifted.Y - base.Y).max() <= 1.5 * 40 * max(np.spacing(abs(t0)), 1e-15) + 1e-9
+
+
+@settings(max_examples=30, deadline=None)
+@given(value=NOT_REAL)
+def test_statistics_and_errors_refuse_non_real_samples_naming_them(value):
+    from agents.experiments import trajectory_errors
+    from agents.stats import mean_ci, ttest
+
+    with pytest.raises(ValueError, match=r"^values must be"):
+        mean_ci([0.1, value, 0.3])
+    with pytest.raises(ValueError, match=r"^b must be"):
+        ttest([0.1, 0.2, 0.3], [0.2, value, 0.4])
+    Y = np.zeros((1, 2, 3)).tolist()
+    Y[0][1][2] = value
+    with pytest.raises(ValueError, match=r"^Y_pred must be"):
+        trajectory_errors(np.zeros((1, 2, 3)), Y)

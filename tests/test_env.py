@@ -14,7 +14,6 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import cloth_gym
 from cloth_gym import (
-    ClothConfig,
     ClothDynamicsEnv,
     ClothTransportEnv,
     ResetNeededError,
@@ -461,7 +460,7 @@ def test_instability_truncates_with_flag_and_finite_observation(env_cls):
     try:
         obs, _ = env.reset(seed=0)
         rng = np.random.default_rng(0)
-        for t in range(env.episode_steps):
+        for t in range(env.episode_steps):  # noqa: B007  (t is read after the loop)
             obs, reward, terminated, truncated, info = env.step(rng.uniform(-EXPLODING_DELTA, EXPLODING_DELTA, size=2))
             assert np.all(np.isfinite(_flat(obs))) and obs in env.observation_space and np.isfinite(reward)
             if truncated:

@@ -24,8 +24,6 @@ import subprocess
 import sys
 import threading
 import time
-import zipfile
-from pathlib import Path
 from typing import Any
 
 import numpy as np

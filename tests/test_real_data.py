@@ -118,7 +118,7 @@ def test_cloth_model_fits_each_sequence_from_its_own_start():
         np.testing.assert_allclose(model.held_edge_of(Y_hat), model.held_edge_of(Y), atol=1e-12)
     batch = model.rollout(np.stack(Us), ee0=starts)
     np.testing.assert_allclose(batch.ee[:, 0], starts, atol=0)
-    for b, Y in enumerate(Ys):
+    for b in range(len(Ys)):
         np.testing.assert_array_equal(batch.Y[b], model.predict(Us[b], ee0=starts[b]))
     with pytest.warns(UserWarning, match="different held-edge positions"):  # relying on the mean start
         model.predict(Us[0])

@@ -5,7 +5,6 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
-import torch
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
@@ -176,7 +175,7 @@ def test_vec_env_one_batched_model_call_per_step(model):
     vec = VecCGPDMSurrogate(Counting(model), n_envs=64, task=TASK)
     vec.reset()
     calls.update(dynamics=0, decode=0)
-    for t in range(3):
+    for _t in range(3):
         vec.step(np.zeros((64, 2)))
     assert calls == {"dynamics": 3, "decode": 3}
 
