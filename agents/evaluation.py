@@ -20,6 +20,7 @@ import numpy as np
 from agents.baselines import MinJerkController, RandomPolicy
 from agents.rollouts import EpisodeBatch, OpenLoop, run_episodes
 from agents.stats import mean_ci
+from agents.surrogate import CGPDMSurrogateEnv
 from agents.wrappers import LatentObservationWrapper
 from cloth_gym.envs import ClothDeadlineTransportEnv
 from cloth_gym.utils import atomic_open
@@ -66,37 +67,63 @@ def summarize(name: str, batch: EpisodeBatch, wall_s: float) -> dict[str, Any]:
 
 
 def evaluate_on_true_sim(policies: dict[str, Any], model: Any, task: Any, n_goals: int = 50, seed: int = 0,
-                         progress: bool = True) -> list[dict[str, Any]]:
+                         progress: bool = True, in_surrogate: bool = False) -> list[dict[str, Any]]:
     """Each policy on the same ``n_goals`` seeded goals of the true deadline-transport env.
 
     ``policies`` maps a name to a latent policy (``obs -> meters`` on the latent layout), or to the
     string ``"scripted"`` (the open-loop min-jerk move, best duration 0.3 × deadline), ``"random"``, or
     an :class:`OnRawEnv` (a policy on the raw env's own observation). ``model`` may be None when no
     latent policy is given.
+
+    ``in_surrogate=True`` adds the *reality-gap* columns: every policy that can run on the latent
+    layout also runs on the same goals inside the learned model (:class:`agents.CGPDMSurrogateEnv`,
+    mean dynamics), giving ``surrogate_success``, ``surrogate_final_distance_m`` and
+    ``surrogate_final_speed_mps`` (NaN for :class:`OnRawEnv` policies, which need the true observation).
     """
     seeds, goals = eval_goals(task, seed, n_goals)
+    if in_surrogate and model is None:
+        raise ValueError("in_surrogate=True needs the model the surrogate runs")
     env = ClothDeadlineTransportEnv(task=task)
     wrapped = LatentObservationWrapper(env, model) if model is not None else None
+    surrogate = CGPDMSurrogateEnv(model, task) if in_surrogate else None
     rows = []
     try:
         for name, policy in policies.items():
+            label = name if progress else False
             start = time.perf_counter()
-            if isinstance(policy, str) and policy == SCRIPTED:
-                batch = run_episodes(env, ScriptedMinJerk(goals, task.episode_steps), seeds, goal_offsets=goals,
-                                     progress=name if progress else False)
-            elif isinstance(policy, OnRawEnv):
-                batch = run_episodes(env, policy.policy, seeds, goal_offsets=goals, progress=name if progress else False)
-            elif isinstance(policy, str) and policy == "random":
-                batch = run_episodes(env, RandomPolicy(seed=seed), seeds, goal_offsets=goals,
-                                     progress=name if progress else False)
-            else:
-                if wrapped is None:
-                    raise ValueError(f"policy {name!r} needs a model for the latent observations")
-                batch = run_episodes(wrapped, policy, seeds, goal_offsets=goals, progress=name if progress else False)
-            rows.append(summarize(name, batch, time.perf_counter() - start))
+            if not isinstance(policy, (str, OnRawEnv)) and wrapped is None:
+                raise ValueError(f"policy {name!r} needs a model for the latent observations")
+            true_env = env if isinstance(policy, (str, OnRawEnv)) else wrapped
+            batch = run_episodes(true_env, _runnable(policy, goals, task, seed), seeds, goal_offsets=goals,
+                                 progress=label)
+            row = summarize(name, batch, time.perf_counter() - start)
+            if surrogate is not None:
+                row.update(_surrogate_columns(surrogate, policy, goals, task, seed, seeds))
+            rows.append(row)
     finally:
         env.close()
     return rows
+
+
+def _runnable(policy: Any, goals: list[np.ndarray], task: Any, seed: int) -> Any:
+    """The callable behind a policy entry of :func:`evaluate_on_true_sim` (fresh state per call)."""
+    if isinstance(policy, str) and policy == SCRIPTED:
+        return ScriptedMinJerk(goals, task.episode_steps)
+    if isinstance(policy, str) and policy == "random":
+        return RandomPolicy(seed=seed)
+    if isinstance(policy, str):
+        raise ValueError(f"unknown policy name {policy!r}; use {SCRIPTED!r}, 'random' or a callable")
+    return policy.policy if isinstance(policy, OnRawEnv) else policy
+
+
+def _surrogate_columns(surrogate: Any, policy: Any, goals: list[np.ndarray], task: Any, seed: int,
+                       seeds: list[int]) -> dict[str, float]:
+    names = ("surrogate_success", "surrogate_final_distance_m", "surrogate_final_speed_mps")
+    if isinstance(policy, OnRawEnv):
+        return dict.fromkeys(names, float("nan"))
+    batch = run_episodes(surrogate, _runnable(policy, goals, task, seed), seeds, goal_offsets=goals)
+    return dict(zip(names, (float(np.mean(batch.success)), float(np.mean(batch.final_distance)),
+                            float(np.mean(batch.final_speed)))))
 
 
 def markdown_table(rows: list[dict[str, Any]], task: Any) -> str:
@@ -106,13 +133,23 @@ def markdown_table(rows: list[dict[str, Any]], task: Any) -> str:
     caption = (f"Deadline transport on the true sim ({task.deadline_steps} steps, goals {y_range} × "
                f"±{task.goal_range[1]} m; success: distance < {task.success_threshold} m and mean node speed < "
                f"{task.speed_threshold} m/s at the last step); mean ± 95 % CI over {rows[0]['episodes']} goals")
-    lines = [caption, "", "| controller | success rate | final distance (m) | final speed (m/s) | return | "
-             "filter recon. error (m) | wall (s) |", "|---|---|---|---|---|---|---|"]
+    gap = any("surrogate_success" in r for r in rows)
+    header = "| controller | success rate | final distance (m) | final speed (m/s) | return | "
+    header += "in the surrogate: success / distance (m) / speed (m/s) | " if gap else ""
+    header += "filter recon. error (m) | wall (s) |"
+    lines = [caption, "", header, "|" + "---|" * header.count(" | ") + "---|"]
+    if gap:
+        lines[0] += ("; the surrogate column runs the same policy on the same goals inside the learned model "
+                     "(mean dynamics): where it is far above the true sim, the policy learned the model's errors")
     for r in rows:
-        lines.append(f"| {r['controller']} | {r['success']:.2f} ± {r['success_ci']:.2f} | "
-                     f"{r['final_distance_m']:.3f} ± {r['final_distance_ci']:.3f} | "
-                     f"{r['final_speed_mps']:.3f} ± {r['final_speed_ci']:.3f} | {r['return']:.2f} | "
-                     f"{r['filter_recon_error_m']:.4f} | {r['wall_s']:.0f} |")
+        line = (f"| {r['controller']} | {r['success']:.2f} ± {r['success_ci']:.2f} | "
+                f"{r['final_distance_m']:.3f} ± {r['final_distance_ci']:.3f} | "
+                f"{r['final_speed_mps']:.3f} ± {r['final_speed_ci']:.3f} | {r['return']:.2f} | ")
+        if gap:
+            line += (f"{r.get('surrogate_success', float('nan')):.2f} / "
+                     f"{r.get('surrogate_final_distance_m', float('nan')):.3f} / "
+                     f"{r.get('surrogate_final_speed_mps', float('nan')):.3f} | ")
+        lines.append(line + f"{r['filter_recon_error_m']:.4f} | {r['wall_s']:.0f} |")
     return "\n".join(lines) + "\n"
 
 

@@ -7,20 +7,24 @@ controller (:mod:`cloth_gym.controls`) and ``initial_episodes`` scripted min-jer
 1. fits a :class:`agents.ClothModel` on all true episodes so far (fixed PCA latents: the fit is a
    deterministic function of the data, so a resumed run refits the same model),
 2. measures the model's open-loop error on the episodes added since the last fit,
-3. evaluates the agent — MPC over the model (:class:`agents.mpc.MPCPolicy`) through
-   :class:`agents.wrappers.LatentObservationWrapper` — on ``eval_goals`` fixed seeded goals,
+3. builds the agent and evaluates it through :class:`agents.wrappers.LatentObservationWrapper` on
+   ``eval_goals`` fixed seeded goals. ``agent="mpc"``: CEM MPC over the model
+   (:class:`agents.mpc.MPCPolicy`); ``agent="policy"``: a :class:`agents.LatentPolicy` trained inside
+   the model (:func:`agents.train_latent_policy`) — from scratch in the first iteration, then the
+   SAME policy trained further in each refitted model (``policy_refine_iterations``), so the loop
+   runs the policy that will be deployed, with no planning at run time,
 4. collects ``episodes_per_iter`` more true episodes with the agent plus Gaussian action noise,
 
 and logs per iteration the true-sim mean return, final distance, success rate, the real steps so
 far (every true-sim step counts: collection and evaluation), and the model error.
 
-Checkpoint: after every iteration the config, the log, the episodes and the model are written as
-ONE file, ``checkpoint.npz`` (one atomic write: an interrupted run leaves the previous iteration's
+Checkpoint: after every iteration the config, the log, the episodes, the model (and the policy of
+``agent="policy"``) are written as ONE file, ``checkpoint.npz`` (one atomic write: an interrupted run leaves the previous iteration's
 checkpoint whole), read back without pickle (``allow_pickle=False``; the model through
 :meth:`agents.ClothModel.load`, ``weights_only``). ``run_mbrl(..., resume=True)`` continues from it
 (same config; only ``iterations`` may grow) after checking its parts against each other (episode
 count, real-step count, the model's mesh and control sizes); a missing, corrupt or inconsistent
-checkpoint is a ValueError naming it. ``log.json``, ``episodes.npz`` and ``model.pt`` are written
+checkpoint is a ValueError naming it. ``log.json``, ``episodes.npz``, ``model.pt`` (and ``policy.pt``) are written
 next to it as readable exports of the same state; nothing reads them back (:func:`load_checkpoint`
 is the way in).
 """
@@ -41,6 +45,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from agents.baselines import MinJerkController
+from agents.latent_policy import LatentPolicy, LatentPolicyConfig, train_latent_policy
 from agents.mpc import CEMPlanner, MPCPolicy
 from agents.rollouts import EpisodeBatch, OpenLoop, collect_oscillation_episodes, run_episodes
 from agents.wrappers import LatentObservationWrapper
@@ -121,6 +126,31 @@ class MBRLConfig:
     variance_penalty: float = 0.0
     seed: int = 0
     task: dict[str, Any] = dataclasses.field(default_factory=dict)  # DeadlineTransportTask kwargs
+    agent: str = "mpc"  # "mpc" (plan in the model every step) or "policy" (a LatentPolicy trained in it)
+    policy: dict[str, Any] = dataclasses.field(default_factory=dict)  # LatentPolicyConfig kwargs (no seed)
+    policy_refine_iterations: int = 100  # training iterations per refit after the first
+
+    def __post_init__(self) -> None:
+        if self.agent not in AGENTS:
+            raise ValueError(f"agent must be one of {AGENTS}, got {self.agent!r}")
+        if "seed" in self.policy:
+            raise ValueError("policy must not set 'seed': the policy's seeds derive from MBRLConfig.seed")
+        LatentPolicyConfig(**self.policy)  # refuse bad policy settings before any real step
+        if isinstance(self.policy_refine_iterations, bool) or not isinstance(self.policy_refine_iterations, int) \
+                or self.policy_refine_iterations < 0:
+            raise ValueError(f"policy_refine_iterations must be an integer >= 0, got {self.policy_refine_iterations!r}")
+
+
+AGENTS = ("mpc", "policy")
+
+
+def policy_config(config: MBRLConfig, iteration: int) -> LatentPolicyConfig:
+    """The :class:`LatentPolicyConfig` of ``iteration`` (its own seed from ``SeedSequence([seed, iteration])``)."""
+    seed = int(np.random.SeedSequence([config.seed, iteration]).generate_state(1)[0])
+    settings = dict(config.policy)
+    if iteration > 0:
+        settings["iterations"] = config.policy_refine_iterations
+    return LatentPolicyConfig(**settings, seed=seed)
 
 
 def eval_seeds(seed: int, n: int) -> list[int]:
@@ -132,17 +162,28 @@ def run_mbrl(config: MBRLConfig, out_dir: str | Path, resume: bool = False,
              agent_factory: Callable[[Any, Any], Any] | None = None, progress: bool = True) -> list[dict[str, Any]]:
     """Run (or resume) the loop; returns the per-iteration log (also in ``out_dir/log.json``).
 
-    ``agent_factory(model, task) -> policy`` replaces the MPC agent (e.g. an SB3 agent trained in
-    the surrogate, see :mod:`agents.sb3`).
+    ``agent_factory(model, task) -> policy`` replaces the agent of ``config.agent`` (e.g. an SB3
+    agent trained in the surrogate, see :mod:`agents.sb3`).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     task = DeadlineTransportTask(**config.task)
     env = ClothDeadlineTransportEnv(task=task)
-    factory = agent_factory or (lambda m, t: mpc_agent(m, t, config.n_samples, config.n_iters,
-                                                       config.variance_penalty, config.seed))
+    policy: LatentPolicy | None = None
+
+    def build_agent(model: Any, iteration: int) -> Any:
+        nonlocal policy
+        if agent_factory is not None:
+            return agent_factory(model, task)
+        if config.agent == "mpc":
+            return mpc_agent(model, task, config.n_samples, config.n_iters, config.variance_penalty, config.seed)
+        policy, _ = train_latent_policy(model, task, policy_config(config, iteration), policy=policy)
+        return policy
+
     try:
         log, data, previous_model = _load_state(out, config) if resume else ([], None, None)
+        if log and config.agent == "policy" and agent_factory is None:
+            policy = checkpoint_policy(out)
         if data is None:
             data = initial_episodes(env, config.initial_episodes, config.seed, config.action_noise)
         bar = tqdm(range(len(log), config.iterations), desc="MBRL iterations", disable=not progress)
@@ -157,7 +198,7 @@ def run_mbrl(config: MBRLConfig, out_dir: str | Path, resume: bool = False,
             model = fit_cloth_model(data.Ys, data.Us, config.model_kind, config.latent_dim, config.max_iter,
                                     config.seed)
             wrapped = LatentObservationWrapper(env, model)
-            agent = factory(model, task)
+            agent = build_agent(model, it)
             evaluation = run_episodes(wrapped, agent, eval_seeds(config.seed, config.eval_goals),
                                       progress="true-sim evaluation" if progress else False)
             data.extend(evaluation)
@@ -175,7 +216,7 @@ def run_mbrl(config: MBRLConfig, out_dir: str | Path, resume: bool = False,
                 "filter_reconstruction_error": float(np.nanmean(evaluation.reconstruction_error)),
                 "n_fit_episodes": n_fit_episodes, "wall_s": time.perf_counter() - start,
             })
-            _save_state(out, config, log, data, model)
+            _save_state(out, config, log, data, model, policy if agent is policy else None)
             previous_model = model
             bar.set_postfix(success=f"{summary['success_rate']:.2f}", steps=real_steps)
         return log
@@ -187,16 +228,19 @@ CHECKPOINT = "checkpoint.npz"
 _LOG_KEYS = ("iteration", "real_steps", "n_fit_episodes")
 
 
-def _save_state(out: Path, config: MBRLConfig, log: list[dict[str, Any]], data: EpisodeBatch, model: Any) -> None:
-    """Write the checkpoint (config, log, episodes, model) as one atomic file, then the readable exports."""
+def _save_state(out: Path, config: MBRLConfig, log: list[dict[str, Any]], data: EpisodeBatch, model: Any,
+                policy: LatentPolicy | None = None) -> None:
+    """Write the checkpoint (config, log, episodes, model, policy) as one atomic file, then the readable exports."""
     state = json.dumps({"config": dataclasses.asdict(config), "log": log}, indent=1)
     with tempfile.TemporaryDirectory() as tmp:
         model_bytes = model.save(Path(tmp) / "model.pt").read_bytes()
+        policy_bytes = b"" if policy is None else policy.save(Path(tmp) / "policy.pt").read_bytes()
     episodes = {**{f"Y{i}": Y for i, Y in enumerate(data.Ys)}, **{f"U{i}": U for i, U in enumerate(data.Us)},
                 "n": np.array(len(data.Us))}
     buffer = io.BytesIO()
     np.savez_compressed(buffer, **episodes, state=np.frombuffer(state.encode("utf-8"), dtype=np.uint8),
-                        model=np.frombuffer(model_bytes, dtype=np.uint8))
+                        model=np.frombuffer(model_bytes, dtype=np.uint8),
+                        policy=np.frombuffer(policy_bytes, dtype=np.uint8))
     with atomic_open(out / CHECKPOINT, "wb") as fh:  # the commit point: everything below is an export
         fh.write(buffer.getvalue())
     with atomic_open(out / "log.json", "w") as fh:
@@ -207,6 +251,9 @@ def _save_state(out: Path, config: MBRLConfig, log: list[dict[str, Any]], data: 
         fh.write(exported.getvalue())
     with atomic_open(out / "model.pt", "wb") as fh:
         fh.write(model_bytes)
+    if policy_bytes:
+        with atomic_open(out / "policy.pt", "wb") as fh:
+            fh.write(policy_bytes)
 
 
 def _load_state(out: Path, config: MBRLConfig) -> tuple[list[dict[str, Any]], EpisodeBatch | None, Any]:
@@ -251,6 +298,26 @@ def load_checkpoint(out_dir: str | Path) -> tuple[dict[str, Any], list[dict[str,
     except (KeyError, TypeError, ValueError, UnicodeDecodeError, OSError) as exc:
         raise ValueError(f"{where} is corrupt or inconsistent: {type(exc).__name__}: {exc}") from None
     return config, log, data, model
+
+
+def checkpoint_policy(out_dir: str | Path) -> LatentPolicy | None:
+    """The :class:`LatentPolicy` stored in ``out_dir``'s checkpoint (None when the run had none).
+
+    Read like :func:`load_checkpoint` (no pickle; ValueError naming the checkpoint when damaged)."""
+    path = Path(out_dir) / CHECKPOINT
+    where = f"MBRL checkpoint {str(path)!r}"
+    load_checkpoint(out_dir)  # the whole state verified first
+    with np.load(path, allow_pickle=False) as raw:
+        if "policy" not in raw.files or raw["policy"].size == 0:
+            return None
+        policy_bytes = _bytes_part({"policy": raw["policy"]}, "policy")
+    with tempfile.TemporaryDirectory() as tmp:
+        policy_path = Path(tmp) / "policy.pt"
+        policy_path.write_bytes(policy_bytes)
+        try:
+            return LatentPolicy.load(policy_path)
+        except ValueError as exc:
+            raise ValueError(f"{where}: its policy part is corrupt: {exc}") from None
 
 
 def _bytes_part(parts: dict[str, np.ndarray], key: str) -> bytes:

@@ -45,15 +45,19 @@ def default_hyperparameters(algo: str, n_envs: int, episode_steps: int) -> dict[
 
 def train_in_surrogate(model: Any, task: Any = None, algo: str = "ppo", total_steps: int = 200_000,
                        n_envs: int = 256, stochastic: bool = True, seed: int = 0, progress: bool = False,
+                       noise: str | None = None, bootstrap_deadline: bool = True, success_bonus: float = 0.0,
                        **hyperparameters: Any) -> Any:
     """Train an SB3 ``algo`` in ``n_envs`` batched surrogate envs for ``total_steps`` surrogate steps.
 
-    ``stochastic=True`` samples the latent steps from the model's predictive (robustness to model
-    error). Extra keyword arguments override :func:`default_hyperparameters`. Returns the SB3 model.
+    ``noise`` picks the latent noise of the training envs (:data:`agents.surrogate.NOISE_MODES`;
+    default ``"step"`` when ``stochastic`` else ``"mean"``); ``bootstrap_deadline`` and
+    ``success_bonus`` shape the objective (:class:`agents.VecCGPDMSurrogate`). Extra keyword
+    arguments override :func:`default_hyperparameters`. Returns the SB3 model.
     """
     cls = _algo_class(algo)
-    vec = VecCGPDMSurrogate(model, n_envs=n_envs, task=task, stochastic=stochastic, normalize_actions=True,
-                            seed=seed)
+    noise = noise if noise is not None else ("step" if stochastic else "mean")
+    vec = VecCGPDMSurrogate(model, n_envs=n_envs, task=task, normalize_actions=True, seed=seed, noise=noise,
+                            bootstrap_deadline=bootstrap_deadline, success_bonus=success_bonus)
     vec.seed(seed)
     kwargs = {**default_hyperparameters(algo, n_envs, vec.core.episode_steps), **hyperparameters}
     agent = cls("MlpPolicy", vec, seed=seed, verbose=0, device="cpu", **kwargs)

@@ -4,9 +4,12 @@
 ``CGPDMSurrogateEnv(model, task)``.
 
 - **State**: latent x [d] of an :class:`agents.ClothModel` and the held-edge position ee [3] (m).
-- **Step**: ``x ← μ_x(x, u)`` (the model's mean dynamics) or, with ``stochastic=True``, a draw
-  from its predictive ``N(μ_x, v_x)``; ``ee ← ee + u`` (3-D padded). The action is clipped to
-  ``±max_delta`` like the true env.
+- **Step**: ``x ← μ_x(x, u) + √v_x · ε`` with ε chosen by ``noise`` (:data:`NOISE_MODES`):
+  ``"mean"`` ε = 0 (the model's mean dynamics, the default); ``"step"`` a fresh ε ~ N(0, I) every
+  step (an independent draw from the predictive; ``stochastic=True`` is this mode); ``"episode"``
+  one ε ~ N(0, I) per episode, kept for all its steps (a trajectory that stays at one quantile of the
+  predictive: smooth, so speeds stay meaningful, while every episode meets a different model error).
+  ``ee ← ee + u`` (3-D padded). The action is clipped to ``±max_delta`` like the true env.
 - **Reward, goals, termination, success**: the SAME task object as the true env
   (:mod:`cloth_gym.tasks`), evaluated on the decoded world-frame mesh (decoder mean); the goal
   mesh is ``task.goal_mesh(rest_mesh, offset)`` with ``rest_mesh`` the decoded initial state
@@ -43,6 +46,19 @@ from cloth_gym.tasks import DEFAULT_CONTROL_DT, DeadlineTransportTask, Transport
 from cloth_gym.utils import check_action
 
 TASK_TYPES = (TransportTask, DeadlineTransportTask)
+NOISE_MODES = ("mean", "step", "episode")
+
+
+def check_noise(noise: str | None, stochastic: bool) -> str:
+    """The latent-noise mode: ``noise`` if given (one of :data:`NOISE_MODES`), else "step" for
+    ``stochastic=True`` and "mean" for False; ValueError naming the argument otherwise."""
+    if noise is None:
+        return "step" if stochastic else "mean"
+    if noise not in NOISE_MODES:
+        raise ValueError(f"noise must be one of {NOISE_MODES}, got {noise!r}")
+    if stochastic and noise != "step":
+        raise ValueError(f"stochastic=True means noise='step'; got noise={noise!r} as well")
+    return noise
 
 
 def check_task(task: Any) -> TransportTask | DeadlineTransportTask:
@@ -74,6 +90,15 @@ def pad_actions(u: torch.Tensor) -> torch.Tensor:
     return torch.cat([torch.zeros_like(u[..., :1]), u], dim=-1)
 
 
+def latent_observation(task: Any, X: torch.Tensor, ee: torch.Tensor, offsets: torch.Tensor,
+                       steps_left: torch.Tensor) -> torch.Tensor:
+    """The latent observation layout ``[x (d) | ee (3, m) | task.goal_features (k)]`` [n, d + 3 + k]
+    for latents ``X`` [n, d], held edges ``ee`` [n, 3], goal ``offsets`` [n, 2] (m) and the control
+    steps left [n]; float64, differentiable in ``X`` and ``ee``."""
+    goal = task.goal_features(offsets, steps_left.to(torch.float64))
+    return torch.cat([X, ee, goal], dim=1)
+
+
 def latent_observation_space(latent_dim: int, task: Any, ee0: np.ndarray, action_dim: int,
                              max_delta: float, episode_steps: int) -> spaces.Box:
     """The latent observation box [d + 3 + k] float32: x unbounded; ee within the hands' reach
@@ -93,11 +118,12 @@ class SurrogateBatch:
         model: fitted :class:`agents.ClothModel` (or a path to one).
         task: the task object (default :class:`DeadlineTransportTask`).
         n: number of rows (episodes).
-        stochastic: sample the latent step from the predictive instead of taking its mean.
+        stochastic: ``noise="step"`` (kept for existing code).
         max_delta: action bound, m per step (actions are clipped to it, as in the true env).
         episode_steps: default ``task.episode_steps``.
         rest_mesh: [D] the mesh the goal meshes translate (default: the decoded initial state).
-        seed: seed of the latent noise (``stochastic=True``).
+        seed: seed of the latent noise.
+        noise: latent noise mode (module docstring); default from ``stochastic``.
 
     State tensors (float64): ``X`` [n, d], ``ee`` [n, 3], ``mesh``/``previous`` [n, D],
     ``offsets`` [n, 2], ``goals`` [n, D], ``steps`` [n] (int64).
@@ -105,7 +131,8 @@ class SurrogateBatch:
 
     def __init__(self, model: Any, task: Any = None, n: int = 1, stochastic: bool = False,
                  max_delta: float = DEFAULT_MAX_DELTA, episode_steps: int | None = None,
-                 rest_mesh: Any = None, seed: int | None = None) -> None:
+                 rest_mesh: Any = None, seed: int | None = None, noise: str | None = None) -> None:
+        self.noise = check_noise(noise, stochastic)
         self.model = load_model(model)
         self.task = check_task(task)
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
@@ -117,7 +144,8 @@ class SurrogateBatch:
             raise ValueError(f"episode_steps must be an integer >= 1, got {episode_steps!r}")
         if isinstance(self.task, DeadlineTransportTask) and steps != self.task.deadline_steps:
             raise ValueError(f"episode_steps ({steps}) must equal task.deadline_steps ({self.task.deadline_steps})")
-        self.n, self.stochastic, self.max_delta, self.episode_steps = int(n), bool(stochastic), float(max_delta), int(steps)
+        self.n, self.max_delta, self.episode_steps = int(n), float(max_delta), int(steps)
+        self.stochastic = self.noise != "mean"
         self.d, self.E = int(self.model.latent_dim), int(self.model.control_dim)
         self.dt = float(getattr(self.task, "dt", DEFAULT_CONTROL_DT))  # s per control step
         self.x0 = torch.as_tensor(self.model.x0, dtype=torch.float64)
@@ -139,6 +167,7 @@ class SurrogateBatch:
         self.offsets = torch.zeros(self.n, 2, dtype=torch.float64)
         self.goals = self.task.goal_mesh(self.rest_mesh, self.offsets)
         self.steps = torch.zeros(self.n, dtype=torch.int64)
+        self.eps = torch.zeros(self.n, self.d, dtype=torch.float64)  # the per-episode ε ("episode" noise)
 
     def seed_noise(self, seed: int) -> None:
         """Re-seed the latent noise generator."""
@@ -154,11 +183,13 @@ class SurrogateBatch:
         self.offsets[rows] = torch.as_tensor(offsets, dtype=torch.float64)
         self.goals[rows] = self.task.goal_mesh(self.rest_mesh, self.offsets[rows])
         self.steps[rows] = 0
+        if self.noise == "episode":
+            self.eps[rows] = torch.randn(len(rows), self.d, generator=self.generator, dtype=torch.float64)
 
     def observations(self) -> np.ndarray:
         """[n, d + 3 + k] float32 latent observations."""
-        goal = self.task.goal_features(self.offsets, (self.episode_steps - self.steps).to(torch.float64))
-        return torch.cat([self.X, self.ee, goal], dim=1).to(torch.float32).numpy()
+        obs = latent_observation(self.task, self.X, self.ee, self.offsets, self.episode_steps - self.steps)
+        return obs.to(torch.float32).numpy()
 
     def step(self, actions: np.ndarray | torch.Tensor) -> dict[str, torch.Tensor]:
         """Advance every row by its action [n, E] (m, clipped to ±max_delta).
@@ -170,9 +201,11 @@ class SurrogateBatch:
         u = torch.from_numpy(check_action(actions, (self.n, self.E), "actions"))  # real, finite, exact shape
         u = u.clamp(-self.max_delta, self.max_delta)
         mean, var = self.model.dynamics(self.X, u)
-        if self.stochastic:
+        if self.noise == "step":
             noise = torch.randn(mean.shape, generator=self.generator, dtype=mean.dtype)
             mean = mean + var.clamp_min(0.0).sqrt() * noise
+        elif self.noise == "episode":
+            mean = mean + var.clamp_min(0.0).sqrt() * self.eps.to(mean.dtype)
         self.X = mean.to(torch.float64)
         self.ee = self.ee + pad_actions(u)
         mesh, mesh_var = self.model.decode(self.X, self.ee)
@@ -211,13 +244,13 @@ class CGPDMSurrogateEnv(gym.Env):
 
     def __init__(self, model: Any = None, task: Any = None, stochastic: bool = False,
                  max_delta: float = DEFAULT_MAX_DELTA, episode_steps: int | None = None,
-                 rest_mesh: Any = None, render_mode: str | None = None) -> None:
+                 rest_mesh: Any = None, render_mode: str | None = None, noise: str | None = None) -> None:
         if model is None:
             raise ValueError("model is required: a fitted agents.ClothModel or a path to one")
         if render_mode is not None:
             raise ValueError(f"render_mode must be None (the surrogate does not render), got {render_mode!r}")
         self.render_mode = None
-        self.core = SurrogateBatch(model, task, 1, stochastic, max_delta, episode_steps, rest_mesh)
+        self.core = SurrogateBatch(model, task, 1, stochastic, max_delta, episode_steps, rest_mesh, noise=noise)
         self.model, self.task = self.core.model, self.core.task
         self.episode_steps = self.core.episode_steps
         self.max_delta = self.core.max_delta

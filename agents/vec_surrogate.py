@@ -28,6 +28,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from agents.surrogate import SurrogateBatch, latent_observation_space
 from cloth_gym.envs import DEFAULT_MAX_DELTA
+from cloth_gym.tasks import DeadlineTransportTask
 from cloth_gym.utils import check_action
 
 
@@ -38,16 +39,32 @@ class VecCGPDMSurrogate(VecEnv):
         model: fitted :class:`agents.ClothModel` (or a path).
         n_envs: number of environments.
         task: task object (default :class:`cloth_gym.tasks.DeadlineTransportTask`).
-        stochastic: sample latent steps from the model's predictive.
+        stochastic: ``noise="step"`` (kept for existing code).
         normalize_actions: action space [−1, 1] instead of ±max_delta meters.
         max_delta, episode_steps, rest_mesh: as :class:`agents.surrogate.SurrogateBatch`.
         seed: initial seed (goal draws of env i use ``seed + i``).
+        noise: latent noise mode, :data:`agents.surrogate.NOISE_MODES` (default from ``stochastic``).
+        bootstrap_deadline: with False, an episode that reaches the deadline of a
+            :class:`~cloth_gym.tasks.DeadlineTransportTask` is reported as *terminated* (no
+            ``TimeLimit.truncated``), so SB3 does not bootstrap a value past the end of the task:
+            the deadline is part of the task, not a time limit of the simulation.
+        success_bonus: added to the reward of the final step of every successful episode (the
+            task's own ``step_success``), so the training objective contains the success the task measures.
     """
 
     def __init__(self, model: Any, n_envs: int = 1024, task: Any = None, stochastic: bool = False,
                  normalize_actions: bool = False, max_delta: float = DEFAULT_MAX_DELTA,
-                 episode_steps: int | None = None, rest_mesh: Any = None, seed: int | None = 0) -> None:
-        self.core = SurrogateBatch(model, task, n_envs, stochastic, max_delta, episode_steps, rest_mesh, seed)
+                 episode_steps: int | None = None, rest_mesh: Any = None, seed: int | None = 0,
+                 noise: str | None = None, bootstrap_deadline: bool = True, success_bonus: float = 0.0) -> None:
+        if not isinstance(bootstrap_deadline, bool):
+            raise TypeError(f"bootstrap_deadline must be a bool, got {type(bootstrap_deadline).__name__}")
+        if isinstance(success_bonus, bool) or not isinstance(success_bonus, (int, float, np.number)) \
+                or not np.isfinite(success_bonus):
+            raise ValueError(f"success_bonus must be a finite number, got {success_bonus!r}")
+        self.core = SurrogateBatch(model, task, n_envs, stochastic, max_delta, episode_steps, rest_mesh, seed,
+                                   noise=noise)
+        self.bootstrap_deadline = bootstrap_deadline or not isinstance(self.core.task, DeadlineTransportTask)
+        self.success_bonus = float(success_bonus)
         self.task, self.model = self.core.task, self.core.model
         self.normalize_actions = bool(normalize_actions)
         self.render_mode = None
@@ -84,8 +101,10 @@ class VecCGPDMSurrogate(VecEnv):
         out = self.core.step(self._actions)
         self._actions = None
         self.last_latent_variance = out["latent_variance"].numpy()
-        rewards = out["reward"].numpy().astype(np.float32)
+        rewards = (out["reward"] + self.success_bonus * out["success"].to(torch.float64)).numpy().astype(np.float32)
         terminated, truncated = out["terminated"].numpy(), out["truncated"].numpy()
+        if not self.bootstrap_deadline:
+            terminated, truncated = terminated | truncated, np.zeros_like(truncated)
         dones = terminated | truncated
         self._returns += rewards
         obs = self.core.observations()

@@ -5,6 +5,7 @@ rate, real steps so far, model error on the new episodes), ``episodes.npz`` and 
 ``--out-dir`` after every iteration; ``--resume`` continues an interrupted run.
 
     OMP_NUM_THREADS=1 python scripts/mbrl.py --iterations 3 --eval-goals 10
+    OMP_NUM_THREADS=1 python scripts/mbrl.py --agent policy   # a policy trained in the model, no planning
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from pathlib import Path
 
 import torch
 
+from agents.latent_policy import LatentPolicyConfig
 from agents.mbrl import MBRLConfig, run_mbrl
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -32,6 +34,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--inner", choices=["cgpdm", "pca"], default=defaults.model_kind)
     parser.add_argument("--n-samples", type=int, default=defaults.n_samples, help="CEM samples")
     parser.add_argument("--variance-penalty", type=float, default=defaults.variance_penalty)
+    parser.add_argument("--agent", choices=["mpc", "policy"], default=defaults.agent,
+                        help="mpc: CEM MPC in the model; policy: a LatentPolicy trained in the model (no planning)")
+    policy = LatentPolicyConfig()
+    parser.add_argument("--policy-iterations", type=int, default=policy.iterations,
+                        help="policy training iterations in the first model (--agent policy)")
+    parser.add_argument("--policy-refine-iterations", type=int, default=defaults.policy_refine_iterations,
+                        help="further training iterations of the same policy in each refitted model")
+    parser.add_argument("--latent-noise", type=float, default=policy.latent_noise,
+                        help="per-episode latent noise of policy training, in predictive std (0: mean dynamics)")
     parser.add_argument("--seed", type=int, default=defaults.seed)
     parser.add_argument("--resume", action="store_true", help="continue from --out-dir's checkpoint")
     parser.add_argument("--out-dir", type=Path, default=REPO_ROOT / "outputs" / "mbrl")
@@ -44,7 +55,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
     config = MBRLConfig(iterations=args.iterations, initial_episodes=args.initial_episodes,
                         episodes_per_iter=args.episodes_per_iter, eval_goals=args.eval_goals,
                         action_noise=args.action_noise, model_kind=args.inner, n_samples=args.n_samples,
-                        variance_penalty=args.variance_penalty, seed=args.seed)
+                        variance_penalty=args.variance_penalty, seed=args.seed, agent=args.agent,
+                        policy={"iterations": args.policy_iterations, "latent_noise": args.latent_noise},
+                        policy_refine_iterations=args.policy_refine_iterations)
     log = run_mbrl(config, args.out_dir, resume=args.resume)
     print("\n| iteration | real steps | success rate | final distance (m) | final speed (m/s) | return | "
           "model error on new episodes (m) | filter recon. error (m) |\n|---|---|---|---|---|---|---|---|")

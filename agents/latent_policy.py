@@ -1,0 +1,318 @@
+"""Policies trained inside the learned model by back-propagation through its latent rollouts.
+
+:func:`train_latent_policy` optimises a small MLP :class:`LatentPolicy` (latent observation
+``[x | ee | goal features]`` -> held-edge deltas in m) on batches of surrogate episodes that start
+at the model's initial state with goals drawn by the task. Every episode is rolled out in the
+latent space with the model's dynamics; the loss is the MPC's objective (:class:`agents.CEMPlanner`)
+built from the same task functions as ``is_success``::
+
+    loss = mean over episodes of [ terminal_weight · mean over the last K steps of
+                                       (distance_t / success_threshold + speed_t / speed_threshold)
+                                   + variance_penalty · Σ_t mean_j v_x,j(t) ]
+
+and its gradient comes through the model's public ``dynamics``/``decode`` by
+:mod:`agents.differentiable`. The randomness of training episodes is *consistent along a
+trajectory*: each episode draws one standard-normal vector ε [d] and follows
+``x_{t+1} = μ_x + latent_noise · √v_x · ε`` (one quantile of the predictive throughout, a cheap
+stand-in for one draw of the dynamics function), so the decoded cloth moves smoothly and the
+success the task measures can happen. Every ``eval_every`` iterations the policy is scored on fixed
+validation goals under the mean dynamics (no real steps); the best weights are kept.
+
+The trained policy runs unchanged on the surrogate env and, through
+:class:`agents.wrappers.LatentObservationWrapper`, on the true cloth: ``policy(obs) -> action`` (m).
+:meth:`LatentPolicy.save` writes weights and settings that :meth:`LatentPolicy.load` reads
+with ``torch.load(weights_only=True)`` (no code runs on load).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm.auto import tqdm
+
+from agents.differentiable import ModelSteps
+from agents.surrogate import check_task, latent_observation, load_model, pad_actions
+from cloth_gym.envs import DEFAULT_MAX_DELTA
+from cloth_gym.tasks import DeadlineTransportTask
+from cloth_gym.utils import atomic_open
+
+FORMAT = "cloth-cgpdm latent policy v1"
+
+
+@dataclass(frozen=True)
+class LatentPolicyConfig:
+    """Settings of :func:`train_latent_policy` (units: m, s, latent units)."""
+
+    hidden: tuple[int, ...] = (64, 64)
+    iterations: int = 300
+    batch_size: int = 128
+    learning_rate: float = 3e-3
+    terminal_steps: int = 3
+    terminal_weight: float = 1.0
+    latent_noise: float = 1.0  # multiple of the predictive std, one ε per episode (0: mean dynamics)
+    variance_penalty: float = 0.0
+    eval_every: int = 25
+    eval_goals: int = 64
+    grad_clip: float = 1.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        ints = {"iterations": 0, "batch_size": 1, "terminal_steps": 1, "eval_every": 1, "eval_goals": 1}
+        for name, low in ints.items():
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+                raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+        for name in ("learning_rate", "grad_clip"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        for name in ("terminal_weight", "latent_noise", "variance_penalty"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        hidden = tuple(self.hidden)
+        if not hidden or any(isinstance(h, bool) or not isinstance(h, (int, np.integer)) or h < 1 for h in hidden):
+            raise ValueError(f"hidden must be a non-empty sequence of layer widths >= 1, got {self.hidden!r}")
+        object.__setattr__(self, "hidden", tuple(int(h) for h in hidden))
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
+
+
+class LatentPolicy:
+    """Deterministic MLP policy on the latent observation layout; actions in meters.
+
+    ``obs_mean``/``obs_std`` [d + 3 + k] normalise the inputs; the output layer's tanh keeps every
+    action inside ±``max_delta`` m. ``policy(obs)`` takes one observation [d + 3 + k] or a batch
+    [n, d + 3 + k] (numpy or torch) and returns float32 actions [E] / [n, E];
+    :meth:`actions` is the differentiable torch path used in training.
+    """
+
+    def __init__(self, obs_dim: int, action_dim: int, hidden: tuple[int, ...] = (64, 64),
+                 max_delta: float = DEFAULT_MAX_DELTA, obs_mean: Any = None, obs_std: Any = None,
+                 seed: int = 0) -> None:
+        self.obs_dim, self.action_dim, self.max_delta = int(obs_dim), int(action_dim), float(max_delta)
+        self.hidden = tuple(int(h) for h in hidden)
+        generator_state = torch.random.get_rng_state()
+        torch.manual_seed(int(seed))
+        layers: list[nn.Module] = []
+        width = self.obs_dim
+        for h in self.hidden:
+            layers += [nn.Linear(width, h), nn.Tanh()]
+            width = h
+        last = nn.Linear(width, self.action_dim)
+        with torch.no_grad():
+            last.weight.mul_(0.01)
+            last.bias.zero_()
+        self.net = nn.Sequential(*layers, last).double()
+        torch.random.set_rng_state(generator_state)
+        self.obs_mean = torch.zeros(self.obs_dim, dtype=torch.float64) if obs_mean is None \
+            else torch.as_tensor(obs_mean, dtype=torch.float64).clone()
+        self.obs_std = torch.ones(self.obs_dim, dtype=torch.float64) if obs_std is None \
+            else torch.as_tensor(obs_std, dtype=torch.float64).clone()
+        if self.obs_mean.shape != (self.obs_dim,) or self.obs_std.shape != (self.obs_dim,) \
+                or not bool((self.obs_std > 0).all()):
+            raise ValueError(f"obs_mean/obs_std must be [{self.obs_dim}] with obs_std > 0")
+
+    def actions(self, obs: torch.Tensor) -> torch.Tensor:
+        """Observations [n, d + 3 + k] (float64 tensor) -> actions [n, E] in m (differentiable)."""
+        return torch.tanh(self.net((obs - self.obs_mean) / self.obs_std)) * self.max_delta
+
+    def __call__(self, obs: Any) -> np.ndarray:
+        arr = np.asarray(obs, dtype=np.float64)
+        if arr.shape[-1:] != (self.obs_dim,) or arr.ndim > 2 or not np.isfinite(arr).all():
+            raise ValueError(f"obs must be finite with shape [{self.obs_dim}] or [n, {self.obs_dim}], "
+                             f"got {arr.shape}")
+        with torch.no_grad():
+            out = self.actions(torch.from_numpy(arr.reshape(-1, self.obs_dim)))
+        out_np = out.numpy().astype(np.float32)
+        return out_np[0] if arr.ndim == 1 else out_np
+
+    def state(self) -> dict[str, Any]:
+        return {k: v.detach().clone() for k, v in self.net.state_dict().items()}
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        self.net.load_state_dict(state)
+
+    def settings(self) -> dict[str, Any]:
+        return {"format": FORMAT, "obs_dim": self.obs_dim, "action_dim": self.action_dim,
+                "hidden": list(self.hidden), "max_delta": self.max_delta}
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Weights, input normalisation and settings to one file, atomically. Returns the path."""
+        path = Path(path)
+        payload = {"settings": json.dumps(self.settings()), "obs_mean": self.obs_mean, "obs_std": self.obs_std,
+                   **{f"net.{k}": v for k, v in self.state().items()}}
+        with atomic_open(path, "wb") as handle:
+            torch.save(payload, handle)
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> LatentPolicy:
+        """Read a file written by :meth:`save` (``weights_only``: tensors and strings only)."""
+        try:
+            payload = torch.load(Path(path), map_location="cpu", weights_only=True)
+            settings = json.loads(payload["settings"])
+        except (OSError, RuntimeError, KeyError, TypeError, ValueError, EOFError) as error:
+            raise ValueError(f"{path}: not a readable latent-policy file ({error})") from error
+        if not isinstance(settings, dict) or settings.get("format") != FORMAT:
+            raise ValueError(f"{path}: not a latent-policy file (format {settings.get('format')!r})")
+        try:
+            policy = cls(settings["obs_dim"], settings["action_dim"], tuple(settings["hidden"]),
+                         settings["max_delta"], payload["obs_mean"], payload["obs_std"])
+            policy.load_state({k[4:]: v for k, v in payload.items() if k.startswith("net.")})
+        except (KeyError, RuntimeError, TypeError, ValueError) as error:
+            raise ValueError(f"{path}: corrupt latent-policy file ({error})") from error
+        return policy
+
+
+@dataclass
+class TrainingHistory:
+    """Per-iteration training loss and the periodic validation numbers (mean dynamics, fixed goals)."""
+
+    loss: list[float] = field(default_factory=list)
+    eval_iteration: list[int] = field(default_factory=list)
+    eval_success: list[float] = field(default_factory=list)
+    eval_cost: list[float] = field(default_factory=list)
+    best_iteration: int = -1
+
+    def as_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+class LatentRollout:
+    """Batched differentiable surrogate episodes of a policy (see the module docstring)."""
+
+    def __init__(self, model: Any, task: Any, max_delta: float = DEFAULT_MAX_DELTA) -> None:
+        self.model, self.task = load_model(model), check_task(task)
+        self.steps = ModelSteps(self.model)
+        self.T = int(self.task.episode_steps)
+        self.x0 = torch.as_tensor(self.model.x0, dtype=torch.float64)
+        self.ee0 = torch.as_tensor(self.model.ee0, dtype=torch.float64)
+        self.rest_mesh = self.model.decode(self.x0[None], self.ee0[None])[0][0].to(torch.float64)
+        self.max_delta = float(max_delta)
+        self.d, self.E = int(self.model.latent_dim), int(self.model.control_dim)
+
+    def run(self, policy: LatentPolicy, offsets: torch.Tensor, eps: torch.Tensor | None, config: LatentPolicyConfig
+            ) -> dict[str, torch.Tensor]:
+        """Episodes for goal ``offsets`` [B, 2] (m) with per-episode noise ``eps`` [B, d] (None: mean dynamics).
+
+        Returns per episode: ``cost`` [B] (the loss terms), ``distance``/``speed`` [B] at the deadline,
+        ``success`` [B] (``task.step_success`` at the deadline)."""
+        task, T, B = self.task, self.T, offsets.shape[0]
+        K = min(config.terminal_steps, T)
+        X, ee = self.x0.expand(B, -1), self.ee0.expand(B, -1)
+        goals = task.goal_mesh(self.rest_mesh, offsets)
+        previous = self.rest_mesh.expand(B, -1)
+        cost = torch.zeros(B, dtype=torch.float64)
+        deadline = isinstance(task, DeadlineTransportTask)
+        for t in range(T):
+            steps_left = torch.full((B,), T - t, dtype=torch.int64)
+            u = policy.actions(latent_observation(task, X, ee, offsets, steps_left))
+            mean, var = self.steps.dynamics(X, u)
+            X = mean if eps is None else mean + config.latent_noise * (var.clamp_min(0.0) + 1e-12).sqrt() * eps
+            ee = ee + pad_actions(u)
+            if config.variance_penalty > 0:
+                cost = cost + config.variance_penalty * var.mean(dim=1)
+            if t >= T - K - 1:  # the last K steps and the one before (speed)
+                mesh = self.steps.decode(X, ee)[0]
+                if t >= T - K:
+                    term = task.distance(mesh, goals) / task.success_threshold
+                    if deadline:
+                        term = term + task.speed(mesh, previous) / task.speed_threshold
+                    cost = cost + config.terminal_weight * term / K
+                previous_final, previous = previous, mesh
+        final = previous
+        distance = task.distance(final, goals)
+        speed = task.speed(final, previous_final) if deadline else torch.zeros_like(distance)
+        success = task.step_success(final, goals, previous_final)
+        return {"cost": cost, "distance": distance, "speed": speed, "success": success}
+
+
+def initial_policy(rollout: LatentRollout, config: LatentPolicyConfig, rng: np.random.Generator) -> LatentPolicy:
+    """A fresh policy whose input normalisation comes from mean-dynamics episodes under random actions."""
+    task, T, B = rollout.task, rollout.T, 256
+    offsets = torch.as_tensor(np.stack([task.sample_goal_offset(rng) for _ in range(B)]))
+    X, ee = rollout.x0.expand(B, -1), rollout.ee0.expand(B, -1)
+    observations = []
+    with torch.no_grad():
+        for t in range(T):
+            obs = latent_observation(task, X, ee, offsets, torch.full((B,), T - t, dtype=torch.int64))
+            observations.append(obs)
+            u = torch.as_tensor(rng.uniform(-0.5, 0.5, size=(B, rollout.E)) * rollout.max_delta)
+            X = torch.as_tensor(rollout.model.dynamics(X, u)[0], dtype=torch.float64)
+            ee = ee + pad_actions(u)
+    stacked = torch.cat(observations)
+    std = stacked.std(dim=0)
+    std = torch.where(std > 1e-6, std, torch.ones_like(std))
+    obs_dim = stacked.shape[1]
+    return LatentPolicy(obs_dim, rollout.E, config.hidden, rollout.max_delta, stacked.mean(dim=0), std,
+                        seed=config.seed)
+
+
+def train_latent_policy(model: Any, task: Any = None, config: LatentPolicyConfig | None = None,
+                        policy: LatentPolicy | None = None, progress: bool = False
+                        ) -> tuple[LatentPolicy, TrainingHistory]:
+    """Train (or, given ``policy``, continue training) a :class:`LatentPolicy` inside ``model``.
+
+    Args:
+        model: fitted :class:`agents.ClothModel` (or a path).
+        task: the task (default :class:`cloth_gym.tasks.DeadlineTransportTask`).
+        config: :class:`LatentPolicyConfig` (all random choices derive from ``config.seed``).
+        policy: continue from this policy (its input normalisation is kept).
+        progress: a tqdm bar over the iterations.
+
+    Returns the policy with the best validation weights (mean dynamics, ``config.eval_goals`` goals)
+    and the :class:`TrainingHistory`.
+    """
+    config = config or LatentPolicyConfig()
+    rollout = LatentRollout(model, task)
+    seeds = np.random.SeedSequence(config.seed).spawn(3)
+    goal_rng, noise_rng = np.random.default_rng(seeds[0]), np.random.default_rng(seeds[1])
+    if policy is None:
+        policy = initial_policy(rollout, config, np.random.default_rng(seeds[2]))
+    elif policy.obs_dim != rollout.d + 3 + rollout.task.goal_dim or policy.action_dim != rollout.E:
+        raise ValueError(f"policy has obs_dim {policy.obs_dim} / action_dim {policy.action_dim}; the model and task "
+                         f"need {rollout.d + 3 + rollout.task.goal_dim} / {rollout.E}")
+    task = rollout.task
+    validation = torch.as_tensor(np.stack([task.sample_goal_offset(np.random.default_rng([config.seed, 1, i]))
+                                           for i in range(config.eval_goals)]))
+    optimiser = torch.optim.Adam(policy.net.parameters(), lr=config.learning_rate)
+    history = TrainingHistory()
+    best = (-1.0, math.inf)
+    best_state = policy.state()
+
+    def validate(iteration: int) -> None:
+        nonlocal best, best_state
+        with torch.no_grad():
+            out = rollout.run(policy, validation, None, config)
+        success, cost = float(out["success"].double().mean()), float(out["cost"].mean())
+        history.eval_iteration.append(iteration)
+        history.eval_success.append(success)
+        history.eval_cost.append(cost)
+        if (success, -cost) > (best[0], -best[1]):
+            best, best_state, history.best_iteration = (success, cost), policy.state(), iteration
+
+    validate(0)
+    for iteration in tqdm(range(1, config.iterations + 1), desc="latent policy", disable=not progress):
+        offsets = torch.as_tensor(np.stack([task.sample_goal_offset(goal_rng) for _ in range(config.batch_size)]))
+        eps = torch.as_tensor(noise_rng.standard_normal((config.batch_size, rollout.d))) \
+            if config.latent_noise > 0 else None
+        loss = rollout.run(policy, offsets, eps, config)["cost"].mean()
+        optimiser.zero_grad()
+        loss.backward()
+        nn.utils.clip_grad_norm_(policy.net.parameters(), config.grad_clip)
+        optimiser.step()
+        history.loss.append(float(loss.detach()))
+        if iteration % config.eval_every == 0 or iteration == config.iterations:
+            validate(iteration)
+    policy.load_state(best_state)
+    return policy, history
