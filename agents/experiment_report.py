@@ -22,7 +22,7 @@ from matplotlib.figure import Figure
 
 from agents.experiments import MODEL_LABELS
 from agents.stats import mean_ci, ttest
-from cloth_gym.utils import atomic_open
+from cloth_gym.utils import as_real_array, atomic_open
 
 __all__ = [
     "PAPER_TABLE1",
@@ -274,14 +274,17 @@ def plot_loss_curves(curves: dict[str, np.ndarray], path: str | os.PathLike,
     figure = _new_figure(6.0, 3.6)
     axes = figure.add_subplot(1, 1, 1)
     for label, history in curves.items():
-        history = np.asarray(history, dtype=np.float64)
+        history = as_real_array(history, f"curves[{label!r}]", "a loss history [n]", finite=False)
         if history.size < 2:
             continue
         axes.plot(np.arange(history.size), history - history.min() + 1.0, label=label, linewidth=1.0)
     axes.set_yscale("log")
     axes.set_xlabel("iteration")
     axes.set_ylabel("loss − final loss + 1")
-    axes.legend(fontsize=7, ncol=2)
+    if axes.get_lines():
+        axes.legend(fontsize=7, ncol=2)
+    else:  # e.g. only closed-form fits (PCA + linear): no iterations to show
+        axes.text(0.5, 0.5, "no iterative fits", ha="center", va="center", transform=axes.transAxes)
     axes.set_title(title, fontsize=10)
     figure.tight_layout()
     return _save_png(figure, path)

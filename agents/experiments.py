@@ -54,7 +54,7 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from cloth_gym.utils import atomic_open, read_npz
+from cloth_gym.utils import as_real_array, atomic_open, read_npz
 
 __all__ = [
     "MODEL_LABELS",
@@ -103,8 +103,8 @@ def trajectory_errors(Y_true: np.ndarray, Y_pred: np.ndarray) -> np.ndarray:
     Returns:
         [B] (or a 0-d array) of mean Euclidean node distances, m.
     """
-    Y_true = np.asarray(Y_true, dtype=np.float64)
-    Y_pred = np.asarray(Y_pred, dtype=np.float64)
+    Y_true = as_real_array(Y_true, "Y_true", "meshes [B, T, D] in m", finite=False)
+    Y_pred = as_real_array(Y_pred, "Y_pred", "meshes [B, T, D] in m", finite=False)
     if Y_true.shape != Y_pred.shape:
         raise ValueError(f"Y_true and Y_pred shapes differ: {Y_true.shape} vs {Y_pred.shape}")
     if Y_true.ndim not in (2, 3) or Y_true.shape[-1] % 3 or Y_true.shape[-1] == 0:
@@ -369,7 +369,8 @@ def run_fit(job: FitJob, threads: int | None = 1) -> FitResult:
 
 
 def _dataset_arrays(dataset: Any) -> tuple[np.ndarray, np.ndarray]:
-    Y, U = np.asarray(dataset.Y, dtype=np.float64), np.asarray(dataset.U, dtype=np.float64)
+    Y = as_real_array(getattr(dataset, "Y", None), "dataset.Y", "meshes [P, N, D] in m")
+    U = as_real_array(getattr(dataset, "U", None), "dataset.U", "controls [P, N, E] in m")
     if Y.ndim != 3 or U.ndim != 3 or U.shape[:2] != Y.shape[:2]:
         raise ValueError(f"dataset must have Y [P, N, D] and U [P, N, E], got {Y.shape} and {U.shape}")
     return Y, U

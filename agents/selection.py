@@ -29,6 +29,7 @@ from tqdm.auto import tqdm
 
 from agents.cloth_model import FRAMES, HELD_NODES, ClothModel, check_sequences
 from cgpdm.metrics import mean_node_distance
+from cloth_gym.utils import as_real_array
 
 __all__ = ["Candidate", "SelectionResult", "SelectionRow", "select_model", "validation_error"]
 
@@ -108,7 +109,8 @@ def validation_error(model: ClothModel, Ys: Sequence[np.ndarray], Us: Sequence[n
     prediction from ``U[:N_p − 1]``, started at the sequence's own initial held edge."""
     errors = []
     for p, (Y, U) in enumerate(zip(Ys, Us)):
-        Y, U = np.asarray(Y, dtype=np.float64), np.asarray(U, dtype=np.float64)
+        Y = as_real_array(Y, f"Ys[{p}]", "a mesh array [N_p, D] in m", finite=False)
+        U = as_real_array(U, f"Us[{p}]", "a control array [N_p - 1 or N_p, E] in m", finite=False)
         if U.shape[0] < Y.shape[0] - 1:
             raise ValueError(f"Us[{p}] has {U.shape[0]} rows; Ys[{p}] needs {Y.shape[0] - 1}")
         Y_hat = model.predict(U[: Y.shape[0] - 1], ee0=model.held_edge_of(Y[0]))

@@ -21,6 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats as _scipy_stats
 
+from cloth_gym.utils import as_real_array
+
 __all__ = ["STAR_THRESHOLDS", "MeanCI", "TTestResult", "mean_ci", "significance_stars", "ttest"]
 
 # (upper bound of p, label), checked in order: p ≤ bound gives the label.
@@ -60,7 +62,7 @@ class TTestResult:
 
 
 def _sample(values, name: str) -> np.ndarray:
-    array = np.asarray(values, dtype=np.float64).reshape(-1)
+    array = as_real_array(values, name, "a sample of real numbers", finite=False).reshape(-1)
     if not np.all(np.isfinite(array)):
         raise ValueError(f"{name} contains non-finite values")
     return array

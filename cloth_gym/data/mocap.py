@@ -277,7 +277,7 @@ def synthesise_mocap(
     Returns:
         :class:`MocapRecording` whose streams start at 0 and end at (T − 1)·dt.
     """
-    Y_true = np.asarray(Y_true, dtype=np.float64)
+    Y_true = as_real_array(Y_true, "Y_true", "meshes [T, D] in m")
     if Y_true.ndim != 2 or Y_true.shape[0] < 2 or Y_true.shape[1] % 3:
         raise ValueError(f"Y_true must be [T >= 2, 3·nodes], got shape {Y_true.shape}")
     if not (np.isfinite(dt) and dt > 0):
