@@ -271,7 +271,8 @@ def make_cached_closure(loss: Callable[[], torch.Tensor], params: list[nn.Parame
         if cache and all(torch.equal(a, b) for a, b in zip(key, cache["params"])):
             for p, g in zip(params, cache["grads"]):
                 p.grad = g.clone()
-            return cache["loss"]  # type: ignore[no-any-return]
+            cached: torch.Tensor = cache["loss"]
+            return cached
         for p in params:
             p.grad = None
         history.n_evaluations += 1

@@ -17,6 +17,7 @@ quantity so that unconstrained optimisation keeps them positive.
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import torch
 from torch import nn
@@ -274,10 +275,15 @@ class Sum(Kernel):
             raise ValueError("Sum needs at least one kernel")
         self.kernels = nn.ModuleList(kernels)
 
+    @property
+    def parts(self) -> list[Kernel]:
+        """The summed kernels (the modules of :attr:`kernels`, typed)."""
+        return cast("list[Kernel]", list(self.kernels))
+
     def train_cov(self, X: torch.Tensor) -> torch.Tensor:
         # White-noise components go onto the diagonal of the others' sum (no dense N×N eye).
-        noise = [k for k in self.kernels if isinstance(k, WhiteNoise)]
-        dense = [k for k in self.kernels if not isinstance(k, WhiteNoise)]
+        noise = [k for k in self.parts if isinstance(k, WhiteNoise)]
+        dense = [k for k in self.parts if not isinstance(k, WhiteNoise)]
         if not dense:
             return sum(k.train_cov(X) for k in noise)  # type: ignore[return-value]
         K = dense[0].train_cov(X)
@@ -291,7 +297,7 @@ class Sum(Kernel):
         return K
 
     def cross(self, X1: torch.Tensor, X2: torch.Tensor) -> torch.Tensor:
-        parts = [k.cross(X1, X2) for k in self.kernels if not isinstance(k, WhiteNoise)]
+        parts = [k.cross(X1, X2) for k in self.parts if not isinstance(k, WhiteNoise)]
         if not parts:
             return X1.new_zeros(X1.shape[0], X2.shape[0])
         K = parts[0]
@@ -300,10 +306,10 @@ class Sum(Kernel):
         return K
 
     def diag(self, X: torch.Tensor) -> torch.Tensor:
-        return sum(k.diag(X) for k in self.kernels)  # type: ignore[return-value]
+        return sum(k.diag(X) for k in self.parts)  # type: ignore[return-value]
 
     def cross_matmul(self, X1: torch.Tensor, X2: torch.Tensor, M: torch.Tensor) -> torch.Tensor:
-        parts = [k.cross_matmul(X1, X2, M) for k in self.kernels if not isinstance(k, WhiteNoise)]
+        parts = [k.cross_matmul(X1, X2, M) for k in self.parts if not isinstance(k, WhiteNoise)]
         if not parts:
             return X1.new_zeros(X1.shape[0], M.shape[1])
         out = parts[0]
@@ -312,4 +318,4 @@ class Sum(Kernel):
         return out
 
     def __getitem__(self, index: int) -> Kernel:
-        return self.kernels[index]
+        return self.parts[index]

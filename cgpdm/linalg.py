@@ -6,6 +6,8 @@ goes through the lower Cholesky factor ``L`` (``K = L Lᵀ``).
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 
 __all__ = [
@@ -98,7 +100,7 @@ def gaussian_energy(K: torch.Tensor, B: torch.Tensor, c: float, name: str = "K")
 
 class _GaussianEnergy(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, K: torch.Tensor, B: torch.Tensor, c: float, name: str) -> torch.Tensor:
+    def forward(ctx: Any, K: torch.Tensor, B: torch.Tensor, c: float, name: str) -> torch.Tensor:
         L = cholesky(K, name)
         half = solve_lower(L, B)
         ctx.save_for_backward(L, half)
@@ -107,7 +109,7 @@ class _GaussianEnergy(torch.autograd.Function):
 
     @staticmethod
     @torch.autograd.function.once_differentiable
-    def backward(ctx, grad: torch.Tensor):
+    def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, None, None]:
         L, half = ctx.saved_tensors
         A = torch.linalg.solve_triangular(L.mT, half, upper=True)  # K⁻¹B
         grad_K = torch.cholesky_inverse(L).mul_(0.5 * ctx.c).sub_(A @ A.mT, alpha=0.5)

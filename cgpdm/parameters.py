@@ -122,7 +122,7 @@ def update_noise_floor(params: ParameterSet, Delta: torch.Tensor, log_w: torch.T
     if params.noise_floor is None:
         return
     second_moment = (Delta * log_w.exp()).square().mean(0).clamp_min(torch.finfo(Delta.dtype).tiny)
-    noise = params.kernel_x.kernels[-1]
+    noise = params.kernel_x.parts[-1]
     assert isinstance(noise, WhiteNoise)
     noise.floor = params.noise_floor * second_moment.log().mean().exp()  # type: ignore[assignment]
 
@@ -134,8 +134,7 @@ def hyperparameters(params: ParameterSet) -> dict[str, torch.Tensor]:
     ``phi`` [d+E+1], ``sigma_x``; naive: ``w_y`` [D], ``beta1``, ``beta2``, ``alpha1``,
     ``alpha2``, ``alpha3``, ``alpha4``.
     """
-    ky: list[Kernel] = list(params.kernel_y.kernels)
-    kx: list[Kernel] = list(params.kernel_x.kernels)
+    ky, kx = params.kernel_y.parts, params.kernel_x.parts
     out: dict[str, torch.Tensor] = {"w_y": params.log_w_y.exp()}
     if params.structure == "advanced":
         out.update(lambda_y=_get(ky[0], "lengthscale"), sigma_y=_get(ky[1], "variance").sqrt(),

@@ -137,6 +137,7 @@ class RolloutMixin(ModelInputs):
         for i, u in enumerate(U_list):
             U[i, : u.shape[0] - 1] = u[:-1]
         _, Y_hat = self.rollout(U)
+        assert Y_hat is not None
         true = np.concatenate([y.cpu().numpy() for y in Y_list])
         pred = np.concatenate([Y_hat[i, : y.shape[0]] for i, y in enumerate(Y_list)])
         return prediction_error(true, pred, metric)

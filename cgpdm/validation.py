@@ -8,6 +8,8 @@ ValueError/TypeError naming the argument. Array inputs are checked by
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import torch
 
@@ -30,7 +32,8 @@ def check_dtype(dtype: object) -> torch.dtype:
     """``dtype`` as torch.float32 or torch.float64, else ValueError naming it."""
     if dtype not in (torch.float32, torch.float64):
         raise ValueError(f"dtype must be torch.float32 or torch.float64, got {dtype!r}")
-    return dtype  # type: ignore[return-value]
+    assert isinstance(dtype, torch.dtype)
+    return dtype
 
 
 def check_int(value: object, name: str, minimum: int | None = None, maximum: int | None = None) -> int:
@@ -93,7 +96,7 @@ def check_magnitude(values: torch.Tensor, name: str, what: str, lower: bool = Tr
                          f"rescale them (e.g. change units)")
 
 
-def is_complex(value: object) -> bool:
+def is_complex(value: Any) -> bool:
     """Whether ``value`` (tensor, scalar or array-like) holds complex numbers."""
     if isinstance(value, torch.Tensor):
         return value.is_complex()
