@@ -54,8 +54,7 @@ def warm_starts(params: ParameterSet, data: TrainingData, post: Posterior, Y: to
     training latents whose observations are nearest to each row of ``Y`` (``W_y``-weighted),
     at most one per training sequence so that they are diverse; the candidates are the latents
     of the ``k = ENCODE_CANDIDATES`` nearest training observations overall, for
-    :meth:`encode` to score with its objective (the nearest in ``Y`` is not always the best
-    start: a local minimum on ~1 % of held-out meshes)."""
+    :meth:`encode` to score with its objective (the nearest in ``Y`` need not be the best start)."""
     w = params.log_w_y.detach().exp() * data.active
     dist = torch.cdist((Y - data.Y_mean) * w, data.Yc * w)  # [B, N]
     best_per_seq = torch.stack([dist[:, s:e].argmin(dim=1) + s for s, e in data.bounds], dim=1)

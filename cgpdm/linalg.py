@@ -92,8 +92,8 @@ def gaussian_energy(K: torch.Tensor, B: torch.Tensor, c: float, name: str = "K")
     Gradients: ``∂/∂K = ½(c·K⁻¹ − A Aᵀ)`` and ``∂/∂B = A`` with ``A = K⁻¹B``. The first needs
     the entries of ``K⁻¹`` themselves (it *is* the derivative of ``ln|K|``); they are formed
     from the Cholesky factor (LAPACK ``potri`` via ``torch.cholesky_inverse``), never by
-    inverting ``K``, and only in the backward pass. This is ≈3× faster than differentiating
-    through the factorisation. Not twice differentiable.
+    inverting ``K``, and only in the backward pass, instead of differentiating through the
+    factorisation. Not twice differentiable.
     """
     return _GaussianEnergy.apply(K, B, float(c), name)
 
