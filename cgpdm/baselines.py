@@ -115,7 +115,7 @@ class PCALinear(RolloutMixin):
             ``self``.
         """
         opts = FitOptions.from_kwargs(options)
-        data = self._prepare_training_data(Ys, Us)
+        data = self.prepare_training_data(Ys, Us)
         val = self._prepare_validation(opts.validation, data)
         self._fit_closed_form(data)
         self.validation_history = [] if val is None else [(0, self._validation_error(val, opts.validation_metric))]

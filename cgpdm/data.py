@@ -135,8 +135,10 @@ class ModelInputs:
         """[D] training mean subtracted from ``Y`` before the zero-mean GPs (numpy)."""
         return self.data.Y_mean.cpu().numpy()
 
-    def _prepare_training_data(self, Ys: Any, Us: Any) -> TrainingData:
-        """Check the training sequences of ``fit`` and prepare them once."""
+    def prepare_training_data(self, Ys: Any, Us: Any) -> TrainingData:
+        """Check training sequences exactly as ``fit`` does (Ys [N_p, D], Us [N_p − 1, E] or
+        [N_p, E] or ``None``; ValueError/TypeError naming the argument) and prepare them once as
+        :class:`TrainingData` (nothing on the model changes)."""
         Y_list, U_list = self._prepare_sequences(Ys, Us, "Ys", "Us")
         D = Y_list[0].shape[1]
         if self.latent_dim > D:

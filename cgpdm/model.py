@@ -213,7 +213,7 @@ class CGPDM(RolloutMixin, nn.Module):
             ``self``; :attr:`loss_history` then has :attr:`n_iterations` + 1 entries.
         """
         opts = FitOptions.from_kwargs(options)
-        data = self._prepare_training_data(Ys, Us)
+        data = self.prepare_training_data(Ys, Us)
         val = self._prepare_validation(opts.validation, data)
         self._data = data
         self._adopt(GPDMParameters(data, self.latent_dim, self.structure, self.noise_floor))

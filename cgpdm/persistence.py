@@ -38,7 +38,7 @@ class _Preparer(Protocol):
     dtype: torch.dtype
     device: torch.device
 
-    def _prepare_training_data(self, Ys: Any, Us: Any) -> TrainingData: ...
+    def prepare_training_data(self, Ys: Any, Us: Any) -> TrainingData: ...
 
 
 _M = TypeVar("_M", bound=_Loadable)
@@ -104,7 +104,7 @@ def read_training_data(model: _Preparer, tensors: dict[str, torch.Tensor]) -> Tr
                          f"{U.shape[0]} of U) into sequences of at least 2 rows")
     for name, value in (("Y", Y), ("U", U)):
         check_stored(value, f"training data {name}", model.dtype)
-    return model._prepare_training_data(list(torch.split(Y.to(model.device), sizes)),
+    return model.prepare_training_data(list(torch.split(Y.to(model.device), sizes)),
                                         list(torch.split(U.to(model.device), sizes)))
 
 
