@@ -27,6 +27,7 @@ from cgpdm.persistence import (
     wrap_load_errors,
     write_model,
 )
+from cgpdm.protocol import LatentDynamicsModel
 from cgpdm.rollout import RolloutMixin
 from cgpdm.validation import (
     ArrayLike,
@@ -273,3 +274,6 @@ def _least_squares(Z: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
     scale = Z.square().mean(0).sqrt()
     scale = torch.where(scale > 0, scale, torch.ones_like(scale))
     return (torch.linalg.pinv(Z / scale) @ targets) / scale[:, None]
+
+
+_CONTRACT: type[LatentDynamicsModel] = PCALinear  # checked by mypy: PCALinear satisfies the model contract

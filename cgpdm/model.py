@@ -49,6 +49,7 @@ from cgpdm.posterior import (
     dynamics,
     dynamics_mean,
 )
+from cgpdm.protocol import LatentDynamicsModel
 from cgpdm.rollout import RolloutMixin
 from cgpdm.validation import (
     ArrayLike,
@@ -444,3 +445,6 @@ def _is_auto(value: object) -> bool:
 def _is_real(value: object) -> TypeGuard[float]:
     return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
 
+
+
+_CONTRACT: type[LatentDynamicsModel] = CGPDM  # checked by mypy: CGPDM satisfies the model contract

@@ -62,3 +62,11 @@ def test_no_bar_when_stderr_is_not_a_terminal(capsys: pytest.CaptureFixture[str]
     model = CGPDM(2).fit(Ys, Us, max_iter=3, progress=True)
     assert capsys.readouterr().err == "" and model.n_iterations == len(model.loss_history) - 1
     assert CGPDM(2).fit(Ys, Us, max_iter=0).n_iterations == 0 and PCALinear(2).fit(Ys, Us).n_iterations == 0
+
+
+def test_both_models_satisfy_the_model_contract() -> None:
+    from cgpdm import LatentDynamicsModel
+
+    Ys, Us = _data()
+    for model in (CGPDM(2).fit(Ys, Us, max_iter=1), PCALinear(2).fit(Ys, Us)):
+        assert isinstance(model, LatentDynamicsModel)
