@@ -75,7 +75,7 @@ class LatentObservationWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def __init__(self, env: gym.Env, model: Any, min_prior_var: float = 1e-4,
                  encode_kwargs: dict[str, Any] | None = None, filter: str = "gauss_newton",
-                 gn_steps: int = 2) -> None:
+                 gn_steps: int = 1) -> None:
         gym.utils.RecordConstructorArgs.__init__(self, model=model, min_prior_var=min_prior_var,
                                                  encode_kwargs=encode_kwargs, filter=filter, gn_steps=gn_steps)
         gym.Wrapper.__init__(self, env)
