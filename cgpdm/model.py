@@ -406,14 +406,7 @@ class CGPDM(RolloutMixin, nn.Module):
         model.load_state_dict(state, strict=True)
         stored = _stored_cache(tensors, Posterior.shapes(data, model.latent_dim), model.device, model.dtype)
         model._refresh_cache()  # from the stored parameters
-        recomputed = model.posterior.tensors()
-        for key in CACHE_KEYS:
-            if key == "linear_encoder":
-                # A least-squares solution is not unique when Y is rank-deficient (N < D, constant
-                # columns): compare what it computes on the training data, which is unique.
-                check_close(data.Yc @ stored[key], data.Yc @ recomputed[key], f"cached tensor {key!r}", model.dtype)
-            else:
-                check_close(stored[key], recomputed[key], f"cached tensor {key!r}", model.dtype)
+        _check_cache(stored, model.posterior.tensors(), data, model.dtype)
         model._posterior = Posterior(**stored)
         model.history = FitHistory(loss=[float(v) for v in history["loss_history"]],
                                    validation=[(int(i), float(e)) for i, e in history["validation_history"]],
@@ -438,13 +431,24 @@ def _stored_cache(tensors: dict[str, torch.Tensor], shapes: dict[str, tuple[int,
     return stored
 
 
+def _check_cache(stored: dict[str, torch.Tensor], recomputed: dict[str, torch.Tensor], data: TrainingData,
+                 dtype: torch.dtype) -> None:
+    """The stored factors equal those recomputed from the stored parameters (to ``CACHE_RTOL``)."""
+    for key in CACHE_KEYS:
+        if key == "linear_encoder":
+            # A least-squares solution is not unique when Y is rank-deficient (N < D, constant
+            # columns): compare what it computes on the training data, which is unique.
+            check_close(data.Yc @ stored[key], data.Yc @ recomputed[key], f"cached tensor {key!r}", dtype)
+        else:
+            check_close(stored[key], recomputed[key], f"cached tensor {key!r}", dtype)
+
+
 def _is_auto(value: object) -> bool:
     return isinstance(value, str) and value == "auto"
 
 
 def _is_real(value: object) -> TypeGuard[float]:
     return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
-
 
 
 _CONTRACT: type[LatentDynamicsModel] = CGPDM  # checked by mypy: CGPDM satisfies the model contract
