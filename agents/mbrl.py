@@ -100,12 +100,22 @@ def initial_episodes(env: Any, n: int, seed: int, action_noise: float = 0.02) ->
     return data
 
 
-def mpc_agent(model: Any, task: Any, n_samples: int = 96, n_iters: int = 3, variance_penalty: float = 0.0,
-              seed: int = 0, terminal_steps: int = 3) -> MPCPolicy:
-    """The model-based agent: CEM MPC over ``model`` re-planning every step (warm start: the min-jerk move;
-    terminal cost over the last 3 steps, which measured better on the true sim than the last step alone)."""
+def mpc_agent(model: Any, task: Any, n_samples: int = 64, n_iters: int = 3, variance_penalty: float = 0.0,
+              seed: int = 0, terminal_steps: int = 3, warm_iters: int = 1, warm_std: float = 0.003,
+              knot_steps: int = 5, rollout: str | None = None) -> MPCPolicy:
+    """The model-based agent: CEM MPC over ``model`` re-planning every step, horizon = the deadline.
+
+    The first plan starts from the min-jerk move with ``n_iters`` iterations; every later plan
+    from the previous one shifted by a step, with ``warm_iters`` iterations and sampling std
+    ``warm_std`` (m per step); perturbations drawn every ``knot_steps`` steps; terminal cost over
+    the last ``terminal_steps`` steps (measured better on the true sim than the last step alone).
+    ``rollout`` (default ``"linear"``, or ``"exact"`` when ``variance_penalty > 0``): see
+    :class:`agents.mpc.CEMPlanner`. The defaults are the fastest setting of
+    ``scripts/bench_mpc.py`` (docs/bench_mpc.md) that reached 0.90 success on 50 true-sim goals."""
+    rollout = rollout or ("exact" if variance_penalty > 0 else "linear")
     planner = CEMPlanner(model, task, horizon=task.episode_steps, n_samples=n_samples, n_iters=n_iters,
-                         variance_penalty=variance_penalty, terminal_steps=terminal_steps, seed=seed)
+                         variance_penalty=variance_penalty, terminal_steps=terminal_steps, seed=seed,
+                         warm_iters=warm_iters, warm_std=warm_std, knot_steps=knot_steps, rollout=rollout)
     return MPCPolicy(planner)
 
 
