@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from cgpdm import CGPDM, PCALinear, load_model
+from cgpdm import CGPDM, LatentDynamicsModel, PCALinear, load_model
 from cgpdm.serialization import read_payload
 
 Arrays = dict[str, np.ndarray]
@@ -62,47 +62,47 @@ def np_(value: object) -> np.ndarray:
     return np.asarray(value).copy()
 
 
-def predictions(model: object, Ys: list[np.ndarray], Us: list[np.ndarray], prefix: str) -> Arrays:
+def predictions(model: LatentDynamicsModel, Ys: list[np.ndarray], Us: list[np.ndarray], prefix: str) -> Arrays:
     """Every prediction of a fitted model on fixed inputs."""
     out: Arrays = {}
     rng = np.random.default_rng(123)
-    d = model.latent_dim  # type: ignore[attr-defined]
-    E = model.control_dim  # type: ignore[attr-defined]
+    d = model.latent_dim
+    E = model.control_dim
     x = rng.normal(size=(5, d))
     u = rng.normal(size=(5, E))
-    for name, (mean, var) in (("dynamics", model.dynamics(x, u)),  # type: ignore[attr-defined]
-                              ("decode", model.decode(x))):  # type: ignore[attr-defined]
+    for name, (mean, var) in (("dynamics", model.dynamics(x, u)),
+                              ("decode", model.decode(x))):
         out[f"{prefix}{name}.mean"], out[f"{prefix}{name}.var"] = np_(mean), np_(var)
     U = np.stack([U_p[:8] for U_p in Us])
-    X, Y = model.rollout(U)  # type: ignore[attr-defined]
+    X, Y = model.rollout(U)
     out[f"{prefix}rollout.X"], out[f"{prefix}rollout.Y"] = X, Y
-    Xs, Ys_s = model.rollout(U, n_samples=3, seed=5)  # type: ignore[attr-defined]
+    Xs, Ys_s = model.rollout(U, n_samples=3, seed=5)
     out[f"{prefix}rollout_samples.X"], out[f"{prefix}rollout_samples.Y"] = Xs, Ys_s
-    Xl, _ = model.rollout(U[:1], x0=x[0], return_Y=False)  # type: ignore[attr-defined]
+    Xl, _ = model.rollout(U[:1], x0=x[0], return_Y=False)
     out[f"{prefix}rollout_latent.X"] = Xl
-    mean, var = model.predict(Us[0], return_var=True)  # type: ignore[attr-defined]
+    mean, var = model.predict(Us[0], return_var=True)
     out[f"{prefix}predict.mean"], out[f"{prefix}predict.var"] = mean, var
     Y_query = Ys[1][:6] + 0.02 * rng.normal(size=Ys[1][:6].shape)
-    out[f"{prefix}encode"] = np_(model.encode(Y_query))  # type: ignore[attr-defined]
-    out[f"{prefix}encode.prior"] = np_(model.encode(Y_query, x_prior=x[:1].repeat(6, 0),  # type: ignore[attr-defined]
+    out[f"{prefix}encode"] = np_(model.encode(Y_query))
+    out[f"{prefix}encode.prior"] = np_(model.encode(Y_query, x_prior=x[:1].repeat(6, 0),
                                                    prior_var=0.5))
-    out[f"{prefix}encode.starts"] = np_(model.encode(Y_query, n_starts=2, max_iter=20))  # type: ignore[attr-defined]
-    out[f"{prefix}x0"] = model.x0  # type: ignore[attr-defined]
-    out[f"{prefix}Y_mean"] = model.Y_mean  # type: ignore[attr-defined]
-    for p, X_p in enumerate(model.latent_trajectories):  # type: ignore[attr-defined]
+    out[f"{prefix}encode.starts"] = np_(model.encode(Y_query, n_starts=2, max_iter=20))
+    out[f"{prefix}x0"] = model.x0
+    out[f"{prefix}Y_mean"] = model.Y_mean
+    for p, X_p in enumerate(model.latent_trajectories):
         out[f"{prefix}latent_trajectories.{p}"] = X_p
     return out
 
 
-def fit_record(model: object, Ys: list[np.ndarray], Us: list[np.ndarray] | None, **fit_kwargs: object) -> Arrays:
+def fit_record(model: LatentDynamicsModel, Ys: list[np.ndarray], Us: list[np.ndarray] | None, **fit_kwargs: object) -> Arrays:
     """Fit, then record the fit, the predictions and a save -> load round trip."""
     if isinstance(model, CGPDM):
         fit_kwargs = {"progress": False, **fit_kwargs}
-    model.fit(Ys, Us, **fit_kwargs)  # type: ignore[attr-defined]
+    model.fit(Ys, Us, **fit_kwargs)
     out: Arrays = {
-        "loss_history": np.asarray(model.loss_history, dtype=np.float64),  # type: ignore[attr-defined]
-        "validation_history": np.asarray(model.validation_history, dtype=np.float64).reshape(-1, 2),  # type: ignore[attr-defined]
-        "n_loss_evaluations": np.asarray(model.n_loss_evaluations),  # type: ignore[attr-defined]
+        "loss_history": np.asarray(model.loss_history, dtype=np.float64),
+        "validation_history": np.asarray(model.validation_history, dtype=np.float64).reshape(-1, 2),
+        "n_loss_evaluations": np.asarray(model.n_loss_evaluations),
     }
     if isinstance(model, CGPDM):
         out.update({f"param.{k}": np_(v) for k, v in model.state_dict().items()})
@@ -111,19 +111,19 @@ def fit_record(model: object, Ys: list[np.ndarray], Us: list[np.ndarray] | None,
         out["loss_terms"] = np.array([float(L_y.detach()), float(L_x.detach())])
         out["n_hyperparameters"] = np.asarray(model.n_hyperparameters())
     else:
-        A, B, c = model.coefficients  # type: ignore[attr-defined]
-        out.update({"coef.A": A, "coef.B": B, "coef.c": c, "components": model.components})  # type: ignore[attr-defined]
+        A, B, c = model.coefficients
+        out.update({"coef.A": A, "coef.B": B, "coef.c": c, "components": model.components})
     if Us is None:  # plain GPDM: [T, 0] controls for the predictions
         Us = [np.zeros((len(Y) - 1, 0)) for Y in Ys]
     out.update(predictions(model, Ys, Us, ""))
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "model.cgpdm"
-        model.save(path)  # type: ignore[attr-defined]
+        model.save(path)
         body = read_payload(path)
         out.update({f"file.{k}": np_(v) for k, v in body["tensors"].items()})
         out["file.config"] = np.asarray(repr(sorted(body["config"].items())))
         out["file.history"] = np.asarray(repr(sorted(body["history"].items())))
-        reloaded = type(model).load(path)  # type: ignore[attr-defined]
+        reloaded = type(model).load(path)
         via_load_model = load_model(path)
         out.update(predictions(reloaded, Ys, Us, "loaded."))
         out["load_model.rollout.Y"] = via_load_model.rollout(np.stack([U_p[:8] for U_p in Us]))[1]
