@@ -23,6 +23,7 @@ from agents.stats import mean_ci
 from agents.surrogate import CGPDMSurrogateEnv
 from agents.wrappers import LatentObservationWrapper
 from cloth_gym.envs import ClothDeadlineTransportEnv
+from cloth_gym.sim import ClothConfig
 from cloth_gym.utils import atomic_open
 
 SCRIPTED = "scripted"  # marker: run open loop on the raw env (policy needs no latent)
@@ -67,7 +68,7 @@ def summarize(name: str, batch: EpisodeBatch, wall_s: float) -> dict[str, Any]:
 
 
 def evaluate_on_true_sim(policies: dict[str, Any], model: Any, task: Any, n_goals: int = 50, seed: int = 0,
-                         progress: bool = True, in_surrogate: bool = False) -> list[dict[str, Any]]:
+                         progress: bool = True, in_surrogate: bool = False, cloth: Any = None) -> list[dict[str, Any]]:
     """Each policy on the same ``n_goals`` seeded goals of the true deadline-transport env.
 
     ``policies`` maps a name to a latent policy (``obs -> meters`` on the latent layout), or to the
@@ -79,11 +80,13 @@ def evaluate_on_true_sim(policies: dict[str, Any], model: Any, task: Any, n_goal
     layout also runs on the same goals inside the learned model (:class:`agents.CGPDMSurrogateEnv`,
     mean dynamics), giving ``surrogate_success``, ``surrogate_final_distance_m`` and
     ``surrogate_final_speed_mps`` (NaN for :class:`OnRawEnv` policies, which need the true observation).
+    ``cloth``: a :class:`cloth_gym.sim.ClothConfig` or a dict of its fields for the true env (default cloth).
     """
     seeds, goals = eval_goals(task, seed, n_goals)
     if in_surrogate and model is None:
         raise ValueError("in_surrogate=True needs the model the surrogate runs")
-    env = ClothDeadlineTransportEnv(task=task)
+    config = ClothConfig(**cloth) if isinstance(cloth, dict) else cloth
+    env = ClothDeadlineTransportEnv(task=task, config=config)
     wrapped = LatentObservationWrapper(env, model) if model is not None else None
     surrogate = CGPDMSurrogateEnv(model, task) if in_surrogate else None
     rows = []

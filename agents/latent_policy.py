@@ -11,11 +11,15 @@ built from the same task functions as ``is_success``::
                                    + variance_penalty · Σ_t mean_j v_x,j(t) ]
 
 and its gradient comes through the model's public ``dynamics``/``decode`` by
-:mod:`agents.differentiable`. The randomness of training episodes is *consistent along a
-trajectory*: each episode draws one standard-normal vector ε [d] and follows
-``x_{t+1} = μ_x + latent_noise · √v_x · ε`` (one quantile of the predictive throughout, a cheap
-stand-in for one draw of the dynamics function), so the decoded cloth moves smoothly and the
-success the task measures can happen. Every ``eval_every`` iterations the policy is scored on fixed
+:mod:`agents.differentiable`. Training episodes are sampled from the model's predictive:
+``x_{t+1} = μ_x + latent_noise · √v_x · ε_t`` with a fresh standard-normal ε_t [d] every step
+(``noise_mode="step"``, the default; the gradient flows through the reparameterised sample), or
+one ε per episode kept for all its steps (``noise_mode="episode"``: a trajectory at one quantile of
+the predictive). The loss is the expected cost under that noise, so a policy cannot rely on
+details of the mean dynamics that the model does not know; validation runs the mean dynamics.
+``obs_noise`` perturbs the latent the policy sees (the filter's error on the true cloth), and
+``smoothness_penalty`` charges action changes (keeps the moves in the smooth regime the model was
+fitted on). Every ``eval_every`` iterations the policy is scored on fixed
 validation goals under the mean dynamics (no real steps); the best weights are kept.
 
 The trained policy runs unchanged on the surrogate env and, through
@@ -53,12 +57,15 @@ class LatentPolicyConfig:
     """Settings of :func:`train_latent_policy` (units: m, s, latent units)."""
 
     hidden: tuple[int, ...] = (64, 64)
-    iterations: int = 300
-    batch_size: int = 128
+    iterations: int = 200
+    batch_size: int = 64
     learning_rate: float = 3e-3
     terminal_steps: int = 3
     terminal_weight: float = 1.0
-    latent_noise: float = 1.0  # multiple of the predictive std, one ε per episode (0: mean dynamics)
+    latent_noise: float = 1.0  # multiple of the predictive std (0: mean dynamics)
+    noise_mode: str = "step"  # "step": a fresh ε every step; "episode": one ε per episode
+    obs_noise: float = 0.0  # std of Gaussian noise on the latent the policy observes (latent units)
+    smoothness_penalty: float = 0.0  # weight of Σ_t |u_t − u_{t−1}|² / max_delta²
     variance_penalty: float = 0.0
     eval_every: int = 25
     eval_goals: int = 64
@@ -75,7 +82,9 @@ class LatentPolicyConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
-        for name in ("terminal_weight", "latent_noise", "variance_penalty"):
+        if self.noise_mode not in ("episode", "step"):
+            raise ValueError(f"noise_mode must be 'episode' or 'step', got {self.noise_mode!r}")
+        for name in ("terminal_weight", "latent_noise", "variance_penalty", "obs_noise", "smoothness_penalty"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
@@ -201,9 +210,11 @@ class LatentRollout:
         self.max_delta = float(max_delta)
         self.d, self.E = int(self.model.latent_dim), int(self.model.control_dim)
 
-    def run(self, policy: LatentPolicy, offsets: torch.Tensor, eps: torch.Tensor | None, config: LatentPolicyConfig
-            ) -> dict[str, torch.Tensor]:
-        """Episodes for goal ``offsets`` [B, 2] (m) with per-episode noise ``eps`` [B, d] (None: mean dynamics).
+    def run(self, policy: LatentPolicy, offsets: torch.Tensor, eps: torch.Tensor | None, config: LatentPolicyConfig,
+            obs_eps: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """Episodes for goal ``offsets`` [B, 2] (m) with standard-normal latent noise ``eps`` ([B, d] per
+        episode or [T, B, d] per step; None: mean dynamics) and observation noise ``obs_eps`` [T, B, d]
+        (scaled by ``config.obs_noise``; None: exact latents).
 
         Returns per episode: ``cost`` [B] (the loss terms), ``distance``/``speed`` [B] at the deadline,
         ``success`` [B] (``task.step_success`` at the deadline)."""
@@ -214,11 +225,19 @@ class LatentRollout:
         previous = self.rest_mesh.expand(B, -1)
         cost = torch.zeros(B, dtype=torch.float64)
         deadline = isinstance(task, DeadlineTransportTask)
+        u_previous = None
         for t in range(T):
             steps_left = torch.full((B,), T - t, dtype=torch.int64)
-            u = policy.actions(latent_observation(task, X, ee, offsets, steps_left))
+            seen = X if obs_eps is None else X + config.obs_noise * obs_eps[t]
+            u = policy.actions(latent_observation(task, seen, ee, offsets, steps_left))
+            if config.smoothness_penalty > 0 and u_previous is not None:
+                cost = cost + config.smoothness_penalty * ((u - u_previous) / self.max_delta).square().sum(dim=1)
+            u_previous = u
             mean, var = self.steps.dynamics(X, u)
-            X = mean if eps is None else mean + config.latent_noise * (var.clamp_min(0.0) + 1e-12).sqrt() * eps
+            if eps is not None:
+                step_eps = eps[t] if eps.ndim == 3 else eps
+                mean = mean + config.latent_noise * (var.clamp_min(0.0) + 1e-12).sqrt() * step_eps
+            X = mean
             ee = ee + pad_actions(u)
             if config.variance_penalty > 0:
                 cost = cost + config.variance_penalty * var.mean(dim=1)
@@ -304,9 +323,12 @@ def train_latent_policy(model: Any, task: Any = None, config: LatentPolicyConfig
     validate(0)
     for iteration in tqdm(range(1, config.iterations + 1), desc="latent policy", disable=not progress):
         offsets = torch.as_tensor(np.stack([task.sample_goal_offset(goal_rng) for _ in range(config.batch_size)]))
-        eps = torch.as_tensor(noise_rng.standard_normal((config.batch_size, rollout.d))) \
-            if config.latent_noise > 0 else None
-        loss = rollout.run(policy, offsets, eps, config)["cost"].mean()
+        shape = (config.batch_size, rollout.d) if config.noise_mode == "episode" else \
+            (rollout.T, config.batch_size, rollout.d)
+        eps = torch.as_tensor(noise_rng.standard_normal(shape)) if config.latent_noise > 0 else None
+        obs_eps = torch.as_tensor(noise_rng.standard_normal((rollout.T, config.batch_size, rollout.d))) \
+            if config.obs_noise > 0 else None
+        loss = rollout.run(policy, offsets, eps, config, obs_eps)["cost"].mean()
         optimiser.zero_grad()
         loss.backward()
         nn.utils.clip_grad_norm_(policy.net.parameters(), config.grad_clip)

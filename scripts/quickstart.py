@@ -7,13 +7,15 @@ It
 3. fits an advanced CGPDM (d = 3) on 6 trajectories of the R = 30° range, predicts the
    2 held-out trajectories open loop from their control sequences alone, prints the
    paper's error (mean node distance, m) and saves the model and a true-vs-predicted strip;
-4. the agent: collects true episodes of the deadline-transport task, fits the cloth model
-   (``agents.ClothModel``, CGPDM in the held-edge frame), trains PPO in the batched learned
-   surrogate, evaluates it on the TRUE simulator beside the scripted min-jerk move and a random
-   policy on seeded goals, prints the table (also .md/.csv) and saves a GIF of the agent on the
-   true cloth.
+4. the agent: collects 16 true episodes of the deadline-transport task (320 real steps), fits the
+   cloth model (``agents.ClothModel``, CGPDM in the held-edge frame), trains a policy inside it
+   (``agents.train_latent_policy``: back-propagation through the model's latent rollouts), evaluates
+   it on the TRUE simulator beside the scripted min-jerk move and a random policy on seeded goals the
+   training never saw — and, on the same goals, inside the model (the reality gap) — prints the
+   table (also .md/.csv) and saves the policy and a GIF of it on the true cloth.
 
     python scripts/quickstart.py                  # writes under outputs/quickstart/
+    python scripts/quickstart.py --agent ppo      # PPO in the batched surrogate instead (--agent-steps)
     python scripts/quickstart.py --agent-steps 0  # steps 1-3 only (about 30 s)
     python scripts/quickstart.py --docs           # also refreshes docs/cloth_frames.png and docs/quickstart_output.md
 
@@ -60,9 +62,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--workers", type=int, default=None, help="processes for data collection (default: all CPUs)")
     parser.add_argument("--docs", action="store_true",
                         help="also write docs/cloth_frames.png and docs/quickstart_output.md (the README's block)")
+    parser.add_argument("--agent", choices=("latent", "ppo"), default="latent",
+                        help="latent: a LatentPolicy trained through the model (default); ppo: PPO in the surrogate")
     parser.add_argument("--agent-steps", type=int, default=300_000,
-                        help="PPO steps in the surrogate (0 skips the agent part; default 300000)")
-    parser.add_argument("--goals", type=int, default=10, help="seeded true-sim evaluation goals (default 10)")
+                        help="PPO steps in the surrogate with --agent ppo (0 skips the agent part; default 300000)")
+    parser.add_argument("--goals", type=int, default=20, help="seeded true-sim evaluation goals (default 20)")
     return parser.parse_args(argv)
 
 
@@ -110,10 +114,14 @@ def fit_and_predict(dataset: ClothDataset, out_dir: Path, seed: int) -> list[Pat
     return [model_path, frames_path]
 
 
-def train_and_evaluate_agent(out_dir: Path, seed: int, steps: int, n_goals: int) -> list[Path]:
-    """Fit the cloth model on true deadline-transport episodes, train PPO in its surrogate, judge it on the true sim."""
+EVAL_SEED_OFFSET = 1_000  # evaluation goals come from seed + 1000: never the training's goals
+
+
+def train_and_evaluate_agent(out_dir: Path, seed: int, agent: str, steps: int, n_goals: int) -> list[Path]:
+    """Fit the cloth model on true deadline-transport episodes, train a policy in it, judge it on the true sim."""
     from agents import SB3Policy, evaluate_on_true_sim, fit_cloth_model, initial_episodes, train_in_surrogate
     from agents.evaluation import write_tables
+    from agents.latent_policy import LatentPolicyConfig, train_latent_policy
     from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask
 
     task = DeadlineTransportTask()
@@ -124,39 +132,49 @@ def train_and_evaluate_agent(out_dir: Path, seed: int, steps: int, n_goals: int)
         env.close()
     model = fit_cloth_model(data.Ys, data.Us, seed=seed)
     model_path = model.save(out_dir / "cloth_model_deadline.pt")
-    print(f"\nClothModel (CGPDM d = 3, held-edge frame) fitted on {len(data.Ys)} true episodes")
-    agent = train_in_surrogate(model, task, "ppo", steps, n_envs=512, seed=seed, progress=True)
-    policy = SB3Policy(agent)
-    rows = evaluate_on_true_sim({"PPO trained in the CGPDM surrogate": policy, "scripted min-jerk": "scripted",
-                                 "random": "random"}, model, task, n_goals=n_goals, seed=seed)
+    report(f"\nClothModel (CGPDM d = 3, held-edge frame) fitted on {len(data.Ys)} true episodes "
+           f"({data.n_steps} real steps: all the true-sim data the agent gets)")
+    if agent == "latent":
+        policy, history = train_latent_policy(model, task, LatentPolicyConfig(seed=seed), progress=True)
+        name = "LatentPolicy trained in the CGPDM"
+        report(f"LatentPolicy: {len(history.loss)} training iterations in the model; best validation success "
+               f"in the model {max(history.eval_success):.2f} (iteration {history.best_iteration})")
+        policy_path = policy.save(out_dir / "latent_policy.pt")
+    else:
+        trained = train_in_surrogate(model, task, "ppo", steps, n_envs=512, seed=seed, progress=True)
+        policy, name = SB3Policy(trained), "PPO trained in the CGPDM surrogate"
+        policy_path = out_dir / "ppo_surrogate.zip"
+        trained.save(policy_path)
+    rows = evaluate_on_true_sim({name: policy, "scripted min-jerk": "scripted", "random": "random"}, model, task,
+                                n_goals=n_goals, seed=seed + EVAL_SEED_OFFSET, in_surrogate=True)
     md_path, csv_path = write_tables(rows, task, out_dir / "agent_vs_baselines")
     report("\n" + md_path.read_text())
-    return [model_path, md_path, csv_path, save_agent_gif(model, task, policy, out_dir / "agent_true_cloth.gif", seed)]
+    gif = save_agent_gif(model, task, policy, name, out_dir / "agent_true_cloth.gif", seed + EVAL_SEED_OFFSET)
+    return [model_path, policy_path, md_path, csv_path, gif]
 
 
-def save_agent_gif(model, task, policy, path: Path, seed: int) -> Path:
-    """GIF of one true-sim episode of ``policy`` (latent observations from the filter wrapper)."""
-    from PIL import Image
-
-    from agents import LatentObservationWrapper
+def save_agent_gif(model, task, policy, name: str, path: Path, seed: int) -> Path:
+    """GIF of one true-sim episode of ``policy`` (latent observations from the filter wrapper), with the goal."""
+    from agents import LatentObservationWrapper, run_episodes
+    from agents.evaluation import eval_goals
     from cloth_gym import ClothDeadlineTransportEnv
-    from cloth_gym.utils import atomic_open
+    from cloth_gym.plotting import save_episode_gif
 
-    env = LatentObservationWrapper(ClothDeadlineTransportEnv(task=task, render_mode="rgb_array"), model)
+    seeds, goals = eval_goals(task, seed, 1)
+    env = LatentObservationWrapper(ClothDeadlineTransportEnv(task=task), model)
     try:
-        obs, _ = env.reset(seed=seed)
-        frames = [env.render()]
-        done = False
-        while not done:
-            obs, _, terminated, truncated, _ = env.step(policy(obs))
-            frames.append(env.render())
-            done = terminated or truncated
+        batch = run_episodes(env, policy, seeds, goal_offsets=goals)
+        goal_mesh = np.asarray(env.unwrapped.goal, dtype=np.float64)  # the true env's goal of that episode
     finally:
         env.close()
-    images = [Image.fromarray(frame) for frame in frames]
-    with atomic_open(path, "wb") as handle:
-        images[0].save(handle, format="GIF", save_all=True, append_images=images[1:], duration=100, loop=0)
-    return path
+    Y = batch.Ys[0]
+    dy, dz = goals[0]
+    title = (f"{name} on the true cloth: move the held edge by ΔY = {dy:+.2f} m, ΔZ = {dz:+.2f} m "
+             f"and have the cloth settled at t = {task.deadline_steps * task.dt:g} s")
+    detail = f"distance {batch.final_distance[0]:.3f} m (< {task.success_threshold}), " \
+             f"speed {batch.final_speed[0]:.3f} m/s (< {task.speed_threshold})"
+    return save_episode_gif(Y, path, dt=task.dt, goal_mesh=goal_mesh, title=title, success=batch.success[0],
+                            verdict_detail=detail)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -170,7 +188,7 @@ def main(argv: list[str] | None = None) -> None:
         written.append(save_cloth_frames(showcase, REPO_ROOT / "docs" / "cloth_frames.png"))
     written += fit_and_predict(datasets[min(datasets)], args.out_dir, args.seed)
     if args.agent_steps > 0:
-        written += train_and_evaluate_agent(args.out_dir, args.seed, args.agent_steps, args.goals)
+        written += train_and_evaluate_agent(args.out_dir, args.seed, args.agent, args.agent_steps, args.goals)
     written.append(write_summary(args.out_dir / "summary.md"))
     if args.docs:
         written.append(write_summary(REPO_ROOT / "docs" / "quickstart_output.md"))

@@ -1,0 +1,351 @@
+"""Policies trained inside the learned cloth model, judged on the true cloth: seeds, ablations, baselines,
+a learning curve against real steps and adaptation to cloths the model was not fitted on.
+
+For every training seed it collects true ``ClothDeadlineTransport-v1`` episodes (the paper's
+oscillation law and noisy min-jerk moves, ``--episodes`` of each: every real step the agents get),
+fits a ``ClothModel`` (CGPDM, held-edge frame) and trains in it:
+
+- ``LatentPolicy`` (:func:`agents.train_latent_policy`, the default recipe: per-step latent noise),
+- its ablations: one noise draw per episode, the mean dynamics (no noise), a PCALinear model
+  instead of the CGPDM,
+- PPO in the batched surrogate, as measured before this recipe and with the shaped objective
+  (deadline as termination, success bonus, per-episode noise),
+
+then evaluates every row on the same ``--goals`` seeded goals (never used in training) on the true
+sim AND inside the model (the reality gap), beside the CEM MPC in the same model, the scripted
+min-jerk move and a random policy. Rows give the mean over seeds and the per-seed values.
+``--curve`` adds success against real steps (fewer training episodes); ``--adapt`` the recipe's
+policy on heavier and stiffer cloths before and after K true episodes there (refit on them, the same
+policy trained further). Results are cached per (stage, seed) as JSON under ``--out-dir``.
+
+    OMP_NUM_THREADS=1 python scripts/policy_study.py --seeds 0 1 2 --goals 50 --curve --adapt --docs
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cloth_gym.utils import atomic_open, cli_int
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+EVAL_SEED = 1_000  # the evaluation goals' seed (agents.evaluation.eval_goals): disjoint from every training draw
+VARIANTS = {"heavier (mass 0.45 kg, +50 %)": {"mass": 0.45},
+            "stiffer (bending 300 N/m, ×1.5)": {"bending_stiffness": 300.0}}
+RECIPE = "LatentPolicy (per-step latent noise)"
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="training seeds")
+    parser.add_argument("--goals", type=cli_int(1), default=50, help="seeded true-sim evaluation goals")
+    parser.add_argument("--episodes", type=cli_int(1), default=8, help="true episodes of each kind to fit on")
+    parser.add_argument("--ppo-steps", type=cli_int(0), default=300_000, help="PPO surrogate steps (0: no PPO rows)")
+    parser.add_argument("--policy-iterations", type=cli_int(1), default=None,
+                        help="LatentPolicy training iterations (default: LatentPolicyConfig's)")
+    parser.add_argument("--curve", action="store_true", help="success vs real steps (1, 2, 4 and --episodes of each kind)")
+    parser.add_argument("--adapt", action="store_true", help="adaptation to the cloth variants")
+    parser.add_argument("--adapt-episodes", type=cli_int(1), default=8,
+                        help="K/2: true episodes of each kind collected on the new cloth")
+    parser.add_argument("--workers", type=cli_int(1), default=1, help="processes (one seed each)")
+    parser.add_argument("--out-dir", type=Path, default=REPO_ROOT / "outputs" / "policy_study")
+    parser.add_argument("--docs", action="store_true", help="also write docs/policy_study.* and the curve figure")
+    return parser.parse_args(argv)
+
+
+# ---------------------------------------------------------------------------------------- building blocks
+def _task() -> Any:
+    from cloth_gym import DeadlineTransportTask
+
+    return DeadlineTransportTask()
+
+
+def _collect(seed: int, n_each: int, cloth: dict[str, float] | None = None) -> Any:
+    from agents import initial_episodes
+    from cloth_gym import ClothDeadlineTransportEnv
+    from cloth_gym.sim import ClothConfig
+
+    env = ClothDeadlineTransportEnv(task=_task(), config=ClothConfig(**(cloth or {})))
+    try:
+        return initial_episodes(env, n_each, seed=seed)
+    finally:
+        env.close()
+
+
+def _policy_config(seed: int, args: argparse.Namespace, **overrides: Any) -> Any:
+    from agents.latent_policy import LatentPolicyConfig
+
+    if args.policy_iterations is not None:
+        overrides.setdefault("iterations", args.policy_iterations)
+    return LatentPolicyConfig(seed=seed, **overrides)
+
+
+def _evaluate(policies: dict[str, Any], model: Any, args: argparse.Namespace, n_goals: int | None = None,
+              cloth: dict[str, float] | None = None) -> list[dict[str, Any]]:
+    from agents.evaluation import evaluate_on_true_sim
+
+    return evaluate_on_true_sim(policies, model, _task(), n_goals=n_goals or args.goals, seed=EVAL_SEED,
+                                progress=False, in_surrogate=model is not None, cloth=cloth)
+
+
+def _timed(fn: Callable[[], Any]) -> tuple[Any, float]:
+    start = time.process_time()
+    out = fn()
+    return out, time.process_time() - start
+
+
+# ---------------------------------------------------------------------------------------- stages
+def main_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
+    """The table's rows for one training seed (see the module docstring); saves the model and the
+    recipe's policy (``seed{s}_model.pt`` / ``seed{s}_policy.pt``) for the adaptation stage."""
+    from agents import SB3Policy, fit_cloth_model, mpc_agent, train_in_surrogate
+    from agents.latent_policy import train_latent_policy
+
+    task = _task()
+    data = _collect(seed, args.episodes)
+    model, fit_s = _timed(lambda: fit_cloth_model(data.Ys, data.Us, seed=seed))
+    pca = fit_cloth_model(data.Ys, data.Us, kind="pca", seed=seed)
+    policies: dict[str, Any] = {}
+    train_cpu: dict[str, float] = {}
+    variants = {RECIPE: (model, {}),
+                "ablation: one noise draw per episode": (model, {"noise_mode": "episode"}),
+                "ablation: mean dynamics (no noise)": (model, {"latent_noise": 0.0}),
+                "ablation: PCALinear model instead of the CGPDM": (pca, {})}
+    for name, (inner, overrides) in variants.items():
+        (policy, _), train_cpu[name] = _timed(lambda: train_latent_policy(inner, task, _policy_config(seed, args,
+                                                                                                      **overrides)))
+        policies[name] = (policy, inner)
+    model.save(args.out_dir / f"seed{seed}_model.pt")
+    policies[RECIPE][0].save(args.out_dir / f"seed{seed}_policy.pt")
+    if args.ppo_steps:
+        ppo = {"PPO as before (per-step noise, bootstrapped deadline)": {},
+               "PPO, shaped (deadline terminates, success bonus 1, per-episode noise)":
+                   {"noise": "episode", "bootstrap_deadline": False, "success_bonus": 1.0}}
+        for name, options in ppo.items():
+            agent, train_cpu[name] = _timed(lambda: train_in_surrogate(model, task, "ppo", args.ppo_steps,
+                                                                       n_envs=512, seed=seed, **options))
+            policies[name] = (SB3Policy(agent), model)
+    policies["CEM MPC in the CGPDM (planning every step)"] = (mpc_agent(model, task, seed=seed), model)
+    rows = []
+    for name, (policy, inner) in policies.items():
+        row = _evaluate({name: policy}, inner, args)[0]
+        row["train_cpu_s"] = train_cpu.get(name, float("nan"))
+        rows.append(row)
+    rows += _evaluate({"scripted min-jerk": "scripted", "random": "random"}, None, args)
+    return {"seed": seed, "real_steps": data.n_steps, "fit_cpu_s": fit_s, "rows": rows}
+
+
+def curve_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
+    """The recipe's true-sim success against the real steps it was given."""
+    from agents import fit_cloth_model
+    from agents.latent_policy import train_latent_policy
+
+    points = []
+    for n_each in sorted({1, 2, 4, args.episodes}):
+        data = _collect(seed, n_each)
+        model = fit_cloth_model(data.Ys, data.Us, seed=seed)
+        policy, _ = train_latent_policy(model, _task(), _policy_config(seed, args))
+        row = _evaluate({RECIPE: policy}, model, args)[0]
+        points.append({"real_steps": data.n_steps, "success": row["success"], "final_distance_m": row["final_distance_m"],
+                       "final_speed_mps": row["final_speed_mps"], "surrogate_success": row["surrogate_success"]})
+    return {"seed": seed, "points": points}
+
+
+def adapt_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
+    """The nominal recipe policy on each cloth variant, before and after K true episodes there."""
+    from agents import ClothModel, fit_cloth_model
+    from agents.latent_policy import LatentPolicy, train_latent_policy
+
+    task = _task()
+    model = ClothModel.load(args.out_dir / f"seed{seed}_model.pt")  # written by main_stage
+    policy = LatentPolicy.load(args.out_dir / f"seed{seed}_policy.pt")
+    out = []
+    for name, cloth in VARIANTS.items():
+        before = _evaluate({"before": policy}, model, args, cloth=cloth)[0]
+        new = _collect(seed + 500, args.adapt_episodes, cloth)
+        refit = fit_cloth_model(new.Ys, new.Us, seed=seed)
+        adapted, _ = train_latent_policy(refit, task, _policy_config(seed, args, iterations=100),
+                                         policy=_copy(policy))
+        after = _evaluate({"after": adapted}, refit, args, cloth=cloth)[0]
+        out.append({"variant": name, "K": len(new.Us), "K_real_steps": new.n_steps,
+                    "before": before["success"], "before_distance_m": before["final_distance_m"],
+                    "before_speed_mps": before["final_speed_mps"], "after": after["success"],
+                    "after_distance_m": after["final_distance_m"], "after_speed_mps": after["final_speed_mps"]})
+    return {"seed": seed, "variants": out}
+
+
+def _copy(policy: Any) -> Any:
+    from agents.latent_policy import LatentPolicy
+
+    clone = LatentPolicy(policy.obs_dim, policy.action_dim, policy.hidden, policy.max_delta, policy.obs_mean,
+                         policy.obs_std)
+    clone.load_state(policy.state())
+    return clone
+
+
+STAGES = {"main": main_stage, "curve": curve_stage, "adapt": adapt_stage}
+
+
+def run_seed(seed: int, stages: list[str], args: argparse.Namespace) -> list[dict[str, Any]]:
+    """The stages of one seed in order (adaptation reuses the main stage's model and policy)."""
+    return [run_cached(stage, seed, args) for stage in stages]
+
+
+def run_cached(stage: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
+    """A stage's result for one seed, from ``out_dir/stage_seed.json`` when it exists (atomic writes)."""
+    import torch
+
+    torch.set_num_threads(1)
+    path = args.out_dir / f"{stage}_seed{seed}.json"
+    if path.exists():
+        return json.loads(path.read_text())
+    result = STAGES[stage](seed, args)
+    with atomic_open(path, "w") as handle:
+        json.dump(result, handle, indent=1)
+    return result
+
+
+# ---------------------------------------------------------------------------------------- reports
+def table(results: list[dict[str, Any]], sac: dict[str, Any] | None) -> tuple[str, list[dict[str, Any]]]:
+    """Markdown and CSV rows: mean over seeds, the spread, the reality gap, cost."""
+    names = [row["controller"] for row in results[0]["rows"]]
+    seeds = [r["seed"] for r in results]
+    lines = ["| controller | true-sim success, mean over seeds (min–max) | per seed | final distance (m) | "
+             "final speed (m/s) | in the model: success / speed (m/s) | real steps | training CPU (s) |",
+             "|---|---|---|---|---|---|---|---|"]
+    out = []
+    for name in names:
+        rows = [next(row for row in r["rows"] if row["controller"] == name) for r in results]
+        success = np.array([row["success"] for row in rows])
+        dist = np.mean([row["final_distance_m"] for row in rows])
+        speed = np.mean([row["final_speed_mps"] for row in rows])
+        s_success = np.mean([row.get("surrogate_success", np.nan) for row in rows])
+        s_speed = np.mean([row.get("surrogate_final_speed_mps", np.nan) for row in rows])
+        cpu = np.mean([row.get("train_cpu_s", np.nan) for row in rows])
+        steps = results[0]["real_steps"] if name not in ("scripted min-jerk", "random") else 0
+        gap = "–" if np.isnan(s_success) else f"{s_success:.2f} / {s_speed:.3f}"
+        lines.append(f"| {name} | **{success.mean():.2f}** ({success.min():.2f}–{success.max():.2f}) | "
+                     f"{' / '.join(f'{v:.2f}' for v in success)} | {dist:.3f} | {speed:.3f} | {gap} | {steps} | "
+                     f"{'–' if np.isnan(cpu) else f'{cpu:.0f}'} |")
+        out.append({"controller": name, "success_mean": success.mean(), "success_min": success.min(),
+                    "success_max": success.max(), **{f"success_seed{s}": v for s, v in zip(seeds, success)},
+                    "final_distance_m": dist, "final_speed_mps": speed, "surrogate_success": s_success,
+                    "surrogate_final_speed_mps": s_speed, "real_steps": steps, "train_cpu_s": cpu})
+    if sac is not None:
+        lines.append(f"| SAC on the true sim (docs/compare_agents.csv, one seed, its own 50 goals) | "
+                     f"{float(sac['success']):.2f} | – | {float(sac['final_distance_m']):.3f} | "
+                     f"{float(sac['final_speed_mps']):.3f} | – | {sac['real_steps']} | – |")
+    return "\n".join(lines) + "\n", out
+
+
+def sac_row() -> dict[str, Any] | None:
+    path = REPO_ROOT / "docs" / "compare_agents.csv"
+    if not path.exists():
+        return None
+    with path.open() as handle:
+        for row in csv.DictReader(handle):
+            if row["controller"].startswith("SAC on the true sim"):
+                steps = row["controller"].split("(")[-1].split(" real")[0]
+                return {**row, "real_steps": steps}
+    return None
+
+
+def plot_curve(curves: list[dict[str, Any]], path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    steps = [p["real_steps"] for p in curves[0]["points"]]
+    success = np.array([[p["success"] for p in c["points"]] for c in curves])
+    ax.plot(steps, success.mean(0), "o-", color="C0", label=f"{RECIPE}, mean of {len(curves)} seeds")
+    ax.fill_between(steps, success.min(0), success.max(0), color="C0", alpha=0.2, label="min–max over seeds")
+    sac_curve = REPO_ROOT / "docs" / "curves.json"
+    if sac_curve.exists():
+        sac = json.loads(sac_curve.read_text()).get("SAC on the true sim", [])
+        if sac:
+            ax.plot([p["real_steps"] for p in sac], [p["success_rate"] for p in sac], "s--", color="C3",
+                    label="SAC on the true sim (docs/curves.json, one seed, 10 goals)")
+    ax.set_xscale("log")
+    ax.set_xlabel("real (true-sim) steps used for training")
+    ax.set_ylabel("true-sim success rate")
+    ax.set_ylim(-0.03, 1.03)
+    ax.set_title("ClothDeadlineTransport-v1: success on held-out goals vs real steps")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    with atomic_open(path, "wb") as handle:
+        fig.savefig(handle, format="png", dpi=110)
+    plt.close(fig)
+    return path
+
+
+def adapt_table(adapts: list[dict[str, Any]]) -> str:
+    lines = ["| cloth | K true episodes (real steps) | success before, mean (per seed) | after | "
+             "final speed before → after (m/s) |", "|---|---|---|---|---|"]
+    for i, variant in enumerate(adapts[0]["variants"]):
+        runs = [a["variants"][i] for a in adapts]
+        before, after = np.array([r["before"] for r in runs]), np.array([r["after"] for r in runs])
+        lines.append(f"| {variant['variant']} | {variant['K']} ({variant['K_real_steps']}) | {before.mean():.2f} "
+                     f"({' / '.join(f'{v:.2f}' for v in before)}) | {after.mean():.2f} "
+                     f"({' / '.join(f'{v:.2f}' for v in after)}) | "
+                     f"{np.mean([r['before_speed_mps'] for r in runs]):.3f} → "
+                     f"{np.mean([r['after_speed_mps'] for r in runs]):.3f} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(argv)
+    args.out_dir.mkdir(parents=True, exist_ok=True)
+    stages = ["main"] + (["curve"] if args.curve else []) + (["adapt"] if args.adapt else [])
+    n = len(args.seeds)
+    if args.workers > 1:
+        with ProcessPoolExecutor(min(args.workers, n)) as pool:
+            per_seed = list(pool.map(run_seed, args.seeds, [stages] * n, [args] * n))
+    else:
+        per_seed = [run_seed(seed, stages, args) for seed in args.seeds]
+    by_stage = {stage: [results[i] for results in per_seed] for i, stage in enumerate(stages)}
+    md, rows = table(by_stage["main"], sac_row())
+    report = [f"Deadline transport (`ClothDeadlineTransport-v1`), {args.goals} seeded goals never used in training "
+              f"(evaluation seed {EVAL_SEED}), training seeds {args.seeds}; every agent in the same seed's model, "
+              f"fitted on {by_stage['main'][0]['real_steps']} real steps ({args.episodes} oscillation + "
+              f"{args.episodes} noisy min-jerk episodes). \"In the model\": the same policy on the same goals inside "
+              "the learned model (mean dynamics).\n", md]
+    if "curve" in by_stage:
+        report += ["\nSuccess against real steps (the recipe, fewer training episodes):\n",
+                   "| real steps | " + " | ".join(f"seed {c['seed']}" for c in by_stage["curve"]) + " | mean |",
+                   "|---|" + "---|" * (len(by_stage["curve"]) + 1)]
+        for i, point in enumerate(by_stage["curve"][0]["points"]):
+            values = [c["points"][i]["success"] for c in by_stage["curve"]]
+            report.append(f"| {point['real_steps']} | " + " | ".join(f"{v:.2f}" for v in values)
+                          + f" | {np.mean(values):.2f} |")
+        report.append("")
+    if "adapt" in by_stage:
+        report += ["\nAdaptation: the recipe's policy trained on the default cloth, on a cloth its model was not "
+                   "fitted on, before and after K true episodes there (refit on them; the same policy trained "
+                   "100 iterations further):\n", adapt_table(by_stage["adapt"])]
+    text = "\n".join(report)
+    print(text)
+    targets = [args.out_dir] + ([REPO_ROOT / "docs"] if args.docs else [])
+    for folder in targets:
+        with atomic_open(folder / "policy_study.md", "w") as handle:
+            handle.write(text)
+        with atomic_open(folder / "policy_study.csv", "w") as handle:
+            writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
+        if "curve" in by_stage:
+            plot_curve(by_stage["curve"], folder / "learning_curves.png")
+
+
+if __name__ == "__main__":
+    main()
