@@ -167,3 +167,25 @@ def write_tables(rows: list[dict[str, Any]], task: Any, stem: str | Path) -> tup
         writer.writeheader()
         writer.writerows(rows)
     return md, csv_path
+
+
+def save_policy_gif(policy: Any, model: Any, task: Any, name: str, path: str | Path, seed: int = 0) -> Path:
+    """A real-time GIF of ``policy`` on the first evaluation goal of ``seed`` (:func:`eval_goals`) on the
+    true cloth, through the latent filter: the goal mesh, time, distance, speed and the verdict
+    (:func:`cloth_gym.plotting.save_episode_gif`). ``name`` titles it. Returns the path."""
+    from cloth_gym.plotting import save_episode_gif
+
+    seeds, goals = eval_goals(task, seed, 1)
+    env = LatentObservationWrapper(ClothDeadlineTransportEnv(task=task), model)
+    try:
+        batch = run_episodes(env, policy, seeds, goal_offsets=goals)
+        goal_mesh = np.asarray(env.unwrapped.goal, dtype=np.float64)  # the true env's goal of that episode
+    finally:
+        env.close()
+    dy, dz = goals[0]
+    title = (f"{name} on the true cloth: move the held edge by ΔY = {dy:+.2f} m, ΔZ = {dz:+.2f} m "
+             f"and have the cloth settled at t = {task.deadline_steps * task.dt:g} s")
+    detail = (f"distance {batch.final_distance[0]:.3f} m (< {task.success_threshold}), "
+              f"speed {batch.final_speed[0]:.3f} m/s (< {task.speed_threshold})")
+    return save_episode_gif(batch.Ys[0], path, dt=task.dt, goal_mesh=goal_mesh, title=title,
+                            success=batch.success[0], verdict_detail=detail)

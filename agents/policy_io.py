@@ -30,7 +30,7 @@ import torch
 
 from cloth_gym.utils import atomic_open, check_path
 
-__all__ = ["POLICY_FORMAT", "load_policy", "save_policy"]
+__all__ = ["POLICY_FORMAT", "load_agent", "load_policy", "save_policy"]
 
 POLICY_FORMAT = "agents.policy"
 _POLICY_VERSION = 1
@@ -180,3 +180,20 @@ def _load_weights(policy: Any, state: Any) -> None:
         if tensor.is_floating_point() and not torch.isfinite(tensor).all():
             raise ValueError(f"state_dict[{key!r}] is not finite")
     policy.load_state_dict(state, strict=True)
+
+
+def load_agent(path: str | os.PathLike) -> Any:
+    """A runnable policy ``obs -> action (m)`` from either file the project writes for agents: a
+    :class:`agents.latent_policy.LatentPolicy` file or an SB3 policy file of :func:`save_policy`
+    (wrapped in :class:`agents.sb3.SB3Policy`). Neither unpickles code; ValueError names the file."""
+    from agents.latent_policy import LatentPolicy
+    from agents.sb3 import SB3Policy
+
+    try:
+        return LatentPolicy.load(path)
+    except ValueError as latent_error:
+        try:
+            return SB3Policy(load_policy(path))
+        except ValueError as sb3_error:
+            raise ValueError(f"{str(path)!r} is neither a LatentPolicy file ({latent_error}) nor an SB3 policy "
+                             f"file ({sb3_error})") from None

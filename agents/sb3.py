@@ -12,6 +12,7 @@ Both are seeded; ``progress=True`` shows a tqdm bar over the training steps.
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -46,12 +47,13 @@ def default_hyperparameters(algo: str, n_envs: int, episode_steps: int) -> dict[
 def train_in_surrogate(model: Any, task: Any = None, algo: str = "ppo", total_steps: int = 200_000,
                        n_envs: int = 256, stochastic: bool = True, seed: int = 0, progress: bool = False,
                        noise: str | None = None, bootstrap_deadline: bool = True, success_bonus: float = 0.0,
-                       **hyperparameters: Any) -> Any:
+                       csv_log: str | Path | None = None, **hyperparameters: Any) -> Any:
     """Train an SB3 ``algo`` in ``n_envs`` batched surrogate envs for ``total_steps`` surrogate steps.
 
     ``noise`` picks the latent noise of the training envs (:data:`agents.surrogate.NOISE_MODES`;
     default ``"step"`` when ``stochastic`` else ``"mean"``); ``bootstrap_deadline`` and
-    ``success_bonus`` shape the objective (:class:`agents.VecCGPDMSurrogate`). Extra keyword
+    ``success_bonus`` shape the objective (:class:`agents.VecCGPDMSurrogate`). ``csv_log``: a folder
+    for SB3's ``progress.csv`` (``tensorboard_log=DIR``, an SB3 argument, works too). Extra keyword
     arguments override :func:`default_hyperparameters`. Returns the SB3 model.
     """
     cls = _algo_class(algo)
@@ -61,8 +63,20 @@ def train_in_surrogate(model: Any, task: Any = None, algo: str = "ppo", total_st
     vec.seed(seed)
     kwargs = {**default_hyperparameters(algo, n_envs, vec.core.episode_steps), **hyperparameters}
     agent = cls("MlpPolicy", vec, seed=seed, verbose=0, device="cpu", **kwargs)
+    _csv_logger(agent, csv_log)
     agent.learn(total_timesteps=int(total_steps), callback=_progress(progress, total_steps, f"{algo.upper()} in the surrogate"))
     return agent
+
+
+def _csv_logger(agent: Any, folder: str | Path | None) -> None:
+    """Send SB3's training statistics to ``folder/progress.csv`` (and TensorBoard when the agent has
+    ``tensorboard_log``); nothing when ``folder`` is None."""
+    if folder is None:
+        return
+    from stable_baselines3.common.logger import configure
+
+    formats = ["csv"] + (["tensorboard"] if agent.tensorboard_log else [])
+    agent.set_logger(configure(str(folder), formats))
 
 
 def _progress(enabled: bool, total: int, desc: str) -> Any:

@@ -96,9 +96,10 @@ def _evaluate(policies: dict[str, Any], model: Any, args: argparse.Namespace, n_
                                 progress=False, in_surrogate=model is not None, cloth=cloth)
 
 
-def _timed(fn: Callable[[], Any]) -> tuple[Any, float]:
+def _timed(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> tuple[Any, float]:
+    """``fn(*args, **kwargs)`` and the CPU seconds it took."""
     start = time.process_time()
-    out = fn()
+    out = fn(*args, **kwargs)
     return out, time.process_time() - start
 
 
@@ -111,7 +112,7 @@ def main_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
 
     task = _task()
     data = _collect(seed, args.episodes)
-    model, fit_s = _timed(lambda: fit_cloth_model(data.Ys, data.Us, seed=seed))
+    model, fit_s = _timed(fit_cloth_model, data.Ys, data.Us, seed=seed)
     pca = fit_cloth_model(data.Ys, data.Us, kind="pca", seed=seed)
     policies: dict[str, Any] = {}
     train_cpu: dict[str, float] = {}
@@ -120,8 +121,8 @@ def main_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
                 "ablation: mean dynamics (no noise)": (model, {"latent_noise": 0.0}),
                 "ablation: PCALinear model instead of the CGPDM": (pca, {})}
     for name, (inner, overrides) in variants.items():
-        (policy, _), train_cpu[name] = _timed(lambda: train_latent_policy(inner, task, _policy_config(seed, args,
-                                                                                                      **overrides)))
+        (policy, _), train_cpu[name] = _timed(train_latent_policy, inner, task,
+                                              _policy_config(seed, args, **overrides))
         policies[name] = (policy, inner)
     model.save(args.out_dir / f"seed{seed}_model.pt")
     policies[RECIPE][0].save(args.out_dir / f"seed{seed}_policy.pt")
@@ -130,8 +131,8 @@ def main_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
                "PPO, shaped (deadline terminates, success bonus 1, per-episode noise)":
                    {"noise": "episode", "bootstrap_deadline": False, "success_bonus": 1.0}}
         for name, options in ppo.items():
-            agent, train_cpu[name] = _timed(lambda: train_in_surrogate(model, task, "ppo", args.ppo_steps,
-                                                                       n_envs=512, seed=seed, **options))
+            agent, train_cpu[name] = _timed(train_in_surrogate, model, task, "ppo", args.ppo_steps,
+                                            n_envs=512, seed=seed, **options)
             policies[name] = (SB3Policy(agent), model)
     policies["CEM MPC in the CGPDM (planning every step)"] = (mpc_agent(model, task, seed=seed), model)
     rows = []
@@ -269,12 +270,14 @@ def plot_curve(curves: list[dict[str, Any]], path: Path) -> Path:
     success = np.array([[p["success"] for p in c["points"]] for c in curves])
     ax.plot(steps, success.mean(0), "o-", color="C0", label=f"{RECIPE}, mean of {len(curves)} seeds")
     ax.fill_between(steps, success.min(0), success.max(0), color="C0", alpha=0.2, label="min–max over seeds")
-    sac_curve = REPO_ROOT / "docs" / "curves.json"
-    if sac_curve.exists():
-        sac = json.loads(sac_curve.read_text()).get("SAC on the true sim", [])
-        if sac:
-            ax.plot([p["real_steps"] for p in sac], [p["success_rate"] for p in sac], "s--", color="C3",
-                    label="SAC on the true sim (docs/curves.json, one seed, 10 goals)")
+    others = REPO_ROOT / "docs" / "curves.json"  # written by scripts/compare_agents.py (one seed, 10 goals)
+    if others.exists():
+        curves_json = json.loads(others.read_text())
+        for key, style, color in (("SAC on the true sim", "s--", "C3"), ("model-based (CGPDM + CEM MPC)", "^:", "C2")):
+            points = curves_json.get(key, [])
+            if points:
+                ax.plot([p["real_steps"] for p in points], [p["success_rate"] for p in points], style, color=color,
+                        label=f"{key} (docs/curves.json: one seed, 10 goals)")
     ax.set_xscale("log")
     ax.set_xlabel("real (true-sim) steps used for training")
     ax.set_ylabel("true-sim success rate")

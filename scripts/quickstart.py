@@ -120,7 +120,7 @@ EVAL_SEED_OFFSET = 1_000  # evaluation goals come from seed + 1000: never the tr
 def train_and_evaluate_agent(out_dir: Path, seed: int, agent: str, steps: int, n_goals: int) -> list[Path]:
     """Fit the cloth model on true deadline-transport episodes, train a policy in it, judge it on the true sim."""
     from agents import SB3Policy, evaluate_on_true_sim, fit_cloth_model, initial_episodes, train_in_surrogate
-    from agents.evaluation import write_tables
+    from agents.evaluation import save_policy_gif, write_tables
     from agents.latent_policy import LatentPolicyConfig, train_latent_policy
     from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask
 
@@ -149,32 +149,8 @@ def train_and_evaluate_agent(out_dir: Path, seed: int, agent: str, steps: int, n
                                 n_goals=n_goals, seed=seed + EVAL_SEED_OFFSET, in_surrogate=True)
     md_path, csv_path = write_tables(rows, task, out_dir / "agent_vs_baselines")
     report("\n" + md_path.read_text())
-    gif = save_agent_gif(model, task, policy, name, out_dir / "agent_true_cloth.gif", seed + EVAL_SEED_OFFSET)
+    gif = save_policy_gif(policy, model, task, name, out_dir / "agent_true_cloth.gif", seed + EVAL_SEED_OFFSET)
     return [model_path, policy_path, md_path, csv_path, gif]
-
-
-def save_agent_gif(model, task, policy, name: str, path: Path, seed: int) -> Path:
-    """GIF of one true-sim episode of ``policy`` (latent observations from the filter wrapper), with the goal."""
-    from agents import LatentObservationWrapper, run_episodes
-    from agents.evaluation import eval_goals
-    from cloth_gym import ClothDeadlineTransportEnv
-    from cloth_gym.plotting import save_episode_gif
-
-    seeds, goals = eval_goals(task, seed, 1)
-    env = LatentObservationWrapper(ClothDeadlineTransportEnv(task=task), model)
-    try:
-        batch = run_episodes(env, policy, seeds, goal_offsets=goals)
-        goal_mesh = np.asarray(env.unwrapped.goal, dtype=np.float64)  # the true env's goal of that episode
-    finally:
-        env.close()
-    Y = batch.Ys[0]
-    dy, dz = goals[0]
-    title = (f"{name} on the true cloth: move the held edge by ΔY = {dy:+.2f} m, ΔZ = {dz:+.2f} m "
-             f"and have the cloth settled at t = {task.deadline_steps * task.dt:g} s")
-    detail = f"distance {batch.final_distance[0]:.3f} m (< {task.success_threshold}), " \
-             f"speed {batch.final_speed[0]:.3f} m/s (< {task.speed_threshold})"
-    return save_episode_gif(Y, path, dt=task.dt, goal_mesh=goal_mesh, title=title, success=batch.success[0],
-                            verdict_detail=detail)
 
 
 def main(argv: list[str] | None = None) -> None:

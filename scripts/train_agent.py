@@ -1,13 +1,20 @@
-"""Fit (or load) a cloth model, train an SB3 agent in the batched surrogate, judge it on the true sim.
+"""Fit (or load) a cloth model, train an agent in it, judge it on the true sim (and inside the model).
 
 1. Collects ``--train-episodes`` true deadline-transport episodes of each kind (the paper's
    oscillation law, noisy min-jerk moves) and fits a ClothModel (``--inner cgpdm`` or ``pca``), or
    loads ``--model``;
-2. trains PPO or SAC (``--algo``) for ``--steps`` surrogate steps in ``--n-envs`` batched envs;
+2. trains ``--algo latent`` (a :class:`agents.LatentPolicy`, back-propagation through the model:
+   ``--iterations``), or PPO / SAC in ``--n-envs`` batched surrogate envs for ``--steps`` steps
+   (``--noise``, ``--no-bootstrap-deadline``, ``--success-bonus`` shape their objective; SB3's
+   logs with ``--tensorboard-log DIR`` and/or ``--csv-log DIR``);
 3. evaluates it on the true sim through the latent filter wrapper, beside the scripted min-jerk
-   move and a random policy, on ``--goals`` seeded goals; prints and writes the table.
+   move and a random policy, on ``--goals`` seeded goals that training never saw (evaluation seed
+   ``--seed`` + 1000), and inside the model on the same goals (the reality gap); prints and writes
+   the table. The agent is saved where ``scripts/evaluate_agent.py`` reads it (``agent.pt``: weights
+   and settings, no pickle; SB3 agents also as SB3's own ``.zip`` for further training with SB3).
 
-    OMP_NUM_THREADS=1 python scripts/train_agent.py --algo ppo --steps 300000 --goals 50
+    OMP_NUM_THREADS=1 python scripts/train_agent.py --goals 50                     # LatentPolicy
+    OMP_NUM_THREADS=1 python scripts/train_agent.py --algo ppo --steps 300000 --csv-log outputs/ppo_logs
 """
 
 from __future__ import annotations
@@ -19,8 +26,11 @@ from pathlib import Path
 import torch
 
 from agents.evaluation import SCRIPTED, evaluate_on_true_sim, markdown_table, write_tables
+from agents.latent_policy import LatentPolicyConfig, train_latent_policy
 from agents.mbrl import fit_cloth_model, initial_episodes
+from agents.policy_io import save_policy
 from agents.sb3 import SB3Policy, train_in_surrogate
+from agents.surrogate import NOISE_MODES
 from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask
 from cloth_gym.utils import cli_int
 
@@ -29,8 +39,19 @@ REPO_ROOT = Path(__file__).resolve().parent.parent
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--algo", choices=["ppo", "sac"], default="ppo")
-    parser.add_argument("--steps", type=int, default=300_000, help="surrogate steps of training")
+    parser.add_argument("--algo", choices=["latent", "ppo", "sac"], default="latent",
+                        help="latent: LatentPolicy trained through the model (default); ppo/sac: SB3 in the surrogate")
+    parser.add_argument("--iterations", type=int, default=LatentPolicyConfig.iterations,
+                        help="LatentPolicy training iterations (--algo latent)")
+    parser.add_argument("--steps", type=int, default=300_000, help="surrogate steps of training (ppo/sac)")
+    parser.add_argument("--noise", choices=list(NOISE_MODES), default=None,
+                        help="latent noise of the SB3 training envs (default: step, or mean with "
+                             "--deterministic-surrogate)")
+    parser.add_argument("--no-bootstrap-deadline", action="store_true",
+                        help="SB3: the deadline terminates the episode (no value bootstrapped past it)")
+    parser.add_argument("--success-bonus", type=float, default=0.0, help="SB3: reward bonus on a successful final step")
+    parser.add_argument("--tensorboard-log", type=Path, default=None, help="SB3 TensorBoard log folder (needs tensorboard)")
+    parser.add_argument("--csv-log", type=Path, default=None, help="SB3 CSV log folder (progress.csv)")
     parser.add_argument("--n-envs", type=int, default=512, help="batched surrogate envs")
     parser.add_argument("--goals", type=cli_int(1), default=50,
                         help="seeded true-sim evaluation goals (>= 1; checked before training)")
@@ -62,16 +83,61 @@ def main(argv: list[str] | None = None) -> list[dict]:
         print(f"fitted a {args.inner} ClothModel on {len(data.Us)} true episodes ({data.n_steps} steps) "
               f"in {time.perf_counter() - start:.0f} s")
     start = time.perf_counter()
-    agent = train_in_surrogate(model, task, args.algo, args.steps, n_envs=args.n_envs,
-                               stochastic=not args.deterministic_surrogate, seed=args.seed, progress=True)
-    print(f"trained {args.algo.upper()} for {args.steps} surrogate steps in {time.perf_counter() - start:.0f} s")
-    agent.save(args.out_dir / f"{args.algo}_{args.inner}.zip")
-    rows = evaluate_on_true_sim({f"{args.algo.upper()} in the {args.inner} surrogate": SB3Policy(agent),
-                                 "scripted min-jerk": SCRIPTED, "random": "random"},
-                                model, task, n_goals=args.goals, seed=args.seed)
+    if args.algo == "latent":
+        policy, history = train_latent_policy(model, task, LatentPolicyConfig(iterations=args.iterations,
+                                                                              seed=args.seed), progress=True)
+        print(f"trained a LatentPolicy for {args.iterations} iterations in {time.perf_counter() - start:.0f} s "
+              f"(best validation success in the model {max(history.eval_success):.2f})")
+        policy.save(args.out_dir / "agent.pt")
+        write_history(history, args.out_dir / "training_history.csv")
+        name = f"LatentPolicy in the {args.inner} model"
+    else:
+        agent = train_in_surrogate(model, task, args.algo, args.steps, n_envs=args.n_envs,
+                                   stochastic=not args.deterministic_surrogate, seed=args.seed, progress=True,
+                                   noise=args.noise, bootstrap_deadline=not args.no_bootstrap_deadline,
+                                   success_bonus=args.success_bonus, **sb3_logging(args))
+        print(f"trained {args.algo.upper()} for {args.steps} surrogate steps in {time.perf_counter() - start:.0f} s")
+        agent.save(args.out_dir / f"{args.algo}_{args.inner}.zip")  # SB3's own format (pickle: trusted use only)
+        save_policy(agent, args.out_dir / "agent.pt")
+        policy, name = SB3Policy(agent), f"{args.algo.upper()} in the {args.inner} surrogate"
+    rows = evaluate_on_true_sim({name: policy, "scripted min-jerk": SCRIPTED, "random": "random"},
+                                model, task, n_goals=args.goals, seed=args.seed + EVAL_SEED_OFFSET, in_surrogate=True)
     print("\n" + markdown_table(rows, task))
     write_tables(rows, task, args.out_dir / f"train_agent_{args.algo}_{args.inner}")
     return rows
+
+
+EVAL_SEED_OFFSET = 1_000  # evaluation goals from seed + 1000: never the training's goals
+
+
+def sb3_logging(args: argparse.Namespace) -> dict:
+    """SB3 keyword arguments for the requested logs (``tensorboard_log``; CSV through SB3's logger)."""
+    kwargs: dict = {}
+    if args.tensorboard_log is not None:
+        try:
+            import tensorboard  # noqa: F401
+        except ImportError:
+            raise SystemExit("--tensorboard-log needs the tensorboard package: pip install tensorboard") from None
+        kwargs["tensorboard_log"] = str(args.tensorboard_log)
+    if args.csv_log is not None:
+        kwargs["csv_log"] = args.csv_log
+    return kwargs
+
+
+def write_history(history, path: Path) -> Path:
+    """The LatentPolicy's training loss per iteration and its validation points, as CSV (atomic)."""
+    import csv
+
+    from cloth_gym.utils import atomic_open
+
+    validation = dict(zip(history.eval_iteration, zip(history.eval_success, history.eval_cost)))
+    with atomic_open(path, "w") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(["iteration", "training_loss", "validation_success_in_model", "validation_cost_in_model"])
+        for i in range(len(history.loss) + 1):
+            success, cost = validation.get(i, ("", ""))
+            writer.writerow([i, history.loss[i - 1] if i else "", success, cost])
+    return path
 
 
 if __name__ == "__main__":

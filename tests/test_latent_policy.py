@@ -171,7 +171,7 @@ def test_deadline_as_termination_and_success_bonus_in_the_vec_env():
     shaped = VecCGPDMSurrogate(model, n_envs=2, task=TASK, seed=0, bootstrap_deadline=False, success_bonus=5.0)
     for vec in (plain, shaped):
         vec.reset()
-    for t in range(TASK.episode_steps):
+    for _ in range(TASK.episode_steps):
         out = [vec.step(np.zeros((2, 2), dtype=np.float32)) for vec in (plain, shaped)]
     (_, r0, d0, i0), (_, r1, d1, i1) = out
     assert d0.all() and d1.all()
@@ -219,3 +219,24 @@ def test_policy_route_of_the_loop_checkpoints_the_policy_and_resumes_to_the_same
         MBRLConfig(agent="dreamer")
     with pytest.raises(ValueError, match="seed"):
         MBRLConfig(agent="policy", policy={"seed": 1})
+
+
+def test_train_agent_then_evaluate_agent_scripts_round_trip(tmp_path):
+    """The README's next steps at tiny sizes: train_agent writes agent.pt, evaluate_agent reads it back."""
+    from tests.test_scripts import load_script
+
+    train = load_script("train_agent")
+    rows = train.main(["--algo", "latent", "--iterations", "2", "--goals", "1", "--train-episodes", "1",
+                       "--inner", "pca", "--out-dir", str(tmp_path)])
+    assert rows[0]["controller"].startswith("LatentPolicy") and "surrogate_success" in rows[0]
+    assert (tmp_path / "training_history.csv").read_text().startswith("iteration,training_loss")
+    evaluate = load_script("evaluate_agent")
+    again = evaluate.main(["--model", str(tmp_path / "model_pca.pt"), "--agent", str(tmp_path / "agent.pt"),
+                           "--goals", "1", "--seed", str(0 + train.EVAL_SEED_OFFSET), "--out-dir", str(tmp_path)])
+    assert again[0]["success"] == rows[0]["success"]
+    assert again[0]["final_distance_m"] == pytest.approx(rows[0]["final_distance_m"], rel=1e-9)
+    assert (tmp_path / "agent_true_cloth.gif").stat().st_size > 0
+    ppo = train.main(["--algo", "ppo", "--steps", "40", "--n-envs", "2", "--goals", "1", "--train-episodes", "1",
+                      "--inner", "pca", "--csv-log", str(tmp_path / "logs"), "--out-dir", str(tmp_path / "ppo")])
+    assert ppo[0]["controller"].startswith("PPO")
+    assert (tmp_path / "logs" / "progress.csv").exists() and (tmp_path / "ppo" / "agent.pt").exists()

@@ -1,0 +1,58 @@
+"""Judge a saved agent on the true cloth: a table (true sim and inside the model) and a GIF.
+
+    python scripts/evaluate_agent.py --model outputs/train_agent/model_cgpdm.pt --agent outputs/train_agent/agent.pt
+
+``--agent`` is a file the project writes for agents (a ``LatentPolicy`` file, or an SB3 policy file
+of :func:`agents.policy_io.save_policy`; neither unpickles code: SB3 ``.zip`` files are refused),
+``--model`` the ``ClothModel`` it acts on (its latent observations come from
+:class:`agents.LatentObservationWrapper`). The agent runs on ``--goals`` seeded goals beside the
+scripted min-jerk move and a random policy, on the true sim and inside the model on the same goals;
+the table goes to ``--out-dir`` (.md/.csv) with a GIF of the first goal's episode.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import torch
+
+from agents import ClothModel, evaluate_on_true_sim
+from agents.evaluation import SCRIPTED, save_policy_gif, write_tables
+from agents.policy_io import load_agent
+from cloth_gym import DeadlineTransportTask
+from cloth_gym.utils import cli_int
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--model", type=Path, required=True, help="the ClothModel file the agent acts on")
+    parser.add_argument("--agent", type=Path, required=True, help="a LatentPolicy or agents.policy_io file")
+    parser.add_argument("--goals", type=cli_int(1), default=50, help="seeded true-sim goals")
+    parser.add_argument("--seed", type=int, default=1_000, help="evaluation-goal seed (agents.evaluation.eval_goals)")
+    parser.add_argument("--name", default=None, help="the agent's row name (default: the file name)")
+    parser.add_argument("--out-dir", type=Path, default=REPO_ROOT / "outputs" / "evaluate_agent")
+    return parser.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> list[dict]:
+    args = parse_args(argv)
+    torch.set_num_threads(1)
+    task = DeadlineTransportTask()
+    model = ClothModel.load(args.model)
+    policy = load_agent(args.agent)
+    name = args.name or args.agent.stem
+    rows = evaluate_on_true_sim({name: policy, "scripted min-jerk": SCRIPTED, "random": "random"}, model, task,
+                                n_goals=args.goals, seed=args.seed, in_surrogate=True)
+    args.out_dir.mkdir(parents=True, exist_ok=True)
+    md, csv_path = write_tables(rows, task, args.out_dir / f"evaluate_{args.agent.stem}")
+    gif = save_policy_gif(policy, model, task, name, args.out_dir / f"{args.agent.stem}_true_cloth.gif", args.seed)
+    print(md.read_text())
+    print(f"Wrote:\n  {md}\n  {csv_path}\n  {gif}")
+    return rows
+
+
+if __name__ == "__main__":
+    main()
