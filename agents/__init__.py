@@ -14,62 +14,73 @@ This package may use ``cloth_gym`` and ``cgpdm`` (never the other way round).
   :class:`VecCGPDMSurrogate` (SB3 ``VecEnv``), :class:`LatentObservationWrapper` (filtered latent
   observations of the true env), :class:`NormalizeAction`; :class:`CEMPlanner` / :class:`MPCPolicy`;
   :class:`MinJerkController`, :class:`RandomPolicy`; :func:`train_in_surrogate`,
-  :func:`train_on_true_sim`, :class:`SB3Policy`; :func:`evaluate_on_true_sim`; the model-based loop
+  :func:`train_on_true_sim`, :class:`SB3Policy`; :class:`LatentPolicy` / :func:`train_latent_policy`
+  (a policy trained by back-propagation through the model); :func:`evaluate_on_true_sim`; the model-based loop
   :func:`run_mbrl` / :class:`MBRLConfig`.
 """
 
-from agents.cloth_model import FRAMES, HELD_NODES, ClothModel, ClothRollout, register_inner_model
-from agents.selection import Candidate, SelectionResult, SelectionRow, select_model, validation_error
-from agents.experiments import FitSpec, loo_jobs, run_fits, sim_jobs, trajectory_errors
-from agents.stats import mean_ci, significance_stars, ttest
-from agents.baselines import MinJerkController, RandomPolicy
-from agents.evaluation import evaluate_on_true_sim, markdown_table
-from agents.mbrl import MBRLConfig, fit_cloth_model, initial_episodes, mpc_agent, run_mbrl
-from agents.mpc import CEMPlanner, MPCPolicy
-from agents.rollouts import EpisodeBatch, run_episodes
-from agents.sb3 import SB3Policy, train_in_surrogate, train_on_true_sim
-from agents.surrogate import CGPDMSurrogateEnv, SurrogateBatch
-from agents.vec_surrogate import VecCGPDMSurrogate
-from agents.wrappers import LatentObservationWrapper, NormalizeAction
+from __future__ import annotations
 
-__all__ = [
-    "CEMPlanner",
-    "CGPDMSurrogateEnv",
-    "EpisodeBatch",
-    "LatentObservationWrapper",
-    "MBRLConfig",
-    "MPCPolicy",
-    "MinJerkController",
-    "NormalizeAction",
-    "RandomPolicy",
-    "SB3Policy",
-    "SurrogateBatch",
-    "VecCGPDMSurrogate",
-    "evaluate_on_true_sim",
-    "fit_cloth_model",
-    "initial_episodes",
-    "markdown_table",
-    "mpc_agent",
-    "run_episodes",
-    "run_mbrl",
-    "train_in_surrogate",
-    "train_on_true_sim",
-    "FRAMES",
-    "FitSpec",
-    "HELD_NODES",
-    "Candidate",
-    "ClothModel",
-    "ClothRollout",
-    "SelectionResult",
-    "SelectionRow",
-    "loo_jobs",
-    "mean_ci",
-    "register_inner_model",
-    "run_fits",
-    "select_model",
-    "significance_stars",
-    "sim_jobs",
-    "trajectory_errors",
-    "ttest",
-    "validation_error",
-]
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "FRAMES": "agents.cloth_model",
+    "HELD_NODES": "agents.cloth_model",
+    "ClothModel": "agents.cloth_model",
+    "ClothRollout": "agents.cloth_model",
+    "register_inner_model": "agents.cloth_model",
+    "Candidate": "agents.selection",
+    "SelectionResult": "agents.selection",
+    "SelectionRow": "agents.selection",
+    "select_model": "agents.selection",
+    "validation_error": "agents.selection",
+    "FitSpec": "agents.experiments",
+    "loo_jobs": "agents.experiments",
+    "run_fits": "agents.experiments",
+    "sim_jobs": "agents.experiments",
+    "trajectory_errors": "agents.experiments",
+    "mean_ci": "agents.stats",
+    "significance_stars": "agents.stats",
+    "ttest": "agents.stats",
+    "MinJerkController": "agents.baselines",
+    "RandomPolicy": "agents.baselines",
+    "evaluate_on_true_sim": "agents.evaluation",
+    "markdown_table": "agents.evaluation",
+    "LatentPolicy": "agents.latent_policy",
+    "LatentPolicyConfig": "agents.latent_policy",
+    "train_latent_policy": "agents.latent_policy",
+    "MBRLConfig": "agents.mbrl",
+    "fit_cloth_model": "agents.mbrl",
+    "initial_episodes": "agents.mbrl",
+    "mpc_agent": "agents.mbrl",
+    "run_mbrl": "agents.mbrl",
+    "CEMPlanner": "agents.mpc",
+    "MPCPolicy": "agents.mpc",
+    "EpisodeBatch": "agents.rollouts",
+    "run_episodes": "agents.rollouts",
+    "SB3Policy": "agents.sb3",
+    "train_in_surrogate": "agents.sb3",
+    "train_on_true_sim": "agents.sb3",
+    "CGPDMSurrogateEnv": "agents.surrogate",
+    "SurrogateBatch": "agents.surrogate",
+    "VecCGPDMSurrogate": "agents.vec_surrogate",
+    "LatentObservationWrapper": "agents.wrappers",
+    "NormalizeAction": "agents.wrappers",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    """The public names, imported on first use (``import agents`` loads no submodule, SB3 or PyBullet)."""
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'agents' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))
