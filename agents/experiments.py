@@ -54,7 +54,7 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from cloth_gym.utils import as_real_array, atomic_open, read_npz
+from cloth_gym.utils import as_real_array, atomic_open, read_npz, show_progress
 
 __all__ = [
     "MODEL_LABELS",
@@ -620,7 +620,7 @@ def run_fits(
                 on_result(job.spec, result)
     todo_jobs = [jobs[i] for i in todo]
     runner = _local_results if backend == "local" else _ray_results
-    with tqdm(total=len(todo), desc=f"fits ({backend}, {n_cached} cached)", unit="fit", disable=not progress) as bar:
+    with tqdm(total=len(todo), desc=f"fits ({backend}, {n_cached} cached)", unit="fit", disable=not show_progress(progress)) as bar:
         if todo_jobs:
             for position, result in runner(todo_jobs, min(workers, len(todo_jobs)), threads):
                 index = todo[position]

@@ -47,7 +47,7 @@ from agents.differentiable import ModelSteps
 from agents.surrogate import check_task, latent_observation, load_model, pad_actions
 from cloth_gym.envs import DEFAULT_MAX_DELTA
 from cloth_gym.tasks import DeadlineTransportTask
-from cloth_gym.utils import atomic_open
+from cloth_gym.utils import atomic_open, show_progress
 
 FORMAT = "cloth-cgpdm latent policy v1"
 
@@ -321,7 +321,7 @@ def train_latent_policy(model: Any, task: Any = None, config: LatentPolicyConfig
             best, best_state, history.best_iteration = (success, cost), policy.state(), iteration
 
     validate(0)
-    for iteration in tqdm(range(1, config.iterations + 1), desc="latent policy", disable=not progress):
+    for iteration in tqdm(range(1, config.iterations + 1), desc="latent policy", disable=not show_progress(progress)):
         offsets = torch.as_tensor(np.stack([task.sample_goal_offset(goal_rng) for _ in range(config.batch_size)]))
         shape = (config.batch_size, rollout.d) if config.noise_mode == "episode" else \
             (rollout.T, config.batch_size, rollout.d)

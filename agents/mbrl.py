@@ -51,7 +51,7 @@ from agents.rollouts import EpisodeBatch, OpenLoop, collect_oscillation_episodes
 from agents.wrappers import LatentObservationWrapper
 from cloth_gym.envs import ClothDeadlineTransportEnv
 from cloth_gym.tasks import DeadlineTransportTask, mean_node_distance
-from cloth_gym.utils import as_real_array, atomic_open
+from cloth_gym.utils import as_real_array, atomic_open, show_progress
 
 
 def make_inner_model(kind: str = "cgpdm", latent_dim: int = 3, seed: int = 0) -> Any:
@@ -196,7 +196,7 @@ def run_mbrl(config: MBRLConfig, out_dir: str | Path, resume: bool = False,
             policy = checkpoint_policy(out)
         if data is None:
             data = initial_episodes(env, config.initial_episodes, config.seed, config.action_noise)
-        bar = tqdm(range(len(log), config.iterations), desc="MBRL iterations", disable=not progress)
+        bar = tqdm(range(len(log), config.iterations), desc="MBRL iterations", disable=not show_progress(progress))
         for it in bar:
             start = time.perf_counter()
             model_error = float("nan")

@@ -16,6 +16,7 @@ from tqdm.auto import tqdm
 
 from agents.wrappers import NormalizeAction, _mesh_of
 from cloth_gym.controls import OscillationPolicy, sample_oscillation_params
+from cloth_gym.utils import show_progress
 
 Policy = Callable[[Any], Any]
 
@@ -64,7 +65,7 @@ def run_episodes(env: Any, policy: Policy, seeds: Sequence[int], action_noise: f
     out = EpisodeBatch()
     high = np.asarray(env.action_space.high, dtype=np.float64)
     label = progress if isinstance(progress, str) else "episodes"
-    for i, seed in enumerate(tqdm(list(seeds), desc=label, disable=not progress, leave=False)):
+    for i, seed in enumerate(tqdm(list(seeds), desc=label, disable=not show_progress(progress), leave=False)):
         options = None if goal_offsets is None else {"goal_offset": goal_offsets[i]}
         obs, info = env.reset(seed=int(seed), options=options)
         if hasattr(policy, "reset"):

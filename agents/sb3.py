@@ -20,6 +20,7 @@ import numpy as np
 from agents.vec_surrogate import VecCGPDMSurrogate
 from agents.wrappers import NormalizeAction
 from cloth_gym.envs import DEFAULT_MAX_DELTA
+from cloth_gym.utils import show_progress
 
 ALGOS = ("ppo", "sac")
 
@@ -81,7 +82,7 @@ def _csv_logger(agent: Any, folder: str | Path | None) -> None:
 
 def _progress(enabled: bool, total: int, desc: str) -> Any:
     """A tqdm bar over SB3 timesteps as a callback (SB3's own bar needs ``rich``), or None."""
-    if not enabled:
+    if not show_progress(enabled):
         return None
     from stable_baselines3.common.callbacks import BaseCallback
     from tqdm.auto import tqdm

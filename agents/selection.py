@@ -29,7 +29,7 @@ from tqdm.auto import tqdm
 
 from agents.cloth_model import FRAMES, HELD_NODES, ClothModel, check_sequences
 from cgpdm.metrics import mean_node_distance
-from cloth_gym.utils import as_real_array
+from cloth_gym.utils import as_real_array, show_progress
 
 __all__ = ["Candidate", "SelectionResult", "SelectionRow", "select_model", "validation_error"]
 
@@ -171,7 +171,7 @@ def select_model(
     rows: list[SelectionRow] = []
     models: list[ClothModel | None] = []
     best: tuple[float, ClothModel | None, SelectionRow | None] = (math.inf, None, None)
-    bar = tqdm(candidates, desc="select_model", unit="fit", disable=not progress)
+    bar = tqdm(candidates, desc="select_model", unit="fit", disable=not show_progress(progress))
     for cand in bar:
         bar.set_postfix_str(f"{cand.frame} {cand.structure} d={cand.latent_dim}")
         model, row = _evaluate(cand, model_class, seed, held_nodes, Ys, Us, val_Ys, val_Us)

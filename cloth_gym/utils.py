@@ -247,3 +247,12 @@ def field_overrides(cls: type, pairs: list[str], option: str) -> dict[str, objec
         else:
             overrides[name] = type(default)(text)
     return overrides
+
+
+def show_progress(progress: bool) -> bool:
+    """Whether to draw a progress bar: asked for AND stderr is a terminal (a log file gets no bar
+    updates, so logs stay readable)."""
+    import sys
+
+    stream = sys.stderr
+    return bool(progress) and stream is not None and hasattr(stream, "isatty") and stream.isatty()

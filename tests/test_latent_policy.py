@@ -240,3 +240,19 @@ def test_train_agent_then_evaluate_agent_scripts_round_trip(tmp_path):
                       "--inner", "pca", "--csv-log", str(tmp_path / "logs"), "--out-dir", str(tmp_path / "ppo")])
     assert ppo[0]["controller"].startswith("PPO")
     assert (tmp_path / "logs" / "progress.csv").exists() and (tmp_path / "ppo" / "agent.pt").exists()
+
+
+def test_progress_bars_only_on_a_terminal(monkeypatch):
+    import io
+    import sys
+
+    from cloth_gym.utils import show_progress
+
+    class Terminal(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    monkeypatch.setattr(sys, "stderr", io.StringIO())
+    assert not show_progress(True)  # a log file: no bar
+    monkeypatch.setattr(sys, "stderr", Terminal())
+    assert show_progress(True) and not show_progress(False)

@@ -30,7 +30,7 @@ from cloth_gym.controls import (
 )
 from cloth_gym.data.dataset import ClothDataset
 from cloth_gym.sim import ClothConfig, ClothSim
-from cloth_gym.utils import as_real_array, check_int, check_real
+from cloth_gym.utils import as_real_array, check_int, check_real, show_progress
 
 PAPER_RANGES_DEG = (30.0, 60.0, 90.0, 120.0)
 PAPER_N_TRAJECTORIES = 50
@@ -133,7 +133,7 @@ def collect_datasets(
         workers = check_int(workers, "workers", minimum=1, expected="None or an integer >= 1")
     workers = min(workers or os.cpu_count() or 1, len(tasks))
     results = {}
-    with tqdm(total=len(tasks), desc="collecting trajectories", unit="traj", disable=not progress) as bar:
+    with tqdm(total=len(tasks), desc="collecting trajectories", unit="traj", disable=not show_progress(progress)) as bar:
         for task, result in _run_tasks(tasks, config, workers):
             results[task.range_deg, task.index] = result
             bar.update()
