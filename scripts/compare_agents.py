@@ -3,9 +3,11 @@
 - learning curves (true-sim success rate and final distance vs real env steps) of the model-based
   loop (:mod:`agents.mbrl`, CEM MPC in a CGPDM ClothModel) and of SAC trained directly on the true
   sim (budget ``--sac-steps``);
-- a final table on ``--goals`` seeded goals (mean ± 95 % CI): the loop's last agent, SAC on the true
-  sim, PPO trained in the CGPDM surrogate and in a PCALinear surrogate (same data, what the CGPDM
-  buys), the scripted min-jerk move and a random policy.
+- a final table on ``--goals`` seeded goals the loop never saw (evaluation seed ``--seed`` + 1000;
+  mean ± 95 % CI, and every latent agent also inside its model on the same goals: the reality gap):
+  the loop's last agent, a ``LatentPolicy`` and PPO trained in the loop's CGPDM, SAC on the true sim,
+  PPO in a PCALinear surrogate (same data, what the CGPDM buys), the scripted min-jerk move and a
+  random policy.
 
     OMP_NUM_THREADS=1 python scripts/compare_agents.py --goals 50
     # or in stages: --stage mbrl & --stage sac in two processes, then --stage table
@@ -26,6 +28,7 @@ from pathlib import Path
 import torch
 
 from agents.evaluation import SCRIPTED, OnRawEnv, eval_goals, evaluate_on_true_sim, markdown_table, write_tables
+from agents.latent_policy import LatentPolicyConfig, train_latent_policy
 from agents.mbrl import MBRLConfig, fit_cloth_model, load_checkpoint, mpc_agent, run_mbrl
 from agents.policy_io import load_policy, save_policy
 from agents.rollouts import EpisodeBatch, run_episodes
@@ -136,17 +139,20 @@ def main(argv: list[str] | None = None) -> list[dict]:
     pca_model = fit_cloth_model(data.Ys, data.Us, kind="pca", latent_dim=3)
     ppo_cgpdm = train_in_surrogate(cgpdm_model, task, "ppo", args.ppo_steps, n_envs=512, seed=args.seed)
     ppo_pca = train_in_surrogate(pca_model, task, "ppo", args.ppo_steps, n_envs=512, seed=args.seed)
+    latent, _ = train_latent_policy(cgpdm_model, task, LatentPolicyConfig(seed=args.seed))
     steps = sum(len(U) for U in data.Us)  # real steps behind these models
+    eval_seed = args.seed + 1_000  # goals the loop never collected or evaluated on (its own are seed's first 10)
     rows = evaluate_on_true_sim({
         f"model-based: CEM MPC in the CGPDM ({steps} real steps)": mpc_agent(cgpdm_model, task, args.n_samples,
                                                                               seed=args.seed),
+        f"LatentPolicy trained in the CGPDM ({steps} real steps)": latent,
         f"PPO in the CGPDM surrogate ({steps} real steps)": SB3Policy(ppo_cgpdm),
         "scripted min-jerk": SCRIPTED,
         "random": "random",
         f"SAC on the true sim ({args.sac_steps} real steps)": OnRawEnv(SB3Policy(sac_agent)),
-    }, cgpdm_model, task, n_goals=args.goals, seed=args.seed)
+    }, cgpdm_model, task, n_goals=args.goals, seed=eval_seed, in_surrogate=True)
     rows += evaluate_on_true_sim({f"PPO in the PCALinear surrogate ({steps} real steps)": SB3Policy(ppo_pca)},
-                                 pca_model, task, n_goals=args.goals, seed=args.seed)
+                                 pca_model, task, n_goals=args.goals, seed=eval_seed, in_surrogate=True)
     print("\n" + markdown_table(rows, task))
     write_tables(rows, task, out / "compare_agents")
     print(f"total {time.perf_counter() - start:.0f} s; wrote {out}")
