@@ -318,13 +318,14 @@ def main(argv: list[str] | None = None) -> None:
         per_seed = [run_seed(seed, stages, args) for seed in args.seeds]
     by_stage = {stage: [results[i] for results in per_seed] for i, stage in enumerate(stages)}
     md, rows = table(by_stage["main"], sac_row())
-    report = [f"Deadline transport (`ClothDeadlineTransport-v1`), {args.goals} seeded goals never used in training "
+    report = ["## Agents trained in the model, judged on held-out goals\n",
+              f"Deadline transport (`ClothDeadlineTransport-v1`), {args.goals} seeded goals never used in training "
               f"(evaluation seed {EVAL_SEED}), training seeds {args.seeds}; every agent in the same seed's model, "
               f"fitted on {by_stage['main'][0]['real_steps']} real steps ({args.episodes} oscillation + "
               f"{args.episodes} noisy min-jerk episodes). \"In the model\": the same policy on the same goals inside "
               "the learned model (mean dynamics).\n", md]
     if "curve" in by_stage:
-        report += ["\nSuccess against real steps (the recipe, fewer training episodes):\n",
+        report += ["\n## Success against real steps\n", "The recipe trained on fewer true episodes:\n",
                    "| real steps | " + " | ".join(f"seed {c['seed']}" for c in by_stage["curve"]) + " | mean |",
                    "|---|" + "---|" * (len(by_stage["curve"]) + 1)]
         for i, point in enumerate(by_stage["curve"][0]["points"]):
@@ -333,7 +334,8 @@ def main(argv: list[str] | None = None) -> None:
                           + f" | {np.mean(values):.2f} |")
         report.append("")
     if "adapt" in by_stage:
-        report += ["\nAdaptation: the recipe's policy trained on the default cloth, on a cloth its model was not "
+        report += ["\n## Adaptation to another cloth\n",
+                   "The recipe's policy trained on the default cloth, on a cloth its model was not "
                    "fitted on, before and after K true episodes there (refit on them; the same policy trained "
                    "100 iterations further):\n", adapt_table(by_stage["adapt"])]
     text = "\n".join(report)
