@@ -2,7 +2,7 @@
 
 Prints a Markdown table per oscillation range R: bottom-edge travel (peak-to-peak of the
 mean position of the bottom row) in Y and Z, the largest rise of the bottom edge relative
-to the top edge, ours vs the authors' (from /work/shared/calibration.md), with the held
+to the top edge, ours vs the authors' (docs/simulator.md), with the held
 edge's own Y travel (the same control law drives both), the edge strain (structural
 links, length / rest − 1; max and 99th percentile: worst trajectory, mean: average) and
 the largest node speed left 3 s after the hands stop. The ratio columns (ours / authors')

@@ -333,7 +333,7 @@ def _shape_problem(
 
 
 # Means over the 51 trajectories per range R [deg] of the authors' release
-# (shared/calibration.md): (travel_y, travel_z, rise) in m, as response_statistics defines them.
+# (docs/simulator.md): (travel_y, travel_z, rise) in m, as response_statistics defines them.
 AUTHORS_RESPONSE: dict[float, tuple[float, float, float]] = {
     30.0: (1.08, 0.48, 0.39),
     60.0: (1.08, 0.57, 0.42),
@@ -343,7 +343,7 @@ AUTHORS_RESPONSE: dict[float, tuple[float, float, float]] = {
 
 
 def response_statistics(Y: np.ndarray) -> dict[str, np.ndarray]:
-    """Per-trajectory swing statistics of meshes Y [P, N, D] (as in /shared/calibration.md).
+    """Per-trajectory swing statistics of meshes Y [P, N, D] (as in docs/simulator.md).
 
     Returns a dict of [P] arrays, meters:
         ``travel_y``, ``travel_z``: peak-to-peak range over time of the mean Y / Z of the

@@ -93,7 +93,7 @@ def to_minari(dataset: ClothDataset, dataset_id: str | None = None, root: str | 
     if not isinstance(dataset, ClothDataset):
         raise TypeError(f"dataset must be a ClothDataset, got {type(dataset).__name__}")
     dataset_id = dataset_id or minari_dataset_id(dataset.range_deg)
-    env = gym.make(ENV_ID, episode_steps=dataset.n_states - 1)
+    env = gym.make(ENV_ID, episode_steps=dataset.n_states - 1, max_episode_steps=dataset.n_states - 1)
     text = description or (f"{dataset.n_trajectories} cloth trajectories of the paper's oscillation law, "
                            f"R = {dataset.range_deg:g} deg, {dataset.n_states - 1} steps at 20 Hz; observations: "
                            "8x8 mesh node coordinates (m), actions: held-edge (dY, dZ) per step (m)")
