@@ -215,9 +215,15 @@ def run_cached(stage: str, seed: int, args: argparse.Namespace) -> dict[str, Any
 
 
 # ---------------------------------------------------------------------------------------- reports
-def table(results: list[dict[str, Any]], sac: dict[str, Any] | None) -> tuple[str, list[dict[str, Any]]]:
-    """Markdown and CSV rows: mean over seeds, the spread, the reality gap, cost."""
-    names = [row["controller"] for row in results[0]["rows"]]
+HEADLINE = (RECIPE, "CEM MPC in the CGPDM (planning every step)", "PPO as before (per-step noise, bootstrapped deadline)",
+            "scripted min-jerk", "random")
+
+
+def table(results: list[dict[str, Any]], sac: dict[str, Any] | None, only: tuple[str, ...] | None = None
+          ) -> tuple[str, list[dict[str, Any]]]:
+    """Markdown and CSV rows (the controllers in ``only``, default all): mean over seeds, the spread,
+    the reality gap, cost."""
+    names = [row["controller"] for row in results[0]["rows"] if only is None or row["controller"] in only]
     seeds = [r["seed"] for r in results]
     lines = ["| controller | true-sim success, mean over seeds (min–max) | per seed | final distance (m) | "
              "final speed (m/s) | in the model: success / speed (m/s) | real steps | training CPU (s) |",
@@ -318,12 +324,14 @@ def main(argv: list[str] | None = None) -> None:
         per_seed = [run_seed(seed, stages, args) for seed in args.seeds]
     by_stage = {stage: [results[i] for results in per_seed] for i, stage in enumerate(stages)}
     md, rows = table(by_stage["main"], sac_row())
-    report = ["## Agents trained in the model, judged on held-out goals\n",
-              f"Deadline transport (`ClothDeadlineTransport-v1`), {args.goals} seeded goals never used in training "
+    headline, _ = table(by_stage["main"], sac_row(), HEADLINE)
+    caption = (f"Deadline transport (`ClothDeadlineTransport-v1`), {args.goals} seeded goals never used in training "
               f"(evaluation seed {EVAL_SEED}), training seeds {args.seeds}; every agent in the same seed's model, "
               f"fitted on {by_stage['main'][0]['real_steps']} real steps ({args.episodes} oscillation + "
               f"{args.episodes} noisy min-jerk episodes). \"In the model\": the same policy on the same goals inside "
-              "the learned model (mean dynamics).\n", md]
+              "the learned model (mean dynamics).\n")
+    report = ["## Headline\n", caption, headline, "\n## Every row: the recipe, its ablations, PPO, baselines\n",
+              caption, md]
     if "curve" in by_stage:
         report += ["\n## Success against real steps\n", "The recipe trained on fewer true episodes:\n",
                    "| real steps | " + " | ".join(f"seed {c['seed']}" for c in by_stage["curve"]) + " | mean |",
