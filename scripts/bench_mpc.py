@@ -56,19 +56,20 @@ DOCS = Path(__file__).resolve().parents[1] / "docs"
 
 # name -> (planner class, planner kwargs, wrapper kwargs); horizon = the deadline (20 steps), terminal
 # cost over the last 3 steps (as agents.mbrl.mpc_agent). "mpc_agent()" is agents.mbrl.mpc_agent's default.
-LIN = {"rollout": "linear", "n_iters": 3, "warm_iters": 1, "warm_std": 0.003}
+LIN = {"rollout": "linear", "n_iters": 3, "warm_iters": 1, "warm_std": 0.003, "knot_steps": 5}
 SETTINGS: dict[str, tuple[type | None, dict[str, Any], dict[str, Any]]] = {
     "cem-384x3 (compare_agents)": (CEMPlanner, {"n_samples": 384, "n_iters": 3}, {"filter": "bfgs"}),
     "cem-96x3 (old default)": (CEMPlanner, {"n_samples": 96, "n_iters": 3}, {"filter": "bfgs"}),
     "cem-96x3, gn filter": (CEMPlanner, {"n_samples": 96, "n_iters": 3}, {}),
-    "cem-32x3/1 warm": (CEMPlanner, {"n_samples": 32, "n_iters": 3, "warm_iters": 1, "warm_std": 0.003}, {}),
+    "cem-32x3/1 warm": (CEMPlanner, {"n_samples": 32, "n_iters": 3, "warm_iters": 1, "warm_std": 0.003,
+                                     "knot_steps": 5}, {}),
     "cem-32x3/1 warm, held-edge": (CEMPlanner, {"n_samples": 32, "n_iters": 3, "warm_iters": 1, "warm_std": 0.003,
-                                                "running_cost": "held_edge"}, {}),
-    "cem-64x3/1 warm, linear": (CEMPlanner, {**LIN, "n_samples": 64}, {}),
+                                                "knot_steps": 5, "running_cost": "held_edge"}, {}),
+    "cem-128x3/1 warm, linear, knots 3": (CEMPlanner, {**LIN, "n_samples": 128, "knot_steps": 3}, {}),
+    "cem-256x3/1 warm, linear, knots 3": (CEMPlanner, {**LIN, "n_samples": 256, "knot_steps": 3}, {}),
+    "cem-32x3/1 warm, linear": (CEMPlanner, {**LIN, "n_samples": 32}, {}),
     "cem-128x3/1 warm, linear": (CEMPlanner, {**LIN, "n_samples": 128}, {}),
-    "cem-128x3/1 warm, linear, warm std 5 mm": (CEMPlanner, {**LIN, "n_samples": 128, "warm_std": 0.005}, {}),
-    "cem-256x3/1 warm, linear": (CEMPlanner, {**LIN, "n_samples": 256}, {}),
-    "mppi-128x3/1 warm, linear": (MPPIPlanner, {**LIN, "n_samples": 128}, {}),
+    "mppi-64x3/1 warm, linear": (MPPIPlanner, {**LIN, "n_samples": 64}, {}),
     "mpc_agent()": (None, {}, {}),
 }
 REFERENCES = ("cem-384x3 (compare_agents)",)  # slow: success on --reference-goals goals only
@@ -156,7 +157,8 @@ def bench_planners(model: Any, task: Any, names: list[str], n_goals: int, refere
         rows.append({
             "setting": name, "planner": type(planner).__name__.replace("Planner", ""),
             "samples": planner.n_samples, "iters": planner.n_iters, "warm_iters": planner.warm_iters,
-            "warm_std_mm": 1000 * planner.warm_std, "horizon": planner.horizon, "rollout": planner.rollout,
+            "warm_std_mm": 1000 * planner.warm_std, "knot_steps": planner.knot_steps, "horizon": planner.horizon,
+            "rollout": planner.rollout,
             "running_cost": planner.running_cost, "filter": wrapper_kwargs.get("filter", "gauss_newton"),
             "plan_ms": best[name]["plan_ms"], "filter_ms": best[name]["filter_ms"], "total_ms": total,
             "vs_old_default": total / reference_ms, "first_plan_ms": best[name]["first_plan_ms"],
@@ -214,16 +216,18 @@ def markdown(rows: list[dict[str, Any]], filter_rows: list[dict[str, Any]], mode
               "sim's; × old default = total relative to the old default's total in the same run; first plan = the "
               "cold plan of step 0 (in the mean too). Horizon = steps to the deadline (≤ 20), terminal cost over "
               "the last 3 steps. iters cold/warm: CEM/MPPI iterations of the first plan / once warm-started "
-              "from the shifted previous plan (sampling std `warm std`). Rollout `linear`: samples scored on the "
+              "from the shifted previous plan (sampling std `warm std`); knots: perturbations drawn every `knots` "
+              "steps and interpolated. Rollout `linear`: samples scored on the "
               "model linearised about the mean sequence (re-linearised every iteration); running cost "
               "`held_edge`: rigid held-edge step reward, meshes decoded only in the 3-step terminal window.\n\n")
-    out.write("| setting | planner | samples | iters cold/warm | warm std (mm) | rollout | running cost | filter "
-              "| plan ms | filter ms | total ms/step | × old default | first plan ms | success (± 95 % CI) | goals "
+    out.write("| setting | planner | samples | iters cold/warm | warm std (mm) | knots | rollout | running cost "
+              "| filter | plan ms | filter ms | total ms/step | × old default | first plan ms | success (± 95 % CI) | goals "
               "| final dist (m) | final speed (m/s) | filter recon (m) |\n")
-    out.write("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n")
+    out.write("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n")
     for r in rows:
         out.write(f"| {r['setting']} | {r['planner']} | {r['samples']} | {r['iters']}/{r['warm_iters']} | "
-                  f"{r['warm_std_mm']:.0f} | {r['rollout']} | {r['running_cost']} | {r['filter']} | "
+                  f"{r['warm_std_mm']:.0f} | {r['knot_steps']} | {r['rollout']} | {r['running_cost']} | "
+                  f"{r['filter']} | "
                   f"{r['plan_ms']:.1f} | {r['filter_ms']:.1f} | **{r['total_ms']:.1f}** | {r['vs_old_default']:.2f} | "
                   f"{r['first_plan_ms']:.1f} | {r['success']:.2f} ± {r['success_ci']:.2f} | {r['goals']} | "
                   f"{r['final_distance_m']:.3f} | {r['final_speed_mps']:.3f} | {r['recon_error_m']:.4f} |\n")
