@@ -24,7 +24,10 @@ e.g.::
     python scripts/mbrl.py --iterations 5 --n-samples 96 --out-dir runs/mbrl_bench
     python scripts/bench_mpc.py --model runs/mbrl_bench/model.pt --goals 50 --docs
 
-``--docs`` writes the tables to docs/bench_mpc.md and the rows to docs/bench_mpc.csv.
+``--docs`` writes the tables to docs/bench_mpc.md and the rows to docs/bench_mpc.csv (with
+``--out-stem STEM``: STEM.md / STEM.csv instead). ``--policy FILE`` adds a row for a saved
+:class:`agents.LatentPolicy` acting on the same model (no planning: the "plan" time is its MLP
+call), timed the same way.
 """
 
 from __future__ import annotations
@@ -44,6 +47,7 @@ import torch
 from agents import ClothModel
 from agents.baselines import MinJerkController
 from agents.evaluation import eval_goals
+from agents.latent_policy import LatentPolicy
 from agents.mbrl import mpc_agent
 from agents.mpc import CEMPlanner, MPCPolicy, MPPIPlanner
 from agents.rollouts import OpenLoop, run_episodes
@@ -72,6 +76,7 @@ SETTINGS: dict[str, tuple[type | None, dict[str, Any], dict[str, Any]]] = {
     "mppi-64x3/1 warm, linear": (MPPIPlanner, {**LIN, "n_samples": 64}, {}),
     "mpc_agent()": (None, {}, {}),
 }
+POLICY_SETTING = "LatentPolicy (no planning)"  # with --policy: a trained policy instead of a planner
 REFERENCES = ("cem-384x3 (compare_agents)",)  # slow: success on --reference-goals goals only
 REFERENCE = "cem-96x3 (old default)"  # the time ratio column
 
@@ -108,9 +113,14 @@ class _TimedPolicy:
         return action
 
 
-def make_policy(model: Any, task: Any, name: str, seed: int = 0) -> tuple[MPCPolicy, dict[str, Any]]:
+POLICY_FILE: list[Path] = []  # --policy, set by main()
+
+
+def make_policy(model: Any, task: Any, name: str, seed: int = 0) -> tuple[Any, dict[str, Any]]:
     """The MPC policy and the wrapper kwargs of the setting ``name`` (terminal cost over the last
-    3 steps and the deadline as horizon, as :func:`agents.mbrl.mpc_agent`)."""
+    3 steps and the deadline as horizon, as :func:`agents.mbrl.mpc_agent`), or the --policy file's."""
+    if name == POLICY_SETTING:
+        return LatentPolicy.load(POLICY_FILE[0]), {}
     cls, kwargs, wrapper_kwargs = SETTINGS[name]
     if cls is None:
         return mpc_agent(model, task, seed=seed), wrapper_kwargs
@@ -151,15 +161,11 @@ def bench_planners(model: Any, task: Any, names: list[str], n_goals: int, refere
         run = run_setting(model, task, name, seeds[:n], goals[:n])
         batch = run["batch"]
         success = mean_ci(np.asarray(batch.success, dtype=float))
-        planner = make_policy(model, task, name)[0].planner
-        wrapper_kwargs = SETTINGS[name][2]
+        wrapper_kwargs = make_policy(model, task, name)[1]
         total = best[name]["plan_ms"] + best[name]["filter_ms"]
         rows.append({
-            "setting": name, "planner": type(planner).__name__.replace("Planner", ""),
-            "samples": planner.n_samples, "iters": planner.n_iters, "warm_iters": planner.warm_iters,
-            "warm_std_mm": 1000 * planner.warm_std, "knot_steps": planner.knot_steps, "horizon": planner.horizon,
-            "rollout": planner.rollout,
-            "running_cost": planner.running_cost, "filter": wrapper_kwargs.get("filter", "gauss_newton"),
+            "setting": name, **planner_columns(make_policy(model, task, name)[0]),
+            "filter": wrapper_kwargs.get("filter", "gauss_newton"),
             "plan_ms": best[name]["plan_ms"], "filter_ms": best[name]["filter_ms"], "total_ms": total,
             "vs_old_default": total / reference_ms, "first_plan_ms": best[name]["first_plan_ms"],
             "success": success.mean, "success_ci": success.half_width, "goals": n,
@@ -170,6 +176,18 @@ def bench_planners(model: Any, task: Any, names: list[str], n_goals: int, refere
         print(f"  {name}: success {success.mean:.2f} ± {success.half_width:.2f} on {n} goals", file=sys.stderr,
               flush=True)
     return rows
+
+
+def planner_columns(policy: Any) -> dict[str, Any]:
+    """The planner's settings as table columns ("–" for a policy that does not plan)."""
+    planner = getattr(policy, "planner", None)
+    if planner is None:
+        return dict.fromkeys(("planner", "samples", "iters", "warm_iters", "warm_std_mm", "knot_steps", "horizon",
+                              "rollout", "running_cost"), "–")
+    return {"planner": type(planner).__name__.replace("Planner", ""), "samples": planner.n_samples,
+            "iters": planner.n_iters, "warm_iters": planner.warm_iters, "warm_std_mm": 1000 * planner.warm_std,
+            "knot_steps": planner.knot_steps, "horizon": planner.horizon, "rollout": planner.rollout,
+            "running_cost": planner.running_cost}
 
 
 FILTERS = {"bfgs (10 BFGS iterations, old default)": {"filter": "bfgs"},
@@ -226,7 +244,7 @@ def markdown(rows: list[dict[str, Any]], filter_rows: list[dict[str, Any]], mode
     out.write("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n")
     for r in rows:
         out.write(f"| {r['setting']} | {r['planner']} | {r['samples']} | {r['iters']}/{r['warm_iters']} | "
-                  f"{r['warm_std_mm']:.0f} | {r['knot_steps']} | {r['rollout']} | {r['running_cost']} | "
+                  f"{_num(r['warm_std_mm'])} | {r['knot_steps']} | {r['rollout']} | {r['running_cost']} | "
                   f"{r['filter']} | "
                   f"{r['plan_ms']:.1f} | {r['filter_ms']:.1f} | **{r['total_ms']:.1f}** | {r['vs_old_default']:.2f} | "
                   f"{r['first_plan_ms']:.1f} | {r['success']:.2f} ± {r['success_ci']:.2f} | {r['goals']} | "
@@ -244,6 +262,10 @@ def markdown(rows: list[dict[str, Any]], filter_rows: list[dict[str, Any]], mode
     return out.getvalue()
 
 
+def _num(value: Any) -> str:
+    return value if isinstance(value, str) else f"{value:.0f}"
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", required=True, help="a ClothModel file (model.pt of scripts/mbrl.py)")
@@ -259,11 +281,16 @@ def main(argv: list[str] | None = None) -> None:
                         help="how the model was made (printed with the table)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--docs", action="store_true", help="write docs/bench_mpc.md and docs/bench_mpc.csv")
+    parser.add_argument("--out-stem", type=Path, default=None, help="write STEM.md / STEM.csv (instead of docs/)")
+    parser.add_argument("--policy", type=Path, default=None, help="a LatentPolicy file acting on --model: one more row")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     torch.manual_seed(args.seed)
     names = list(SETTINGS) if args.settings is None else [n.strip() for n in args.settings.split(";")]
-    unknown = [n for n in names if n not in SETTINGS]
+    if args.policy is not None:
+        POLICY_FILE[:] = [args.policy]
+        names.append(POLICY_SETTING)
+    unknown = [n for n in names if n not in SETTINGS and n != POLICY_SETTING]
     if unknown:
         parser.error(f"unknown settings {unknown}; known: {list(SETTINGS)}")
     model = ClothModel.load(args.model)
@@ -276,10 +303,11 @@ def main(argv: list[str] | None = None) -> None:
                           args.rounds, args.seed)
     text = markdown(rows, filter_rows, model_note, args)
     print(text)
-    if args.docs:
-        with atomic_open(DOCS / "bench_mpc.md", "w") as fh:
+    stem = args.out_stem if args.out_stem is not None else (DOCS / "bench_mpc" if args.docs else None)
+    if stem is not None:
+        with atomic_open(stem.with_suffix(".md"), "w") as fh:
             fh.write(text)
-        with atomic_open(DOCS / "bench_mpc.csv", "w") as fh:
+        with atomic_open(stem.with_suffix(".csv"), "w") as fh:
             writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
             writer.writeheader()
             writer.writerows(rows)
