@@ -57,7 +57,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="K/2: true episodes of each kind collected on the new cloth")
     parser.add_argument("--workers", type=cli_int(1), default=1, help="processes (one seed each)")
     parser.add_argument("--out-dir", type=Path, default=REPO_ROOT / "outputs" / "policy_study")
-    parser.add_argument("--docs", action="store_true", help="also write docs/policy_study.* and the curve figure")
+    parser.add_argument("--docs", action="store_true", help="also write docs/<docs-name>.md/.csv and the curve figure")
+    parser.add_argument("--docs-name", default="policy_study", help="file stem of the tables (default policy_study)")
     return parser.parse_args(argv)
 
 
@@ -350,9 +351,9 @@ def main(argv: list[str] | None = None) -> None:
     print(text)
     targets = [args.out_dir] + ([REPO_ROOT / "docs"] if args.docs else [])
     for folder in targets:
-        with atomic_open(folder / "policy_study.md", "w") as handle:
+        with atomic_open(folder / f"{args.docs_name}.md", "w") as handle:
             handle.write(text)
-        with atomic_open(folder / "policy_study.csv", "w") as handle:
+        with atomic_open(folder / f"{args.docs_name}.csv", "w") as handle:
             writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
             writer.writeheader()
             writer.writerows(rows)
