@@ -47,7 +47,7 @@ from agents.differentiable import ModelSteps
 from agents.surrogate import check_task, latent_observation, load_model, pad_actions
 from cloth_gym.envs import DEFAULT_MAX_DELTA
 from cloth_gym.tasks import DeadlineTransportTask
-from cloth_gym.utils import atomic_open, show_progress
+from cloth_gym.utils import atomic_open, check_int, check_real, show_progress
 
 FORMAT = "cloth-cgpdm latent policy v1"
 
@@ -73,27 +73,20 @@ class LatentPolicyConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        ints = {"iterations": 0, "batch_size": 1, "terminal_steps": 1, "eval_every": 1, "eval_goals": 1}
-        for name, low in ints.items():
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-                raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+        for name, low in {"iterations": 0, "batch_size": 1, "terminal_steps": 1, "eval_every": 1,
+                          "eval_goals": 1, "seed": 0}.items():
+            object.__setattr__(self, name, check_int(getattr(self, name), name, minimum=low))
         for name in ("learning_rate", "grad_clip"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+            object.__setattr__(self, name, check_real(getattr(self, name), name, "a finite number > 0",
+                                                      minimum=0.0, strict=True))
+        for name in ("terminal_weight", "latent_noise", "variance_penalty", "obs_noise", "smoothness_penalty"):
+            object.__setattr__(self, name, check_real(getattr(self, name), name, "a finite number >= 0", minimum=0.0))
         if self.noise_mode not in ("episode", "step"):
             raise ValueError(f"noise_mode must be 'episode' or 'step', got {self.noise_mode!r}")
-        for name in ("terminal_weight", "latent_noise", "variance_penalty", "obs_noise", "smoothness_penalty"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
-        hidden = tuple(self.hidden)
-        if not hidden or any(isinstance(h, bool) or not isinstance(h, (int, np.integer)) or h < 1 for h in hidden):
+        hidden = tuple(self.hidden) if isinstance(self.hidden, (list, tuple)) else ()
+        if not hidden:
             raise ValueError(f"hidden must be a non-empty sequence of layer widths >= 1, got {self.hidden!r}")
-        object.__setattr__(self, "hidden", tuple(int(h) for h in hidden))
-        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
-            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
+        object.__setattr__(self, "hidden", tuple(check_int(h, "hidden", minimum=1) for h in hidden))
 
 
 class LatentPolicy:

@@ -29,7 +29,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from agents.surrogate import SurrogateBatch, latent_observation_space
 from cloth_gym.envs import DEFAULT_MAX_DELTA
 from cloth_gym.tasks import DeadlineTransportTask
-from cloth_gym.utils import check_action
+from cloth_gym.utils import check_action, check_real
 
 
 class VecCGPDMSurrogate(VecEnv):
@@ -58,9 +58,7 @@ class VecCGPDMSurrogate(VecEnv):
                  noise: str | None = None, bootstrap_deadline: bool = True, success_bonus: float = 0.0) -> None:
         if not isinstance(bootstrap_deadline, bool):
             raise TypeError(f"bootstrap_deadline must be a bool, got {type(bootstrap_deadline).__name__}")
-        if isinstance(success_bonus, bool) or not isinstance(success_bonus, (int, float, np.number)) \
-                or not np.isfinite(success_bonus):
-            raise ValueError(f"success_bonus must be a finite number, got {success_bonus!r}")
+        success_bonus = check_real(success_bonus, "success_bonus")
         self.core = SurrogateBatch(model, task, n_envs, stochastic, max_delta, episode_steps, rest_mesh, seed,
                                    noise=noise)
         self.bootstrap_deadline = bootstrap_deadline or not isinstance(self.core.task, DeadlineTransportTask)
