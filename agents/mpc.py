@@ -168,12 +168,7 @@ class CEMPlanner:
             return self._score_held_edge(x, ee, goal, U, deadline_in_horizon)
         N, H = U.shape[0], U.shape[1]
         meshes = torch.as_tensor(self.model.rollout(U.numpy(), x0=x.expand(N, -1).numpy(), ee0=ee.numpy()).Y)
-        total = self.task.step_reward(meshes[:, 1:], goal, meshes[:, :-1]).sum(dim=1)
-        if deadline_in_horizon and self.terminal_weight > 0:
-            k = min(self.terminal_steps, H)
-            terminal = self._terminal_cost(meshes[:, H + 1 - k:], goal, meshes[:, H - k:H]).mean(dim=1)
-            total = total - self.terminal_weight * terminal
-        return total
+        return self._mesh_score(meshes, goal, H, deadline_in_horizon)
 
     def _score_held_edge(self, x: torch.Tensor, ee: torch.Tensor, goal: torch.Tensor, U: torch.Tensor,
                          deadline_in_horizon: bool) -> torch.Tensor:
