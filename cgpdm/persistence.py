@@ -54,7 +54,8 @@ CACHE_RTOL = {torch.float64: 1e-6, torch.float32: 1e-2}
 def model_class_of(body: dict[str, Any]) -> str | None:
     """The class tag of a payload read by :func:`cgpdm.serialization.read_payload`."""
     config = body["config"]
-    return config.get("model_class", "CGPDM") if isinstance(config, dict) else None
+    found = config.get("model_class", "CGPDM") if isinstance(config, dict) else None
+    return found if isinstance(found, str) else None  # a corrupt tag (list, number, ...) is no class
 
 
 def read_model_payload(path: str | os.PathLike[str], expected: str) -> dict[str, Any]:

@@ -233,3 +233,11 @@ def test_truly_constant_data_is_called_constant(cls, data) -> None:
     Ys, Us = data
     with pytest.raises(ValueError, match="constant"):
         cls(2).fit([np.full_like(y, 3.0) for y in Ys], Us, **FIT[cls])
+
+
+@pytest.mark.parametrize("tag", [["CGPDM"], 3, None])
+def test_load_model_names_the_file_for_a_corrupt_class_tag(cgpdm_file, tmp_path, tag):
+    """A model file whose class tag is not a string is refused as a model file, never a TypeError."""
+    path = _tampered(cgpdm_file, tmp_path, lambda body: body["config"].__setitem__("model_class", tag))
+    with pytest.raises(ValueError, match="tampered.cgpdm"):
+        load_model(path)
