@@ -91,6 +91,12 @@ def test_surrogate_clips_actions_like_the_true_env(model):
         env.step(np.zeros(3, dtype=np.float32))
 
 
+# Expected checker warnings, by design: the latent part of the observation is unbounded (a GP latent
+# has no box); actions are in meters (the NormalizeAction variant is checked too); and the checker is
+# given what gym.make returns, wrappers included, on purpose.
+@pytest.mark.filterwarnings("ignore:.*Box observation space m(ax|in)imum value is -?infinity")
+@pytest.mark.filterwarnings("ignore:We recommend you to use a symmetric and normalized Box action space")
+@pytest.mark.filterwarnings("ignore:.*is different from the unwrapped version")
 def test_both_envs_pass_gymnasium_and_sb3_check_env(model):
     surrogate = gym.make("cloth_gym/CGPDMSurrogate-v0", model=model, task=TASK)
     true = LatentObservationWrapper(gym.make("cloth_gym/ClothDeadlineTransport-v1", task=TASK), model)
