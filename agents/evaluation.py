@@ -183,8 +183,7 @@ def save_policy_gif(policy: Any, model: Any, task: Any, name: str, path: str | P
     finally:
         env.close()
     dy, dz = goals[0]
-    title = (f"{name} on the true cloth: move the held edge by ΔY = {dy:+.2f} m, ΔZ = {dz:+.2f} m "
-             f"and have the cloth settled at t = {task.deadline_steps * task.dt:g} s")
+    title = f"{name}, true cloth: ΔY = {dy:+.2f} m, ΔZ = {dz:+.2f} m, settled by t = {task.deadline_steps * task.dt:g} s"
     detail = (f"distance {batch.final_distance[0]:.3f} m (< {task.success_threshold}), "
               f"speed {batch.final_speed[0]:.3f} m/s (< {task.speed_threshold})")
     return save_episode_gif(batch.Ys[0], path, dt=task.dt, goal_mesh=goal_mesh, title=title,
