@@ -131,7 +131,7 @@ class MBRLConfig:
     model_kind: str = "cgpdm"
     latent_dim: int = 3
     max_iter: int = 150
-    n_samples: int = 64  # as mpc_agent (the fastest setting measured at >= 0.90 success)
+    n_samples: int = 64  # CEM samples, as mpc_agent
     n_iters: int = 3
     variance_penalty: float = 0.0
     seed: int = 0
