@@ -139,10 +139,13 @@ class MBRLConfig:
     agent: str = "mpc"  # "mpc" (plan in the model every step) or "policy" (a LatentPolicy trained in it)
     policy: dict[str, Any] = dataclasses.field(default_factory=dict)  # LatentPolicyConfig kwargs (no seed)
     policy_refine_iterations: int = 100  # training iterations per refit after the first
+    policy_warm_start: bool = True  # False: a fresh policy in every refit (policy["iterations"] each)
 
     def __post_init__(self) -> None:
         if self.agent not in AGENTS:
             raise ValueError(f"agent must be one of {AGENTS}, got {self.agent!r}")
+        if not isinstance(self.policy_warm_start, bool):
+            raise ValueError(f"policy_warm_start must be a bool, got {self.policy_warm_start!r}")
         if "seed" in self.policy:
             raise ValueError("policy must not set 'seed': the policy's seeds derive from MBRLConfig.seed")
         LatentPolicyConfig(**self.policy)  # refuse bad policy settings before any real step
@@ -158,7 +161,7 @@ def policy_config(config: MBRLConfig, iteration: int) -> LatentPolicyConfig:
     """The :class:`LatentPolicyConfig` of ``iteration`` (its own seed from ``SeedSequence([seed, iteration])``)."""
     seed = int(np.random.SeedSequence([config.seed, iteration]).generate_state(1)[0])
     settings = dict(config.policy)
-    if iteration > 0:
+    if iteration > 0 and config.policy_warm_start:
         settings["iterations"] = config.policy_refine_iterations
     return LatentPolicyConfig(**settings, seed=seed)
 
@@ -187,7 +190,8 @@ def run_mbrl(config: MBRLConfig, out_dir: str | Path, resume: bool = False,
             return agent_factory(model, task)
         if config.agent == "mpc":
             return mpc_agent(model, task, config.n_samples, config.n_iters, config.variance_penalty, config.seed)
-        policy, _ = train_latent_policy(model, task, policy_config(config, iteration), policy=policy)
+        start = policy if config.policy_warm_start else None
+        policy, _ = train_latent_policy(model, task, policy_config(config, iteration), policy=start)
         return policy
 
     try:

@@ -41,6 +41,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="policy training iterations in the first model (--agent policy)")
     parser.add_argument("--policy-refine-iterations", type=int, default=defaults.policy_refine_iterations,
                         help="further training iterations of the same policy in each refitted model")
+    parser.add_argument("--fresh-policy", action="store_true",
+                        help="train a fresh policy in every refit (default: continue the same policy)")
     parser.add_argument("--latent-noise", type=float, default=policy.latent_noise,
                         help="per-episode latent noise of policy training, in predictive std (0: mean dynamics)")
     parser.add_argument("--seed", type=int, default=defaults.seed)
@@ -57,7 +59,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
                         action_noise=args.action_noise, model_kind=args.inner, n_samples=args.n_samples,
                         variance_penalty=args.variance_penalty, seed=args.seed, agent=args.agent,
                         policy={"iterations": args.policy_iterations, "latent_noise": args.latent_noise},
-                        policy_refine_iterations=args.policy_refine_iterations)
+                        policy_refine_iterations=args.policy_refine_iterations,
+                        policy_warm_start=not args.fresh_policy)
     log = run_mbrl(config, args.out_dir, resume=args.resume)
     print("\n| iteration | real steps | success rate | final distance (m) | final speed (m/s) | return | "
           "model error on new episodes (m) | filter recon. error (m) |\n|---|---|---|---|---|---|---|---|")

@@ -256,3 +256,15 @@ def test_progress_bars_only_on_a_terminal(monkeypatch):
     assert not show_progress(True)  # a log file: no bar
     monkeypatch.setattr(sys, "stderr", Terminal())
     assert show_progress(True) and not show_progress(False)
+
+
+def test_fresh_policy_per_refit_trains_the_full_budget_each_time():
+    from agents.mbrl import policy_config
+
+    warm = MBRLConfig(agent="policy", policy={"iterations": 30}, policy_refine_iterations=5)
+    fresh = MBRLConfig(agent="policy", policy={"iterations": 30}, policy_refine_iterations=5, policy_warm_start=False)
+    assert [policy_config(warm, i).iterations for i in range(3)] == [30, 5, 5]
+    assert [policy_config(fresh, i).iterations for i in range(3)] == [30, 30, 30]
+    assert policy_config(warm, 1).seed != policy_config(warm, 2).seed  # SeedSequence([seed, iteration])
+    with pytest.raises(ValueError, match="policy_warm_start"):
+        MBRLConfig(policy_warm_start="no")
