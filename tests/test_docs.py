@@ -11,22 +11,14 @@ from pathlib import Path
 
 import pytest
 
+from tests.test_scripts import load_script
+
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 QUICKSTART_COMMANDS = (
     'pip install torch==2.13.0 && pip install -e . && python scripts/quickstart.py',
     'pip install torch==2.13.0 && pip install -e ".[dev]" && python -m pytest',
 )
-
-
-def load_script(name: str):
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location(f"script_{name}", ROOT / "scripts" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
 
 
 update_docs = load_script("update_docs")

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.test_scripts import load_script
+
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text(encoding="utf-8")
 PYTHON_BLOCKS = re.findall(r"```python\n(.*?)```", README, re.S)
@@ -51,21 +53,11 @@ def _env() -> dict[str, str]:
     return {k: v for k, v in os.environ.items() if k != "OMP_NUM_THREADS"}
 
 
-def _load(name: str):
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location(f"readme_{name}", ROOT / "scripts" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module  # dataclasses look their module up
-    spec.loader.exec_module(module)
-    return module
-
-
 @pytest.mark.parametrize("line", BASH_LINES)
 def test_readme_command_lines_parse(line):
     words = shlex.split(line)
     script = ROOT / words[1]
     assert script.is_file(), words[1]
-    module = _load(script.stem)
+    module = load_script(script.stem)
     if hasattr(module, "parse_args"):
         module.parse_args(words[2:])  # SystemExit (argparse error) fails the test

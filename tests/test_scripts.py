@@ -27,11 +27,14 @@ def test_script_help_runs(script: Path):
 
 
 def load_script(name: str):
-    """Import ``scripts/<name>.py`` as a module (scripts are not a package)."""
+    """Import ``scripts/<name>.py`` as the module ``script_<name>`` (scripts are not a package); it is
+    registered in ``sys.modules`` because dataclasses look their module up."""
     import importlib.util
 
-    spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py")
+    spec = importlib.util.spec_from_file_location(f"script_{name}",
+                                                  Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
     spec.loader.exec_module(module)
     return module
 
