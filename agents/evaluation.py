@@ -29,6 +29,11 @@ from cloth_gym.utils import atomic_open
 SCRIPTED = "scripted"  # marker: run open loop on the raw env (policy needs no latent)
 
 
+HELD_OUT_SEED_OFFSET = 1_000
+"""Scripts evaluate a run of seed ``s`` on the goals of seed ``s + HELD_OUT_SEED_OFFSET`` (:func:`eval_goals`):
+goals no training or model-based loop of seed ``s`` collected or evaluated on."""
+
+
 def eval_goals(task: Any, seed: int, n: int) -> tuple[list[int], list[np.ndarray]]:
     """The env seeds and goal offsets [2] (m) of ``n`` evaluation episodes (fixed by ``seed``)."""
     seeds = [10_000 + 97 * seed + i for i in range(n)]

@@ -27,7 +27,15 @@ from pathlib import Path
 
 import torch
 
-from agents.evaluation import SCRIPTED, OnRawEnv, eval_goals, evaluate_on_true_sim, markdown_table, write_tables
+from agents.evaluation import (
+    HELD_OUT_SEED_OFFSET,
+    SCRIPTED,
+    OnRawEnv,
+    eval_goals,
+    evaluate_on_true_sim,
+    markdown_table,
+    write_tables,
+)
 from agents.latent_policy import LatentPolicyConfig, train_latent_policy
 from agents.mbrl import MBRLConfig, fit_cloth_model, load_checkpoint, mpc_agent, run_mbrl
 from agents.policy_io import load_policy, save_policy
@@ -141,7 +149,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     ppo_pca = train_in_surrogate(pca_model, task, "ppo", args.ppo_steps, n_envs=512, seed=args.seed)
     latent, _ = train_latent_policy(cgpdm_model, task, LatentPolicyConfig(seed=args.seed))
     steps = sum(len(U) for U in data.Us)  # real steps behind these models
-    eval_seed = args.seed + 1_000  # goals the loop never collected or evaluated on (its own are seed's first 10)
+    eval_seed = args.seed + HELD_OUT_SEED_OFFSET  # the loop evaluated on the first 10 goals of args.seed
     rows = evaluate_on_true_sim({
         f"model-based: CEM MPC in the CGPDM ({steps} real steps)": mpc_agent(cgpdm_model, task, args.n_samples,
                                                                               seed=args.seed),

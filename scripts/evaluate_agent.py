@@ -18,7 +18,7 @@ from pathlib import Path
 import torch
 
 from agents import ClothModel, evaluate_on_true_sim
-from agents.evaluation import SCRIPTED, save_policy_gif, write_tables
+from agents.evaluation import HELD_OUT_SEED_OFFSET, SCRIPTED, save_policy_gif, write_tables
 from agents.policy_io import load_agent
 from cloth_gym import DeadlineTransportTask
 from cloth_gym.utils import cli_int
@@ -31,7 +31,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--model", type=Path, required=True, help="the ClothModel file the agent acts on")
     parser.add_argument("--agent", type=Path, required=True, help="a LatentPolicy or agents.policy_io file")
     parser.add_argument("--goals", type=cli_int(1), default=50, help="seeded true-sim goals")
-    parser.add_argument("--seed", type=int, default=1_000, help="evaluation-goal seed (agents.evaluation.eval_goals)")
+    parser.add_argument("--seed", type=int, default=HELD_OUT_SEED_OFFSET,
+                        help="evaluation-goal seed (agents.evaluation.eval_goals; default: held out from seed-0 training)")
     parser.add_argument("--name", default=None, help="the agent's row name (default: the file name)")
     parser.add_argument("--out-dir", type=Path, default=REPO_ROOT / "outputs" / "evaluate_agent")
     return parser.parse_args(argv)

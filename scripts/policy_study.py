@@ -34,10 +34,11 @@ from typing import Any
 
 import numpy as np
 
+from agents.evaluation import HELD_OUT_SEED_OFFSET
 from cloth_gym.utils import atomic_open, cli_int
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
-EVAL_SEED = 1_000  # the evaluation goals' seed (agents.evaluation.eval_goals): disjoint from every training draw
+EVAL_SEED = HELD_OUT_SEED_OFFSET  # the goals of seed 0 + offset: every training seed here is evaluated on them
 VARIANTS = {"heavier (mass 0.45 kg, +50 %)": {"mass": 0.45},
             "stiffer (bending 300 N/m, ×1.5)": {"bending_stiffness": 300.0}}
 RECIPE = "LatentPolicy (per-step latent noise)"

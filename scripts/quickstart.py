@@ -114,13 +114,10 @@ def fit_and_predict(dataset: ClothDataset, out_dir: Path, seed: int) -> list[Pat
     return [model_path, frames_path]
 
 
-EVAL_SEED_OFFSET = 1_000  # evaluation goals come from seed + 1000: never the training's goals
-
-
 def train_and_evaluate_agent(out_dir: Path, seed: int, agent: str, steps: int, n_goals: int) -> list[Path]:
     """Fit the cloth model on true deadline-transport episodes, train a policy in it, judge it on the true sim."""
     from agents import SB3Policy, evaluate_on_true_sim, fit_cloth_model, initial_episodes, train_in_surrogate
-    from agents.evaluation import save_policy_gif, write_tables
+    from agents.evaluation import HELD_OUT_SEED_OFFSET, save_policy_gif, write_tables
     from agents.latent_policy import LatentPolicyConfig, train_latent_policy
     from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask
 
@@ -146,10 +143,10 @@ def train_and_evaluate_agent(out_dir: Path, seed: int, agent: str, steps: int, n
         policy_path = out_dir / "ppo_surrogate.zip"
         trained.save(policy_path)
     rows = evaluate_on_true_sim({name: policy, "scripted min-jerk": "scripted", "random": "random"}, model, task,
-                                n_goals=n_goals, seed=seed + EVAL_SEED_OFFSET, in_surrogate=True)
+                                n_goals=n_goals, seed=seed + HELD_OUT_SEED_OFFSET, in_surrogate=True)
     md_path, csv_path = write_tables(rows, task, out_dir / "agent_vs_baselines")
     report("\n" + md_path.read_text())
-    gif = save_policy_gif(policy, model, task, name, out_dir / "agent_true_cloth.gif", seed + EVAL_SEED_OFFSET)
+    gif = save_policy_gif(policy, model, task, name, out_dir / "agent_true_cloth.gif", seed + HELD_OUT_SEED_OFFSET)
     return [model_path, policy_path, md_path, csv_path, gif]
 
 

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import torch
 
-from agents.evaluation import SCRIPTED, evaluate_on_true_sim, markdown_table, write_tables
+from agents.evaluation import HELD_OUT_SEED_OFFSET, SCRIPTED, evaluate_on_true_sim, markdown_table, write_tables
 from agents.latent_policy import LatentPolicyConfig, train_latent_policy
 from agents.mbrl import fit_cloth_model, initial_episodes
 from agents.policy_io import save_policy
@@ -101,13 +101,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
         save_policy(agent, args.out_dir / "agent.pt")
         policy, name = SB3Policy(agent), f"{args.algo.upper()} in the {args.inner} surrogate"
     rows = evaluate_on_true_sim({name: policy, "scripted min-jerk": SCRIPTED, "random": "random"},
-                                model, task, n_goals=args.goals, seed=args.seed + EVAL_SEED_OFFSET, in_surrogate=True)
+                                model, task, n_goals=args.goals, seed=args.seed + HELD_OUT_SEED_OFFSET, in_surrogate=True)
     print("\n" + markdown_table(rows, task))
     write_tables(rows, task, args.out_dir / f"train_agent_{args.algo}_{args.inner}")
     return rows
-
-
-EVAL_SEED_OFFSET = 1_000  # evaluation goals from seed + 1000: never the training's goals
 
 
 def sb3_logging(args: argparse.Namespace) -> dict:

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from agents.differentiable import ModelSteps, differentiable, values_and_jacobians
+from agents.evaluation import HELD_OUT_SEED_OFFSET
 from agents.latent_policy import LatentPolicy, LatentPolicyConfig, LatentRollout, train_latent_policy
 from agents.mbrl import MBRLConfig, checkpoint_policy, run_mbrl
 from agents.surrogate import SurrogateBatch
@@ -232,7 +233,7 @@ def test_train_agent_then_evaluate_agent_scripts_round_trip(tmp_path):
     assert (tmp_path / "training_history.csv").read_text().startswith("iteration,training_loss")
     evaluate = load_script("evaluate_agent")
     again = evaluate.main(["--model", str(tmp_path / "model_pca.pt"), "--agent", str(tmp_path / "agent.pt"),
-                           "--goals", "1", "--seed", str(0 + train.EVAL_SEED_OFFSET), "--out-dir", str(tmp_path)])
+                           "--goals", "1", "--seed", str(HELD_OUT_SEED_OFFSET), "--out-dir", str(tmp_path)])
     assert again[0]["success"] == rows[0]["success"]
     assert again[0]["final_distance_m"] == pytest.approx(rows[0]["final_distance_m"], rel=1e-9)
     assert (tmp_path / "agent_true_cloth.gif").stat().st_size > 0
