@@ -7,7 +7,7 @@ latent space with the model's dynamics; the loss is the MPC's objective (:class:
 built from the same task functions as ``is_success``::
 
     loss = mean over episodes of [ terminal_weight · mean over the last K steps of
-                                       (distance_t / success_threshold + speed_t / speed_threshold)
+                                       (distance_t / success_threshold + speed_weight · speed_t / speed_threshold)
                                    + variance_penalty · Σ_t mean_j v_x,j(t) ]
 
 and its gradient comes through the model's public ``dynamics``/``decode`` by
@@ -62,6 +62,7 @@ class LatentPolicyConfig:
     learning_rate: float = 3e-3
     terminal_steps: int = 3
     terminal_weight: float = 1.0
+    speed_weight: float = 1.0  # weight of the speed term relative to the distance term
     latent_noise: float = 1.0  # multiple of the predictive std (0: mean dynamics)
     noise_mode: str = "step"  # "step": a fresh ε every step; "episode": one ε per episode
     obs_noise: float = 0.0  # std of Gaussian noise on the latent the policy observes (latent units)
@@ -79,7 +80,7 @@ class LatentPolicyConfig:
         for name in ("learning_rate", "grad_clip"):
             object.__setattr__(self, name, check_real(getattr(self, name), name, "a finite number > 0",
                                                       minimum=0.0, strict=True))
-        for name in ("terminal_weight", "latent_noise", "variance_penalty", "obs_noise", "smoothness_penalty"):
+        for name in ("terminal_weight", "speed_weight", "latent_noise", "variance_penalty", "obs_noise", "smoothness_penalty"):
             object.__setattr__(self, name, check_real(getattr(self, name), name, "a finite number >= 0", minimum=0.0))
         if self.noise_mode not in ("episode", "step"):
             raise ValueError(f"noise_mode must be 'episode' or 'step', got {self.noise_mode!r}")
@@ -239,7 +240,7 @@ class LatentRollout:
                 if t >= T - K:
                     term = task.distance(mesh, goals) / task.success_threshold
                     if deadline:
-                        term = term + task.speed(mesh, previous) / task.speed_threshold
+                        term = term + config.speed_weight * task.speed(mesh, previous) / task.speed_threshold
                     cost = cost + config.terminal_weight * term / K
                 previous_final, previous = previous, mesh
         final = previous
