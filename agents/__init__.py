@@ -1,86 +1,103 @@
 """Agents trained on a learned CGPDM surrogate and evaluated on the true cloth simulator.
 
-This package may use ``cloth_gym`` and ``cgpdm`` (never the other way round).
+This package may use ``cloth_gym`` and ``cgpdm`` (never the other way round). Four subpackages,
+each importing only those before it (``tests/test_architecture.py`` checks it):
 
-- :class:`ClothModel`: a latent dynamics model (CGPDM API) of the held cloth in world-frame
-  meshes, fit in the ``"held_edge"`` or ``"world"`` frame; :class:`ClothRollout` its batched output.
-- :func:`select_model`: latent dimension, structure, frame and fit options chosen by open-loop
-  error on held-out validation sequences.
-- :mod:`agents.experiments`: the paper's experimental protocol (splits, open-loop errors, a
-  cached, parallel sweep: :func:`sim_jobs`, :func:`loo_jobs`, :func:`run_fits`);
-  :mod:`agents.experiment_report` its tables and figures; :mod:`agents.stats` mean ± CI and
-  t-test stars (``scripts/reproduce_paper.py`` runs it all).
-- The surrogate and agents: :class:`CGPDMSurrogateEnv` (``cloth_gym/CGPDMSurrogate-v0``),
-  :class:`VecCGPDMSurrogate` (SB3 ``VecEnv``), :class:`LatentObservationWrapper` (filtered latent
-  observations of the true env), :class:`NormalizeAction`; :class:`CEMPlanner` / :class:`MPCPolicy`;
-  :class:`MinJerkController`, :class:`RandomPolicy`; :func:`train_in_surrogate`,
-  :func:`train_on_true_sim`, :class:`SB3Policy`; :class:`LatentPolicy` / :func:`train_latent_policy`
-  (a policy trained by back-propagation through the model); :func:`evaluate_on_true_sim`; the model-based loop
-  :func:`run_mbrl` / :class:`MBRLConfig`.
+- :mod:`agents.model`: :class:`ClothModel`, a latent dynamics model (CGPDM API) of the held cloth
+  in world-frame meshes, fit in the ``"held_edge"`` or ``"world"`` frame (:class:`ClothRollout` its
+  batched output); :func:`select_model`: latent dimension, structure, frame and fit options chosen
+  by open-loop error on held-out validation sequences.
+- :mod:`agents.control`: everything that acts. The surrogate :class:`CGPDMSurrogateEnv`
+  (``cloth_gym/CGPDMSurrogate-v0``) and :class:`VecCGPDMSurrogate` (SB3 ``VecEnv``),
+  :class:`LatentObservationWrapper` (filtered latent observations of the true env),
+  :class:`NormalizeAction`; :class:`CEMPlanner` / :class:`MPCPolicy`; :class:`MinJerkController`,
+  :class:`RandomPolicy`; :func:`train_in_surrogate`, :func:`train_on_true_sim`, :class:`SB3Policy`;
+  :class:`LatentPolicy` / :func:`train_latent_policy` (a policy trained by back-propagation through
+  the model).
+- :mod:`agents.loop`: episodes (:func:`run_episodes`), :func:`evaluate_on_true_sim`, mean ± CI
+  (:func:`mean_ci`) and the model-based loop :func:`run_mbrl` / :class:`MBRLConfig`.
+- :mod:`agents.paper`: the paper's experimental protocol (splits, open-loop errors, a cached,
+  parallel sweep: :func:`sim_jobs`, :func:`loo_jobs`, :func:`run_fits`), its tables and figures
+  (:mod:`agents.paper.experiment_report`) and t-test stars (:mod:`agents.paper.stats`);
+  ``scripts/reproduce_paper.py`` runs it all.
+
+``import agents`` (or a subpackage) loads no module: each public name below is imported on first use.
 """
 
 from __future__ import annotations
 
 import importlib
+import sys
+from collections.abc import Callable, Mapping
 from typing import Any
 
 _EXPORTS = {
-    "FRAMES": "agents.cloth_model",
-    "HELD_NODES": "agents.cloth_model",
-    "ClothModel": "agents.cloth_model",
-    "ClothRollout": "agents.cloth_model",
-    "register_inner_model": "agents.cloth_model",
-    "Candidate": "agents.selection",
-    "SelectionResult": "agents.selection",
-    "SelectionRow": "agents.selection",
-    "select_model": "agents.selection",
-    "validation_error": "agents.selection",
-    "FitSpec": "agents.experiments",
-    "loo_jobs": "agents.experiments",
-    "run_fits": "agents.experiments",
-    "sim_jobs": "agents.experiments",
-    "trajectory_errors": "agents.experiments",
-    "mean_ci": "agents.stats",
-    "significance_stars": "agents.stats",
-    "ttest": "agents.stats",
-    "MinJerkController": "agents.baselines",
-    "RandomPolicy": "agents.baselines",
-    "evaluate_on_true_sim": "agents.evaluation",
-    "markdown_table": "agents.evaluation",
-    "LatentPolicy": "agents.latent_policy",
-    "LatentPolicyConfig": "agents.latent_policy",
-    "train_latent_policy": "agents.latent_policy",
-    "MBRLConfig": "agents.mbrl",
-    "fit_cloth_model": "agents.mbrl",
-    "initial_episodes": "agents.mbrl",
-    "mpc_agent": "agents.mbrl",
-    "run_mbrl": "agents.mbrl",
-    "CEMPlanner": "agents.mpc",
-    "MPCPolicy": "agents.mpc",
-    "EpisodeBatch": "agents.rollouts",
-    "run_episodes": "agents.rollouts",
-    "SB3Policy": "agents.sb3",
-    "train_in_surrogate": "agents.sb3",
-    "train_on_true_sim": "agents.sb3",
-    "CGPDMSurrogateEnv": "agents.surrogate",
-    "SurrogateBatch": "agents.surrogate",
-    "VecCGPDMSurrogate": "agents.vec_surrogate",
-    "LatentObservationWrapper": "agents.wrappers",
-    "NormalizeAction": "agents.wrappers",
+    "FRAMES": "agents.model.cloth_model",
+    "HELD_NODES": "agents.model.cloth_model",
+    "ClothModel": "agents.model.cloth_model",
+    "ClothRollout": "agents.model.cloth_model",
+    "register_inner_model": "agents.model.cloth_model",
+    "Candidate": "agents.model.selection",
+    "SelectionResult": "agents.model.selection",
+    "SelectionRow": "agents.model.selection",
+    "select_model": "agents.model.selection",
+    "validation_error": "agents.model.selection",
+    "FitSpec": "agents.paper.experiments",
+    "loo_jobs": "agents.paper.experiments",
+    "run_fits": "agents.paper.experiments",
+    "sim_jobs": "agents.paper.experiments",
+    "trajectory_errors": "agents.paper.experiments",
+    "mean_ci": "agents.loop.stats",
+    "significance_stars": "agents.paper.stats",
+    "ttest": "agents.paper.stats",
+    "MinJerkController": "agents.control.baselines",
+    "RandomPolicy": "agents.control.baselines",
+    "evaluate_on_true_sim": "agents.loop.evaluation",
+    "markdown_table": "agents.loop.evaluation",
+    "LatentPolicy": "agents.control.latent_policy",
+    "LatentPolicyConfig": "agents.control.latent_policy",
+    "train_latent_policy": "agents.control.latent_policy",
+    "MBRLConfig": "agents.loop.mbrl",
+    "fit_cloth_model": "agents.loop.mbrl",
+    "initial_episodes": "agents.loop.mbrl",
+    "mpc_agent": "agents.loop.mbrl",
+    "run_mbrl": "agents.loop.mbrl",
+    "CEMPlanner": "agents.control.mpc",
+    "MPCPolicy": "agents.control.mpc",
+    "EpisodeBatch": "agents.loop.rollouts",
+    "run_episodes": "agents.loop.rollouts",
+    "SB3Policy": "agents.control.sb3",
+    "train_in_surrogate": "agents.control.sb3",
+    "train_on_true_sim": "agents.control.sb3",
+    "CGPDMSurrogateEnv": "agents.control.surrogate",
+    "SurrogateBatch": "agents.control.surrogate",
+    "VecCGPDMSurrogate": "agents.control.vec_surrogate",
+    "LatentObservationWrapper": "agents.control.wrappers",
+    "NormalizeAction": "agents.control.wrappers",
 }
 
 __all__ = sorted(_EXPORTS)
 
 
-def __getattr__(name: str) -> Any:
-    """The public names, imported on first use (``import agents`` loads no submodule, SB3 or PyBullet)."""
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'agents' has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
+def _lazy_exports(package: str, exports: Mapping[str, str]
+                  ) -> tuple[Callable[[str], Any], Callable[[], list[str]]]:
+    """The module ``__getattr__`` and ``__dir__`` (PEP 562) of ``package`` whose public names are
+    ``exports`` (name -> defining module): a name is imported on first use and then kept in the
+    package, so importing the package loads no submodule (no SB3, PyBullet or torch)."""
+    namespace = sys.modules[package].__dict__
+
+    def __getattr__(name: str) -> Any:
+        module = exports.get(name)
+        if module is None:
+            raise AttributeError(f"module {package!r} has no attribute {name!r}")
+        value = getattr(importlib.import_module(module), name)
+        namespace[name] = value
+        return value
+
+    def __dir__() -> list[str]:
+        return sorted(set(namespace) | set(exports))
+
+    return __getattr__, __dir__
 
 
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_EXPORTS))
+__getattr__, __dir__ = _lazy_exports(__name__, _EXPORTS)

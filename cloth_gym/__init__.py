@@ -10,7 +10,7 @@ Importing the package registers
 - ``cloth_gym/ClothDeadlineTransport-v0`` -> the same env with :data:`DEADLINE_TRANSPORT_V0`, the first
   parameters (goals anywhere in ±0.5 m × ±0.3 m, distance < 0.04 m), on which a smooth min-jerk
   move did as well as the planner; kept to reproduce results measured on it
-- ``cloth_gym/CGPDMSurrogate-v0`` -> ``agents.surrogate:CGPDMSurrogateEnv`` (the learned surrogate;
+- ``cloth_gym/CGPDMSurrogate-v0`` -> ``agents.control.surrogate:CGPDMSurrogateEnv`` (the learned surrogate;
   needs ``model=``; registered by entry-point string, so ``import cloth_gym`` imports neither
   torch models nor ``agents``)
 
@@ -57,7 +57,7 @@ ENV_IDS = {
     "cloth_gym/ClothTransport-v0": "cloth_gym.envs:ClothTransportEnv",
     "cloth_gym/ClothDeadlineTransport-v1": "cloth_gym.envs:ClothDeadlineTransportEnv",
     "cloth_gym/ClothDeadlineTransport-v0": "cloth_gym.envs:ClothDeadlineTransportEnv",
-    "cloth_gym/CGPDMSurrogate-v0": "agents.surrogate:CGPDMSurrogateEnv",
+    "cloth_gym/CGPDMSurrogate-v0": "agents.control.surrogate:CGPDMSurrogateEnv",
 }
 
 

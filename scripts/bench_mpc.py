@@ -1,9 +1,9 @@
 """MPC in real time: planner × samples × iterations × horizon / warm start -> ms per control step -> success.
 
-Every row runs the MPC agent (:class:`agents.mpc.MPCPolicy` over a fitted
+Every row runs the MPC agent (:class:`agents.control.mpc.MPCPolicy` over a fitted
 :class:`agents.ClothModel`) on the true ``ClothDeadlineTransport-v1`` sim through
-:class:`agents.wrappers.LatentObservationWrapper`, on the same seeded goals
-(:func:`agents.evaluation.eval_goals`), and reports
+:class:`agents.control.wrappers.LatentObservationWrapper`, on the same seeded goals
+(:func:`agents.loop.evaluation.eval_goals`), and reports
 
 - ms per control step, **CPU time of this process** (``time.process_time``, with
   ``torch.set_num_threads(1)``: one core) for the plan (``policy(obs)``), for the latent filter
@@ -11,7 +11,7 @@ Every row runs the MPC agent (:class:`agents.mpc.MPCPolicy` over a fitted
   ``--timing-episodes`` episodes per row in ``--rounds`` interleaved rounds (every row once per
   round), best round kept: other processes on a shared machine only ever add time;
 - the first control step's plan time separately (the cold plan: no warm start yet);
-- success rate ± 95 % CI (:func:`agents.stats.mean_ci`) on ``--goals`` goals, and the filter's
+- success rate ± 95 % CI (:func:`agents.loop.stats.mean_ci`) on ``--goals`` goals, and the filter's
   mean reconstruction error (m).
 
 A second table compares the filters alone (``filter="bfgs"``, the model's 10-iteration
@@ -45,21 +45,21 @@ import numpy as np
 import torch
 
 from agents import ClothModel
-from agents.baselines import MinJerkController
-from agents.evaluation import eval_goals
-from agents.latent_policy import LatentPolicy
-from agents.mbrl import mpc_agent
-from agents.mpc import CEMPlanner, MPCPolicy, MPPIPlanner
-from agents.rollouts import OpenLoop, run_episodes
-from agents.stats import mean_ci
-from agents.wrappers import LatentObservationWrapper
+from agents.control.baselines import MinJerkController
+from agents.control.latent_policy import LatentPolicy
+from agents.control.mpc import CEMPlanner, MPCPolicy, MPPIPlanner
+from agents.control.wrappers import LatentObservationWrapper
+from agents.loop.evaluation import eval_goals
+from agents.loop.mbrl import mpc_agent
+from agents.loop.rollouts import OpenLoop, run_episodes
+from agents.loop.stats import mean_ci
 from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask
 from cloth_gym.utils import atomic_open
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
 
 # name -> (planner class, planner kwargs, wrapper kwargs); horizon = the deadline (20 steps), terminal
-# cost over the last 3 steps (as agents.mbrl.mpc_agent). "mpc_agent()" is agents.mbrl.mpc_agent's default.
+# cost over the last 3 steps (as agents.loop.mbrl.mpc_agent). "mpc_agent()" is agents.loop.mbrl.mpc_agent's default.
 LIN = {"rollout": "linear", "n_iters": 3, "warm_iters": 1, "warm_std": 0.003, "knot_steps": 5}
 SETTINGS: dict[str, tuple[type | None, dict[str, Any], dict[str, Any]]] = {
     "cem-384x3 (compare_agents)": (CEMPlanner, {"n_samples": 384, "n_iters": 3}, {"filter": "bfgs"}),
@@ -118,7 +118,7 @@ POLICY_FILE: list[Path] = []  # --policy, set by main()
 
 def make_policy(model: Any, task: Any, name: str, seed: int = 0) -> tuple[Any, dict[str, Any]]:
     """The MPC policy and the wrapper kwargs of the setting ``name`` (terminal cost over the last
-    3 steps and the deadline as horizon, as :func:`agents.mbrl.mpc_agent`), or the --policy file's."""
+    3 steps and the deadline as horizon, as :func:`agents.loop.mbrl.mpc_agent`), or the --policy file's."""
     if name == POLICY_SETTING:
         return LatentPolicy.load(POLICY_FILE[0]), {}
     cls, kwargs, wrapper_kwargs = SETTINGS[name]
@@ -228,7 +228,7 @@ def markdown(rows: list[dict[str, Any]], filter_rows: list[dict[str, Any]], mode
              args: argparse.Namespace) -> str:
     out = io.StringIO()
     out.write(f"MPC on the true `ClothDeadlineTransport-v1` sim (20-step deadline), {args.goals} seeded goals "
-              f"(`agents.evaluation.eval_goals`, seed {args.seed}); {model_note}. ms per control step: CPU time of "
+              f"(`agents.loop.evaluation.eval_goals`, seed {args.seed}); {model_note}. ms per control step: CPU time of "
               f"one process on one core (`torch.set_num_threads(1)`), best of {args.rounds} interleaved rounds of "
               f"{args.timing_episodes} episodes; plan = `policy(obs)`, filter = the wrapper's step minus the "
               "sim's; × old default = total relative to the old default's total in the same run; first plan = the "

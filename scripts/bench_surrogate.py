@@ -5,7 +5,7 @@ then times random-action steps of
 
 - the true env ``cloth_gym/ClothDeadlineTransport-v1`` (PyBullet),
 - the single surrogate ``cloth_gym/CGPDMSurrogate-v0``,
-- :class:`agents.vec_surrogate.VecCGPDMSurrogate` with ``--n-envs`` envs (one batched model call per step),
+- :class:`agents.control.vec_surrogate.VecCGPDMSurrogate` with ``--n-envs`` envs (one batched model call per step),
 
 and prints a Markdown table (steps/s = env steps summed over envs, wall clock, auto-resets included).
 
@@ -22,8 +22,8 @@ import numpy as np
 import torch
 
 import cloth_gym  # noqa: F401  (registers the ids)
-from agents.mbrl import fit_cloth_model, initial_episodes
-from agents.vec_surrogate import VecCGPDMSurrogate
+from agents.control.vec_surrogate import VecCGPDMSurrogate
+from agents.loop.mbrl import fit_cloth_model, initial_episodes
 from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask
 
 

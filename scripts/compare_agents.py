@@ -1,7 +1,7 @@
 """Model-based vs model-free on the deadline transport, judged on the true sim.
 
 - learning curves (true-sim success rate and final distance vs real env steps) of the model-based
-  loop (:mod:`agents.mbrl`, CEM MPC in a CGPDM ClothModel) and of SAC trained directly on the true
+  loop (:mod:`agents.loop.mbrl`, CEM MPC in a CGPDM ClothModel) and of SAC trained directly on the true
   sim (budget ``--sac-steps``);
 - a final table on ``--goals`` seeded goals the loop never saw (evaluation seed ``--seed`` + 1000;
   mean ± 95 % CI, and every latent agent also inside its model on the same goals: the reality gap):
@@ -13,9 +13,9 @@
     # or in stages: --stage mbrl & --stage sac in two processes, then --stage table
 
 Writes ``learning_curves.png``, ``compare_agents.md``/``.csv``, ``curves.json`` and the SAC agent's
-policy (``sac_true_sim.pt``: weights + JSON settings, :mod:`agents.policy_io`; reloaded without
+policy (``sac_true_sim.pt``: weights + JSON settings, :mod:`agents.control.policy_io`; reloaded without
 unpickling, unlike SB3's ``.zip``) under ``--out-dir``. ``--stage table`` reads the loop's state only
-from its verified checkpoint (:func:`agents.mbrl.load_checkpoint`).
+from its verified checkpoint (:func:`agents.loop.mbrl.load_checkpoint`).
 """
 
 from __future__ import annotations
@@ -27,7 +27,10 @@ from pathlib import Path
 
 import torch
 
-from agents.evaluation import (
+from agents.control.latent_policy import LatentPolicyConfig, train_latent_policy
+from agents.control.policy_io import load_policy, save_policy
+from agents.control.sb3 import SB3Policy, train_in_surrogate, train_on_true_sim
+from agents.loop.evaluation import (
     HELD_OUT_SEED_OFFSET,
     SCRIPTED,
     OnRawEnv,
@@ -36,16 +39,13 @@ from agents.evaluation import (
     markdown_table,
     write_tables,
 )
-from agents.latent_policy import LatentPolicyConfig, train_latent_policy
-from agents.mbrl import MBRLConfig, fit_cloth_model, load_checkpoint, mpc_agent, run_mbrl
-from agents.policy_io import load_policy, save_policy
-from agents.rollouts import EpisodeBatch, run_episodes
-from agents.sb3 import SB3Policy, train_in_surrogate, train_on_true_sim
+from agents.loop.mbrl import MBRLConfig, fit_cloth_model, load_checkpoint, mpc_agent, run_mbrl
+from agents.loop.rollouts import EpisodeBatch, run_episodes
 from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask
 from cloth_gym.utils import atomic_open
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
-SAC_POLICY = "sac_true_sim.pt"  # agents.policy_io format (never an SB3 .zip: that unpickles on load)
+SAC_POLICY = "sac_true_sim.pt"  # agents.control.policy_io format (never an SB3 .zip: that unpickles on load)
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -56,7 +56,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--initial-episodes", type=int, default=6)
     parser.add_argument("--sac-steps", type=int, default=2_000, help="true-sim steps of model-free SAC")
     parser.add_argument("--sac-eval-every", type=int, default=500)
-    parser.add_argument("--sac-batch-size", type=int, default=None, help="SAC minibatch (default: agents.sb3's 512)")
+    parser.add_argument("--sac-batch-size", type=int, default=None, help="SAC minibatch (default: agents.control.sb3's 512)")
     parser.add_argument("--sac-train-freq", type=int, default=1,
                         help="true-sim steps per SAC gradient step (1: one update per step)")
     parser.add_argument("--ppo-steps", type=int, default=200_000, help="surrogate steps of PPO")

@@ -3,7 +3,7 @@
     python scripts/evaluate_agent.py --model outputs/train_agent/model_cgpdm.pt --agent outputs/train_agent/agent.pt
 
 ``--agent`` is a file the project writes for agents (a ``LatentPolicy`` file, or an SB3 policy file
-of :func:`agents.policy_io.save_policy`; neither unpickles code: SB3 ``.zip`` files are refused),
+of :func:`agents.control.policy_io.save_policy`; neither unpickles code: SB3 ``.zip`` files are refused),
 ``--model`` the ``ClothModel`` it acts on (its latent observations come from
 :class:`agents.LatentObservationWrapper`). The agent runs on ``--goals`` seeded goals beside the
 scripted min-jerk move and a random policy, on the true sim and inside the model on the same goals;
@@ -18,8 +18,8 @@ from pathlib import Path
 import torch
 
 from agents import ClothModel, evaluate_on_true_sim
-from agents.evaluation import HELD_OUT_SEED_OFFSET, SCRIPTED, save_policy_gif, write_tables
-from agents.policy_io import load_agent
+from agents.control.policy_io import load_agent
+from agents.loop.evaluation import HELD_OUT_SEED_OFFSET, SCRIPTED, save_policy_gif, write_tables
 from cloth_gym import DeadlineTransportTask
 from cloth_gym.utils import cli_int
 
@@ -29,10 +29,10 @@ REPO_ROOT = Path(__file__).resolve().parent.parent
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--model", type=Path, required=True, help="the ClothModel file the agent acts on")
-    parser.add_argument("--agent", type=Path, required=True, help="a LatentPolicy or agents.policy_io file")
+    parser.add_argument("--agent", type=Path, required=True, help="a LatentPolicy or agents.control.policy_io file")
     parser.add_argument("--goals", type=cli_int(1), default=50, help="seeded true-sim goals")
     parser.add_argument("--seed", type=int, default=HELD_OUT_SEED_OFFSET,
-                        help="evaluation-goal seed (agents.evaluation.eval_goals; default: held out from seed-0 training)")
+                        help="evaluation-goal seed (agents.loop.evaluation.eval_goals; default: held out from seed-0 training)")
     parser.add_argument("--name", default=None, help="the agent's row name (default: the file name)")
     parser.add_argument("--out-dir", type=Path, default=REPO_ROOT / "outputs" / "evaluate_agent")
     return parser.parse_args(argv)

@@ -1,6 +1,6 @@
 """The model-based loop on the deadline transport: collect, refit, plan in the model, judge on the true sim, repeat.
 
-See :mod:`agents.mbrl`. Writes ``log.json`` (per iteration: true-sim return, final distance, success
+See :mod:`agents.loop.mbrl`. Writes ``log.json`` (per iteration: true-sim return, final distance, success
 rate, real steps so far, model error on the new episodes), ``episodes.npz`` and ``model.pt`` under
 ``--out-dir`` after every iteration; ``--resume`` continues an interrupted run.
 
@@ -15,8 +15,8 @@ from pathlib import Path
 
 import torch
 
-from agents.latent_policy import LatentPolicyConfig
-from agents.mbrl import MBRLConfig, run_mbrl
+from agents.control.latent_policy import LatentPolicyConfig
+from agents.loop.mbrl import MBRLConfig, run_mbrl
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 

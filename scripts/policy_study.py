@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from agents.evaluation import HELD_OUT_SEED_OFFSET
+from agents.loop.evaluation import HELD_OUT_SEED_OFFSET
 from cloth_gym.utils import atomic_open, cli_int
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -83,7 +83,7 @@ def _collect(seed: int, n_each: int, cloth: dict[str, float] | None = None) -> A
 
 
 def _policy_config(seed: int, args: argparse.Namespace, **overrides: Any) -> Any:
-    from agents.latent_policy import LatentPolicyConfig
+    from agents.control.latent_policy import LatentPolicyConfig
 
     if args.policy_iterations is not None:
         overrides.setdefault("iterations", args.policy_iterations)
@@ -92,7 +92,7 @@ def _policy_config(seed: int, args: argparse.Namespace, **overrides: Any) -> Any
 
 def _evaluate(policies: dict[str, Any], model: Any, args: argparse.Namespace, n_goals: int | None = None,
               cloth: dict[str, float] | None = None) -> list[dict[str, Any]]:
-    from agents.evaluation import evaluate_on_true_sim
+    from agents.loop.evaluation import evaluate_on_true_sim
 
     return evaluate_on_true_sim(policies, model, _task(), n_goals=n_goals or args.goals, seed=EVAL_SEED,
                                 progress=False, in_surrogate=model is not None, cloth=cloth)
@@ -110,7 +110,7 @@ def main_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
     """The table's rows for one training seed (see the module docstring); saves the model and the
     recipe's policy (``seed{s}_model.pt`` / ``seed{s}_policy.pt``) for the adaptation stage."""
     from agents import SB3Policy, fit_cloth_model, mpc_agent, train_in_surrogate
-    from agents.latent_policy import train_latent_policy
+    from agents.control.latent_policy import train_latent_policy
 
     task = _task()
     data = _collect(seed, args.episodes)
@@ -149,7 +149,7 @@ def main_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
 def curve_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
     """The recipe's true-sim success against the real steps it was given."""
     from agents import fit_cloth_model
-    from agents.latent_policy import train_latent_policy
+    from agents.control.latent_policy import train_latent_policy
 
     points = []
     for n_each in sorted({1, 2, 4, args.episodes}):
@@ -165,7 +165,7 @@ def curve_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
 def adapt_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
     """The nominal recipe policy on each cloth variant, before and after K true episodes there."""
     from agents import ClothModel, fit_cloth_model
-    from agents.latent_policy import LatentPolicy, train_latent_policy
+    from agents.control.latent_policy import LatentPolicy, train_latent_policy
 
     task = _task()
     model = ClothModel.load(args.out_dir / f"seed{seed}_model.pt")  # written by main_stage
@@ -186,7 +186,7 @@ def adapt_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _copy(policy: Any) -> Any:
-    from agents.latent_policy import LatentPolicy
+    from agents.control.latent_policy import LatentPolicy
 
     clone = LatentPolicy(policy.obs_dim, policy.action_dim, policy.hidden, policy.max_delta, policy.obs_mean,
                          policy.obs_std)

@@ -2,10 +2,10 @@
 
 On the same seeded goals of ``cloth_gym/ClothDeadlineTransport-v1`` it measures the success rate of
 
-1. the scripted smooth controller (:class:`agents.baselines.MinJerkController`) for several move
+1. the scripted smooth controller (:class:`agents.control.baselines.MinJerkController`) for several move
    durations (fractions of the deadline), open loop on the true sim;
 2. CEM MPC over a CGPDM :class:`agents.ClothModel` fitted on a few true episodes, re-planning every
-   step from the filtered latent of :class:`agents.wrappers.LatentObservationWrapper` on the true
+   step from the filtered latent of :class:`agents.control.wrappers.LatentObservationWrapper` on the true
    sim (also reporting the filter's reconstruction error), and the same planner inside the surrogate;
 3. a seeded random policy.
 
@@ -31,12 +31,12 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.baselines import RandomPolicy
-from agents.evaluation import ScriptedMinJerk, markdown_table, summarize, write_tables
-from agents.mbrl import eval_seeds, fit_cloth_model, initial_episodes, mpc_agent
-from agents.rollouts import EpisodeBatch, run_episodes
-from agents.surrogate import CGPDMSurrogateEnv
-from agents.wrappers import LatentObservationWrapper
+from agents.control.baselines import RandomPolicy
+from agents.control.surrogate import CGPDMSurrogateEnv
+from agents.control.wrappers import LatentObservationWrapper
+from agents.loop.evaluation import ScriptedMinJerk, markdown_table, summarize, write_tables
+from agents.loop.mbrl import eval_seeds, fit_cloth_model, initial_episodes, mpc_agent
+from agents.loop.rollouts import EpisodeBatch, run_episodes
 from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask
 from cloth_gym.utils import atomic_open, field_overrides
 

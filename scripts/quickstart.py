@@ -117,8 +117,8 @@ def fit_and_predict(dataset: ClothDataset, out_dir: Path, seed: int) -> list[Pat
 def train_and_evaluate_agent(out_dir: Path, seed: int, agent: str, steps: int, n_goals: int) -> list[Path]:
     """Fit the cloth model on true deadline-transport episodes, train a policy in it, judge it on the true sim."""
     from agents import SB3Policy, evaluate_on_true_sim, fit_cloth_model, initial_episodes, train_in_surrogate
-    from agents.evaluation import HELD_OUT_SEED_OFFSET, save_policy_gif, write_tables
-    from agents.latent_policy import LatentPolicyConfig, train_latent_policy
+    from agents.loop.evaluation import HELD_OUT_SEED_OFFSET, save_policy_gif, write_tables
+    from agents.control.latent_policy import LatentPolicyConfig, train_latent_policy
     from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask
 
     task = DeadlineTransportTask()

@@ -188,7 +188,7 @@ def showcase(run, model: str, experiment: str = "sim"):
 
 
 def write_figures(run, datasets: dict, out: Path, grouped: dict) -> list[Path]:
-    from agents.experiment_report import (plot_boxplots, plot_latents, plot_loss_curves,
+    from agents.paper.experiment_report import (plot_boxplots, plot_latents, plot_loss_curves,
                                           save_prediction_gif)
     from cloth_gym.plotting import plot_mesh_frames
 
@@ -232,7 +232,7 @@ def _fit_seconds(result) -> float:
 def measured_markdown(pairs: list) -> list[str]:
     """Table of the given (spec, result) fits per experiment, model and training size:
     count, mean wall, mean CPU (wall where no CPU time was recorded) and their total."""
-    from agents.experiments import MODEL_LABELS
+    from agents.paper.experiments import MODEL_LABELS
 
     cells: dict[tuple[str, str, int], list] = {}
     for spec, result in pairs:
@@ -253,7 +253,7 @@ def full_grid_cpu(pairs: list) -> tuple[dict[str, float], dict[str, int]]:
     """Per model: the simulated full grid's CPU-s — measured means for the (model, size) cells this
     run has at the full grid's iterations, c·n^k·iterations (c the model's median) for the others —
     and how many of its cells were measured."""
-    from agents.experiments import fit_cost_units
+    from agents.paper.experiments import fit_cost_units
 
     n_cell = FULL["draws"] * len(SIM_RANGES)
     cpu: dict[str, float] = {}
@@ -275,7 +275,7 @@ def full_grid_cpu(pairs: list) -> tuple[dict[str, float], dict[str, int]]:
 def timing_markdown(run, args, wall_total: float) -> str:
     """Measured fit times (per model and size) and the full simulated grid's CPU time: measured
     where this run has the full grid's cells, else extrapolated from its fits."""
-    from agents.experiments import FIT_COST_EXPONENT, MODEL_LABELS
+    from agents.paper.experiments import FIT_COST_EXPONENT, MODEL_LABELS
 
     workers = args.workers or os.cpu_count() or 1
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
@@ -311,8 +311,8 @@ def timing_markdown(run, args, wall_total: float) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    from agents.experiment_report import markdown_to_file, summarise, summary_markdown, write_summary_csv
-    from agents.experiments import group_errors, loo_jobs, run_fits, sim_jobs
+    from agents.paper.experiment_report import markdown_to_file, summarise, summary_markdown, write_summary_csv
+    from agents.paper.experiments import group_errors, loo_jobs, run_fits, sim_jobs
 
     start = time.perf_counter()
     out = args.out

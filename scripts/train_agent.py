@@ -25,12 +25,12 @@ from pathlib import Path
 
 import torch
 
-from agents.evaluation import HELD_OUT_SEED_OFFSET, SCRIPTED, evaluate_on_true_sim, markdown_table, write_tables
-from agents.latent_policy import LatentPolicyConfig, train_latent_policy
-from agents.mbrl import fit_cloth_model, initial_episodes
-from agents.policy_io import save_policy
-from agents.sb3 import SB3Policy, train_in_surrogate
-from agents.surrogate import NOISE_MODES
+from agents.control.latent_policy import LatentPolicyConfig, train_latent_policy
+from agents.control.policy_io import save_policy
+from agents.control.sb3 import SB3Policy, train_in_surrogate
+from agents.control.surrogate import NOISE_MODES
+from agents.loop.evaluation import HELD_OUT_SEED_OFFSET, SCRIPTED, evaluate_on_true_sim, markdown_table, write_tables
+from agents.loop.mbrl import fit_cloth_model, initial_episodes
 from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask
 from cloth_gym.utils import cli_int
 

@@ -12,8 +12,8 @@ import functools
 import numpy as np
 
 from agents import ClothModel
-from agents.baselines import MinJerkController
-from agents.rollouts import EpisodeBatch, OpenLoop, collect_oscillation_episodes, run_episodes
+from agents.control.baselines import MinJerkController
+from agents.loop.rollouts import EpisodeBatch, OpenLoop, collect_oscillation_episodes, run_episodes
 from cgpdm import CGPDM
 from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask
 

@@ -8,13 +8,35 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from agents.baselines import MinJerkController, RandomPolicy, min_jerk_positions
-from agents.mbrl import MBRLConfig, run_mbrl
-from agents.rollouts import OpenLoop, run_episodes
-from agents.sb3 import SB3Policy, train_in_surrogate
-from agents.wrappers import LatentObservationWrapper
+from agents.control.baselines import MinJerkController, RandomPolicy, min_jerk_positions
+from agents.control.sb3 import SB3Policy, train_in_surrogate
+from agents.control.wrappers import LatentObservationWrapper
+from agents.loop.mbrl import MBRLConfig, run_mbrl
+from agents.loop.rollouts import OpenLoop, run_episodes
 from cloth_gym import ClothDeadlineTransportEnv
 from tests.agents_models import TASK, tiny_model
+
+
+def test_import_agents_loads_no_submodule_and_every_public_name_resolves():
+    import importlib
+    import subprocess
+    import sys
+
+    import agents
+
+    code = ("import sys, agents, agents.model, agents.control, agents.loop, agents.paper; "
+            "print(sorted(m for m in sys.modules if m.startswith('agents.')), "
+            "'torch' in sys.modules, 'pybullet' in sys.modules, 'stable_baselines3' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split("]")[0] + "]" == repr(sorted(f"agents.{n}" for n in ("model", "control", "loop", "paper")))
+    assert out.stdout.split("]")[1].split() == ["False", "False", "False"]
+    for name in agents.__all__:
+        assert getattr(agents, name) is getattr(importlib.import_module(agents._EXPORTS[name]), name)
+    for package in ("model", "control", "loop", "paper"):
+        sub = importlib.import_module(f"agents.{package}")
+        assert all(getattr(sub, name) is not None for name in sub.__all__)
+    with pytest.raises(AttributeError, match="agents.loop' has no attribute 'nope'"):
+        _ = importlib.import_module("agents.loop").nope
 
 
 def test_min_jerk_plan_reaches_the_goal_smoothly_within_bounds():

@@ -5,9 +5,13 @@
   imports), and ``cgpdm`` imports neither ``cloth_gym`` nor ``agents``;
 * ``cloth_gym/sim`` imports no ``gymnasium`` (directly, or through another ``cloth_gym`` module
   than ``cloth_gym.sim`` and ``cloth_gym.utils``);
-* ``scripts`` import no ``tests``;
-* the paper-protocol modules are imported only by each other, ``scripts/reproduce_paper.py``,
-  their tests and the known importers of :data:`PAPER_IMPORTERS_TO_MOVE`.
+* ``agents`` is four subpackages (:data:`AGENTS_ALLOWED`): ``model`` imports no other one,
+  ``control`` may import ``model``, ``loop`` ``control`` and ``model``, ``paper`` all three; so
+  nothing in ``agents`` outside ``paper`` imports ``paper``. Function-level imports count too. From
+  the package root a subpackage imports only its lazy-export helper, and the name maps
+  (``_EXPORTS``) of the root and the subpackages point at modules that exist (a subpackage's into
+  itself), agreeing with each other;
+* ``agents`` imports no ``scripts`` or ``tests``, ``scripts`` import no ``tests``.
 """
 
 from __future__ import annotations
@@ -33,12 +37,15 @@ CGPDM_LAYERS: tuple[frozenset[str], ...] = (
     frozenset({"__init__"}),  # the package's public names
 )
 
-PAPER_MODULES = frozenset({"agents.experiments", "agents.experiment_report", "agents.stats"})
-PAPER_FILES = frozenset({"agents/experiments.py", "agents/experiment_report.py", "agents/stats.py",
-                         "scripts/reproduce_paper.py"})
-#: Importers of the paper-protocol modules outside PAPER_FILES today; the agents restructuring
-#: (issue 16) moves the protocol into its own subpackage and removes these.
-PAPER_IMPORTERS_TO_MOVE = frozenset({"agents/__init__.py", "agents/evaluation.py", "scripts/bench_mpc.py"})
+#: The agents subpackages and the other agents subpackages each may import.
+AGENTS_ALLOWED: dict[str, frozenset[str]] = {
+    "model": frozenset(),
+    "control": frozenset({"model"}),
+    "loop": frozenset({"control", "model"}),
+    "paper": frozenset({"model", "control", "loop"}),
+}
+#: What a module of agents may import from the package root ``agents`` itself.
+AGENTS_ROOT_NAMES = frozenset({"_lazy_exports"})
 
 
 @dataclass(frozen=True)
@@ -150,15 +157,73 @@ def test_scripts_import_no_tests(path: Path) -> None:
         assert imp.module.split(".")[0] != "tests", f"{_rel(path)}:{imp.line} imports {imp.module}"
 
 
-def test_paper_protocol_modules_are_imported_only_by_the_protocol() -> None:
-    allowed = PAPER_FILES | PAPER_IMPORTERS_TO_MOVE
-    importers = {}
-    for folder in ("agents", "cgpdm", "cloth_gym", "scripts"):
-        for path in _files(folder):
-            hits = [imp.module for imp in imports_of(path) if imp.module in PAPER_MODULES]
-            if hits:
-                importers[_rel(path)] = hits
-    assert set(importers) <= allowed, {k: v for k, v in importers.items() if k not in allowed}
+def _subpackage(module: str) -> str | None:
+    """``"control"`` for ``agents.control.mpc``; None for the root ``agents`` or outside agents."""
+    parts = module.split(".")
+    return parts[1] if parts[0] == "agents" and len(parts) > 1 else None
+
+
+def test_agents_modules_live_in_the_subpackages() -> None:
+    assert {p.name for p in (ROOT / "agents").glob("*.py")} == {"__init__.py"}
+    subpackages = {p.name for p in (ROOT / "agents").iterdir() if p.is_dir() and p.name != "__pycache__"}
+    assert subpackages == set(AGENTS_ALLOWED)
+    for name in AGENTS_ALLOWED:
+        assert (ROOT / "agents" / name / "__init__.py").is_file(), name
+
+
+@pytest.mark.parametrize("path", _files("agents"), ids=_rel)
+def test_agents_subpackages_import_only_those_below(path: Path) -> None:
+    own = _subpackage(_module_name(path))
+    for imp in imports_of(path):
+        where = f"{_rel(path)}:{imp.line} imports {imp.module}"
+        assert imp.module.split(".")[0] not in {"scripts", "tests"}, where
+        target = _subpackage(imp.module)
+        if imp.module.split(".")[0] != "agents" or target is None or own is None:
+            continue
+        assert target == own or target in AGENTS_ALLOWED[own], where
+
+
+@pytest.mark.parametrize("path", _files("agents"), ids=_rel)
+def test_agents_import_from_the_package_root_only_its_helper(path: Path) -> None:
+    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            assert "agents" not in {a.name for a in node.names}, f"{_rel(path)}:{node.lineno} imports agents"
+        elif isinstance(node, ast.ImportFrom) and _resolve(node, path) == "agents":
+            names = {a.name for a in node.names}
+            assert names <= AGENTS_ROOT_NAMES, f"{_rel(path)}:{node.lineno} imports {sorted(names)} from agents"
+
+
+def _exports(path: Path) -> dict[str, str]:
+    """The ``_EXPORTS`` literal (name -> module) of a package ``__init__``."""
+    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and any(isinstance(t, ast.Name) and t.id == "_EXPORTS" for t in node.targets):
+            return ast.literal_eval(node.value)
+    raise AssertionError(f"{_rel(path)} has no _EXPORTS")
+
+
+def test_agents_export_maps_point_at_existing_modules_and_agree() -> None:
+    root = _exports(ROOT / "agents" / "__init__.py")
+    maps = {name: _exports(ROOT / "agents" / name / "__init__.py") for name in AGENTS_ALLOWED}
+    for package, exports in [("agents", root)] + [(f"agents.{n}", m) for n, m in maps.items()]:
+        for name, module in exports.items():
+            assert _is_module(module) and _subpackage(module) is not None, f"{package}: {name} -> {module}"
+            if package != "agents":
+                assert _subpackage(module) == package.split(".")[1], f"{package}: {name} -> {module}"
+    for name, module in root.items():
+        assert maps[_subpackage(module)].get(name) == module, f"agents.{name} -> {module} is not exported there"
+
+
+def test_cloth_gym_entry_points_name_existing_agents_modules() -> None:
+    tree = ast.parse((ROOT / "cloth_gym" / "__init__.py").read_text(encoding="utf-8"))
+    targets = [node.value for node in ast.walk(tree) if isinstance(node, ast.Constant)
+               and isinstance(node.value, str) and node.value.startswith("agents.")]
+    assert targets
+    for target in targets:
+        module, _, name = target.partition(":")
+        assert name and _is_module(module) and _subpackage(module) in AGENTS_ALLOWED, target
+        assert f"class {name}(" in ROOT.joinpath(*module.split(".")).with_suffix(".py").read_text(encoding="utf-8")
 
 
 def test_the_import_parser_resolves_submodules_and_guards() -> None:

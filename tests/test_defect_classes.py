@@ -15,8 +15,8 @@ import pytest
 import torch
 
 from agents import ClothModel
-from agents.mbrl import CHECKPOINT, MBRLConfig, _load_state, _save_state, load_checkpoint
-from agents.rollouts import EpisodeBatch
+from agents.loop.mbrl import CHECKPOINT, MBRLConfig, _load_state, _save_state, load_checkpoint
+from agents.loop.rollouts import EpisodeBatch
 from cgpdm.baselines import PCALinear
 
 
@@ -138,7 +138,7 @@ def _tiny_agent(algo: str):
 
 @pytest.mark.parametrize("algo", ["sac", "ppo"])
 def test_policy_file_reloads_the_same_actions_without_pickle(tmp_path, algo):
-    from agents.policy_io import load_policy, save_policy
+    from agents.control.policy_io import load_policy, save_policy
 
     agent = _tiny_agent(algo)
     agent.learn(40)
@@ -149,7 +149,7 @@ def test_policy_file_reloads_the_same_actions_without_pickle(tmp_path, algo):
 
 
 def test_policy_file_that_would_run_code_is_refused(tmp_path):
-    from agents.policy_io import load_policy
+    from agents.control.policy_io import load_policy
 
     class Boom:
         def __reduce__(self):
@@ -167,7 +167,7 @@ def test_policy_file_that_would_run_code_is_refused(tmp_path):
 
 
 def test_policy_file_with_inconsistent_settings_or_weights_is_refused(tmp_path):
-    from agents.policy_io import load_policy, save_policy
+    from agents.control.policy_io import load_policy, save_policy
 
     path = save_policy(_tiny_agent("sac"), tmp_path / "agent.pt")
     body = torch.load(path, weights_only=True)
@@ -225,7 +225,7 @@ def test_cloth_model_refuses_complex_arrays_and_meshes(data, pca):
 
 @pytest.fixture(scope="module")
 def surrogate_env(pca):
-    from agents.surrogate import CGPDMSurrogateEnv
+    from agents.control.surrogate import CGPDMSurrogateEnv
     from cloth_gym.tasks import DeadlineTransportTask
 
     return CGPDMSurrogateEnv(pca, DeadlineTransportTask(deadline_steps=8))
@@ -296,7 +296,7 @@ def _edited(path, tmp_path, edit):
 
 
 def _redigest(body):
-    from agents.cloth_model import _digest
+    from agents.model.cloth_model import _digest
 
     body["config"]["digest"] = _digest(body["config"], body["tensors"])
 
@@ -351,7 +351,7 @@ def test_model_load_names_a_bad_device(tmp_path, pca):
 
 
 def test_fit_cache_ignores_truncated_and_bit_flipped_files(tmp_path):
-    from agents.experiments import FitCache, run_fit, sim_jobs
+    from agents.paper.experiments import FitCache, run_fit, sim_jobs
 
     Ys, Us = episodes(8, 10, seed=4)
     dataset = type("D", (), {"Y": np.stack(Ys), "U": np.stack([np.r_[u, np.zeros((1, 2))] for u in Us])})()
@@ -423,7 +423,7 @@ def test_other_scripts_refuse_zero_counts_before_running(script, flag, capsys):
 
 
 def test_vec_surrogate_refuses_action_rows_that_do_not_match_its_envs(pca):
-    from agents.vec_surrogate import VecCGPDMSurrogate
+    from agents.control.vec_surrogate import VecCGPDMSurrogate
     from cloth_gym.tasks import DeadlineTransportTask
 
     vec = VecCGPDMSurrogate(pca, n_envs=4, task=DeadlineTransportTask(deadline_steps=8))
@@ -481,8 +481,9 @@ def test_preprocess_mocap_does_not_depend_on_the_time_origin(t0):
 @settings(max_examples=30, deadline=None)
 @given(value=NOT_REAL)
 def test_statistics_and_errors_refuse_non_real_samples_naming_them(value):
-    from agents.experiments import trajectory_errors
-    from agents.stats import mean_ci, ttest
+    from agents.loop.stats import mean_ci
+    from agents.paper.experiments import trajectory_errors
+    from agents.paper.stats import ttest
 
     with pytest.raises(ValueError, match=r"^values must be"):
         mean_ci([0.1, value, 0.3])

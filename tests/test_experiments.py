@@ -1,4 +1,4 @@
-"""agents.experiments / experiment_report and scripts/reproduce_paper.py: metric, splits, cache, a tiny sweep."""
+"""agents.paper.experiments / experiment_report and scripts/reproduce_paper.py: metric, splits, cache, a tiny sweep."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from agents.experiments import (
+from agents.paper.experiments import (
     FitCache,
     FitSpec,
     data_digest,
@@ -96,7 +96,7 @@ def test_cached_fit_under_other_model_settings_is_refitted(tmp_path, monkeypatch
     jobs = sim_jobs(tiny_datasets(), ("naive",), sizes=(3,), n_draws=1, n_test=2, max_iter=2)
     run_fits(jobs, tmp_path, workers=1, progress=False)
     assert FitCache(tmp_path).load(jobs[0].spec) is not None
-    import agents.experiments as experiments
+    import agents.paper.experiments as experiments
 
     monkeypatch.setattr(experiments, "model_fingerprint", lambda spec: "other library defaults")
     assert FitCache(tmp_path).load(jobs[0].spec) is None
@@ -178,7 +178,7 @@ def test_script_grids_resolve_their_data_sizes_and_overrides_win():
 
 
 def test_full_grid_cpu_uses_measured_cells_and_extrapolates_the_rest():
-    from agents.experiments import FitResult
+    from agents.paper.experiments import FitResult
 
     script = load_script("reproduce_paper")
     empty = np.zeros(0)

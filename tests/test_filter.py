@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from agents.baselines import MinJerkController
-from agents.wrappers import (
+from agents.control.baselines import MinJerkController
+from agents.control.wrappers import (
     LatentObservationWrapper,
     NormalizeAction,
     decode_means,

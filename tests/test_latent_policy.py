@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 import torch
 
-from agents.differentiable import ModelSteps, differentiable, values_and_jacobians
-from agents.evaluation import HELD_OUT_SEED_OFFSET
-from agents.latent_policy import LatentPolicy, LatentPolicyConfig, LatentRollout, train_latent_policy
-from agents.mbrl import MBRLConfig, checkpoint_policy, run_mbrl
-from agents.surrogate import SurrogateBatch
-from agents.vec_surrogate import VecCGPDMSurrogate
+from agents.control.differentiable import ModelSteps, differentiable, values_and_jacobians
+from agents.control.latent_policy import LatentPolicy, LatentPolicyConfig, LatentRollout, train_latent_policy
+from agents.control.surrogate import SurrogateBatch
+from agents.control.vec_surrogate import VecCGPDMSurrogate
+from agents.loop.evaluation import HELD_OUT_SEED_OFFSET
+from agents.loop.mbrl import MBRLConfig, checkpoint_policy, run_mbrl
 from cloth_gym.tasks import DeadlineTransportTask
 from tests.agents_models import TASK, tiny_model
 
@@ -131,7 +131,7 @@ def test_variance_penalty_adds_the_summed_latent_variance():
         ee = torch.as_tensor(model.ee0)[None]
         total = 0.0
         for t in range(TASK.episode_steps):
-            from agents.surrogate import latent_observation, pad_actions
+            from agents.control.surrogate import latent_observation, pad_actions
             obs = latent_observation(TASK, X, ee, offsets, torch.tensor([TASK.episode_steps - t]))
             u = policy.actions(obs)
             mean, var = model.dynamics(X, u)
@@ -260,7 +260,7 @@ def test_progress_bars_only_on_a_terminal(monkeypatch):
 
 
 def test_fresh_policy_per_refit_trains_the_full_budget_each_time():
-    from agents.mbrl import policy_config
+    from agents.loop.mbrl import policy_config
 
     warm = MBRLConfig(agent="policy", policy={"iterations": 30}, policy_refine_iterations=5)
     fresh = MBRLConfig(agent="policy", policy={"iterations": 30}, policy_refine_iterations=5, policy_warm_start=False)

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from agents.baselines import RandomPolicy
-from agents.mpc import CEMPlanner, MPCPolicy, MPPIPlanner, mppi_weights, shift_plan
-from agents.rollouts import run_episodes
-from agents.surrogate import CGPDMSurrogateEnv
+from agents.control.baselines import RandomPolicy
+from agents.control.mpc import CEMPlanner, MPCPolicy, MPPIPlanner, mppi_weights, shift_plan
+from agents.control.surrogate import CGPDMSurrogateEnv
+from agents.loop.rollouts import run_episodes
 from tests.agents_models import TASK, tiny_model
 
 

@@ -125,7 +125,7 @@ def test_cloth_model_fits_each_sequence_from_its_own_start():
 
 
 def test_sweep_starts_each_test_trajectory_at_its_own_held_edge():
-    from agents.experiments import _rollout
+    from agents.paper.experiments import _rollout
 
     Ys, Us = episodes(6, 12, seed=2, start_mm=3.0)
     model = ClothModel(PCALinear(latent_dim=2)).fit(Ys[:4], Us[:4])

@@ -40,7 +40,7 @@ def load_script(name: str):
 
 
 def test_qualify_task_overrides_and_threshold_sweep():
-    from agents.rollouts import EpisodeBatch
+    from agents.loop.rollouts import EpisodeBatch
 
     qualify = load_script("qualify_task")
     task = qualify.parse_task(["goal_range=0.3,0.15", "min_offset_y=0.1", "deadline_steps=12"])

@@ -1,4 +1,4 @@
-"""agents.stats: mean ± CI and t-test helpers against scipy, and the paper's star thresholds."""
+"""agents.loop.stats / agents.paper.stats: mean ± CI and t-test helpers against scipy, and the paper's star thresholds."""
 
 import math
 
@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from agents.stats import mean_ci, significance_stars, ttest
+from agents.loop.stats import mean_ci
+from agents.paper.stats import significance_stars, ttest
 
 
 def test_mean_ci_matches_scipy_t_interval():

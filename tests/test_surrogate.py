@@ -9,9 +9,9 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import cloth_gym  # noqa: F401  (registers the ids)
-from agents.surrogate import CGPDMSurrogateEnv
-from agents.vec_surrogate import VecCGPDMSurrogate
-from agents.wrappers import LatentObservationWrapper, NormalizeAction
+from agents.control.surrogate import CGPDMSurrogateEnv
+from agents.control.vec_surrogate import VecCGPDMSurrogate
+from agents.control.wrappers import LatentObservationWrapper, NormalizeAction
 from cloth_gym.tasks import mean_node_distance
 from tests.agents_models import TASK, tiny_model
 

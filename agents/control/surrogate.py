@@ -15,7 +15,7 @@
   mesh is ``task.goal_mesh(rest_mesh, offset)`` with ``rest_mesh`` the decoded initial state
   (or the one given).
 - **Observation** (float32, the *latent observation layout*, shared with
-  :class:`agents.wrappers.LatentObservationWrapper` on the true env)::
+  :class:`agents.control.wrappers.LatentObservationWrapper` on the true env)::
 
       [ x (d) | ee (3, m) | task.goal_features (k) ]
 
@@ -26,7 +26,7 @@
   (m/s, deadline task), ``goal_offset`` [2], ``is_success`` (last step only, as the true envs).
 
 :class:`SurrogateBatch` is the batched core (torch, one model call per step for all rows); the
-single env is its one-row case and :class:`agents.vec_surrogate.VecCGPDMSurrogate` its SB3
+single env is its one-row case and :class:`agents.control.vec_surrogate.VecCGPDMSurrogate` its SB3
 ``VecEnv`` face, so both behave identically.
 """
 
@@ -73,7 +73,7 @@ def check_task(task: Any) -> TransportTask | DeadlineTransportTask:
 def load_model(model: Any) -> Any:
     """A fitted :class:`agents.ClothModel`, or one loaded from a path (str / Path)."""
     if isinstance(model, (str, Path)):
-        from agents.cloth_model import ClothModel
+        from agents.model.cloth_model import ClothModel
 
         return ClothModel.load(model)
     for name in ("dynamics", "decode", "encode", "x0", "ee0", "latent_dim", "control_dim"):

@@ -1,8 +1,8 @@
 """Reference controllers: the scripted min-jerk transport and a seeded random policy.
 
 Policies here map a *latent observation* ``[x (d) | ee (3) | goal features (k)]`` (see
-:mod:`agents.surrogate`) to an action in meters, so they run unchanged on the surrogate and on
-the true env through :class:`agents.wrappers.LatentObservationWrapper`; the min-jerk
+:mod:`agents.control.surrogate`) to an action in meters, so they run unchanged on the surrogate and on
+the true env through :class:`agents.control.wrappers.LatentObservationWrapper`; the min-jerk
 controller also gives its open-loop plan for the raw true env (:meth:`MinJerkController.plan`).
 """
 

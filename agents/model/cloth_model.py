@@ -423,7 +423,7 @@ class ClothModel:
         name = next((n for n, cls in _registry().items() if type(self._model) is cls), None)
         if name is None:
             raise ValueError(f"the inner model class {type(self._model).__name__} is not registered; "
-                             "call agents.cloth_model.register_inner_model(cls) first")
+                             "call agents.model.cloth_model.register_inner_model(cls) first")
         with tempfile.TemporaryDirectory() as tmp:
             inner_path = Path(tmp) / "inner.pt"
             self._model.save(inner_path)

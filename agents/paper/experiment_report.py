@@ -1,7 +1,7 @@
-"""Tables and figures of the paper's experiments from a sweep (:mod:`agents.experiments`).
+"""Tables and figures of the paper's experiments from a sweep (:mod:`agents.paper.experiments`).
 
 Table cells are ``mean ± half width`` of the Student-t 95 % interval over all errors of the
-cell (draws × test trajectories; :func:`agents.stats.mean_ci`); the CSV also holds the
+cell (draws × test trajectories; :func:`agents.loop.stats.mean_ci`); the CSV also holds the
 interval over the per-draw means and the advanced-vs-naive two-sided t-test (independent
 samples, equal variances, as the paper's Statannotations ``t-test_ind``) with the paper's
 stars. Figures are PNGs drawn on Agg canvases (pyplot's global state is never touched),
@@ -20,8 +20,9 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from agents.experiments import MODEL_LABELS
-from agents.stats import mean_ci, ttest
+from agents.paper.experiments import MODEL_LABELS
+from agents.loop.stats import mean_ci
+from agents.paper.stats import ttest
 from cloth_gym.utils import as_real_array, atomic_open
 
 __all__ = [
@@ -61,7 +62,7 @@ def row_label(experiment: str, n_train: int) -> str:
 
 
 def summarise(grouped: dict[tuple[str, int, float, str], np.ndarray]) -> list[dict]:
-    """One record per (experiment, n_train, R, model) of :func:`agents.experiments.group_errors`.
+    """One record per (experiment, n_train, R, model) of :func:`agents.paper.experiments.group_errors`.
 
     Keys: ``experiment``, ``row``, ``n_train``, ``range_deg``, ``model``, ``n_draws``,
     ``n_errors``, ``mean``, ``ci95`` (t interval over all errors), ``ci95_draw_means``,

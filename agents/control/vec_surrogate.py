@@ -2,8 +2,8 @@
 
 ``VecCGPDMSurrogate(model, n_envs=1024, task=task)`` advances all envs with ONE
 ``model.dynamics`` and ONE ``model.decode`` call on ``[n_envs, ·]`` torch tensors per step
-(:class:`agents.surrogate.SurrogateBatch`, the same core as the single
-:class:`agents.surrogate.CGPDMSurrogateEnv`, so both give the same numbers).
+(:class:`agents.control.surrogate.SurrogateBatch`, the same core as the single
+:class:`agents.control.surrogate.CGPDMSurrogateEnv`, so both give the same numbers).
 
 SB3 semantics: ``step_wait`` returns ``(obs [n, d+3+k] float32, rewards [n] float32, dones [n]
 bool, infos)``; an env whose episode ends is reset at once and ``obs[i]`` is the first
@@ -13,7 +13,7 @@ of the ended episode and ``infos[i]["TimeLimit.truncated"]`` tells truncation fr
 are set on the final step; the per-step predictive latent variance of all envs is
 ``last_latent_variance`` [n, d] (not copied into 1,024 info dicts per step). ``seed(s)`` seeds env i with ``s + i`` for its next reset (goal
 draws) and the latent noise generator with ``s``. ``normalize_actions=True`` takes actions in
-[−1, 1] (× max_delta m), as :class:`agents.wrappers.NormalizeAction` does for single envs.
+[−1, 1] (× max_delta m), as :class:`agents.control.wrappers.NormalizeAction` does for single envs.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ import torch
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
 
-from agents.surrogate import SurrogateBatch, latent_observation_space
+from agents.control.surrogate import SurrogateBatch, latent_observation_space
 from cloth_gym.envs import DEFAULT_MAX_DELTA
 from cloth_gym.tasks import DeadlineTransportTask
 from cloth_gym.utils import check_action, check_real
@@ -41,9 +41,9 @@ class VecCGPDMSurrogate(VecEnv):
         task: task object (default :class:`cloth_gym.tasks.DeadlineTransportTask`).
         stochastic: ``noise="step"`` (kept for existing code).
         normalize_actions: action space [−1, 1] instead of ±max_delta meters.
-        max_delta, episode_steps, rest_mesh: as :class:`agents.surrogate.SurrogateBatch`.
+        max_delta, episode_steps, rest_mesh: as :class:`agents.control.surrogate.SurrogateBatch`.
         seed: initial seed (goal draws of env i use ``seed + i``).
-        noise: latent noise mode, :data:`agents.surrogate.NOISE_MODES` (default from ``stochastic``).
+        noise: latent noise mode, :data:`agents.control.surrogate.NOISE_MODES` (default from ``stochastic``).
         bootstrap_deadline: with False, an episode that reaches the deadline of a
             :class:`~cloth_gym.tasks.DeadlineTransportTask` is reported as *terminated* (no
             ``TimeLimit.truncated``), so SB3 does not bootstrap a value past the end of the task:

@@ -2,7 +2,7 @@
 
 - :class:`LatentObservationWrapper`: the true env (``ClothTransport-v0`` or
   ``ClothDeadlineTransport-v1``) seen through the latent observation layout of
-  :class:`agents.surrogate.CGPDMSurrogateEnv`, ``[x (d) | ee (3) | goal features (k)]`` float32.
+  :class:`agents.control.surrogate.CGPDMSurrogateEnv`, ``[x (d) | ee (3) | goal features (k)]`` float32.
   x is *filtered*: at reset the model's initial latent is the prior; after each action the
   previous estimate is pushed through the model's dynamics, ``(x_prior, v) = dynamics(x, u)``,
   and the observed mesh is encoded with that prior: a MAP filter, not a fresh search per step.
@@ -37,7 +37,7 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
-from agents.surrogate import check_task, latent_observation_space, load_model
+from agents.control.surrogate import check_task, latent_observation_space, load_model
 from cloth_gym.tasks import mean_node_distance
 from cloth_gym.utils import as_real_array
 

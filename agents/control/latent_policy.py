@@ -11,7 +11,7 @@ built from the same task functions as ``is_success``::
                                    + variance_penalty · Σ_t mean_j v_x,j(t) ]
 
 and its gradient comes through the model's public ``dynamics``/``decode`` by
-:mod:`agents.differentiable`. Training episodes are sampled from the model's predictive:
+:mod:`agents.control.differentiable`. Training episodes are sampled from the model's predictive:
 ``x_{t+1} = μ_x + latent_noise · √v_x · ε_t`` with a fresh standard-normal ε_t [d] every step
 (``noise_mode="step"``, the default; the gradient flows through the reparameterised sample), or
 one ε per episode kept for all its steps (``noise_mode="episode"``: a trajectory at one quantile of
@@ -23,7 +23,7 @@ fitted on). Every ``eval_every`` iterations the policy is scored on fixed
 validation goals under the mean dynamics (no real steps); the best weights are kept.
 
 The trained policy runs unchanged on the surrogate env and, through
-:class:`agents.wrappers.LatentObservationWrapper`, on the true cloth: ``policy(obs) -> action`` (m).
+:class:`agents.control.wrappers.LatentObservationWrapper`, on the true cloth: ``policy(obs) -> action`` (m).
 :meth:`LatentPolicy.save` writes weights and settings that :meth:`LatentPolicy.load` reads
 with ``torch.load(weights_only=True)`` (no code runs on load).
 """
@@ -43,8 +43,8 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
-from agents.differentiable import ModelSteps
-from agents.surrogate import check_task, latent_observation, load_model, pad_actions
+from agents.control.differentiable import ModelSteps
+from agents.control.surrogate import check_task, latent_observation, load_model, pad_actions
 from cloth_gym.envs import DEFAULT_MAX_DELTA
 from cloth_gym.tasks import DeadlineTransportTask
 from cloth_gym.utils import atomic_open, check_int, check_real, show_progress

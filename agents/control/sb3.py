@@ -1,8 +1,8 @@
 """Stable-Baselines3 agents trained in the batched surrogate (or on the true sim, the model-free baseline).
 
-- :func:`train_in_surrogate`: PPO or SAC on :class:`agents.vec_surrogate.VecCGPDMSurrogate`
+- :func:`train_in_surrogate`: PPO or SAC on :class:`agents.control.vec_surrogate.VecCGPDMSurrogate`
   (actions normalised to [−1, 1]); the result runs on the true sim through
-  :class:`agents.wrappers.LatentObservationWrapper` as :class:`SB3Policy` (actions back in meters).
+  :class:`agents.control.wrappers.LatentObservationWrapper` as :class:`SB3Policy` (actions back in meters).
 - :func:`train_on_true_sim`: SAC (or PPO) directly on ``ClothDeadlineTransport-v1`` (its own
   flat observation: mesh, node velocities, goal features), budget in true-sim steps.
 
@@ -17,8 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from agents.vec_surrogate import VecCGPDMSurrogate
-from agents.wrappers import NormalizeAction
+from agents.control.vec_surrogate import VecCGPDMSurrogate
+from agents.control.wrappers import NormalizeAction
 from cloth_gym.envs import DEFAULT_MAX_DELTA
 from cloth_gym.utils import show_progress
 
@@ -51,7 +51,7 @@ def train_in_surrogate(model: Any, task: Any = None, algo: str = "ppo", total_st
                        csv_log: str | Path | None = None, **hyperparameters: Any) -> Any:
     """Train an SB3 ``algo`` in ``n_envs`` batched surrogate envs for ``total_steps`` surrogate steps.
 
-    ``noise`` picks the latent noise of the training envs (:data:`agents.surrogate.NOISE_MODES`;
+    ``noise`` picks the latent noise of the training envs (:data:`agents.control.surrogate.NOISE_MODES`;
     default ``"step"`` when ``stochastic`` else ``"mean"``); ``bootstrap_deadline`` and
     ``success_bonus`` shape the objective (:class:`agents.VecCGPDMSurrogate`). ``csv_log``: a folder
     for SB3's ``progress.csv`` (``tensorboard_log=DIR``, an SB3 argument, works too). Extra keyword

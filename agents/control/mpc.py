@@ -30,9 +30,9 @@ samples are scored in float32, the mean's score to float32 rounding).
 ``softmax(score / temperature)``-weighted mean of the samples (:func:`mppi_weights`).
 
 :class:`MPCPolicy` re-plans every step from a latent observation ``[x | ee | goal features]``,
-so it runs on the surrogate and, through :class:`agents.wrappers.LatentObservationWrapper`,
+so it runs on the surrogate and, through :class:`agents.control.wrappers.LatentObservationWrapper`,
 on the true sim (re-planning from the filtered latent every step). Its first plan starts from
-the scripted min-jerk move (:class:`agents.baselines.MinJerkController`); each later plan
+the scripted min-jerk move (:class:`agents.control.baselines.MinJerkController`); each later plan
 warm-starts from the previous one shifted by a step (:func:`shift_plan`), with the planner's
 ``warm_iters`` iterations and ``warm_std`` sampling std.
 """
@@ -44,8 +44,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from agents.baselines import MinJerkController
-from agents.surrogate import check_task, load_model, pad_actions
+from agents.control.baselines import MinJerkController
+from agents.control.surrogate import check_task, load_model, pad_actions
 from cloth_gym.envs import DEFAULT_MAX_DELTA
 from cloth_gym.tasks import DeadlineTransportTask, mean_node_distance
 from cloth_gym.utils import as_real_array, check_real
@@ -390,7 +390,7 @@ class MPCPolicy:
     ``policy(obs)`` reads ``x = obs[:d]``, ``ee = obs[d:d+3]``, the goal offset ``obs[d+3:d+5]`` and,
     for the deadline task, the fraction of the episode left ``obs[d+5]``; it returns the action
     [E] float32 (m). ValueError for an observation of the wrong length or with NaN / inf.
-    :meth:`reset` forgets the warm start (called by :func:`agents.rollouts.run_episodes` at each
+    :meth:`reset` forgets the warm start (called by :func:`agents.loop.rollouts.run_episodes` at each
     episode start).
     """
 

@@ -272,7 +272,7 @@ def build_model(name: str, seed: int = 0, paper_objective: bool = False, max_ite
     if name == "best":
         from cgpdm import CGPDM
 
-        from agents.cloth_model import ClothModel
+        from agents.model.cloth_model import ClothModel
 
         inner = CGPDM(3, "advanced", dynamics_noise_floor=1.0, seed=seed)
         return ClothModel(inner, frame="held_edge"), {"max_iter": max_iter, "progress": False,

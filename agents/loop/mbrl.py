@@ -7,9 +7,9 @@ controller (:mod:`cloth_gym.controls`) and ``initial_episodes`` scripted min-jer
 1. fits a :class:`agents.ClothModel` on all true episodes so far (fixed PCA latents: the fit is a
    deterministic function of the data, so a resumed run refits the same model),
 2. measures the model's open-loop error on the episodes added since the last fit,
-3. builds the agent and evaluates it through :class:`agents.wrappers.LatentObservationWrapper` on
+3. builds the agent and evaluates it through :class:`agents.control.wrappers.LatentObservationWrapper` on
    ``eval_goals`` fixed seeded goals. ``agent="mpc"``: CEM MPC over the model
-   (:class:`agents.mpc.MPCPolicy`); ``agent="policy"``: a :class:`agents.LatentPolicy` trained inside
+   (:class:`agents.control.mpc.MPCPolicy`); ``agent="policy"``: a :class:`agents.LatentPolicy` trained inside
    the model (:func:`agents.train_latent_policy`) — from scratch in the first iteration, then the
    SAME policy trained further in each refitted model (``policy_refine_iterations``), so the loop
    runs the policy that will be deployed, with no planning at run time,
@@ -44,11 +44,11 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from agents.baselines import MinJerkController
-from agents.latent_policy import LatentPolicy, LatentPolicyConfig, train_latent_policy
-from agents.mpc import CEMPlanner, MPCPolicy
-from agents.rollouts import EpisodeBatch, OpenLoop, collect_oscillation_episodes, run_episodes
-from agents.wrappers import LatentObservationWrapper
+from agents.control.baselines import MinJerkController
+from agents.control.latent_policy import LatentPolicy, LatentPolicyConfig, train_latent_policy
+from agents.control.mpc import CEMPlanner, MPCPolicy
+from agents.loop.rollouts import EpisodeBatch, OpenLoop, collect_oscillation_episodes, run_episodes
+from agents.control.wrappers import LatentObservationWrapper
 from cloth_gym.envs import ClothDeadlineTransportEnv
 from cloth_gym.tasks import DeadlineTransportTask, mean_node_distance
 from cloth_gym.utils import as_real_array, atomic_open, show_progress
@@ -71,7 +71,7 @@ def make_inner_model(kind: str = "cgpdm", latent_dim: int = 3, seed: int = 0) ->
 def fit_cloth_model(Ys: list[np.ndarray], Us: list[np.ndarray], kind: str = "cgpdm", latent_dim: int = 3,
                     max_iter: int = 150, seed: int = 0) -> Any:
     """A :class:`agents.ClothModel` (held-edge frame) fitted on world-frame episodes ``Ys`` [T+1, D], ``Us`` [T, E]."""
-    from agents.cloth_model import ClothModel
+    from agents.model.cloth_model import ClothModel
 
     model = ClothModel(make_inner_model(kind, latent_dim, seed), frame="held_edge")
     if kind == "cgpdm":
@@ -110,7 +110,7 @@ def mpc_agent(model: Any, task: Any, n_samples: int = 64, n_iters: int = 3, vari
     ``warm_std`` (m per step); perturbations drawn every ``knot_steps`` steps; terminal cost over
     the last ``terminal_steps`` steps (measured better on the true sim than the last step alone).
     ``rollout`` (default ``"linear"``, or ``"exact"`` when ``variance_penalty > 0``): see
-    :class:`agents.mpc.CEMPlanner`. The defaults are the fastest setting of
+    :class:`agents.control.mpc.CEMPlanner`. The defaults are the fastest setting of
     ``scripts/bench_mpc.py`` (docs/bench_mpc.md) that reached 0.90 success on 50 true-sim goals."""
     rollout = rollout or ("exact" if variance_penalty > 0 else "linear")
     planner = CEMPlanner(model, task, horizon=task.episode_steps, n_samples=n_samples, n_iters=n_iters,
@@ -167,7 +167,7 @@ def policy_config(config: MBRLConfig, iteration: int) -> LatentPolicyConfig:
 
 
 def eval_seeds(seed: int, n: int) -> list[int]:
-    """The fixed evaluation goals' env seeds (as :func:`agents.evaluation.eval_goals`)."""
+    """The fixed evaluation goals' env seeds (as :func:`agents.loop.evaluation.eval_goals`)."""
     return [10_000 + 97 * seed + i for i in range(n)]
 
 
@@ -176,7 +176,7 @@ def run_mbrl(config: MBRLConfig, out_dir: str | Path, resume: bool = False,
     """Run (or resume) the loop; returns the per-iteration log (also in ``out_dir/log.json``).
 
     ``agent_factory(model, task) -> policy`` replaces the agent of ``config.agent`` (e.g. an SB3
-    agent trained in the surrogate, see :mod:`agents.sb3`).
+    agent trained in the surrogate, see :mod:`agents.control.sb3`).
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -358,7 +358,7 @@ def _episodes_part(parts: dict[str, np.ndarray]) -> EpisodeBatch:
 
 
 def _model_part(model_bytes: bytes) -> Any:
-    from agents.cloth_model import ClothModel
+    from agents.model.cloth_model import ClothModel
 
     with tempfile.TemporaryDirectory() as tmp:
         model_path = Path(tmp) / "model.pt"

@@ -13,7 +13,7 @@ reloads agents only from a file written by :func:`save_policy`:
 
 The reloaded object is the SB3 *policy* (``stable_baselines3.sac.policies.SACPolicy`` or the
 PPO ``ActorCriticPolicy``), whose ``predict(obs, deterministic=True)`` is what
-:class:`agents.sb3.SB3Policy` calls; it predicts exactly what the saved agent's policy predicted.
+:class:`agents.control.sb3.SB3Policy` calls; it predicts exactly what the saved agent's policy predicted.
 Training state (replay buffer, optimiser) is not stored: the file is for evaluation.
 """
 
@@ -41,7 +41,7 @@ def save_policy(agent: Any, path: str | os.PathLike) -> Path:
     """Write ``agent``'s (an SB3 SAC or PPO model) policy weights and settings to ``path``, atomically.
 
     Only a Box observation and action space and a ``policy_kwargs`` of at most ``net_arch`` and ``use_sde`` are
-    supported (what :mod:`agents.sb3` trains); anything else is a ValueError before any write.
+    supported (what :mod:`agents.control.sb3` trains); anything else is a ValueError before any write.
     Returns the path.
     """
     target = check_path(path, "path")
@@ -184,10 +184,10 @@ def _load_weights(policy: Any, state: Any) -> None:
 
 def load_agent(path: str | os.PathLike) -> Any:
     """A runnable policy ``obs -> action (m)`` from either file the project writes for agents: a
-    :class:`agents.latent_policy.LatentPolicy` file or an SB3 policy file of :func:`save_policy`
-    (wrapped in :class:`agents.sb3.SB3Policy`). Neither unpickles code; ValueError names the file."""
-    from agents.latent_policy import LatentPolicy
-    from agents.sb3 import SB3Policy
+    :class:`agents.control.latent_policy.LatentPolicy` file or an SB3 policy file of :func:`save_policy`
+    (wrapped in :class:`agents.control.sb3.SB3Policy`). Neither unpickles code; ValueError names the file."""
+    from agents.control.latent_policy import LatentPolicy
+    from agents.control.sb3 import SB3Policy
 
     try:
         return LatentPolicy.load(path)

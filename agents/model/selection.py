@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from agents.cloth_model import FRAMES, HELD_NODES, ClothModel, check_sequences
+from agents.model.cloth_model import FRAMES, HELD_NODES, ClothModel, check_sequences
 from cgpdm.metrics import mean_node_distance
 from cloth_gym.utils import as_real_array, show_progress
 

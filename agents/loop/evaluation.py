@@ -4,7 +4,7 @@
     print(markdown_table(rows, task))
 
 Latent policies (trained or planned in the surrogate) run through
-:class:`agents.wrappers.LatentObservationWrapper`; the scripted min-jerk move runs open loop on the
+:class:`agents.control.wrappers.LatentObservationWrapper`; the scripted min-jerk move runs open loop on the
 raw env (:func:`scripted_policy`), so it needs no model.
 """
 
@@ -17,11 +17,11 @@ from typing import Any
 
 import numpy as np
 
-from agents.baselines import MinJerkController, RandomPolicy
-from agents.rollouts import EpisodeBatch, OpenLoop, run_episodes
-from agents.stats import mean_ci
-from agents.surrogate import CGPDMSurrogateEnv
-from agents.wrappers import LatentObservationWrapper
+from agents.control.baselines import MinJerkController, RandomPolicy
+from agents.loop.rollouts import EpisodeBatch, OpenLoop, run_episodes
+from agents.loop.stats import mean_ci
+from agents.control.surrogate import CGPDMSurrogateEnv
+from agents.control.wrappers import LatentObservationWrapper
 from cloth_gym.envs import ClothDeadlineTransportEnv
 from cloth_gym.sim import ClothConfig
 from cloth_gym.utils import atomic_open

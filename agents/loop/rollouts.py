@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from agents.wrappers import NormalizeAction, _mesh_of
+from agents.control.wrappers import NormalizeAction, _mesh_of
 from cloth_gym.controls import OscillationPolicy, sample_oscillation_params
 from cloth_gym.utils import show_progress
 

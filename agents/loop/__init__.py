@@ -1,0 +1,28 @@
+"""Episodes on an env (:func:`run_episodes`), evaluation on the true simulator
+(:func:`evaluate_on_true_sim`, mean ± CI: :func:`mean_ci`) and the model-based RL loop
+(:func:`run_mbrl` / :class:`MBRLConfig`: collect, fit a :class:`~agents.model.ClothModel`, act).
+
+May import :mod:`agents.control` and :mod:`agents.model`. Names are imported on first use (see :mod:`agents`).
+"""
+
+from __future__ import annotations
+
+from agents import _lazy_exports
+
+_EXPORTS = {
+    "EpisodeBatch": "agents.loop.rollouts",
+    "run_episodes": "agents.loop.rollouts",
+    "evaluate_on_true_sim": "agents.loop.evaluation",
+    "markdown_table": "agents.loop.evaluation",
+    "MeanCI": "agents.loop.stats",
+    "mean_ci": "agents.loop.stats",
+    "MBRLConfig": "agents.loop.mbrl",
+    "fit_cloth_model": "agents.loop.mbrl",
+    "initial_episodes": "agents.loop.mbrl",
+    "mpc_agent": "agents.loop.mbrl",
+    "run_mbrl": "agents.loop.mbrl",
+}
+
+__all__ = sorted(_EXPORTS)
+
+__getattr__, __dir__ = _lazy_exports(__name__, _EXPORTS)

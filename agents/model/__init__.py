@@ -1,0 +1,26 @@
+"""The learned cloth model: :class:`ClothModel` (a CGPDM-API latent model in world-frame meshes,
+its frames and held nodes) and model selection (:func:`select_model`).
+
+Imports no other ``agents`` subpackage. Names are imported on first use (see :mod:`agents`).
+"""
+
+from __future__ import annotations
+
+from agents import _lazy_exports
+
+_EXPORTS = {
+    "FRAMES": "agents.model.cloth_model",
+    "HELD_NODES": "agents.model.cloth_model",
+    "ClothModel": "agents.model.cloth_model",
+    "ClothRollout": "agents.model.cloth_model",
+    "register_inner_model": "agents.model.cloth_model",
+    "Candidate": "agents.model.selection",
+    "SelectionResult": "agents.model.selection",
+    "SelectionRow": "agents.model.selection",
+    "select_model": "agents.model.selection",
+    "validation_error": "agents.model.selection",
+}
+
+__all__ = sorted(_EXPORTS)
+
+__getattr__, __dir__ = _lazy_exports(__name__, _EXPORTS)

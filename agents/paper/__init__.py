@@ -1,0 +1,25 @@
+"""The paper's experimental protocol: splits, open-loop errors and a cached, parallel sweep
+(:mod:`~agents.paper.experiments`), its tables and figures (:mod:`~agents.paper.experiment_report`)
+and t-tests with the paper's stars (:mod:`~agents.paper.stats`); ``scripts/reproduce_paper.py`` runs it.
+
+May import :mod:`agents.model`, :mod:`agents.control` and :mod:`agents.loop`; nothing else in
+``agents`` imports it. Names are imported on first use (see :mod:`agents`).
+"""
+
+from __future__ import annotations
+
+from agents import _lazy_exports
+
+_EXPORTS = {
+    "FitSpec": "agents.paper.experiments",
+    "loo_jobs": "agents.paper.experiments",
+    "run_fits": "agents.paper.experiments",
+    "sim_jobs": "agents.paper.experiments",
+    "trajectory_errors": "agents.paper.experiments",
+    "significance_stars": "agents.paper.stats",
+    "ttest": "agents.paper.stats",
+}
+
+__all__ = sorted(_EXPORTS)
+
+__getattr__, __dir__ = _lazy_exports(__name__, _EXPORTS)
