@@ -18,10 +18,10 @@ from typing import Any
 import numpy as np
 
 from agents.control.baselines import MinJerkController, RandomPolicy
-from agents.loop.rollouts import EpisodeBatch, OpenLoop, run_episodes
-from agents.loop.stats import mean_ci
 from agents.control.surrogate import CGPDMSurrogateEnv
 from agents.control.wrappers import LatentObservationWrapper
+from agents.loop.rollouts import EpisodeBatch, OpenLoop, run_episodes
+from agents.loop.stats import mean_ci
 from cloth_gym.envs import ClothDeadlineTransportEnv
 from cloth_gym.sim import ClothConfig
 from cloth_gym.utils import atomic_open

@@ -47,8 +47,8 @@ from tqdm.auto import tqdm
 from agents.control.baselines import MinJerkController
 from agents.control.latent_policy import LatentPolicy, LatentPolicyConfig, train_latent_policy
 from agents.control.mpc import CEMPlanner, MPCPolicy
-from agents.loop.rollouts import EpisodeBatch, OpenLoop, collect_oscillation_episodes, run_episodes
 from agents.control.wrappers import LatentObservationWrapper
+from agents.loop.rollouts import EpisodeBatch, OpenLoop, collect_oscillation_episodes, run_episodes
 from cloth_gym.envs import ClothDeadlineTransportEnv
 from cloth_gym.tasks import DeadlineTransportTask, mean_node_distance
 from cloth_gym.utils import as_real_array, atomic_open, show_progress

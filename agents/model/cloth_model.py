@@ -512,7 +512,7 @@ class ClothModel:
         """The inner model's training mean (``Y_mean`` [D], if it has one) has its held edge where the
         frame puts it: at 0 (held-edge frame) or at the training meshes' mean held edge (world)."""
         try:
-            Y_mean = np.asarray(getattr(self._model, "Y_mean"), dtype=np.float64)
+            Y_mean = np.asarray(self._model.Y_mean, dtype=np.float64)
         except Exception:  # an inner model without a training mean: nothing to compare
             return
         if Y_mean.shape != (D,):

@@ -20,8 +20,8 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from agents.paper.experiments import MODEL_LABELS
 from agents.loop.stats import mean_ci
+from agents.paper.experiments import MODEL_LABELS
 from agents.paper.stats import ttest
 from cloth_gym.utils import as_real_array, atomic_open
 

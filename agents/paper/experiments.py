@@ -270,9 +270,8 @@ def build_model(name: str, seed: int = 0, paper_objective: bool = False, max_ite
             return model, {"max_iter": max_iter, "progress": False, "optimise_latents": True}
         return CGPDM(3, name, seed=seed), {"max_iter": max_iter, "progress": False}
     if name == "best":
-        from cgpdm import CGPDM
-
         from agents.model.cloth_model import ClothModel
+        from cgpdm import CGPDM
 
         inner = CGPDM(3, "advanced", dynamics_noise_floor=1.0, seed=seed)
         return ClothModel(inner, frame="held_edge"), {"max_iter": max_iter, "progress": False,
