@@ -9,7 +9,7 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import cloth_gym  # noqa: F401  (registers the ids)
-from agents.control.surrogate import CGPDMSurrogateEnv
+from agents.control.surrogate import CGPDMSurrogateEnv, LatentLayout
 from agents.control.vec_surrogate import VecCGPDMSurrogate
 from agents.control.wrappers import LatentObservationWrapper, NormalizeAction
 from cloth_gym.tasks import mean_node_distance
@@ -32,6 +32,22 @@ def test_import_cloth_gym_imports_no_models_or_agents():
     code = "import sys, cloth_gym; print('cgpdm' in sys.modules, 'agents' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["False", "False"]
+
+
+def test_latent_layout_names_the_parts_of_the_observation(model):
+    env = CGPDMSurrogateEnv(model, task=TASK)
+    obs, info = env.reset(seed=0, options={"goal_offset": (0.2, -0.1)})
+    obs, _, _, _, info = env.step(np.array([0.05, 0.02], dtype=np.float32))
+    layout = LatentLayout.of(model.latent_dim, TASK)
+    assert layout == LatentLayout.of_size(model.latent_dim, obs.shape[0]) == LatentLayout(3, 3)
+    assert layout.size == obs.shape[0] == env.observation_space.shape[0]
+    x, ee, goal = layout.split(obs)
+    np.testing.assert_array_equal(ee, info["ee_position"])
+    np.testing.assert_array_equal(obs[layout.goal_offset], info["goal_offset"])
+    assert obs[layout.time_left] == goal[2] == pytest.approx((TASK.episode_steps - 1) / TASK.episode_steps)
+    np.testing.assert_array_equal(np.concatenate([x, ee, goal]), obs)
+    batch = np.stack([obs, obs])
+    assert [part.shape for part in layout.split(batch)] == [(2, 3), (2, 3), (2, 3)]
 
 
 def test_surrogate_episode_equals_model_rollout(model):

@@ -21,6 +21,7 @@ from agents import _lazy_exports
 
 _EXPORTS = {
     "CGPDMSurrogateEnv": "agents.control.surrogate",
+    "LatentLayout": "agents.control.surrogate",
     "SurrogateBatch": "agents.control.surrogate",
     "VecCGPDMSurrogate": "agents.control.vec_surrogate",
     "LatentObservationWrapper": "agents.control.wrappers",

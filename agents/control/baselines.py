@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from agents.control.surrogate import LatentLayout
 from cloth_gym.envs import DEFAULT_MAX_DELTA
 
 MIN_JERK_PEAK = 1.875  # peak of d/ds (10 s³ − 15 s⁴ + 6 s⁵): the profile's top speed per unit distance
@@ -72,10 +73,10 @@ class MinJerkController:
 
     def __call__(self, obs: Any) -> np.ndarray:
         obs = np.asarray(obs, dtype=np.float64)
-        d = self.latent_dim
-        ee, offset = obs[d:d + 3], obs[d + 3:d + 5]
-        if obs.shape[0] > d + 5:  # deadline task: the observation carries the fraction of the episode left
-            t = int(round(self.episode_steps * (1.0 - obs[d + 5])))
+        layout = LatentLayout.of_size(self.latent_dim, obs.shape[0])
+        ee, offset = obs[layout.ee], obs[layout.goal_offset]
+        if layout.k > 2:  # deadline task: the observation carries the fraction of the episode left
+            t = int(round(self.episode_steps * (1.0 - obs[layout.time_left])))
         else:  # transport: count calls since reset()
             t = self._t
         self._t = t + 1

@@ -44,7 +44,7 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from agents.control.differentiable import ModelSteps
-from agents.control.surrogate import check_task, latent_observation, load_model, pad_actions
+from agents.control.surrogate import LatentLayout, check_task, latent_observation, load_model, pad_actions
 from cloth_gym.envs import DEFAULT_MAX_DELTA
 from cloth_gym.tasks import DeadlineTransportTask
 from cloth_gym.utils import atomic_open, check_int, check_real, show_progress
@@ -292,9 +292,9 @@ def train_latent_policy(model: Any, task: Any = None, config: LatentPolicyConfig
     goal_rng, noise_rng = np.random.default_rng(seeds[0]), np.random.default_rng(seeds[1])
     if policy is None:
         policy = initial_policy(rollout, config, np.random.default_rng(seeds[2]))
-    elif policy.obs_dim != rollout.d + 3 + rollout.task.goal_dim or policy.action_dim != rollout.E:
+    elif policy.obs_dim != LatentLayout.of(rollout.d, rollout.task).size or policy.action_dim != rollout.E:
         raise ValueError(f"policy has obs_dim {policy.obs_dim} / action_dim {policy.action_dim}; the model and task "
-                         f"need {rollout.d + 3 + rollout.task.goal_dim} / {rollout.E}")
+                         f"need {LatentLayout.of(rollout.d, rollout.task).size} / {rollout.E}")
     task = rollout.task
     validation = torch.as_tensor(np.stack([task.sample_goal_offset(np.random.default_rng([config.seed, 1, i]))
                                            for i in range(config.eval_goals)]))

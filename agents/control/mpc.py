@@ -45,7 +45,7 @@ import numpy as np
 import torch
 
 from agents.control.baselines import MinJerkController
-from agents.control.surrogate import check_task, load_model, pad_actions
+from agents.control.surrogate import LatentLayout, check_task, load_model, pad_actions
 from cloth_gym.envs import DEFAULT_MAX_DELTA
 from cloth_gym.tasks import DeadlineTransportTask, mean_node_distance
 from cloth_gym.utils import as_real_array, check_real
@@ -387,8 +387,9 @@ class MPCPolicy:
     """Re-plan every step with a :class:`CEMPlanner` (or :class:`MPPIPlanner`) from a latent
     observation; execute the first action.
 
-    ``policy(obs)`` reads ``x = obs[:d]``, ``ee = obs[d:d+3]``, the goal offset ``obs[d+3:d+5]`` and,
-    for the deadline task, the fraction of the episode left ``obs[d+5]``; it returns the action
+    ``policy(obs)`` reads the latent x, the held edge ee, the goal offset and, for the deadline task,
+    the fraction of the episode left from the observation (:class:`~agents.control.surrogate.LatentLayout`:
+    ``obs[:d]``, ``obs[d:d+3]``, ``obs[d+3:d+5]``, ``obs[d+5]``); it returns the action
     [E] float32 (m). ValueError for an observation of the wrong length or with NaN / inf.
     :meth:`reset` forgets the warm start (called by :func:`agents.loop.rollouts.run_episodes` at each
     episode start).
@@ -405,25 +406,26 @@ class MPCPolicy:
         self._previous = None
 
     def __call__(self, obs: Any) -> np.ndarray:
-        d = self.d
-        n_obs = d + 3 + int(self.planner.task.goal_dim)
+        layout = LatentLayout.of(self.d, self.planner.task)
+        n_obs = layout.size
         obs = as_real_array(obs, "obs", f"a finite latent observation [{n_obs}]")
         if obs.shape != (n_obs,):
             raise ValueError(f"obs must have shape [{n_obs}] (x, ee, goal features), got {obs.shape}")
+        x, ee, offset = obs[layout.x], obs[layout.ee], obs[layout.goal_offset]
         steps_left = None
         if isinstance(self.planner.task, DeadlineTransportTask):
-            steps_left = max(1, int(round(obs[d + 5] * self.episode_steps)))
+            steps_left = max(1, int(round(obs[layout.time_left] * self.episode_steps)))
         warm = self._previous is not None
         if warm:
             init = shift_plan(self._previous)
         elif self.init_move_fraction is not None:  # first plan: start CEM from the scripted min-jerk move
             steps = steps_left or self.planner.horizon
             init = MinJerkController(steps, self.init_move_fraction, self.planner.max_delta).plan(
-                obs[d + 3:d + 5] - (obs[d + 1:d + 3] - np.asarray(self.planner.model.ee0)[1:]))
+                offset - (ee[1:] - np.asarray(self.planner.model.ee0)[1:]))
             if self.planner.E == 3:
                 init = np.concatenate([np.zeros((len(init), 1)), init], axis=1)
         else:
             init = None
-        plan = self.planner.plan(obs[:d], obs[d:d + 3], obs[d + 3:d + 5], steps_left, init=init, warm=warm)
+        plan = self.planner.plan(x, ee, offset, steps_left, init=init, warm=warm)
         self._previous = plan
         return plan[0].astype(np.float32)

@@ -20,7 +20,8 @@
       [ x (d) | ee (3, m) | task.goal_features (k) ]
 
   with k = 2 for :class:`TransportTask` (goal offset ΔY, ΔZ in m) and k = 3 for
-  :class:`DeadlineTransportTask` (ΔY, ΔZ, fraction of the episode left).
+  :class:`DeadlineTransportTask` (ΔY, ΔZ, fraction of the episode left); :class:`LatentLayout`
+  names its parts (``obs[layout.ee]``, ``layout.split(obs)``) for the code that reads it.
 - ``info``: ``latent_variance`` [d] (predictive variance of the latent step), ``mesh_variance``
   [D] (decoder variance, m²), ``mesh`` [D], ``ee_position`` [3], ``distance`` (m), ``speed``
   (m/s, deadline task), ``goal_offset`` [2], ``is_success`` (last step only, as the true envs).
@@ -33,6 +34,7 @@ single env is its one-row case and :class:`agents.control.vec_surrogate.VecCGPDM
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -88,6 +90,63 @@ def pad_actions(u: torch.Tensor) -> torch.Tensor:
     if u.shape[-1] == 3:
         return u
     return torch.cat([torch.zeros_like(u[..., :1]), u], dim=-1)
+
+
+@dataclass(frozen=True)
+class LatentLayout:
+    """Where the parts of a latent observation ``[x (d) | ee (3, m) | task.goal_features (k)]`` lie.
+
+    ``d``: the latent dimension; ``k``: the number of goal features (``task.goal_dim``: 2, the goal
+    offset ΔY, ΔZ in m; 3 for the deadline task, also the fraction of the episode left). The slices
+    index an observation's last axis: ``obs[..., layout.ee]``; :meth:`split` gives all three parts.
+    """
+
+    d: int
+    k: int
+
+    @classmethod
+    def of(cls, latent_dim: int, task: Any) -> LatentLayout:
+        """The layout of a ``latent_dim`` model's observations on ``task``."""
+        return cls(int(latent_dim), int(task.goal_dim))
+
+    @classmethod
+    def of_size(cls, latent_dim: int, size: int) -> LatentLayout:
+        """The layout of observations of ``size`` values from a ``latent_dim`` model (k = size − d − 3)."""
+        return cls(int(latent_dim), int(size) - int(latent_dim) - 3)
+
+    @property
+    def size(self) -> int:
+        """d + 3 + k values."""
+        return self.d + 3 + self.k
+
+    @property
+    def x(self) -> slice:
+        """The latent x [d]."""
+        return slice(0, self.d)
+
+    @property
+    def ee(self) -> slice:
+        """The held-edge position [3] (m)."""
+        return slice(self.d, self.d + 3)
+
+    @property
+    def goal(self) -> slice:
+        """The goal features [k]."""
+        return slice(self.d + 3, self.size)
+
+    @property
+    def goal_offset(self) -> slice:
+        """The goal offset (ΔY, ΔZ) [2] (m): the first two goal features."""
+        return slice(self.d + 3, self.d + 5)
+
+    @property
+    def time_left(self) -> int:
+        """The index of the fraction of the episode left (the deadline task's third goal feature)."""
+        return self.d + 5
+
+    def split(self, obs: Any) -> tuple[Any, Any, Any]:
+        """``(x [..., d], ee [..., 3], goal features [..., k])`` of observations ``obs`` [..., d + 3 + k] (views)."""
+        return obs[..., self.x], obs[..., self.ee], obs[..., self.goal]
 
 
 def latent_observation(task: Any, X: torch.Tensor, ee: torch.Tensor, offsets: torch.Tensor,

@@ -46,8 +46,9 @@ _FD_STEP = 1e-6  # forward-difference step of the decoder Jacobian, × max(1, |x
 _MAX_HALVINGS = 8  # step halvings per Gauss-Newton step before the step is dropped
 
 
-def _mesh_of(obs: Any, D: int) -> np.ndarray:
-    """The flat mesh [D] from a true env's observation (Dict ``observation`` or the first D entries)."""
+def mesh_of(obs: Any, D: int | None) -> np.ndarray:
+    """The flat mesh [D] from a true env's observation (Dict ``observation`` or the first D entries;
+    ``D=None``: the whole flat observation)."""
     if isinstance(obs, dict):
         return np.asarray(obs["observation"], dtype=np.float64)
     return np.asarray(obs, dtype=np.float64)[:D]
@@ -126,7 +127,7 @@ class LatentObservationWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def _filter(self, obs: Any, info: dict[str, Any], x_prior: np.ndarray, prior_var: np.ndarray
                 ) -> tuple[np.ndarray, dict[str, Any]]:
-        mesh = _mesh_of(obs, self.D)
+        mesh = mesh_of(obs, self.D)
         self.ee = np.asarray(info["ee_position"], dtype=np.float64)
         if self.filter == "gauss_newton":
             self.x, decoded = gauss_newton_encode(self.model, mesh, self.ee, x_prior[0], prior_var[0],

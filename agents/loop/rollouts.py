@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from agents.control.wrappers import NormalizeAction, _mesh_of
+from agents.control.wrappers import NormalizeAction, mesh_of
 from cloth_gym.controls import OscillationPolicy, sample_oscillation_params
 from cloth_gym.utils import show_progress
 
@@ -64,20 +64,21 @@ def run_episodes(env: Any, policy: Policy, seeds: Sequence[int], action_noise: f
     rng = np.random.default_rng(noise_seed)
     out = EpisodeBatch()
     high = np.asarray(env.action_space.high, dtype=np.float64)
+    D = _mesh_dim(env)
     label = progress if isinstance(progress, str) else "episodes"
     for i, seed in enumerate(tqdm(list(seeds), desc=label, disable=not show_progress(progress), leave=False)):
         options = None if goal_offsets is None else {"goal_offset": goal_offsets[i]}
         obs, info = env.reset(seed=int(seed), options=options)
         if hasattr(policy, "reset"):
             policy.reset()
-        meshes, controls, total, recon = [_mesh_from(obs, info)], [], 0.0, []
+        meshes, controls, total, recon = [_mesh_from(obs, info, D)], [], 0.0, []
         while True:
             action = np.asarray(policy(obs), dtype=np.float64)
             if action_noise > 0:
                 action = action + rng.normal(0.0, action_noise, size=action.shape)
             action = np.clip(action, -high, high)
             obs, reward, terminated, truncated, info = env.step(action.astype(np.float32))
-            meshes.append(_mesh_from(obs, info))
+            meshes.append(_mesh_from(obs, info, D))
             controls.append(_meters(env, action))
             total += float(reward)
             if "latent_reconstruction_error" in info:
@@ -95,10 +96,18 @@ def run_episodes(env: Any, policy: Policy, seeds: Sequence[int], action_noise: f
     return out
 
 
-def _mesh_from(obs: Any, info: dict[str, Any]) -> np.ndarray:
+def _mesh_dim(env: Any) -> int | None:
+    """The mesh dimension D of the base env (its ``mesh_space``); None for an env without one."""
+    space = getattr(getattr(env, "unwrapped", env), "mesh_space", None)
+    return None if space is None else int(space.shape[0])
+
+
+def _mesh_from(obs: Any, info: dict[str, Any], D: int | None) -> np.ndarray:
+    """The mesh [D] of a step: ``info["mesh"]`` when a wrapper provides it, else from the observation
+    (:func:`~agents.control.wrappers.mesh_of`: the first D entries of a flat one)."""
     if "mesh" in info:
         return np.asarray(info["mesh"], dtype=np.float64)
-    return _mesh_of(obs, 192 if not isinstance(obs, dict) else len(obs["observation"]))
+    return mesh_of(obs, D)
 
 
 def _meters(env: Any, action: np.ndarray) -> np.ndarray:
