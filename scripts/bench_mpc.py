@@ -51,7 +51,7 @@ from agents.control.mpc import CEMPlanner, MPCPolicy, MPPIPlanner
 from agents.control.wrappers import LatentObservationWrapper
 from agents.loop.evaluation import eval_goals
 from agents.loop.mbrl import mpc_agent
-from agents.loop.rollouts import OpenLoop, run_episodes
+from agents.loop.rollouts import OpenLoop, Resettable, run_episodes
 from agents.loop.stats import mean_ci
 from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask
 from cloth_gym.utils import atomic_open
@@ -102,7 +102,7 @@ class _TimedPolicy:
         self.policy, self.episodes = policy, []
 
     def reset(self) -> None:
-        if hasattr(self.policy, "reset"):
+        if isinstance(self.policy, Resettable):
             self.policy.reset()
         self.episodes.append([])
 
@@ -180,7 +180,7 @@ def bench_planners(model: Any, task: Any, names: list[str], n_goals: int, refere
 
 def planner_columns(policy: Any) -> dict[str, Any]:
     """The planner's settings as table columns ("–" for a policy that does not plan)."""
-    planner = getattr(policy, "planner", None)
+    planner = policy.planner if isinstance(policy, MPCPolicy) else None
     if planner is None:
         return dict.fromkeys(("planner", "samples", "iters", "warm_iters", "warm_std_mm", "knot_steps", "horizon",
                               "rollout", "running_cost"), "–")

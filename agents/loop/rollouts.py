@@ -9,8 +9,9 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
+import gymnasium as gym
 import numpy as np
 from tqdm.auto import tqdm
 
@@ -19,6 +20,13 @@ from cloth_gym.controls import OscillationPolicy, sample_oscillation_params
 from cloth_gym.utils import show_progress
 
 Policy = Callable[[Any], Any]
+
+
+@runtime_checkable
+class Resettable(Protocol):
+    """A policy with per-episode state: :func:`run_episodes` calls its ``reset()`` at every episode start."""
+
+    def reset(self) -> None: ...
 
 
 @dataclass
@@ -69,7 +77,7 @@ def run_episodes(env: Any, policy: Policy, seeds: Sequence[int], action_noise: f
     for i, seed in enumerate(tqdm(list(seeds), desc=label, disable=not show_progress(progress), leave=False)):
         options = None if goal_offsets is None else {"goal_offset": goal_offsets[i]}
         obs, info = env.reset(seed=int(seed), options=options)
-        if hasattr(policy, "reset"):
+        if isinstance(policy, Resettable):
             policy.reset()
         meshes, controls, total, recon = [_mesh_from(obs, info, D)], [], 0.0, []
         while True:
@@ -114,7 +122,7 @@ def _meters(env: Any, action: np.ndarray) -> np.ndarray:
     """The action in meters as the base env applies it (undoing a NormalizeAction wrapper)."""
     scale = 1.0
     current = env
-    while hasattr(current, "env"):
+    while isinstance(current, gym.Wrapper):
         if isinstance(current, NormalizeAction):
             scale = current.scale
         current = current.env

@@ -287,11 +287,14 @@ def model_fingerprint(spec: FitSpec) -> str:
     """JSON of the resolved settings of the spec's model (library defaults included), stored with
     each cached fit: a cached fit made under other defaults (e.g. after a library upgrade
     changed ``dynamics_noise_floor="auto"``) is refitted rather than reused."""
+    from agents.model.cloth_model import ClothModel
+    from cgpdm import CGPDM
+
     model, fit_kwargs = build_model(spec.model, spec.seed, spec.paper_objective, spec.max_iter)
     inner = _inner(model)
     settings: dict[str, Any] = {"class": type(model).__name__, "inner": type(inner).__name__,
-                                "frame": getattr(model, "frame", None), "fit": fit_kwargs}
-    if hasattr(inner, "dynamics_noise_floor_value"):
+                                "frame": model.frame if isinstance(model, ClothModel) else None, "fit": fit_kwargs}
+    if isinstance(inner, CGPDM):
         from cgpdm.fitting import AUTO_OPTIMISE_LATENTS
 
         settings.update(structure=inner.structure, balance=inner.balance,
@@ -301,7 +304,10 @@ def model_fingerprint(spec: FitSpec) -> str:
 
 
 def _inner(model: Any) -> Any:
-    return getattr(model, "model", model) if type(model).__name__ == "ClothModel" else model
+    """The inner model of a :class:`~agents.model.ClothModel`; any other model itself."""
+    from agents.model.cloth_model import ClothModel
+
+    return model.model if isinstance(model, ClothModel) else model
 
 
 def _training_latents(model: Any, n_train: int, n_states: int) -> np.ndarray:
@@ -318,15 +324,14 @@ def _rollout(model: Any, U: np.ndarray, Y0: np.ndarray) -> tuple[np.ndarray, np.
     ClothModel starts each test sequence from its own held edge (of its first mesh ``Y0`` [B, D]) —
     real recordings start millimetres apart — or, where every start is within
     :data:`START_SNAP_M` of the model's ``ee0`` (simulated data), from ``ee0`` itself."""
-    if type(model).__name__ == "ClothModel":
+    from agents.model.cloth_model import ClothModel
+
+    if isinstance(model, ClothModel):
         starts = model.held_edge_of(Y0)
         own = not np.all(np.abs(starts - model.ee0) <= START_SNAP_M)
-        out = model.rollout(U, ee0=starts if own else model.ee0)
-    else:
-        out = model.rollout(U)
-    if hasattr(out, "X"):
+        out = model.rollout(U, ee0=starts if own else model.ee0)  # a ClothRollout (X, Y, ee)
         return np.asarray(out.X), np.asarray(out.Y)
-    X, Y = out
+    X, Y = model.rollout(U)  # the CGPDM API: (X, Y)
     return np.asarray(X), np.asarray(Y)
 
 
