@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy import stats as _scipy_stats
@@ -46,7 +47,7 @@ class MeanCI:
         return f"{self.mean:.{digits}f} ± {self.half_width:.{digits}f}"
 
 
-def as_sample(values, name: str) -> np.ndarray:
+def as_sample(values: Any, name: str) -> np.ndarray:
     """``values`` as a flat float array; ValueError naming ``name`` for non-real or non-finite values."""
     array = as_real_array(values, name, "a sample of real numbers", finite=False).reshape(-1)
     if not np.all(np.isfinite(array)):
@@ -54,7 +55,7 @@ def as_sample(values, name: str) -> np.ndarray:
     return array
 
 
-def mean_ci(values, level: float = 0.95) -> MeanCI:
+def mean_ci(values: Any, level: float = 0.95) -> MeanCI:
     """Mean and Student-t confidence half width of a 1-D sample (any shape is flattened).
 
     Args:

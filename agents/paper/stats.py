@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy import stats as _scipy_stats
@@ -44,7 +45,7 @@ def significance_stars(p_value: float) -> str:
     return "ns"
 
 
-def ttest(a, b, kind: str = "independent") -> TTestResult:
+def ttest(a: Any, b: Any, kind: str = "independent") -> TTestResult:
     """Two-sided t-test of equal means of samples ``a`` and ``b`` (scipy.stats).
 
     Args:
