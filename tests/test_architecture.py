@@ -11,7 +11,8 @@
   the package root a subpackage imports only its lazy-export helper, and the name maps
   (``_EXPORTS``) of the root and the subpackages point at modules that exist (a subpackage's into
   itself), agreeing with each other;
-* ``agents`` imports no ``scripts`` or ``tests``, ``scripts`` import no ``tests``.
+* ``agents`` imports no ``scripts`` or ``tests``, ``scripts`` import no ``tests``, ``cloth_gym`` imports
+  no ``agents`` (its gym entry point of the surrogate is a string).
 """
 
 from __future__ import annotations
@@ -213,6 +214,12 @@ def test_agents_export_maps_point_at_existing_modules_and_agree() -> None:
                 assert _subpackage(module) == package.split(".")[1], f"{package}: {name} -> {module}"
     for name, module in root.items():
         assert maps[_subpackage(module)].get(name) == module, f"agents.{name} -> {module} is not exported there"
+
+
+@pytest.mark.parametrize("path", _files("cloth_gym"), ids=_rel)
+def test_cloth_gym_imports_no_agents(path: Path) -> None:
+    for imp in imports_of(path):
+        assert imp.module.split(".")[0] not in {"agents", "scripts", "tests"}, f"{_rel(path)}:{imp.line} imports {imp.module}"
 
 
 def test_cloth_gym_entry_points_name_existing_agents_modules() -> None:
