@@ -3,11 +3,15 @@ a learning curve against real steps and adaptation to cloths the model was not f
 
 For every training seed it collects true ``ClothDeadlineTransport-v1`` episodes (the paper's
 oscillation law and noisy min-jerk moves, ``--episodes`` of each: every real step the agents get),
-fits a ``ClothModel`` (CGPDM, held-edge frame) and trains in it:
+fits ``ClothModel`` s (CGPDM, held-edge frame) and trains in them:
 
-- ``LatentPolicy`` (:func:`agents.train_latent_policy`, the default recipe: per-step latent noise),
+- ``LatentPolicy`` (:func:`agents.train_latent_policy`, the default recipe: per-step latent noise in
+  a model of latent dimension ``agents.loop.mbrl.POLICY_LATENT_DIM``),
+- the recipe in models of the other ``--select-dims`` dimensions, and one of those policies chosen
+  on ``--select-episodes`` true episodes each (:func:`agents.choose_on_true_episodes`; its row counts
+  those real steps),
 - its ablations: one noise draw per episode, the mean dynamics (no noise), a PCALinear model
-  instead of the CGPDM,
+  instead of the CGPDM, the paper's latent dimension d = 3,
 - PPO in the batched surrogate, as measured before this recipe and with the shaped objective
   (deadline as termination, success bonus, per-episode noise),
 
@@ -35,13 +39,14 @@ from typing import Any
 import numpy as np
 
 from agents.loop.evaluation import HELD_OUT_SEED_OFFSET
+from agents.loop.mbrl import POLICY_LATENT_DIM
 from cloth_gym.utils import atomic_open, cli_int
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 EVAL_SEED = HELD_OUT_SEED_OFFSET  # the goals of seed 0 + offset: every training seed here is evaluated on them
 VARIANTS = {"heavier (mass 0.45 kg, +50 %)": {"mass": 0.45},
             "stiffer (bending 300 N/m, ×1.5)": {"bending_stiffness": 300.0}}
-RECIPE = "LatentPolicy (per-step latent noise)"
+RECIPE = f"LatentPolicy (d = {POLICY_LATENT_DIM}, per-step latent noise)"
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -52,6 +57,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--ppo-steps", type=cli_int(0), default=300_000, help="PPO surrogate steps (0: no PPO rows)")
     parser.add_argument("--policy-iterations", type=cli_int(1), default=None,
                         help="LatentPolicy training iterations (default: LatentPolicyConfig's)")
+    parser.add_argument("--select-dims", type=cli_int(1), nargs="+", default=[4, 5, POLICY_LATENT_DIM],
+                        help="latent dimensions whose policies are chosen among on true episodes")
+    parser.add_argument("--select-episodes", type=cli_int(1), default=10,
+                        help="true episodes per candidate of that choice (real steps, counted)")
     parser.add_argument("--curve", action="store_true", help="success vs real steps (1, 2, 4 and --episodes of each kind)")
     parser.add_argument("--adapt", action="store_true", help="adaptation to the cloth variants")
     parser.add_argument("--adapt-episodes", type=cli_int(1), default=8,
@@ -111,23 +120,35 @@ def main_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
     recipe's policy (``seed{s}_model.pt`` / ``seed{s}_policy.pt``) for the adaptation stage."""
     from agents import SB3Policy, fit_cloth_model, mpc_agent, train_in_surrogate
     from agents.control.latent_policy import train_latent_policy
+    from agents.loop.policy_selection import choose_on_true_episodes
 
     task = _task()
     data = _collect(seed, args.episodes)
-    model, fit_s = _timed(fit_cloth_model, data.Ys, data.Us, seed=seed)
-    pca = fit_cloth_model(data.Ys, data.Us, kind="pca", seed=seed)
+    dims = sorted({3, POLICY_LATENT_DIM, *args.select_dims})
+    fits = {d: _timed(fit_cloth_model, data.Ys, data.Us, latent_dim=d, seed=seed) for d in dims}
+    model, fit_s = fits[POLICY_LATENT_DIM]
+    pca = fit_cloth_model(data.Ys, data.Us, kind="pca", latent_dim=POLICY_LATENT_DIM, seed=seed)
     policies: dict[str, Any] = {}
     train_cpu: dict[str, float] = {}
+    real_steps: dict[str, int] = {}
     variants = {RECIPE: (model, {}),
                 "ablation: one noise draw per episode": (model, {"noise_mode": "episode"}),
                 "ablation: mean dynamics (no noise)": (model, {"latent_noise": 0.0}),
-                "ablation: PCALinear model instead of the CGPDM": (pca, {})}
+                "ablation: PCALinear model instead of the CGPDM": (pca, {}),
+                **{_dim_name(d): (fits[d][0], {}) for d in dims if d != POLICY_LATENT_DIM}}
     for name, (inner, overrides) in variants.items():
         (policy, _), train_cpu[name] = _timed(train_latent_policy, inner, task,
                                               _policy_config(seed, args, **overrides))
         policies[name] = (policy, inner)
     model.save(args.out_dir / f"seed{seed}_model.pt")
     policies[RECIPE][0].save(args.out_dir / f"seed{seed}_policy.pt")
+    candidates = {RECIPE if d == POLICY_LATENT_DIM else _dim_name(d): None for d in args.select_dims}
+    chosen, scores = choose_on_true_episodes({name: policies[name] for name in candidates}, task,
+                                             n_episodes=args.select_episodes, seed=seed)
+    selected = _selected_name(args)
+    policies[selected] = policies[chosen]
+    train_cpu[selected] = sum(train_cpu[name] for name in candidates)
+    real_steps[selected] = data.n_steps + sum(score["real_steps"] for score in scores)
     if args.ppo_steps:
         ppo = {"PPO as before (per-step noise, bootstrapped deadline)": {},
                "PPO, shaped (deadline terminates, success bonus 1, per-episode noise)":
@@ -141,9 +162,23 @@ def main_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
     for name, (policy, inner) in policies.items():
         row = _evaluate({name: policy}, inner, args)[0]
         row["train_cpu_s"] = train_cpu.get(name, float("nan"))
+        row["real_steps"] = real_steps.get(name, data.n_steps)
         rows.append(row)
-    rows += _evaluate({"scripted min-jerk": "scripted", "random": "random"}, None, args)
-    return {"seed": seed, "real_steps": data.n_steps, "fit_cpu_s": fit_s, "rows": rows}
+    for row in _evaluate({"scripted min-jerk": "scripted", "random": "random"}, None, args):
+        rows.append({**row, "real_steps": 0})
+    selection = [{"candidate": score["controller"], "success": score["success"],
+                  "selection_margin": score["selection_margin"]} for score in scores]
+    return {"seed": seed, "real_steps": data.n_steps, "fit_cpu_s": fit_s, "rows": rows,
+            "selection": selection, "chosen": chosen}
+
+
+def _dim_name(d: int) -> str:
+    return f"ablation: latent dimension d = {d}" + (" (the paper's)" if d == 3 else "")
+
+
+def _selected_name(args: argparse.Namespace) -> str:
+    dims = ", ".join(str(d) for d in args.select_dims)
+    return f"LatentPolicy chosen on {args.select_episodes} true episodes among d = {dims}"
 
 
 def curve_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
@@ -154,7 +189,7 @@ def curve_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
     points = []
     for n_each in sorted({1, 2, 4, args.episodes}):
         data = _collect(seed, n_each)
-        model = fit_cloth_model(data.Ys, data.Us, seed=seed)
+        model = fit_cloth_model(data.Ys, data.Us, latent_dim=POLICY_LATENT_DIM, seed=seed)
         policy, _ = train_latent_policy(model, _task(), _policy_config(seed, args))
         row = _evaluate({RECIPE: policy}, model, args)[0]
         points.append({"real_steps": data.n_steps, "success": row["success"], "final_distance_m": row["final_distance_m"],
@@ -174,7 +209,7 @@ def adapt_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
     for name, cloth in VARIANTS.items():
         before = _evaluate({"before": policy}, model, args, cloth=cloth)[0]
         new = _collect(seed + 500, args.adapt_episodes, cloth)
-        refit = fit_cloth_model(new.Ys, new.Us, seed=seed)
+        refit = fit_cloth_model(new.Ys, new.Us, latent_dim=POLICY_LATENT_DIM, seed=seed)
         adapted, _ = train_latent_policy(refit, task, _policy_config(seed, args, iterations=100),
                                          policy=_copy(policy))
         after = _evaluate({"after": adapted}, refit, args, cloth=cloth)[0]
@@ -218,7 +253,7 @@ def run_cached(stage: str, seed: int, args: argparse.Namespace) -> dict[str, Any
 
 # ---------------------------------------------------------------------------------------- reports
 HEADLINE = (RECIPE, "CEM MPC in the CGPDM (planning every step)", "PPO as before (per-step noise, bootstrapped deadline)",
-            "scripted min-jerk", "random")
+            "scripted min-jerk", "random")  # and the row chosen on true episodes (its name has the settings)
 
 
 def table(results: list[dict[str, Any]], sac: dict[str, Any] | None, only: tuple[str, ...] | None = None
@@ -239,7 +274,7 @@ def table(results: list[dict[str, Any]], sac: dict[str, Any] | None, only: tuple
         s_success = np.mean([row.get("surrogate_success", np.nan) for row in rows])
         s_speed = np.mean([row.get("surrogate_final_speed_mps", np.nan) for row in rows])
         cpu = np.mean([row.get("train_cpu_s", np.nan) for row in rows])
-        steps = results[0]["real_steps"] if name not in ("scripted min-jerk", "random") else 0
+        steps = int(np.mean([row.get("real_steps", results[0]["real_steps"]) for row in rows]))
         gap = "–" if np.isnan(s_success) else f"{s_success:.2f} / {s_speed:.3f}"
         lines.append(f"| {name} | **{success.mean():.2f}** ({success.min():.2f}–{success.max():.2f}) | "
                      f"{' / '.join(f'{v:.2f}' for v in success)} | {dist:.3f} | {speed:.3f} | {gap} | {steps} | "
@@ -326,7 +361,7 @@ def main(argv: list[str] | None = None) -> None:
         per_seed = [run_seed(seed, stages, args) for seed in args.seeds]
     by_stage = {stage: [results[i] for results in per_seed] for i, stage in enumerate(stages)}
     md, rows = table(by_stage["main"], sac_row())
-    headline, _ = table(by_stage["main"], sac_row(), HEADLINE)
+    headline, _ = table(by_stage["main"], sac_row(), (*HEADLINE, _selected_name(args)))
     caption = (f"Deadline transport (`ClothDeadlineTransport-v1`), {args.goals} seeded goals never used in training "
               f"(evaluation seed {EVAL_SEED}), training seeds {args.seeds}; every agent in the same seed's model, "
               f"fitted on {by_stage['main'][0]['real_steps']} real steps ({args.episodes} oscillation + "

@@ -21,6 +21,8 @@ _EXPORTS = {
     "initial_episodes": "agents.loop.mbrl",
     "mpc_agent": "agents.loop.mbrl",
     "run_mbrl": "agents.loop.mbrl",
+    "POLICY_LATENT_DIM": "agents.loop.mbrl",
+    "choose_on_true_episodes": "agents.loop.policy_selection",
 }
 
 __all__ = sorted(_EXPORTS)

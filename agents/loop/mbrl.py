@@ -68,6 +68,12 @@ def make_inner_model(kind: str = "cgpdm", latent_dim: int = 3, seed: int = 0) ->
     raise ValueError(f"kind must be 'cgpdm' or 'pca', got {kind!r}")
 
 
+POLICY_LATENT_DIM = 6
+"""Latent dimension of the cloth models that latent policies are trained in (the paper's d = 3 is
+``fit_cloth_model``'s default). Chosen on the true sim by ``scripts/policy_study.py`` (docs/policy_study.md):
+policies trained in d = 3 models fail the far goals on one side that the d = 4-6 models get right."""
+
+
 def fit_cloth_model(Ys: list[np.ndarray], Us: list[np.ndarray], kind: str = "cgpdm", latent_dim: int = 3,
                     max_iter: int = 150, seed: int = 0) -> Any:
     """A :class:`agents.ClothModel` (held-edge frame) fitted on world-frame episodes ``Ys`` [T+1, D], ``Us`` [T, E]."""
