@@ -1,8 +1,10 @@
 """Agents trained on a learned CGPDM surrogate and evaluated on the true cloth simulator.
 
-This package may use ``cloth_gym`` and ``cgpdm`` (never the other way round). Four subpackages,
+This package may use ``cloth_gym`` and ``cgpdm`` (never the other way round). Five subpackages,
 each importing only those before it (``tests/test_architecture.py`` checks it):
 
+- :mod:`agents.common`: facts all the others share; :mod:`agents.common.seeding` names every
+  random stream (which seed for which episodes, goals and draws).
 - :mod:`agents.model`: :class:`ClothModel`, a latent dynamics model (CGPDM API) of the held cloth
   in world-frame meshes, fit in the ``"held_edge"`` or ``"world"`` frame (:class:`ClothRollout` its
   batched output); :func:`select_model`: latent dimension, structure, frame and fit options chosen

@@ -5,9 +5,10 @@
   imports), and ``cgpdm`` imports neither ``cloth_gym`` nor ``agents``;
 * ``cloth_gym/sim`` imports no ``gymnasium`` (directly, or through another ``cloth_gym`` module
   than ``cloth_gym.sim`` and ``cloth_gym.utils``);
-* ``agents`` is four subpackages (:data:`AGENTS_ALLOWED`): ``model`` imports no other one,
-  ``control`` may import ``model``, ``loop`` ``control`` and ``model``, ``paper`` all three; so
-  nothing in ``agents`` outside ``paper`` imports ``paper``. Function-level imports count too. From
+* ``agents`` is five subpackages (:data:`AGENTS_ALLOWED`): ``common`` (shared facts such as the
+  seeding scheme) imports no other one and every other may import it; ``model`` imports no other
+  one but ``common``, ``control`` may import ``model``, ``loop`` ``control`` and ``model``, ``paper``
+  all of them; so nothing in ``agents`` outside ``paper`` imports ``paper``. Function-level imports count too. From
   the package root a subpackage imports only its lazy-export helper, and the name maps
   (``_EXPORTS``) of the root and the subpackages point at modules that exist (a subpackage's into
   itself), agreeing with each other;
@@ -31,19 +32,20 @@ CGPDM_LAYERS: tuple[frozenset[str], ...] = (
     frozenset({"validation"}),  # argument checks
     frozenset({"data"}),  # TrainingData, array checks
     frozenset({"parameters"}),  # GPDMParameters
-    frozenset({"objective", "posterior"}),  # L_y, L_x; the predictive cache
+    frozenset({"objective", "posterior", "variational"}),  # L_y, L_x; the predictive cache; sparse bound
     frozenset({"fitting", "inference", "rollout"}),  # optimiser, encode, predict/rollout
     frozenset({"persistence"}),  # file helpers, class registry
-    frozenset({"model", "baselines"}),  # CGPDM, PCALinear
+    frozenset({"model", "baselines", "sparse"}),  # CGPDM, PCALinear, SparseCGPDM
     frozenset({"__init__"}),  # the package's public names
 )
 
 #: The agents subpackages and the other agents subpackages each may import.
 AGENTS_ALLOWED: dict[str, frozenset[str]] = {
-    "model": frozenset(),
-    "control": frozenset({"model"}),
-    "loop": frozenset({"control", "model"}),
-    "paper": frozenset({"model", "control", "loop"}),
+    "common": frozenset(),
+    "model": frozenset({"common"}),
+    "control": frozenset({"common", "model"}),
+    "loop": frozenset({"common", "control", "model"}),
+    "paper": frozenset({"common", "model", "control", "loop"}),
 }
 #: What a module of agents may import from the package root ``agents`` itself.
 AGENTS_ROOT_NAMES = frozenset({"_lazy_exports"})

@@ -26,6 +26,7 @@ import torch
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
 
+from agents.common import seeding
 from agents.control.surrogate import SurrogateBatch, latent_observation_space
 from cloth_gym.envs import DEFAULT_MAX_DELTA
 from cloth_gym.tasks import DeadlineTransportTask
@@ -42,7 +43,7 @@ class VecCGPDMSurrogate(VecEnv):
         stochastic: ``noise="step"`` (kept for existing code).
         normalize_actions: action space [−1, 1] instead of ±max_delta meters.
         max_delta, episode_steps, rest_mesh: as :class:`agents.control.surrogate.SurrogateBatch`.
-        seed: initial seed (goal draws of env i use ``seed + i``).
+        seed: initial seed (goal draws of env i: :func:`agents.common.seeding.vec_env_goal_rng`, ``seed + i``).
         noise: latent noise mode, :data:`agents.control.surrogate.NOISE_MODES` (default from ``stochastic``).
         bootstrap_deadline: with False, an episode that reaches the deadline of a
             :class:`~cloth_gym.tasks.DeadlineTransportTask` is reported as *terminated* (no
@@ -71,7 +72,7 @@ class VecCGPDMSurrogate(VecEnv):
         observation_space = latent_observation_space(self.core.d, self.task, self.core.ee0.numpy(), self.core.E,
                                                      self.core.max_delta, self.core.episode_steps)
         super().__init__(n_envs, observation_space, action_space)
-        self._rngs = [np.random.default_rng(None if seed is None else seed + i) for i in range(n_envs)]
+        self._rngs = [seeding.vec_env_goal_rng(seed, i) for i in range(n_envs)]
         self._returns = np.zeros(n_envs)
         self._actions: np.ndarray | None = None
         self.last_latent_variance = np.zeros((n_envs, self.core.d))  # predictive variance of the last step

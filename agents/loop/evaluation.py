@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from agents.common import seeding
+from agents.common.seeding import HELD_OUT_SEED_OFFSET as HELD_OUT_SEED_OFFSET
 from agents.control.baselines import MinJerkController, RandomPolicy
 from agents.control.surrogate import CGPDMSurrogateEnv
 from agents.control.wrappers import LatentObservationWrapper
@@ -29,15 +31,13 @@ from cloth_gym.utils import atomic_open
 SCRIPTED = "scripted"  # marker: run open loop on the raw env (policy needs no latent)
 
 
-HELD_OUT_SEED_OFFSET = 1_000
-"""Scripts evaluate a run of seed ``s`` on the goals of seed ``s + HELD_OUT_SEED_OFFSET`` (:func:`eval_goals`):
-goals no training or model-based loop of seed ``s`` collected or evaluated on."""
 
 
 def eval_goals(task: Any, seed: int, n: int) -> tuple[list[int], list[np.ndarray]]:
-    """The env seeds and goal offsets [2] (m) of ``n`` evaluation episodes (fixed by ``seed``)."""
-    seeds = [10_000 + 97 * seed + i for i in range(n)]
-    return seeds, [task.sample_goal_offset(np.random.default_rng(s)) for s in seeds]
+    """The env seeds and goal offsets [2] (m) of ``n`` evaluation episodes (fixed by ``seed``:
+    :func:`agents.common.seeding.evaluation_env_seeds`, :func:`~agents.common.seeding.evaluation_goal_rng`)."""
+    seeds = seeding.evaluation_env_seeds(seed, n)
+    return seeds, [task.sample_goal_offset(seeding.evaluation_goal_rng(s)) for s in seeds]
 
 
 class OnRawEnv:

@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
+from agents.common import seeding
 from agents.control.baselines import MinJerkController
 from agents.control.latent_policy import LatentPolicy, LatentPolicyConfig, train_latent_policy
 from agents.control.mpc import CEMPlanner, MPCPolicy
@@ -98,11 +99,11 @@ def initial_episodes(env: Any, n: int, seed: int, action_noise: float = 0.02) ->
     data = collect_oscillation_episodes(env, n, seed=seed)
     task = env.unwrapped.task
     controller = MinJerkController(task.episode_steps, 0.4, float(env.action_space.high[0]))
-    rng = np.random.default_rng(seed + 7919)
+    rng = seeding.min_jerk_goal_rng(seed)
     for i in range(n):
         offset = task.sample_goal_offset(rng)
-        data.extend(run_episodes(env, OpenLoop(controller.plan(offset)), [seed * 1000 + 500 + i],
-                                 action_noise=action_noise, noise_seed=seed * 1000 + i, goal_offsets=[offset]))
+        data.extend(run_episodes(env, OpenLoop(controller.plan(offset)), [seeding.min_jerk_episode_seed(seed, i)],
+                                 action_noise=action_noise, noise_seed=seeding.min_jerk_noise_seed(seed, i), goal_offsets=[offset]))
     return data
 
 
@@ -164,8 +165,8 @@ AGENTS = ("mpc", "policy")
 
 
 def policy_config(config: MBRLConfig, iteration: int) -> LatentPolicyConfig:
-    """The :class:`LatentPolicyConfig` of ``iteration`` (its own seed from ``SeedSequence([seed, iteration])``)."""
-    seed = int(np.random.SeedSequence([config.seed, iteration]).generate_state(1)[0])
+    """The :class:`LatentPolicyConfig` of ``iteration`` (its own seed: :func:`agents.common.seeding.policy_seed`)."""
+    seed = seeding.policy_seed(config.seed, iteration)
     settings = dict(config.policy)
     if iteration > 0 and config.policy_warm_start:
         settings["iterations"] = config.policy_refine_iterations
@@ -173,8 +174,9 @@ def policy_config(config: MBRLConfig, iteration: int) -> LatentPolicyConfig:
 
 
 def eval_seeds(seed: int, n: int) -> list[int]:
-    """The fixed evaluation goals' env seeds (as :func:`agents.loop.evaluation.eval_goals`)."""
-    return [10_000 + 97 * seed + i for i in range(n)]
+    """The fixed evaluation goals' env seeds (:func:`agents.common.seeding.evaluation_env_seeds`, as
+    :func:`agents.loop.evaluation.eval_goals`)."""
+    return seeding.evaluation_env_seeds(seed, n)
 
 
 def run_mbrl(config: MBRLConfig, out_dir: str | Path, resume: bool = False,
@@ -222,9 +224,9 @@ def run_mbrl(config: MBRLConfig, out_dir: str | Path, resume: bool = False,
             evaluation = run_episodes(wrapped, agent, eval_seeds(config.seed, config.eval_goals),
                                       progress="true-sim evaluation" if progress else False)
             data.extend(evaluation)
-            new = run_episodes(wrapped, agent, [20_000 + 1000 * config.seed + 50 * it + i
-                                                for i in range(config.episodes_per_iter)],
-                               action_noise=config.action_noise, noise_seed=config.seed * 100 + it)
+            new = run_episodes(wrapped, agent, seeding.collection_episode_seeds(config.seed, it, config.episodes_per_iter),
+                               action_noise=config.action_noise,
+                               noise_seed=seeding.collection_noise_seed(config.seed, it))
             data.extend(new)
             real_steps = data.n_steps  # every true-sim step so far (collection and evaluation) is in data
             summary = evaluation.summary()

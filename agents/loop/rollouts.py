@@ -15,6 +15,7 @@ import gymnasium as gym
 import numpy as np
 from tqdm.auto import tqdm
 
+from agents.common import seeding
 from agents.control.wrappers import NormalizeAction, mesh_of
 from cloth_gym.controls import OscillationPolicy, sample_oscillation_params
 from cloth_gym.utils import show_progress
@@ -148,7 +149,7 @@ class OpenLoop:
 
 def oscillation_policies(n: int, range_deg: float, seed: int, dt: float = 0.05) -> list[OscillationPolicy]:
     """``n`` seeded oscillation-law policies (the paper's data-collection controller)."""
-    rng = np.random.default_rng(seed)
+    rng = seeding.oscillation_params_rng(seed)
     return [OscillationPolicy(sample_oscillation_params(rng, range_deg), dt=dt) for _ in range(n)]
 
 
@@ -157,5 +158,5 @@ def collect_oscillation_episodes(env: Any, n: int, seed: int, range_deg: float =
     """``n`` true-env episodes driven by the paper's oscillation law (one random draw of (γ, f_Y, f_Z) each)."""
     out = EpisodeBatch()
     for i, policy in enumerate(oscillation_policies(n, range_deg, seed)):
-        out.extend(run_episodes(env, policy, [seed * 1000 + i], progress=False))
+        out.extend(run_episodes(env, policy, [seeding.oscillation_episode_seed(seed, i)], progress=False))
     return out

@@ -54,6 +54,7 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
+from agents.common import seeding
 from cloth_gym.utils import as_real_array, atomic_open, read_npz, show_progress
 
 __all__ = [
@@ -136,7 +137,7 @@ def sim_split(n_trajectories: int, range_deg: float, seed: int = 0, n_test: int 
     n_test = _check_count("n_test", n_test, 1)
     if n_test >= n_trajectories:
         raise ValueError(f"n_test must be < n_trajectories = {n_trajectories}, got {n_test}")
-    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_range_key(range_deg),)))
+    rng = seeding.split_rng(seed, _range_key(range_deg))
     order = rng.permutation(n_trajectories)
     return tuple(sorted(map(int, order[:n_test]))), tuple(sorted(map(int, order[n_test:])))
 
@@ -149,7 +150,7 @@ def draw_training_set(pool: Sequence[int], size: int, draw: int, range_deg: floa
     draw = _check_count("draw", draw, 0)
     if size > pool.size:
         raise ValueError(f"size {size} exceeds the training pool of {pool.size} trajectories")
-    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_range_key(range_deg), size, draw)))
+    rng = seeding.training_draw_rng(seed, _range_key(range_deg), size, draw)
     return tuple(sorted(map(int, rng.choice(pool, size=size, replace=False))))
 
 
