@@ -82,6 +82,13 @@ Baseline
 x = Vᵀ(y − Y_mean), dynamics Δ = A x + B u + c by least squares, variances the regression and
 reconstruction residuals; a yardstick every study can swap in for ``CGPDM``.
 
+Scaling past ~20 sequences
+--------------------------
+``SparseCGPDM(latent_dim, ..., inducing=M)`` (:mod:`cgpdm.sparse`): the same model and API with
+each Gaussian term of L_y, L_x replaced by its Titsias variational bound on M inducing inputs
+(k-means++ rows of X and X̃, tied to them or learned), O(N M²) per evaluation; the predictive is
+the variational (DTC) one. Equations: :mod:`cgpdm.variational`. ``CGPDM`` stays exact.
+
 Modules (a one-way stack: each layer imports only the layers above it in this list)
 -------
 1. primitives: ``linalg`` (Cholesky only), ``kernels``, ``pca``, ``metrics``, ``serialization``
@@ -89,11 +96,13 @@ Modules (a one-way stack: each layer imports only the layers above it in this li
 2. ``validation``: argument checks shared by all models;
 3. ``data``: ``TrainingData`` (prepared once per fit) and the array checks of every model;
 4. ``parameters``: ``GPDMParameters``, the ``nn.Module`` of X, ln w_y, ln w_x and both kernels;
-5. ``objective`` (L_y, L_x) and ``posterior`` (the predictive cache and equations);
+5. ``objective`` (L_y, L_x), ``posterior`` (the predictive cache and equations) and
+   ``variational`` (their sparse counterparts: the Titsias bound and predictive);
 6. ``fitting`` (``FitOptions``, L-BFGS loop, early stopping), ``inference`` (encode), ``rollout``
    (predict/rollout shared by all models);
 7. ``persistence``: save/load helpers, the model-class registry and ``load_model``;
-8. ``model`` (``CGPDM``) and ``baselines`` (``PCALinear``): thin classes over the layers above.
+8. ``model`` (``CGPDM``), ``baselines`` (``PCALinear``) and ``sparse`` (``SparseCGPDM``): thin
+   classes over the layers above.
 
 Usage
 -----
@@ -114,6 +123,7 @@ from cgpdm.metrics import mean_node_distance, prediction_error, rmse
 from cgpdm.model import CGPDM
 from cgpdm.persistence import load_model
 from cgpdm.protocol import LatentDynamicsModel
+from cgpdm.sparse import SparseCGPDM
 
 __all__ = [
     "CGPDM",
@@ -123,6 +133,7 @@ __all__ = [
     "Linear",
     "PCALinear",
     "Scale",
+    "SparseCGPDM",
     "SquaredExponential",
     "Sum",
     "WhiteNoise",
