@@ -2,7 +2,8 @@
 
 Four 20-step episodes of the true ``ClothDeadlineTransportEnv`` (two min-jerk moves, two
 oscillation-law drives), fitted by an advanced CGPDM with d = 3 in the held-edge frame for a
-few L-BFGS iterations: seconds, enough for the surrogate/MPC plumbing to be tested on real data.
+few L-BFGS iterations (the recipe of :func:`agents.model.presets.fit_cloth_model`): seconds,
+enough for the surrogate/MPC plumbing to be tested on real data.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import numpy as np
 from agents import ClothModel
 from agents.control.baselines import MinJerkController
 from agents.loop.rollouts import EpisodeBatch, OpenLoop, collect_oscillation_episodes, run_episodes
-from cgpdm import CGPDM
+from agents.model.presets import fit_cloth_model
 from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask
 
 TASK = DeadlineTransportTask(deadline_steps=12)
@@ -38,5 +39,5 @@ def training_episodes(task: DeadlineTransportTask = TASK, n_each: int = 2, seed:
 def tiny_model(max_iter: int = 25) -> ClothModel:
     """The shared tiny model (cached per process)."""
     data = training_episodes()
-    model = ClothModel(CGPDM(3, "advanced", dynamics_noise_floor=1.0, seed=0))
-    return model.fit(data.Ys, data.Us, optimise_latents=False, max_iter=max_iter, progress=False)
+    model: ClothModel = fit_cloth_model(data.Ys, data.Us, "cgpdm", 3, max_iter, seed=0)
+    return model

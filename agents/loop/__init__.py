@@ -17,7 +17,8 @@ _EXPORTS = {
     "MeanCI": "agents.loop.stats",
     "mean_ci": "agents.loop.stats",
     "MBRLConfig": "agents.loop.mbrl",
-    "fit_cloth_model": "agents.loop.mbrl",
+    "fit_cloth_model": "agents.loop.mbrl",  # re-export of agents.model.presets
+    "make_inner_model": "agents.loop.mbrl",
     "initial_episodes": "agents.loop.mbrl",
     "mpc_agent": "agents.loop.mbrl",
     "run_mbrl": "agents.loop.mbrl",

@@ -50,40 +50,16 @@ from agents.control.latent_policy import LatentPolicy, LatentPolicyConfig, train
 from agents.control.mpc import CEMPlanner, MPCPolicy
 from agents.control.wrappers import LatentObservationWrapper
 from agents.loop.rollouts import EpisodeBatch, OpenLoop, collect_oscillation_episodes, run_episodes
+from agents.model.presets import fit_cloth_model as fit_cloth_model  # re-exported: scripts import it from here
+from agents.model.presets import make_inner_model as make_inner_model
 from cloth_gym.envs import ClothDeadlineTransportEnv
 from cloth_gym.tasks import DeadlineTransportTask, mean_node_distance
 from cloth_gym.utils import as_real_array, atomic_open, show_progress
-
-
-def make_inner_model(kind: str = "cgpdm", latent_dim: int = 3, seed: int = 0) -> Any:
-    """The inner latent model: ``"cgpdm"`` (advanced CGPDM, dynamics noise floor 1.0, the README's best
-    cloth setting) or ``"pca"`` (:class:`cgpdm.baselines.PCALinear`)."""
-    if kind == "cgpdm":
-        from cgpdm import CGPDM
-
-        return CGPDM(latent_dim, "advanced", dynamics_noise_floor=1.0, seed=seed)
-    if kind == "pca":
-        from cgpdm.baselines import PCALinear
-
-        return PCALinear(latent_dim=latent_dim)
-    raise ValueError(f"kind must be 'cgpdm' or 'pca', got {kind!r}")
-
 
 POLICY_LATENT_DIM = 6
 """Latent dimension of the cloth models that latent policies are trained in (the paper's d = 3 is
 ``fit_cloth_model``'s default). Chosen on the true sim by ``scripts/policy_study.py`` (docs/policy_study.md):
 policies trained in d = 3 models fail the far goals on one side that the d = 4-6 models get right."""
-
-
-def fit_cloth_model(Ys: list[np.ndarray], Us: list[np.ndarray], kind: str = "cgpdm", latent_dim: int = 3,
-                    max_iter: int = 150, seed: int = 0) -> Any:
-    """A :class:`agents.ClothModel` (held-edge frame) fitted on world-frame episodes ``Ys`` [T+1, D], ``Us`` [T, E]."""
-    from agents.model.cloth_model import ClothModel
-
-    model = ClothModel(make_inner_model(kind, latent_dim, seed), frame="held_edge")
-    if kind == "cgpdm":
-        return model.fit(Ys, Us, optimise_latents=False, max_iter=max_iter, progress=False)
-    return model.fit(Ys, Us)
 
 
 def open_loop_error(model: Any, batch: EpisodeBatch) -> float:

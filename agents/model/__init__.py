@@ -1,5 +1,6 @@
 """The learned cloth model: :class:`ClothModel` (a CGPDM-API latent model in world-frame meshes,
-its frames and held nodes) and model selection (:func:`select_model`).
+its frames and held nodes), model selection (:func:`select_model`) and the best-model recipe
+(:mod:`agents.model.presets`: :func:`make_inner_model`, :func:`fit_cloth_model`).
 
 Imports no other ``agents`` subpackage. Names are imported on first use (see :mod:`agents`).
 """
@@ -19,6 +20,8 @@ _EXPORTS = {
     "SelectionRow": "agents.model.selection",
     "select_model": "agents.model.selection",
     "validation_error": "agents.model.selection",
+    "fit_cloth_model": "agents.model.presets",
+    "make_inner_model": "agents.model.presets",
 }
 
 __all__ = sorted(_EXPORTS)

@@ -23,7 +23,8 @@ meshes with the library's defaults (``paper_objective=True``: ``balance=1.0``,
 ``dynamics_noise_floor=None``, ``optimise_latents=True``, the paper's exact fit);
 ``best``: the project's best cloth model, ``agents.ClothModel`` in the held-edge frame
 around ``CGPDM(3, "advanced", dynamics_noise_floor=1.0)`` fitted with fixed PCA latents
-(the best measured cloth setting, README); ``pca_linear``: ``cgpdm.baselines.PCALinear(3)``.
+(the best measured cloth setting, README; the recipe of :mod:`agents.model.presets`);
+``pca_linear``: ``cgpdm.baselines.PCALinear(3)`` (the preset's inner PCA model, bare).
 
 Execution (:func:`run_fits`)
 ----------------------------
@@ -262,7 +263,16 @@ START_SNAP_M = 1e-9  # m: test starts this close to a ClothModel's ee0 start fro
 
 
 def build_model(name: str, seed: int = 0, paper_objective: bool = False, max_iter: int = 200) -> tuple[Any, dict[str, Any]]:
-    """A fresh, unfitted model of sweep column ``name`` and its ``fit`` keyword arguments."""
+    """A fresh, unfitted model of sweep column ``name`` and its ``fit`` keyword arguments.
+
+    ``"best"`` and ``"pca_linear"`` are the recipe of :mod:`agents.model.presets` with d = 3
+    (``"best"``: :func:`~agents.model.presets.cloth_model` and
+    :func:`~agents.model.presets.fit_options`, the model ``agents.fit_cloth_model`` fits;
+    ``"pca_linear"``: the bare inner :class:`~cgpdm.baselines.PCALinear`, not wrapped in a
+    ClothModel, unlike ``fit_cloth_model(kind="pca")``). ``"advanced"`` / ``"naive"`` are the
+    paper's protocol (bare ``CGPDM`` on world-frame meshes, library defaults or the paper's exact
+    objective), deliberately not the preset. ``paper_objective`` affects only those two.
+    """
     if name in ("advanced", "naive"):
         from cgpdm import CGPDM
 
@@ -271,16 +281,13 @@ def build_model(name: str, seed: int = 0, paper_objective: bool = False, max_ite
             return model, {"max_iter": max_iter, "progress": False, "optimise_latents": True}
         return CGPDM(3, name, seed=seed), {"max_iter": max_iter, "progress": False}
     if name == "best":
-        from agents.model.cloth_model import ClothModel
-        from cgpdm import CGPDM
+        from agents.model import presets
 
-        inner = CGPDM(3, "advanced", dynamics_noise_floor=1.0, seed=seed)
-        return ClothModel(inner, frame="held_edge"), {"max_iter": max_iter, "progress": False,
-                                                      "optimise_latents": False}
+        return presets.cloth_model("cgpdm", 3, seed), presets.fit_options("cgpdm", max_iter)
     if name == "pca_linear":
-        from cgpdm.baselines import PCALinear
+        from agents.model import presets
 
-        return PCALinear(latent_dim=3), {}
+        return presets.make_inner_model("pca", 3, seed), presets.fit_options("pca", max_iter)
     raise ValueError(f"model must be one of {MODEL_NAMES}, got {name!r}")
 
 
