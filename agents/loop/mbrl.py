@@ -63,7 +63,23 @@ policies trained in d = 3 models fail the far goals on one side that the d = 4-6
 
 
 def open_loop_error(model: Any, batch: EpisodeBatch) -> float:
-    """Mean node distance (m) between the episodes' meshes and the model's open-loop prediction from their controls."""
+    """Mean node distance (m) between the episodes' meshes and the model's open-loop prediction from their controls.
+
+    The loop's "model error on the new episodes". One of three open-loop errors of the code base,
+    kept apart because their numbers differ (the published logs use this one):
+
+    * here: ``model.predict(U)`` from the model's own start (``ClothModel.ee0``, the training
+      starts' mean), per episode the mean over steps of the per-step mean node distance
+      (``cloth_gym.tasks.mean_node_distance``), then the mean over episodes; NaN for no
+      episodes; no input checks;
+    * :func:`agents.model.selection.validation_error`: starts each sequence at its own held edge
+      (``ee0=held_edge_of(Y[0])``), uses ``U[:N_p - 1]``, one mean over steps and nodes at once
+      (``cgpdm.metrics.mean_node_distance``; equal to this in exact arithmetic, not always in the
+      last bit), checks its inputs;
+    * :func:`agents.paper.experiments.trajectory_errors`: per trajectory (an array, no mean over
+      trajectories) of already predicted meshes; the paper's batched rollout from ``model.x0`` is
+      ``agents.paper.experiments._rollout``.
+    """
     if not batch.Us:
         return float("nan")
     errors = [float(np.mean(mean_node_distance(model.predict(U), Y))) for Y, U in zip(batch.Ys, batch.Us)]

@@ -106,7 +106,13 @@ class SelectionResult:
 
 def validation_error(model: ClothModel, Ys: Sequence[np.ndarray], Us: Sequence[np.ndarray]) -> float:
     """Mean over sequences of the mean node distance (m) between ``Y`` [N_p, D] and the open-loop
-    prediction from ``U[:N_p − 1]``, started at the sequence's own initial held edge."""
+    prediction from ``U[:N_p − 1]``, started at the sequence's own initial held edge.
+
+    Differs from :func:`agents.loop.mbrl.open_loop_error` (which predicts from the model's mean
+    start ``ee0``, averages per-step node means, returns NaN for no sequences and checks nothing)
+    and from :func:`agents.paper.experiments.trajectory_errors` (per-trajectory errors of given
+    predictions); see the former's docstring. Kept apart: their numbers are not bit-identical.
+    """
     errors = []
     for p, (Y, U) in enumerate(zip(Ys, Us)):
         Y = as_real_array(Y, f"Ys[{p}]", "a mesh array [N_p, D] in m", finite=False)

@@ -98,6 +98,12 @@ BACKENDS = ("local", "ray")
 def trajectory_errors(Y_true: np.ndarray, Y_pred: np.ndarray) -> np.ndarray:
     """Per-trajectory error: mean over time steps and nodes of the node distance.
 
+    The paper's metric on predictions made elsewhere (``run_fit``: a batched ``_rollout`` from the
+    model's ``x0``, a ClothModel from each test sequence's own held edge unless all are within
+    :data:`START_SNAP_M` of its ``ee0``). Unlike :func:`agents.model.selection.validation_error`
+    and :func:`agents.loop.mbrl.open_loop_error` it predicts nothing and returns one error per
+    trajectory, not their mean (see the latter's docstring for how the three differ).
+
     Args:
         Y_true, Y_pred: [B, T, 3·n_nodes] (or [T, 3·n_nodes] for one trajectory), node-major
             (x, y, z per node), m.
