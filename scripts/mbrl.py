@@ -16,7 +16,7 @@ from pathlib import Path
 import torch
 
 from agents.control.latent_policy import LatentPolicyConfig
-from agents.loop.mbrl import MBRLConfig, run_mbrl
+from agents.loop.mbrl import POLICY_LATENT_DIM, MBRLConfig, run_mbrl
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
@@ -32,6 +32,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--eval-goals", type=int, default=defaults.eval_goals, help="true-sim evaluation goals")
     parser.add_argument("--action-noise", type=float, default=defaults.action_noise, help="exploration std, m")
     parser.add_argument("--inner", choices=["cgpdm", "pca"], default=defaults.model_kind)
+    parser.add_argument("--latent-dim", type=int, default=None,
+                        help=f"latent dimension d of the model (default {MBRLConfig.latent_dim}, "
+                             f"or POLICY_LATENT_DIM = {POLICY_LATENT_DIM} with --agent policy)")
     parser.add_argument("--n-samples", type=int, default=defaults.n_samples, help="CEM samples")
     parser.add_argument("--variance-penalty", type=float, default=defaults.variance_penalty)
     parser.add_argument("--agent", choices=["mpc", "policy"], default=defaults.agent,
@@ -57,6 +60,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     config = MBRLConfig(iterations=args.iterations, initial_episodes=args.initial_episodes,
                         episodes_per_iter=args.episodes_per_iter, eval_goals=args.eval_goals,
                         action_noise=args.action_noise, model_kind=args.inner, n_samples=args.n_samples,
+                        latent_dim=args.latent_dim or (POLICY_LATENT_DIM if args.agent == "policy" else MBRLConfig.latent_dim),
                         variance_penalty=args.variance_penalty, seed=args.seed, agent=args.agent,
                         policy={"iterations": args.policy_iterations, "latent_noise": args.latent_noise},
                         policy_refine_iterations=args.policy_refine_iterations,

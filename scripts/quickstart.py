@@ -116,7 +116,8 @@ def fit_and_predict(dataset: ClothDataset, out_dir: Path, seed: int) -> list[Pat
 
 def train_and_evaluate_agent(out_dir: Path, seed: int, agent: str, steps: int, n_goals: int) -> list[Path]:
     """Fit the cloth model on true deadline-transport episodes, train a policy in it, judge it on the true sim."""
-    from agents import SB3Policy, evaluate_on_true_sim, fit_cloth_model, initial_episodes, train_in_surrogate
+    from agents import (POLICY_LATENT_DIM, SB3Policy, evaluate_on_true_sim, fit_cloth_model, initial_episodes,
+                        train_in_surrogate)
     from agents.loop.evaluation import HELD_OUT_SEED_OFFSET, save_policy_gif, write_tables
     from agents.control.latent_policy import LatentPolicyConfig, train_latent_policy
     from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask
@@ -127,9 +128,10 @@ def train_and_evaluate_agent(out_dir: Path, seed: int, agent: str, steps: int, n
         data = initial_episodes(env, 8, seed=seed)  # 8 oscillation + 8 noisy min-jerk episodes
     finally:
         env.close()
-    model = fit_cloth_model(data.Ys, data.Us, seed=seed)
+    latent_dim = POLICY_LATENT_DIM if agent == "latent" else 3
+    model = fit_cloth_model(data.Ys, data.Us, latent_dim=latent_dim, seed=seed)
     model_path = model.save(out_dir / "cloth_model_deadline.pt")
-    report(f"\nClothModel (CGPDM d = 3, held-edge frame) fitted on {len(data.Ys)} true episodes "
+    report(f"\nClothModel (CGPDM d = {latent_dim}, held-edge frame) fitted on {len(data.Ys)} true episodes "
            f"({data.n_steps} real steps: all the true-sim data the agent gets)")
     if agent == "latent":
         policy, history = train_latent_policy(model, task, LatentPolicyConfig(seed=seed), progress=True)

@@ -30,7 +30,7 @@ from agents.control.policy_io import save_policy
 from agents.control.sb3 import SB3Policy, train_in_surrogate
 from agents.control.surrogate import NOISE_MODES
 from agents.loop.evaluation import HELD_OUT_SEED_OFFSET, SCRIPTED, evaluate_on_true_sim, markdown_table, write_tables
-from agents.loop.mbrl import fit_cloth_model, initial_episodes
+from agents.loop.mbrl import POLICY_LATENT_DIM, fit_cloth_model, initial_episodes
 from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask
 from cloth_gym.utils import cli_int
 
@@ -57,6 +57,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="seeded true-sim evaluation goals (>= 1; checked before training)")
     parser.add_argument("--train-episodes", type=int, default=8, help="true episodes of each kind to fit on")
     parser.add_argument("--inner", choices=["cgpdm", "pca"], default="cgpdm", help="inner latent model")
+    parser.add_argument("--latent-dim", type=cli_int(1), default=None,
+                        help=f"latent dimension d of the fitted model (default {POLICY_LATENT_DIM} with --algo latent, "
+                             "else the paper's 3)")
     parser.add_argument("--model", type=Path, default=None, help="load this ClothModel instead of fitting")
     parser.add_argument("--deterministic-surrogate", action="store_true",
                         help="train on the mean dynamics (default: sample the predictive)")
@@ -78,9 +81,10 @@ def main(argv: list[str] | None = None) -> list[dict]:
         env = ClothDeadlineTransportEnv(task=task)
         data = initial_episodes(env, args.train_episodes, args.seed)
         env.close()
-        model = fit_cloth_model(data.Ys, data.Us, kind=args.inner, seed=args.seed)
+        latent_dim = args.latent_dim or (POLICY_LATENT_DIM if args.algo == "latent" else 3)
+        model = fit_cloth_model(data.Ys, data.Us, kind=args.inner, latent_dim=latent_dim, seed=args.seed)
         model.save(args.out_dir / f"model_{args.inner}.pt")
-        print(f"fitted a {args.inner} ClothModel on {len(data.Us)} true episodes ({data.n_steps} steps) "
+        print(f"fitted a {args.inner} ClothModel (d = {latent_dim}) on {len(data.Us)} true episodes ({data.n_steps} steps) "
               f"in {time.perf_counter() - start:.0f} s")
     start = time.perf_counter()
     if args.algo == "latent":

@@ -13,11 +13,9 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from agents.loop.evaluation import HELD_OUT_SEED_OFFSET, evaluate_on_true_sim
+from agents.common.seeding import SELECTION_SEED_OFFSET
+from agents.loop.evaluation import evaluate_on_true_sim
 from cloth_gym.utils import check_int
-
-SELECTION_SEED_OFFSET = 2 * HELD_OUT_SEED_OFFSET
-"""The selection goals of a run of seed ``s`` are the evaluation goals of seed ``s + SELECTION_SEED_OFFSET``."""
 
 
 def selection_margin(row: dict[str, Any], task: Any) -> float:
