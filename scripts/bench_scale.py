@@ -11,19 +11,12 @@ model is skipped above ``--max-exact`` trajectories (its O(N³) fit). Prints a M
 writes it to ``--out`` (atomically).
 
     python scripts/bench_scale.py --trajectories 5 10 --max-iter 30 --out outputs/bench_scale.md
-    python scripts/bench_scale.py --trajectories 5 10 20 50 --out outputs/bench_scale.md  # full size
+    OMP_NUM_THREADS=1 python scripts/bench_scale.py --trajectories 5 10 20 50 --out docs/bench_scale.md  # full size
 
 Issue targets: 50 trajectories (N ≈ 5,000) fitted in ≤ 2 min on one core; open-loop error
 ≤ 1.1× the exact model's at 20 trajectories.
 
-Measured once (seed 0, defaults: M = 200 tied inducing rows, max_iter = 200; a shared 2-core x86_64
-machine under ``nice -n 19``, one thread; CPU s of the fit, its RMSE on 5 held-out trajectories):
-
-    P    N     exact CPU s  sparse CPU s  exact RSS Δ MB  sparse RSS Δ MB  exact RMSE  sparse RMSE
-    5    505   10.0         11.3          163             121              0.0886      0.0924
-    10   1010  43.2         16.4          263             142              0.0472      0.0217
-    20   2020  263.2        32.6          976             198              0.0148      0.0079
-    50   5050  —            78.2          —               338              —           0.0019
+Results: docs/bench_scale.md (written by the full-size command with ``--out docs/bench_scale.md``).
 """
 
 from __future__ import annotations

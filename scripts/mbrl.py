@@ -31,7 +31,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="agent + noise episodes added per iteration")
     parser.add_argument("--eval-goals", type=int, default=defaults.eval_goals, help="true-sim evaluation goals")
     parser.add_argument("--action-noise", type=float, default=defaults.action_noise, help="exploration std, m")
-    parser.add_argument("--inner", choices=["cgpdm", "pca"], default=defaults.model_kind)
+    parser.add_argument("--inner", choices=["cgpdm", "sparse", "pca"], default=defaults.model_kind,
+                        help="inner model (sparse: SparseCGPDM, refits that stay fast as the data grow)")
     parser.add_argument("--latent-dim", type=int, default=None,
                         help=f"latent dimension d of the model (default {MBRLConfig.latent_dim}, "
                              f"or POLICY_LATENT_DIM = {POLICY_LATENT_DIM} with --agent policy)")

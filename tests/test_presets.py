@@ -36,3 +36,17 @@ def test_the_paper_best_column_is_the_preset() -> None:
     assert fit_kwargs == presets.fit_options("cgpdm", 9)
     pca, pca_kwargs = build_model("pca_linear")
     assert type(pca).__name__ == "PCALinear" and pca.latent_dim == 3 and pca_kwargs == {}
+
+
+def test_the_sparse_kind_is_the_recipe_on_inducing_inputs_and_fits_a_cloth_model() -> None:
+    from cgpdm import SparseCGPDM
+    from tests.agents_models import training_episodes
+
+    inner = presets.make_inner_model("sparse", 3, seed=1)
+    assert isinstance(inner, SparseCGPDM) and inner.structure == "advanced"
+    assert inner.dynamics_noise_floor_value == 1.0
+    assert presets.fit_options("sparse", 5) == presets.fit_options("cgpdm", 5)
+    data = training_episodes()
+    model = presets.fit_cloth_model(data.Ys, data.Us, kind="sparse", max_iter=3, seed=1)
+    mean, var = model.dynamics(model.x0[None], [[0.01, 0.0]])
+    assert mean.shape == (1, 3) and bool((var > 0).all())

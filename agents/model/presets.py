@@ -26,14 +26,17 @@ import numpy as np
 
 from agents.model.cloth_model import ClothModel
 
-KINDS = ("cgpdm", "pca")
+KINDS = ("cgpdm", "pca", "sparse")
+SPARSE_INDUCING = 200
+"""Inducing inputs per GP of ``kind="sparse"`` (scripts/bench_scale.py: docs/bench_scale.md)."""
 BEST_FRAME = "held_edge"
 """The frame of the best cloth model."""
 
 
 def make_inner_model(kind: str = "cgpdm", latent_dim: int = 3, seed: int = 0) -> Any:
     """The inner latent model: ``"cgpdm"`` (advanced CGPDM, dynamics noise floor 1.0, the README's best
-    cloth setting) or ``"pca"`` (:class:`cgpdm.baselines.PCALinear`; ``seed`` unused)."""
+    cloth setting), ``"sparse"`` (the same as :class:`cgpdm.SparseCGPDM` on ``SPARSE_INDUCING`` inducing
+    inputs: fits that scale with the data) or ``"pca"`` (:class:`cgpdm.baselines.PCALinear`; ``seed`` unused)."""
     if kind == "cgpdm":
         from cgpdm import CGPDM
 
@@ -42,17 +45,21 @@ def make_inner_model(kind: str = "cgpdm", latent_dim: int = 3, seed: int = 0) ->
         from cgpdm.baselines import PCALinear
 
         return PCALinear(latent_dim=latent_dim)
-    raise ValueError(f"kind must be 'cgpdm' or 'pca', got {kind!r}")
+    if kind == "sparse":
+        from cgpdm import SparseCGPDM
+
+        return SparseCGPDM(latent_dim, "advanced", dynamics_noise_floor=1.0, seed=seed, inducing=SPARSE_INDUCING)
+    raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
 
 
 def fit_options(kind: str = "cgpdm", max_iter: int = 150) -> dict[str, Any]:
     """The ``fit`` keywords of the recipe: fixed PCA latents, ``max_iter`` iterations, no progress
     bar for ``"cgpdm"``; none for ``"pca"``."""
-    if kind == "cgpdm":
+    if kind in ("cgpdm", "sparse"):
         return {"optimise_latents": False, "max_iter": max_iter, "progress": False}
     if kind == "pca":
         return {}
-    raise ValueError(f"kind must be 'cgpdm' or 'pca', got {kind!r}")
+    raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
 
 
 def cloth_model(kind: str = "cgpdm", latent_dim: int = 3, seed: int = 0) -> ClothModel:
