@@ -61,6 +61,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="latent dimensions whose policies are chosen among on true episodes")
     parser.add_argument("--select-episodes", type=cli_int(1), default=10,
                         help="true episodes per candidate of that choice (real steps, counted)")
+    parser.add_argument("--ablations", action=argparse.BooleanOptionalAction, default=True,
+                        help="the ablation rows and the chosen-on-true-episodes row (--no-ablations: the recipe, "
+                             "d = 3, the MPC and the baselines only)")
     parser.add_argument("--curve", action="store_true", help="success vs real steps (1, 2, 4 and --episodes of each kind)")
     parser.add_argument("--adapt", action="store_true", help="adaptation to the cloth variants")
     parser.add_argument("--adapt-episodes", type=cli_int(1), default=8,
@@ -124,17 +127,18 @@ def main_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
 
     task = _task()
     data = _collect(seed, args.episodes)
-    dims = sorted({3, POLICY_LATENT_DIM, *args.select_dims})
+    dims = sorted({3, POLICY_LATENT_DIM, *(args.select_dims if args.ablations else ())})
     fits = {d: _timed(fit_cloth_model, data.Ys, data.Us, latent_dim=d, seed=seed) for d in dims}
     model, fit_s = fits[POLICY_LATENT_DIM]
-    pca = fit_cloth_model(data.Ys, data.Us, kind="pca", latent_dim=POLICY_LATENT_DIM, seed=seed)
+    pca = fit_cloth_model(data.Ys, data.Us, kind="pca", latent_dim=POLICY_LATENT_DIM, seed=seed) if args.ablations \
+        else None
     policies: dict[str, Any] = {}
     train_cpu: dict[str, float] = {}
     real_steps: dict[str, int] = {}
     variants = {RECIPE: (model, {}),
-                "ablation: one noise draw per episode": (model, {"noise_mode": "episode"}),
-                "ablation: mean dynamics (no noise)": (model, {"latent_noise": 0.0}),
-                "ablation: PCALinear model instead of the CGPDM": (pca, {}),
+                **({"ablation: one noise draw per episode": (model, {"noise_mode": "episode"}),
+                    "ablation: mean dynamics (no noise)": (model, {"latent_noise": 0.0}),
+                    "ablation: PCALinear model instead of the CGPDM": (pca, {})} if args.ablations else {}),
                 **{_dim_name(d): (fits[d][0], {}) for d in dims if d != POLICY_LATENT_DIM}}
     for name, (inner, overrides) in variants.items():
         (policy, _), train_cpu[name] = _timed(train_latent_policy, inner, task,
@@ -142,13 +146,15 @@ def main_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
         policies[name] = (policy, inner)
     model.save(args.out_dir / f"seed{seed}_model.pt")
     policies[RECIPE][0].save(args.out_dir / f"seed{seed}_policy.pt")
-    candidates = {RECIPE if d == POLICY_LATENT_DIM else _dim_name(d): None for d in args.select_dims}
-    chosen, scores = choose_on_true_episodes({name: policies[name] for name in candidates}, task,
-                                             n_episodes=args.select_episodes, seed=seed)
-    selected = _selected_name(args)
-    policies[selected] = policies[chosen]
-    train_cpu[selected] = sum(train_cpu[name] for name in candidates)
-    real_steps[selected] = data.n_steps + sum(score["real_steps"] for score in scores)
+    chosen, scores = None, []
+    if args.ablations:
+        candidates = [RECIPE if d == POLICY_LATENT_DIM else _dim_name(d) for d in args.select_dims]
+        chosen, scores = choose_on_true_episodes({name: policies[name] for name in candidates}, task,
+                                                 n_episodes=args.select_episodes, seed=seed)
+        selected = _selected_name(args)
+        policies[selected] = policies[chosen]
+        train_cpu[selected] = sum(train_cpu[name] for name in candidates)
+        real_steps[selected] = data.n_steps + sum(score["real_steps"] for score in scores)
     if args.ppo_steps:
         ppo = {"PPO as before (per-step noise, bootstrapped deadline)": {},
                "PPO, shaped (deadline terminates, success bonus 1, per-episode noise)":
@@ -262,7 +268,7 @@ def table(results: list[dict[str, Any]], sac: dict[str, Any] | None, only: tuple
     the reality gap, cost."""
     names = [row["controller"] for row in results[0]["rows"] if only is None or row["controller"] in only]
     seeds = [r["seed"] for r in results]
-    lines = ["| controller | true-sim success, mean over seeds (min–max) | per seed | final distance (m) | "
+    lines = ["| controller | true-sim success, mean over seeds ± 95 % CI (min–max) | per seed | final distance (m) | "
              "final speed (m/s) | in the model: success / speed (m/s) | real steps | training CPU (s) |",
              "|---|---|---|---|---|---|---|---|"]
     out = []
@@ -276,10 +282,11 @@ def table(results: list[dict[str, Any]], sac: dict[str, Any] | None, only: tuple
         cpu = np.mean([row.get("train_cpu_s", np.nan) for row in rows])
         steps = int(np.mean([row.get("real_steps", results[0]["real_steps"]) for row in rows]))
         gap = "–" if np.isnan(s_success) else f"{s_success:.2f} / {s_speed:.3f}"
-        lines.append(f"| {name} | **{success.mean():.2f}** ({success.min():.2f}–{success.max():.2f}) | "
+        ci = _pooled_ci(rows)
+        lines.append(f"| {name} | **{success.mean():.2f}** ± {ci:.2f} ({success.min():.2f}–{success.max():.2f}) | "
                      f"{' / '.join(f'{v:.2f}' for v in success)} | {dist:.3f} | {speed:.3f} | {gap} | {steps} | "
                      f"{'–' if np.isnan(cpu) else f'{cpu:.0f}'} |")
-        out.append({"controller": name, "success_mean": success.mean(), "success_min": success.min(),
+        out.append({"controller": name, "success_mean": success.mean(), "success_ci95": ci, "success_min": success.min(),
                     "success_max": success.max(), **{f"success_seed{s}": v for s, v in zip(seeds, success)},
                     "final_distance_m": dist, "final_speed_mps": speed, "surrogate_success": s_success,
                     "surrogate_final_speed_mps": s_speed, "real_steps": steps, "train_cpu_s": cpu})
@@ -288,6 +295,14 @@ def table(results: list[dict[str, Any]], sac: dict[str, Any] | None, only: tuple
                      f"{float(sac['success']):.2f} | – | {float(sac['final_distance_m']):.3f} | "
                      f"{float(sac['final_speed_mps']):.3f} | – | {sac['real_steps']} | – |")
     return "\n".join(lines) + "\n", out
+
+
+def _pooled_ci(rows: list[dict[str, Any]]) -> float:
+    """Half width of the Student-t 95 % interval of the success rate over every episode of every seed."""
+    from agents.loop.stats import mean_ci
+
+    outcomes = [np.arange(int(row["episodes"])) < round(row["success"] * int(row["episodes"])) for row in rows]
+    return mean_ci(np.concatenate(outcomes).astype(float)).half_width
 
 
 def sac_row() -> dict[str, Any] | None:
