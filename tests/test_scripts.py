@@ -71,3 +71,20 @@ def test_calibrate_overrides_are_typed_like_the_config_defaults():
     assert calibrate.field_overrides is field_overrides
     with pytest.raises(ValueError, match="--set expects name=value with a ClothConfig field"):
         field_overrides(ClothConfig, ["stiffness=3"], "--set")
+
+
+def test_policy_study_tiny_run_counts_real_steps_and_reads_its_cache(tmp_path, capsys):
+    """The study end to end at the smallest size: every row judged, the real steps it used counted,
+    and a second run reads the cached stage instead of recomputing it."""
+    study = load_script("policy_study")
+    argv = ["--seeds", "0", "--goals", "1", "--episodes", "1", "--ppo-steps", "0", "--policy-iterations", "1",
+            "--no-ablations", "--out-dir", str(tmp_path)]
+    study.main(argv)
+    cached = (tmp_path / "main_seed0.json").read_text()
+    rows = {row["controller"]: row for row in __import__("json").loads(cached)["rows"]}
+    assert set(rows) == {study.RECIPE, study._dim_name(3), "CEM MPC in the CGPDM (planning every step)",
+                         "scripted min-jerk", "random"}
+    assert rows[study.RECIPE]["real_steps"] == 2 * 20 and rows["scripted min-jerk"]["real_steps"] == 0
+    first = capsys.readouterr().out
+    study.main(argv)
+    assert capsys.readouterr().out == first and (tmp_path / "main_seed0.json").read_text() == cached
