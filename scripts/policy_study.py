@@ -258,8 +258,9 @@ def run_cached(stage: str, seed: int, args: argparse.Namespace) -> dict[str, Any
 
 
 # ---------------------------------------------------------------------------------------- reports
-HEADLINE = (RECIPE, "CEM MPC in the CGPDM (planning every step)", "PPO as before (per-step noise, bootstrapped deadline)",
-            "scripted min-jerk", "random")  # and the row chosen on true episodes (its name has the settings)
+HEADLINE = (RECIPE, "ablation: latent dimension d = 3 (the paper's)", "ablation: mean dynamics (no noise)",
+            "PPO as before (per-step noise, bootstrapped deadline)", "CEM MPC in the CGPDM (planning every step)",
+            "scripted min-jerk", "random")
 
 
 def table(results: list[dict[str, Any]], sac: dict[str, Any] | None, only: tuple[str, ...] | None = None
@@ -376,7 +377,7 @@ def main(argv: list[str] | None = None) -> None:
         per_seed = [run_seed(seed, stages, args) for seed in args.seeds]
     by_stage = {stage: [results[i] for results in per_seed] for i, stage in enumerate(stages)}
     md, rows = table(by_stage["main"], sac_row())
-    headline, _ = table(by_stage["main"], sac_row(), (*HEADLINE, _selected_name(args)))
+    headline, _ = table(by_stage["main"], sac_row(), HEADLINE)
     caption = (f"Deadline transport (`ClothDeadlineTransport-v1`), {args.goals} seeded goals never used in training "
               f"(evaluation seed {EVAL_SEED}), training seeds {args.seeds}; every agent in the same seed's model, "
               f"fitted on {by_stage['main'][0]['real_steps']} real steps ({args.episodes} oscillation + "
