@@ -19,7 +19,8 @@ then evaluates every row on the same ``--goals`` seeded goals (never used in tra
 sim AND inside the model (the reality gap), beside the CEM MPC in the same model, the scripted
 min-jerk move and a random policy. Rows give the mean over seeds and the per-seed values.
 ``--curve`` adds success against real steps (fewer training episodes); ``--adapt`` the recipe's
-policy on heavier and stiffer cloths before and after K true episodes there (refit on them, the same
+policy on other cloths (heavier, stiffer, less and more air drag) before and after K true episodes
+there (the model refitted on them; a fresh recipe policy, or with ``--adapt-mode continue`` the same
 policy trained further). Results are cached per (stage, seed) as JSON under ``--out-dir``.
 
     OMP_NUM_THREADS=1 python scripts/policy_study.py --seeds 0 1 2 --goals 50 --curve --adapt --docs
@@ -45,7 +46,9 @@ from cloth_gym.utils import atomic_open, cli_int
 REPO_ROOT = Path(__file__).resolve().parent.parent
 EVAL_SEED = HELD_OUT_SEED_OFFSET  # the goals of seed 0 + offset: every training seed here is evaluated on them
 VARIANTS = {"heavier (mass 0.45 kg, +50 %)": {"mass": 0.45},
-            "stiffer (bending 300 N/m, ×1.5)": {"bending_stiffness": 300.0}}
+            "stiffer (bending 300 N/m, ×1.5)": {"bending_stiffness": 300.0},
+            "less air drag (5 s⁻¹, −33 %)": {"air_drag": 5.0},
+            "more air drag (15 s⁻¹, ×2)": {"air_drag": 15.0}}
 RECIPE = f"LatentPolicy (d = {POLICY_LATENT_DIM}, per-step latent noise)"
 
 
@@ -68,6 +71,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--adapt", action="store_true", help="adaptation to the cloth variants")
     parser.add_argument("--adapt-episodes", type=cli_int(1), default=8,
                         help="K/2: true episodes of each kind collected on the new cloth")
+    parser.add_argument("--adapt-mode", choices=["fresh", "continue"], default="fresh",
+                        help="after the refit on the new cloth: a fresh recipe policy (default) or the nominal "
+                             "policy trained 100 iterations further")
     parser.add_argument("--workers", type=cli_int(1), default=1, help="processes (one seed each)")
     parser.add_argument("--out-dir", type=Path, default=REPO_ROOT / "outputs" / "policy_study")
     parser.add_argument("--docs", action="store_true", help="also write docs/<docs-name>.md/.csv and the curve figure")
@@ -216,8 +222,11 @@ def adapt_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
         before = _evaluate({"before": policy}, model, args, cloth=cloth)[0]
         new = _collect(seed + 500, args.adapt_episodes, cloth)
         refit = fit_cloth_model(new.Ys, new.Us, latent_dim=POLICY_LATENT_DIM, seed=seed)
-        adapted, _ = train_latent_policy(refit, task, _policy_config(seed, args, iterations=100),
-                                         policy=_copy(policy))
+        if args.adapt_mode == "continue":  # the refit's latent coordinates differ from the nominal model's
+            adapted, _ = train_latent_policy(refit, task, _policy_config(seed, args, iterations=100),
+                                             policy=_copy(policy))
+        else:
+            adapted, _ = train_latent_policy(refit, task, _policy_config(seed, args))
         after = _evaluate({"after": adapted}, refit, args, cloth=cloth)[0]
         out.append({"variant": name, "K": len(new.Us), "K_real_steps": new.n_steps,
                     "before": before["success"], "before_distance_m": before["final_distance_m"],
@@ -397,8 +406,9 @@ def main(argv: list[str] | None = None) -> None:
     if "adapt" in by_stage:
         report += ["\n## Adaptation to another cloth\n",
                    "The recipe's policy trained on the default cloth, on a cloth its model was not "
-                   "fitted on, before and after K true episodes there (refit on them; the same policy trained "
-                   "100 iterations further):\n", adapt_table(by_stage["adapt"])]
+                   "fitted on, before and after K true episodes there (the model refitted on them alone, then "
+                   + ("the same policy trained 100 iterations further" if args.adapt_mode == "continue"
+                      else "a fresh recipe policy trained in it") + "):\n", adapt_table(by_stage["adapt"])]
     text = "\n".join(report)
     print(text)
     targets = [args.out_dir] + ([REPO_ROOT / "docs"] if args.docs else [])
