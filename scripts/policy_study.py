@@ -71,6 +71,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--adapt", action="store_true", help="adaptation to the cloth variants")
     parser.add_argument("--adapt-episodes", type=cli_int(1), default=8,
                         help="K/2: true episodes of each kind collected on the new cloth")
+    parser.add_argument("--adapt-data", choices=["new", "all"], default="new",
+                        help="the refit on the new cloth: its K episodes alone (default) or with the nominal episodes")
     parser.add_argument("--adapt-mode", choices=["fresh", "continue"], default="fresh",
                         help="after the refit on the new cloth: a fresh recipe policy (default) or the nominal "
                              "policy trained 100 iterations further")
@@ -221,7 +223,11 @@ def adapt_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
     for name, cloth in VARIANTS.items():
         before = _evaluate({"before": policy}, model, args, cloth=cloth)[0]
         new = _collect(seed + 500, args.adapt_episodes, cloth)
-        refit = fit_cloth_model(new.Ys, new.Us, latent_dim=POLICY_LATENT_DIM, seed=seed)
+        fit_on = new
+        if args.adapt_data == "all":
+            fit_on = _collect(seed, args.episodes)
+            fit_on.extend(new)
+        refit = fit_cloth_model(fit_on.Ys, fit_on.Us, latent_dim=POLICY_LATENT_DIM, seed=seed)
         if args.adapt_mode == "continue":  # the refit's latent coordinates differ from the nominal model's
             adapted, _ = train_latent_policy(refit, task, _policy_config(seed, args, iterations=100),
                                              policy=_copy(policy))
@@ -406,7 +412,8 @@ def main(argv: list[str] | None = None) -> None:
     if "adapt" in by_stage:
         report += ["\n## Adaptation to another cloth\n",
                    "The recipe's policy trained on the default cloth, on a cloth its model was not "
-                   "fitted on, before and after K true episodes there (the model refitted on them alone, then "
+                   "fitted on, before and after K true episodes there (the model refitted on them "
+                   + ("and the nominal episodes" if args.adapt_data == "all" else "alone") + ", then "
                    + ("the same policy trained 100 iterations further" if args.adapt_mode == "continue"
                       else "a fresh recipe policy trained in it") + "):\n", adapt_table(by_stage["adapt"])]
     text = "\n".join(report)
