@@ -8,12 +8,15 @@ The functions take the model's parts: its :class:`~cgpdm.parameters.ParameterSet
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 
 from cgpdm import linalg
 from cgpdm.data import TrainingData
 from cgpdm.parameters import ParameterSet
 from cgpdm.posterior import Posterior
+from cgpdm.variational import SparsePosterior
 
 __all__ = ["ENCODE_CANDIDATES", "EncodeObjective", "batched_bfgs", "Prior", "encode", "value_and_grad", "warm_starts"]
 
@@ -23,14 +26,17 @@ ENCODE_CANDIDATES = 8  # nearest training latents scored by encode's objective f
 Prior = tuple[torch.Tensor, torch.Tensor] | None
 
 
-def encode(params: ParameterSet, data: TrainingData, post: Posterior, Y: torch.Tensor, prior: Prior,
-           use_variance: bool = False, n_starts: int = 1, max_iter: int = 100) -> torch.Tensor:
+def encode(params: ParameterSet, data: TrainingData, post: Posterior | SparsePosterior, Y: torch.Tensor, prior: Prior,
+           use_variance: bool = False, n_starts: int = 1, max_iter: int = 100,
+           objective_class: Callable[..., EncodeObjective] | None = None) -> torch.Tensor:
     """Checked observations Y [B, D] and prior ``(mean [B, d], var [B, d])`` or ``None`` -> MAP
-    latents [B, d] (the objective: :class:`EncodeObjective`; arguments: :meth:`cgpdm.CGPDM.encode`)."""
+    latents [B, d] (the objective: ``objective_class``, default :class:`EncodeObjective`, built on
+    ``post``; arguments: :meth:`cgpdm.CGPDM.encode`)."""
+    make: Callable[..., EncodeObjective] = objective_class or EncodeObjective
     B, d = Y.shape[0], params.latent_dim
     starts, candidates = warm_starts(params, data, post, Y, n_starts)  # [B, K, d], [B, k, d]
     k = candidates.shape[1]
-    scorer = EncodeObjective(params, data, post, Y.repeat_interleave(k, 0), None if prior is None else
+    scorer = make(params, data, post, Y.repeat_interleave(k, 0), None if prior is None else
                              (prior[0].repeat_interleave(k, 0), prior[1].repeat_interleave(k, 0)), use_variance)
     with torch.no_grad():
         scored = scorer(candidates.reshape(B * k, d)).reshape(B, k).argmin(dim=1)
@@ -40,7 +46,7 @@ def encode(params: ParameterSet, data: TrainingData, post: Posterior, Y: torch.T
         starts = torch.cat([prior[0][:, None], starts], dim=1)
     K = starts.shape[1]
     repeated = None if prior is None else (prior[0].repeat_interleave(K, 0), prior[1].repeat_interleave(K, 0))
-    objective = EncodeObjective(params, data, post, Y.repeat_interleave(K, 0), repeated, use_variance)
+    objective = make(params, data, post, Y.repeat_interleave(K, 0), repeated, use_variance)
     X_all = batched_bfgs(objective, starts.reshape(B * K, d), max_iter=max_iter)
     with torch.no_grad():
         best = objective(X_all).reshape(B, K).argmin(dim=1)
@@ -48,7 +54,7 @@ def encode(params: ParameterSet, data: TrainingData, post: Posterior, Y: torch.T
 
 
 @torch.no_grad()
-def warm_starts(params: ParameterSet, data: TrainingData, post: Posterior, Y: torch.Tensor,
+def warm_starts(params: ParameterSet, data: TrainingData, post: Posterior | SparsePosterior, Y: torch.Tensor,
                 n_starts: int) -> tuple[torch.Tensor, torch.Tensor]:
     """``(starts [B, K, d], candidates [B, k, d])``: the starts are the linear encoding and the
     training latents whose observations are nearest to each row of ``Y`` (``W_y``-weighted),
@@ -70,7 +76,8 @@ def warm_starts(params: ParameterSet, data: TrainingData, post: Posterior, Y: to
 
 class EncodeObjective:
     """Per-row negative log posterior ``−ln p(y_b | x_b) − ln N(x_b; μ_b, Σ_b)`` (constants dropped);
-    ``p(y | x)`` is ``N(μ_y(x), σ_y² W_y⁻²)``, or the full predictive with ``v_y(x)`` if ``use_variance``."""
+    ``p(y | x)`` is ``N(μ_y(x), σ_y² W_y⁻²)``, or the full predictive with ``v_y(x)`` if ``use_variance``.
+    Another decoder (e.g. the sparse one) overrides ``__init__`` and :meth:`predictive`."""
 
     def __init__(self, params: ParameterSet, data: TrainingData, post: Posterior, Y: torch.Tensor,
                  prior: Prior, use_variance: bool = False) -> None:
@@ -87,14 +94,21 @@ class EncodeObjective:
         x = self.X_train[:1]  # σ_y²: the variance of an observation given a noise-free latent map
         self.noise_var = (self.kernel_y.diag(x) - self.kernel_y.cross(x, x).diagonal())[0]
 
-    def __call__(self, x: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
-        """x [B', d] (rows ``rows`` of the batch, default all) -> objective [B']."""
+    def predictive(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """x [B', d] -> centred decoder mean of the active outputs [B', n_out] and, if ``use_variance``,
+        the predictive variance ``v_y(x)`` [B'] (else None)."""
         k = self.kernel_y.cross(x, self.X_train)
         mean = k @ self.alpha
+        if not self.use_variance:
+            return mean, None
+        return mean, (self.kernel_y.diag(x) - linalg.solve_lower(self.L_y, k.T).square().sum(0)).clamp_min(1e-300)
+
+    def __call__(self, x: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
+        """x [B', d] (rows ``rows`` of the batch, default all) -> objective [B']."""
+        mean, v = self.predictive(x)
         Yc = self.Yc if rows is None else self.Yc[rows]
         residual = 0.5 * ((Yc - mean) * self.w).square().sum(1)
-        if self.use_variance:
-            v = (self.kernel_y.diag(x) - linalg.solve_lower(self.L_y, k.T).square().sum(0)).clamp_min(1e-300)
+        if v is not None:
             f = residual / v + 0.5 * self.n_out * torch.log(v)
         else:
             f = residual / self.noise_var

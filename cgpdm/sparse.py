@@ -25,7 +25,7 @@ from torch import nn
 from cgpdm import linalg
 from cgpdm.data import TrainingData
 from cgpdm.fitting import FitHistory
-from cgpdm.inference import ENCODE_CANDIDATES, EncodeObjective, Prior, batched_bfgs
+from cgpdm.inference import EncodeObjective, Prior, encode
 from cgpdm.model import CGPDM
 from cgpdm.parameters import GPDMParameters, ParameterSet
 from cgpdm.persistence import (
@@ -196,7 +196,8 @@ class SparseCGPDM(CGPDM):
         check_encode_options(use_variance, n_starts, max_iter)
         Y_t = self._as_matrix(Y, "Y", self.observation_dim)
         prior = self._encode_prior(x_prior, prior_var, Y_t.shape[0])
-        return _encode(self, self.data, self.sparse_posterior, Y_t, prior, use_variance, n_starts, max_iter)
+        return encode(self, self.data, self.sparse_posterior, Y_t, prior, use_variance, n_starts, max_iter,
+                      objective_class=_SparseEncodeObjective)
 
     # ------------------------------------------------------------------ persistence
 
@@ -287,61 +288,13 @@ class _SparseEncodeObjective(EncodeObjective):
         self.X_train = post.Z_y
         self.noise_var = noise_variance(params.kernel_y).detach()
 
-    def __call__(self, x: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
+    def predictive(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         mean = self.kernel_y.cross(x, self.X_train) @ self.alpha
-        Yc = self.Yc if rows is None else self.Yc[rows]
-        residual = 0.5 * ((Yc - mean) * self.w).square().sum(1)
-        if self.use_variance:
-            half = linalg.solve_lower(self.gp.L, self.kernel_y.cross(self.gp.Z, x))
-            v = (self.kernel_y.diag(x) - half.square().sum(0)
-                 + linalg.solve_lower(self.gp.L_B, half).square().sum(0)).clamp_min(1e-300)
-            f = residual / v + 0.5 * self.n_out * torch.log(v)
-        else:
-            f = residual / self.noise_var
-        if self.prior is not None:
-            mu, var = self.prior if rows is None else (self.prior[0][rows], self.prior[1][rows])
-            f = f + 0.5 * ((x - mu).square() / var).sum(1)
-        return f
-
-
-@torch.no_grad()
-def _warm_starts(params: ParameterSet, data: TrainingData, post: SparsePosterior, Y: torch.Tensor,
-                 n_starts: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """:func:`cgpdm.inference.warm_starts` for the sparse cache (the same starts and candidates)."""
-    w = params.log_w_y.detach().exp() * data.active
-    dist = torch.cdist((Y - data.Y_mean) * w, data.Yc * w)
-    best_per_seq = torch.stack([dist[:, s:e].argmin(dim=1) + s for s, e in data.bounds], dim=1)
-    K = min(n_starts, best_per_seq.shape[1])
-    order = dist.gather(1, best_per_seq).topk(K, dim=1, largest=False).indices
-    linear = ((Y - data.Y_mean) @ post.linear_encoder)[:, None]
-    nearest = dist.topk(min(ENCODE_CANDIDATES, dist.shape[1]), dim=1, largest=False).indices
-    X_train = params.X.detach()
-    return torch.cat([linear, X_train[best_per_seq.gather(1, order)]], dim=1), X_train[nearest]
-
-
-def _encode(params: ParameterSet, data: TrainingData, post: SparsePosterior, Y: torch.Tensor, prior: Prior,
-            use_variance: bool, n_starts: int, max_iter: int) -> torch.Tensor:
-    """:func:`cgpdm.inference.encode` with :class:`_SparseEncodeObjective`."""
-    B, d = Y.shape[0], params.latent_dim
-    starts, candidates = _warm_starts(params, data, post, Y, n_starts)
-    k = candidates.shape[1]
-
-    def repeat(n: int) -> Prior:
-        return None if prior is None else (prior[0].repeat_interleave(n, 0), prior[1].repeat_interleave(n, 0))
-
-    scorer = _SparseEncodeObjective(params, data, post, Y.repeat_interleave(k, 0), repeat(k), use_variance)
-    with torch.no_grad():
-        scored = scorer(candidates.reshape(B * k, d)).reshape(B, k).argmin(dim=1)
-    rows = torch.arange(B, device=Y.device)
-    starts = torch.cat([candidates[rows, scored][:, None], starts], dim=1)
-    if prior is not None:
-        starts = torch.cat([prior[0][:, None], starts], dim=1)
-    K = starts.shape[1]
-    objective = _SparseEncodeObjective(params, data, post, Y.repeat_interleave(K, 0), repeat(K), use_variance)
-    X_all = batched_bfgs(objective, starts.reshape(B * K, d), max_iter=max_iter)
-    with torch.no_grad():
-        best = objective(X_all).reshape(B, K).argmin(dim=1)
-    return X_all.reshape(B, K, d)[rows, best]
+        if not self.use_variance:
+            return mean, None
+        half = linalg.solve_lower(self.gp.L, self.kernel_y.cross(self.gp.Z, x))
+        return mean, (self.kernel_y.diag(x) - half.square().sum(0)
+                      + linalg.solve_lower(self.gp.L_B, half).square().sum(0)).clamp_min(1e-300)
 
 
 _CONTRACT: type[LatentDynamicsModel] = SparseCGPDM  # checked by mypy: SparseCGPDM satisfies the model contract
