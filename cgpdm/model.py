@@ -404,13 +404,11 @@ class CGPDM(RolloutMixin, nn.Module):
         for key, value in state.items():
             check_stored(value, f"parameter {key!r}", model.dtype)
         model.load_state_dict(state, strict=True)
-        stored = _stored_cache(tensors, Posterior.shapes(data, model.latent_dim), model.device, model.dtype)
+        stored = stored_cache(tensors, Posterior.shapes(data, model.latent_dim), model.device, model.dtype)
         model._refresh_cache()  # from the stored parameters
-        _check_cache(stored, model.posterior.tensors(), data, model.dtype)
+        check_cache(stored, model.posterior.tensors(), data, model.dtype)
         model._posterior = Posterior(**stored)
-        model.history = FitHistory(loss=[float(v) for v in history["loss_history"]],
-                                   validation=[(int(i), float(e)) for i, e in history["validation_history"]],
-                                   n_evaluations=int(history["n_loss_evaluations"]))
+        model.history = stored_history(history)
         return model
 
 
@@ -419,11 +417,18 @@ def _EncodeObjective(model: CGPDM, Y: torch.Tensor, prior: Prior, use_variance: 
     return EncodeObjective(model, model.data, model.posterior, Y, prior, use_variance)
 
 
-def _stored_cache(tensors: dict[str, torch.Tensor], shapes: dict[str, tuple[int, ...]], device: torch.device,
-                  dtype: torch.dtype) -> dict[str, torch.Tensor]:
-    """The file's cached factors, each of the expected shape, dtype and finite."""
+def stored_history(history: dict[str, Any]) -> FitHistory:
+    """The :class:`~cgpdm.fitting.FitHistory` of a model file's ``history`` part."""
+    return FitHistory(loss=[float(v) for v in history["loss_history"]],
+                      validation=[(int(i), float(e)) for i, e in history["validation_history"]],
+                      n_evaluations=int(history["n_loss_evaluations"]))
+
+
+def stored_cache(tensors: dict[str, torch.Tensor], shapes: dict[str, tuple[int, ...]], device: torch.device,
+                 dtype: torch.dtype, keys: tuple[str, ...] = CACHE_KEYS) -> dict[str, torch.Tensor]:
+    """The file's cached factors ``keys``, each of the expected shape, dtype and finite."""
     stored = {}
-    for key in CACHE_KEYS:
+    for key in keys:
         cached = tensors[f"cache.{key}"].to(device)
         if cached.shape != shapes[key]:
             raise ValueError(f"cached tensor {key!r} has shape {tuple(cached.shape)}, expected {shapes[key]}")
@@ -431,10 +436,10 @@ def _stored_cache(tensors: dict[str, torch.Tensor], shapes: dict[str, tuple[int,
     return stored
 
 
-def _check_cache(stored: dict[str, torch.Tensor], recomputed: dict[str, torch.Tensor], data: TrainingData,
-                 dtype: torch.dtype) -> None:
-    """The stored factors equal those recomputed from the stored parameters (to ``CACHE_RTOL``)."""
-    for key in CACHE_KEYS:
+def check_cache(stored: dict[str, torch.Tensor], recomputed: dict[str, torch.Tensor], data: TrainingData,
+                dtype: torch.dtype, keys: tuple[str, ...] = CACHE_KEYS) -> None:
+    """The stored factors ``keys`` equal those recomputed from the stored parameters (to ``CACHE_RTOL``)."""
+    for key in keys:
         if key == "linear_encoder":
             # A least-squares solution is not unique when Y is rank-deficient (N < D, constant
             # columns): compare what it computes on the training data, which is unique.

@@ -24,13 +24,11 @@ from torch import nn
 
 from cgpdm import linalg
 from cgpdm.data import TrainingData
-from cgpdm.fitting import FitHistory
 from cgpdm.inference import EncodeObjective, Prior, encode
-from cgpdm.model import CGPDM
+from cgpdm.model import CGPDM, check_cache, stored_cache, stored_history
 from cgpdm.parameters import GPDMParameters, ParameterSet
 from cgpdm.persistence import (
     DTYPES,
-    check_close,
     check_stored,
     data_tensors,
     read_model_payload,
@@ -251,23 +249,11 @@ class SparseCGPDM(CGPDM):
         model.load_state_dict(state, strict=True)
         M_y, M_x = model.n_inducing
         shapes = SparsePosterior.shapes(data, model.latent_dim, M_y, M_x)
-        stored = {}
-        for key in SPARSE_CACHE_KEYS:
-            cached = tensors[f"cache.{key}"].to(device)
-            if cached.shape != shapes[key]:
-                raise ValueError(f"cached tensor {key!r} has shape {tuple(cached.shape)}, expected {shapes[key]}")
-            stored[key] = check_stored(cached, f"cached tensor {key!r}", model.dtype)
+        stored = stored_cache(tensors, shapes, device, model.dtype, SPARSE_CACHE_KEYS)
         model._refresh_cache()  # from the stored parameters
-        recomputed = model.sparse_posterior.tensors()
-        for key in SPARSE_CACHE_KEYS:
-            if key == "linear_encoder":  # not unique for rank-deficient Y_c: compare its images
-                check_close(data.Yc @ stored[key], data.Yc @ recomputed[key], f"cached tensor {key!r}", model.dtype)
-            else:
-                check_close(stored[key], recomputed[key], f"cached tensor {key!r}", model.dtype)
+        check_cache(stored, model.sparse_posterior.tensors(), data, model.dtype, SPARSE_CACHE_KEYS)
         model._sparse = SparsePosterior(**stored)
-        model.history = FitHistory(loss=[float(v) for v in history["loss_history"]],
-                                   validation=[(int(i), float(e)) for i, e in history["validation_history"]],
-                                   n_evaluations=int(history["n_loss_evaluations"]))
+        model.history = stored_history(history)
         return model
 
 
