@@ -34,6 +34,7 @@ import dataclasses
 import json
 import math
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -43,6 +44,7 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
+from agents.control.branching import BranchStarts
 from agents.control.differentiable import ModelSteps
 from agents.control.surrogate import LatentLayout, check_task, latent_observation, load_model, pad_actions
 from cloth_gym.envs import DEFAULT_MAX_DELTA
@@ -68,6 +70,7 @@ class LatentPolicyConfig:
     obs_noise: float = 0.0  # std of Gaussian noise on the latent the policy observes (latent units)
     smoothness_penalty: float = 0.0  # weight of Σ_t |u_t − u_{t−1}|² / max_delta²
     variance_penalty: float = 0.0
+    branch_fraction: float = 0.0  # share of each batch started at real latent states (``starts=``)
     eval_every: int = 25
     eval_goals: int = 64
     grad_clip: float = 1.0
@@ -82,6 +85,10 @@ class LatentPolicyConfig:
                                                       minimum=0.0, strict=True))
         for name in ("terminal_weight", "speed_weight", "latent_noise", "variance_penalty", "obs_noise", "smoothness_penalty"):
             object.__setattr__(self, name, check_real(getattr(self, name), name, "a finite number >= 0", minimum=0.0))
+        fraction = check_real(self.branch_fraction, "branch_fraction", "a number in [0, 1]", minimum=0.0)
+        if fraction > 1.0:
+            raise ValueError(f"branch_fraction must be a number in [0, 1], got {fraction!r}")
+        object.__setattr__(self, "branch_fraction", fraction)
         if self.noise_mode not in ("episode", "step"):
             raise ValueError(f"noise_mode must be 'episode' or 'step', got {self.noise_mode!r}")
         hidden = tuple(self.hidden) if isinstance(self.hidden, (list, tuple)) else ()
@@ -205,16 +212,30 @@ class LatentRollout:
         self.d, self.E = int(self.model.latent_dim), int(self.model.control_dim)
 
     def run(self, policy: LatentPolicy, offsets: torch.Tensor, eps: torch.Tensor | None, config: LatentPolicyConfig,
-            obs_eps: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+            obs_eps: torch.Tensor | None = None, start: BranchStarts | None = None) -> dict[str, torch.Tensor]:
         """Episodes for goal ``offsets`` [B, 2] (m) with standard-normal latent noise ``eps`` ([B, d] per
         episode or [T, B, d] per step; None: mean dynamics) and observation noise ``obs_eps`` [T, B, d]
         (scaled by ``config.obs_noise``; None: exact latents).
+
+        ``start`` (B rows; None: every episode at the model's initial state): episode i begins at
+        ``start.X[i]``/``start.ee[i]`` with ``start.steps_done[i]`` steps already taken
+        (≤ T − ``terminal_steps``), and runs from there to the deadline; before its start a row is
+        held still and charged nothing.
 
         Returns per episode: ``cost`` [B] (the loss terms), ``distance``/``speed`` [B] at the deadline,
         ``success`` [B] (``task.step_success`` at the deadline)."""
         task, T, B = self.task, self.T, offsets.shape[0]
         K = min(config.terminal_steps, T)
         X, ee = self.x0.expand(B, -1), self.ee0.expand(B, -1)
+        begin = None
+        if start is not None:
+            if len(start) != B or start.X.shape[1] != self.d:
+                raise ValueError(f"start must have {B} rows of latent dimension {self.d}, got {len(start)} × "
+                                 f"{start.X.shape[1]}")
+            if bool((start.steps_done > T - K).any()):
+                raise ValueError(f"a start may have at most T - terminal_steps = {T - K} steps done, got "
+                                 f"{int(start.steps_done.max())}")
+            X, ee, begin = start.X, start.ee, start.steps_done
         goals = task.goal_mesh(self.rest_mesh, offsets)
         previous = self.rest_mesh.expand(B, -1)
         cost = torch.zeros(B, dtype=torch.float64)
@@ -224,13 +245,21 @@ class LatentRollout:
             steps_left = torch.full((B,), T - t, dtype=torch.int64)
             seen = X if obs_eps is None else X + config.obs_noise * obs_eps[t]
             u = policy.actions(latent_observation(task, seen, ee, offsets, steps_left))
+            active = None if begin is None else (begin <= t)[:, None]
+            if active is not None:
+                u = torch.where(active, u, torch.zeros_like(u))
             if config.smoothness_penalty > 0 and u_previous is not None:
-                cost = cost + config.smoothness_penalty * ((u - u_previous) / self.max_delta).square().sum(dim=1)
+                change = ((u - u_previous) / self.max_delta).square().sum(dim=1)
+                if begin is not None:
+                    change = torch.where(begin < t, change, torch.zeros_like(change))
+                cost = cost + config.smoothness_penalty * change
             u_previous = u
             mean, var = self.steps.dynamics(X, u)
             if eps is not None:
                 step_eps = eps[t] if eps.ndim == 3 else eps
                 mean = mean + config.latent_noise * (var.clamp_min(0.0) + 1e-12).sqrt() * step_eps
+            if active is not None:
+                mean, var = torch.where(active, mean, X), torch.where(active, var, torch.zeros_like(var))
             X = mean
             ee = ee + pad_actions(u)
             if config.variance_penalty > 0:
@@ -272,8 +301,8 @@ def initial_policy(rollout: LatentRollout, config: LatentPolicyConfig, rng: np.r
 
 
 def train_latent_policy(model: Any, task: Any = None, config: LatentPolicyConfig | None = None,
-                        policy: LatentPolicy | None = None, progress: bool = False
-                        ) -> tuple[LatentPolicy, TrainingHistory]:
+                        policy: LatentPolicy | None = None, progress: bool = False,
+                        starts: BranchStarts | None = None) -> tuple[LatentPolicy, TrainingHistory]:
     """Train (or, given ``policy``, continue training) a :class:`LatentPolicy` inside ``model``.
 
     Args:
@@ -282,14 +311,19 @@ def train_latent_policy(model: Any, task: Any = None, config: LatentPolicyConfig
         config: :class:`LatentPolicyConfig` (all random choices derive from ``config.seed``).
         policy: continue from this policy (its input normalisation is kept).
         progress: a tqdm bar over the iterations.
+        starts: real latent states (:func:`agents.control.branching.branch_starts`, filtered under
+            ``model``); ``round(config.branch_fraction · batch_size)`` episodes of every batch start
+            at rows drawn uniformly from them (with ``steps_done`` ≤ T − ``terminal_steps``) and
+            pursue those rows' goals. Needs ``branch_fraction > 0``, and vice versa.
 
     Returns the policy with the best validation weights (mean dynamics, ``config.eval_goals`` goals)
     and the :class:`TrainingHistory`.
     """
     config = config or LatentPolicyConfig()
     rollout = LatentRollout(model, task)
-    seeds = np.random.SeedSequence(config.seed).spawn(3)
+    seeds = np.random.SeedSequence(config.seed).spawn(4)
     goal_rng, noise_rng = np.random.default_rng(seeds[0]), np.random.default_rng(seeds[1])
+    branch = _branch_sampler(rollout, config, starts, np.random.default_rng(seeds[3]))
     if policy is None:
         policy = initial_policy(rollout, config, np.random.default_rng(seeds[2]))
     elif policy.obs_dim != LatentLayout.of(rollout.d, rollout.task).size or policy.action_dim != rollout.E:
@@ -317,12 +351,15 @@ def train_latent_policy(model: Any, task: Any = None, config: LatentPolicyConfig
     validate(0)
     for iteration in tqdm(range(1, config.iterations + 1), desc="latent policy", disable=not show_progress(progress)):
         offsets = torch.as_tensor(np.stack([task.sample_goal_offset(goal_rng) for _ in range(config.batch_size)]))
+        start = None if branch is None else branch(offsets)
+        if start is not None:
+            offsets = start.offsets
         shape = (config.batch_size, rollout.d) if config.noise_mode == "episode" else \
             (rollout.T, config.batch_size, rollout.d)
         eps = torch.as_tensor(noise_rng.standard_normal(shape)) if config.latent_noise > 0 else None
         obs_eps = torch.as_tensor(noise_rng.standard_normal((rollout.T, config.batch_size, rollout.d))) \
             if config.obs_noise > 0 else None
-        loss = rollout.run(policy, offsets, eps, config, obs_eps)["cost"].mean()
+        loss = rollout.run(policy, offsets, eps, config, obs_eps, start)["cost"].mean()
         optimiser.zero_grad()
         loss.backward()
         nn.utils.clip_grad_norm_(policy.net.parameters(), config.grad_clip)
@@ -332,3 +369,32 @@ def train_latent_policy(model: Any, task: Any = None, config: LatentPolicyConfig
             validate(iteration)
     policy.load_state(best_state)
     return policy, history
+
+
+def _branch_sampler(rollout: LatentRollout, config: LatentPolicyConfig, starts: BranchStarts | None,
+                    rng: np.random.Generator) -> Callable[[torch.Tensor], BranchStarts] | None:
+    """None without branching; else ``offsets [B, 2] -> BranchStarts [B]``: the first
+    ``B − n_branch`` rows at the model's initial state with those goals, the last ``n_branch`` rows
+    drawn from ``starts`` (with their own goals)."""
+    if (starts is None) != (config.branch_fraction == 0.0):
+        raise ValueError("starts and branch_fraction > 0 go together: pass starts=branch_starts(...) with "
+                         f"branch_fraction > 0, or neither (got branch_fraction={config.branch_fraction}, "
+                         f"starts={'None' if starts is None else len(starts)})")
+    if starts is None:
+        return None
+    if starts.X.shape[1] != rollout.d:
+        raise ValueError(f"starts have latent dimension {starts.X.shape[1]}; the model has {rollout.d}")
+    eligible = torch.nonzero(starts.steps_done <= rollout.T - min(config.terminal_steps, rollout.T)).flatten()
+    if eligible.numel() == 0:
+        raise ValueError(f"no start has at most T - terminal_steps = {rollout.T - config.terminal_steps} steps done")
+    n_branch = int(round(config.branch_fraction * config.batch_size))
+    x0, ee0 = rollout.x0[None], rollout.ee0[None]
+
+    def sample(offsets: torch.Tensor) -> BranchStarts:
+        n_initial = offsets.shape[0] - n_branch
+        real = starts.rows(eligible[torch.as_tensor(rng.integers(eligible.numel(), size=n_branch))])
+        return BranchStarts(torch.cat([x0.expand(n_initial, -1), real.X]), torch.cat([ee0.expand(n_initial, -1), real.ee]),
+                            torch.cat([offsets[:n_initial], real.offsets]),
+                            torch.cat([torch.zeros(n_initial, dtype=torch.int64), real.steps_done]))
+
+    return sample

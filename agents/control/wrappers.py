@@ -120,9 +120,8 @@ class LatentObservationWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         u = np.clip(np.asarray(action, dtype=np.float64), -self.max_delta, self.max_delta)
         obs, reward, terminated, truncated, info = self.env.step(action)
-        mean, var = self.model.dynamics(torch.as_tensor(self.x[None]), torch.as_tensor(u.reshape(1, -1)))
-        prior_var = np.maximum(var.double().numpy(), self.min_prior_var)
-        latent, info = self._filter(obs, info, mean.double().numpy(), prior_var)
+        mean, prior_var = dynamics_prior(self.model, self.x, u, self.min_prior_var)
+        latent, info = self._filter(obs, info, mean, prior_var)
         return latent, reward, terminated, truncated, info
 
     def _filter(self, obs: Any, info: dict[str, Any], x_prior: np.ndarray, prior_var: np.ndarray
@@ -176,6 +175,37 @@ class NormalizeAction(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
 
     def reverse_action(self, action: Any) -> np.ndarray:
         return (np.asarray(action, dtype=np.float64) / self.scale).astype(np.float32)
+
+
+def dynamics_prior(model: Any, x: np.ndarray, u: np.ndarray, min_prior_var: float) -> tuple[np.ndarray, np.ndarray]:
+    """The filter's prior after control ``u`` [E] (m) from latent ``x`` [d]: the dynamics' mean [1, d]
+    and its variance floored at ``min_prior_var`` [1, d] (latent units²)."""
+    mean, var = model.dynamics(torch.as_tensor(x[None]), torch.as_tensor(u.reshape(1, -1)))
+    return mean.double().numpy(), np.maximum(var.double().numpy(), min_prior_var)
+
+
+def filter_latents(model: Any, Y: Any, U: Any, min_prior_var: float = 1e-4, gn_steps: int = 1) -> np.ndarray:
+    """The latents [T+1, d] that :class:`LatentObservationWrapper` (``filter="gauss_newton"``) would have
+    shown along a recorded episode: world-frame meshes ``Y`` [T+1, D] (m) and the applied controls
+    ``U`` [T, E] (m), the layout of :class:`agents.loop.rollouts.EpisodeBatch`. The held edge of each
+    mesh is the mean of its held nodes (:meth:`agents.ClothModel.held_edge_of`), where the live
+    filter reads the env's ``ee_position`` (they agree to ~1e-7 m)."""
+    model = load_model(model)
+    Y = as_real_array(Y, "Y", "a finite [T+1, D] array of meshes (m)")
+    U = as_real_array(U, "U", "a finite [T, E] array of controls (m)")
+    D, E = int(model.observation_dim), int(model.control_dim)
+    if Y.ndim != 2 or Y.shape[1] != D or U.ndim != 2 or U.shape != (Y.shape[0] - 1, E):
+        raise ValueError(f"Y must be [T+1, {D}] and U [T, {E}] with the same T, got {Y.shape} and {U.shape}")
+    weights = observation_weights(model)
+    ee = model.held_edge_of(Y)
+    x_prior = np.asarray(model.x0, dtype=np.float64)[None]
+    prior_var = np.full_like(x_prior, min_prior_var)
+    X = np.empty((Y.shape[0], int(model.latent_dim)))
+    for t in range(Y.shape[0]):
+        if t > 0:
+            x_prior, prior_var = dynamics_prior(model, X[t - 1], U[t - 1], min_prior_var)
+        X[t], _ = gauss_newton_encode(model, Y[t], ee[t], x_prior[0], prior_var[0], weights, gn_steps)
+    return X
 
 
 def decode_means(model: Any, X: np.ndarray, ee: np.ndarray) -> np.ndarray:
