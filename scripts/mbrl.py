@@ -48,7 +48,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--fresh-policy", action="store_true",
                         help="train a fresh policy in every refit (default: continue the same policy)")
     parser.add_argument("--latent-noise", type=float, default=policy.latent_noise,
-                        help="per-episode latent noise of policy training, in predictive std (0: mean dynamics)")
+                        help="latent noise of policy training (a fresh draw every step), in predictive std (0: mean dynamics)")
+    parser.add_argument("--branch-fraction", type=float, default=policy.branch_fraction,
+                        help="share of policy training episodes started at the real latent states of the loop's "
+                             "goal-directed true episodes (MBPO-style branches; --agent policy)")
     parser.add_argument("--seed", type=int, default=defaults.seed)
     parser.add_argument("--resume", action="store_true", help="continue from --out-dir's checkpoint")
     parser.add_argument("--out-dir", type=Path, default=REPO_ROOT / "outputs" / "mbrl")
@@ -63,7 +66,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
                         action_noise=args.action_noise, model_kind=args.inner, n_samples=args.n_samples,
                         latent_dim=args.latent_dim or (POLICY_LATENT_DIM if args.agent == "policy" else MBRLConfig.latent_dim),
                         variance_penalty=args.variance_penalty, seed=args.seed, agent=args.agent,
-                        policy={"iterations": args.policy_iterations, "latent_noise": args.latent_noise},
+                        policy={"iterations": args.policy_iterations, "latent_noise": args.latent_noise,
+                                "branch_fraction": args.branch_fraction},
                         policy_refine_iterations=args.policy_refine_iterations,
                         policy_warm_start=not args.fresh_policy)
     log = run_mbrl(config, args.out_dir, resume=args.resume)

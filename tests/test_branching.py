@@ -169,3 +169,24 @@ def test_branch_starts_refuse_bad_shapes():
         BranchStarts(torch.zeros(2, 3), torch.zeros(2, 3), torch.zeros(2, 2), torch.tensor([0.5, 1.0]))
     with pytest.raises(ValueError, match="finite"):
         BranchStarts(torch.full((1, 3), float("nan")), torch.zeros(1, 3), torch.zeros(1, 2), torch.zeros(1, dtype=torch.int64))
+
+
+def test_the_loop_branches_from_its_goal_directed_episodes(tmp_path):
+    """``run_mbrl`` with ``branch_fraction``: the starts are every step of the episodes after the
+    oscillation-law ones, with their goals; a killed and resumed run gives the same log."""
+    from agents.loop.mbrl import MBRLConfig, goal_directed_starts, load_checkpoint, run_mbrl
+
+    settings = dict(initial_episodes=1, episodes_per_iter=1, eval_goals=1, max_iter=5, model_kind="pca",
+                    agent="policy", task={"deadline_steps": 12}, policy_refine_iterations=2,
+                    policy={"iterations": 2, "batch_size": 8, "eval_every": 2, "eval_goals": 4, "hidden": [8],
+                            "branch_fraction": 0.5})
+    straight = run_mbrl(MBRLConfig(iterations=2, **settings), tmp_path / "a", progress=False)
+    run_mbrl(MBRLConfig(iterations=1, **settings), tmp_path / "b", progress=False)
+    resumed = run_mbrl(MBRLConfig(iterations=2, **settings), tmp_path / "b", resume=True, progress=False)
+    assert [row["success_rate"] for row in straight] == [row["success_rate"] for row in resumed]
+    assert [row["final_distance"] for row in straight] == [row["final_distance"] for row in resumed]
+    _, _, data, model = load_checkpoint(tmp_path / "a")
+    starts = goal_directed_starts(model, data, 1, TASK)
+    n_goal_directed = len(data.Us) - 1
+    assert len(starts) == n_goal_directed * TASK.episode_steps
+    np.testing.assert_array_equal(starts.offsets[::TASK.episode_steps].numpy(), np.stack(data.goals[1:]))

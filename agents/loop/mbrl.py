@@ -12,7 +12,9 @@ controller (:mod:`cloth_gym.controls`) and ``initial_episodes`` scripted min-jer
    (:class:`agents.control.mpc.MPCPolicy`); ``agent="policy"``: a :class:`agents.LatentPolicy` trained inside
    the model (:func:`agents.train_latent_policy`) — from scratch in the first iteration, then the
    SAME policy trained further in each refitted model (``policy_refine_iterations``), so the loop
-   runs the policy that will be deployed, with no planning at run time,
+   runs the policy that will be deployed, with no planning at run time; with
+   ``policy={"branch_fraction": f}`` that share of its training episodes starts at the real latent
+   states of the goal-directed episodes so far (:func:`goal_directed_starts`),
 4. collects ``episodes_per_iter`` more true episodes with the agent plus Gaussian action noise,
 
 and logs per iteration the true-sim mean return, final distance, success rate, the real steps so
@@ -46,6 +48,7 @@ from tqdm.auto import tqdm
 
 from agents.common import seeding
 from agents.control.baselines import MinJerkController
+from agents.control.branching import BranchStarts, branch_starts
 from agents.control.latent_policy import LatentPolicy, LatentPolicyConfig, train_latent_policy
 from agents.control.mpc import CEMPlanner, MPCPolicy
 from agents.control.wrappers import LatentObservationWrapper
@@ -165,6 +168,13 @@ def policy_config(config: MBRLConfig, iteration: int) -> LatentPolicyConfig:
     return LatentPolicyConfig(**settings, seed=seed)
 
 
+def goal_directed_starts(model: Any, data: EpisodeBatch, n_oscillation: int, task: Any) -> BranchStarts:
+    """Branch starts (:func:`agents.control.branching.branch_starts`) from every goal-directed episode
+    of the loop's ``data``: all but the first ``n_oscillation`` (the oscillation-law episodes of
+    :func:`initial_episodes`, whose goals they do not pursue), filtered under ``model``."""
+    return branch_starts(model, data.Ys[n_oscillation:], data.Us[n_oscillation:], data.goals[n_oscillation:], task)
+
+
 def eval_seeds(seed: int, n: int) -> list[int]:
     """The fixed evaluation goals' env seeds (:func:`agents.common.seeding.evaluation_env_seeds`, as
     :func:`agents.loop.evaluation.eval_goals`)."""
@@ -184,14 +194,16 @@ def run_mbrl(config: MBRLConfig, out_dir: str | Path, resume: bool = False,
     env = ClothDeadlineTransportEnv(task=task)
     policy: LatentPolicy | None = None
 
-    def build_agent(model: Any, iteration: int) -> Any:
+    def build_agent(model: Any, iteration: int, data: EpisodeBatch) -> Any:
         nonlocal policy
         if agent_factory is not None:
             return agent_factory(model, task)
         if config.agent == "mpc":
             return mpc_agent(model, task, config.n_samples, config.n_iters, config.variance_penalty, config.seed)
         start = policy if config.policy_warm_start else None
-        policy, _ = train_latent_policy(model, task, policy_config(config, iteration), policy=start)
+        settings = policy_config(config, iteration)
+        starts = goal_directed_starts(model, data, config.initial_episodes, task) if settings.branch_fraction > 0 else None
+        policy, _ = train_latent_policy(model, task, settings, policy=start, starts=starts)
         return policy
 
     try:
@@ -212,7 +224,7 @@ def run_mbrl(config: MBRLConfig, out_dir: str | Path, resume: bool = False,
             model = fit_cloth_model(data.Ys, data.Us, config.model_kind, config.latent_dim, config.max_iter,
                                     config.seed)
             wrapped = LatentObservationWrapper(env, model)
-            agent = build_agent(model, it)
+            agent = build_agent(model, it, data)
             evaluation = run_episodes(wrapped, agent, eval_seeds(config.seed, config.eval_goals),
                                       progress="true-sim evaluation" if progress else False)
             data.extend(evaluation)
@@ -249,8 +261,9 @@ def _save_state(out: Path, config: MBRLConfig, log: list[dict[str, Any]], data: 
     with tempfile.TemporaryDirectory() as tmp:
         model_bytes = model.save(Path(tmp) / "model.pt").read_bytes()
         policy_bytes = b"" if policy is None else policy.save(Path(tmp) / "policy.pt").read_bytes()
+    goals = np.stack(data.goals) if len(data.goals) == len(data.Us) > 0 else np.zeros((0, 2))
     episodes = {**{f"Y{i}": Y for i, Y in enumerate(data.Ys)}, **{f"U{i}": U for i, U in enumerate(data.Us)},
-                "n": np.array(len(data.Us))}
+                "n": np.array(len(data.Us)), "goals": goals}
     buffer = io.BytesIO()
     np.savez_compressed(buffer, **episodes, state=np.frombuffer(state.encode("utf-8"), dtype=np.uint8),
                         model=np.frombuffer(model_bytes, dtype=np.uint8),
@@ -342,7 +355,8 @@ def _bytes_part(parts: dict[str, np.ndarray], key: str) -> bytes:
 
 
 def _episodes_part(parts: dict[str, np.ndarray]) -> EpisodeBatch:
-    """The episodes: ``n`` pairs ``Y{i}`` [T+1, D], ``U{i}`` [T, E], real and finite."""
+    """The episodes: ``n`` pairs ``Y{i}`` [T+1, D], ``U{i}`` [T, E], real and finite, and their goal
+    offsets ``goals`` [n, 2] (m; absent or empty in checkpoints that predate them)."""
     n = parts["n"]
     if n.shape != () or n.dtype.kind not in "iu" or int(n) < 0:
         raise ValueError("part 'n' must be a non-negative integer")
@@ -354,7 +368,10 @@ def _episodes_part(parts: dict[str, np.ndarray]) -> EpisodeBatch:
             raise ValueError(f"parts Y{i} {Y.shape} and U{i} {U.shape} must be [T+1, D] and [T, E]")
         Ys.append(parts[f"Y{i}"])
         Us.append(parts[f"U{i}"])
-    return EpisodeBatch(Ys=Ys, Us=Us)
+    goals = as_real_array(parts.get("goals", np.zeros((0, 2))), "part goals", "a finite [n, 2] array of goal offsets")
+    if goals.size and goals.shape != (int(n), 2):
+        raise ValueError(f"part goals must be [{int(n)}, 2], got {goals.shape}")
+    return EpisodeBatch(Ys=Ys, Us=Us, goals=list(goals))
 
 
 def _model_part(model_bytes: bytes) -> Any:
