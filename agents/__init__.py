@@ -61,6 +61,8 @@ _EXPORTS = {
     "LatentPolicy": "agents.control.latent_policy",
     "LatentPolicyConfig": "agents.control.latent_policy",
     "train_latent_policy": "agents.control.latent_policy",
+    "BranchStarts": "agents.control.branching",
+    "branch_starts": "agents.control.branching",
     "MBRLConfig": "agents.loop.mbrl",
     "initial_episodes": "agents.loop.mbrl",
     "mpc_agent": "agents.loop.mbrl",

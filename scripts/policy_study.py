@@ -10,6 +10,8 @@ fits ``ClothModel`` s (CGPDM, held-edge frame) and trains in them:
 - the recipe in models of the other ``--select-dims`` dimensions, and one of those policies chosen
   on ``--select-episodes`` true episodes each (:func:`agents.choose_on_true_episodes`; its row counts
   those real steps),
+- the recipe with MBPO-style branches: ``--branch-fraction`` of every training batch starts at the
+  real (filtered) latent states of the min-jerk training episodes, with their goals (no extra real steps),
 - its ablations: one noise draw per episode, the mean dynamics (no noise), a PCALinear model
   instead of the CGPDM, the paper's latent dimension d = 3,
 - PPO in the batched surrogate, as measured before this recipe and with the shaped objective
@@ -67,12 +69,21 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--ablations", action=argparse.BooleanOptionalAction, default=True,
                         help="the ablation rows and the chosen-on-true-episodes row (--no-ablations: the recipe, "
                              "d = 3, the MPC and the baselines only)")
+    parser.add_argument("--branch-fraction", type=float, default=0.25,
+                        help="the branched row: this share of every training batch starts at the real latent states "
+                             "of the min-jerk training episodes (0: no such row)")
     parser.add_argument("--curve", action="store_true", help="success vs real steps (1, 2, 4 and --episodes of each kind)")
     parser.add_argument("--adapt", action="store_true", help="adaptation to the cloth variants")
     parser.add_argument("--adapt-episodes", type=cli_int(1), default=8,
                         help="K/2: true episodes of each kind collected on the new cloth")
     parser.add_argument("--adapt-data", choices=["new", "all"], default="new",
                         help="the refit on the new cloth: its K episodes alone (default) or with the nominal episodes")
+    parser.add_argument("--adapt-source", choices=["explore", "policy"], default="explore",
+                        help="the K episodes on the new cloth: explore = the oscillation law and noisy min-jerk "
+                             "moves (as the nominal data); policy = the nominal policy with exploration noise")
+    parser.add_argument("--adapt-branch", type=float, default=0.0,
+                        help="share of each training batch of the adapted policy started at the real states of the "
+                             "goal-directed new episodes (0: none)")
     parser.add_argument("--adapt-mode", choices=["fresh", "continue"], default="fresh",
                         help="after the refit on the new cloth: a fresh recipe policy (default) or the nominal "
                              "policy trained 100 iterations further")
@@ -131,6 +142,7 @@ def main_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
     recipe's policy (``seed{s}_model.pt`` / ``seed{s}_policy.pt``) for the adaptation stage."""
     from agents import SB3Policy, fit_cloth_model, mpc_agent, train_in_surrogate
     from agents.control.latent_policy import train_latent_policy
+    from agents.loop.mbrl import goal_directed_starts
     from agents.loop.policy_selection import choose_on_true_episodes
 
     task = _task()
@@ -148,9 +160,12 @@ def main_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
                     "ablation: mean dynamics (no noise)": (model, {"latent_noise": 0.0}),
                     "ablation: PCALinear model instead of the CGPDM": (pca, {})} if args.ablations else {}),
                 **{_dim_name(d): (fits[d][0], {}) for d in dims if d != POLICY_LATENT_DIM}}
+    if args.branch_fraction > 0:
+        variants[_branch_name(args)] = (model, {"branch_fraction": args.branch_fraction})
     for name, (inner, overrides) in variants.items():
+        starts = goal_directed_starts(inner, data, args.episodes, task) if overrides.get("branch_fraction") else None
         (policy, _), train_cpu[name] = _timed(train_latent_policy, inner, task,
-                                              _policy_config(seed, args, **overrides))
+                                              _policy_config(seed, args, **overrides), starts=starts)
         policies[name] = (policy, inner)
     model.save(args.out_dir / f"seed{seed}_model.pt")
     policies[RECIPE][0].save(args.out_dir / f"seed{seed}_policy.pt")
@@ -190,6 +205,11 @@ def _dim_name(d: int) -> str:
     return f"ablation: latent dimension d = {d}" + (" (the paper's)" if d == 3 else "")
 
 
+def _branch_name(args: argparse.Namespace) -> str:
+    return (f"LatentPolicy + branches: {args.branch_fraction:.0%} of each batch from the real states of the "
+            f"{args.episodes} min-jerk episodes")
+
+
 def _selected_name(args: argparse.Namespace) -> str:
     dims = ", ".join(str(d) for d in args.select_dims)
     return f"LatentPolicy chosen on {args.select_episodes} true episodes among d = {dims}"
@@ -214,7 +234,9 @@ def curve_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
 def adapt_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
     """The nominal recipe policy on each cloth variant, before and after K true episodes there."""
     from agents import ClothModel, fit_cloth_model
+    from agents.control.branching import branch_starts
     from agents.control.latent_policy import LatentPolicy, train_latent_policy
+    from agents.loop.rollouts import EpisodeBatch
 
     task = _task()
     model = ClothModel.load(args.out_dir / f"seed{seed}_model.pt")  # written by main_stage
@@ -222,23 +244,52 @@ def adapt_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
     out = []
     for name, cloth in VARIANTS.items():
         before = _evaluate({"before": policy}, model, args, cloth=cloth)[0]
-        new = _collect(seed + 500, args.adapt_episodes, cloth)
+        if args.adapt_source == "policy":  # as many episodes as the exploratory source
+            new = _policy_episodes(policy, model, seed + 500, 2 * args.adapt_episodes, cloth)
+            goal_directed = new
+        else:
+            new = _collect(seed + 500, args.adapt_episodes, cloth)
+            goal_directed = EpisodeBatch(Ys=new.Ys[args.adapt_episodes:], Us=new.Us[args.adapt_episodes:],
+                                         goals=new.goals[args.adapt_episodes:])
         fit_on = new
         if args.adapt_data == "all":
             fit_on = _collect(seed, args.episodes)
             fit_on.extend(new)
         refit = fit_cloth_model(fit_on.Ys, fit_on.Us, latent_dim=POLICY_LATENT_DIM, seed=seed)
+        branch: dict[str, Any] = {}
+        if args.adapt_branch > 0:
+            branch = {"starts": branch_starts(refit, goal_directed.Ys, goal_directed.Us, goal_directed.goals, task)}
         if args.adapt_mode == "continue":  # the refit's latent coordinates differ from the nominal model's
-            adapted, _ = train_latent_policy(refit, task, _policy_config(seed, args, iterations=100),
-                                             policy=_copy(policy))
+            adapted, _ = train_latent_policy(refit, task, _policy_config(seed, args, iterations=100,
+                                                                         branch_fraction=args.adapt_branch),
+                                             policy=_copy(policy), **branch)
         else:
-            adapted, _ = train_latent_policy(refit, task, _policy_config(seed, args))
+            adapted, _ = train_latent_policy(refit, task, _policy_config(seed, args, branch_fraction=args.adapt_branch),
+                                             **branch)
         after = _evaluate({"after": adapted}, refit, args, cloth=cloth)[0]
         out.append({"variant": name, "K": len(new.Us), "K_real_steps": new.n_steps,
                     "before": before["success"], "before_distance_m": before["final_distance_m"],
                     "before_speed_mps": before["final_speed_mps"], "after": after["success"],
                     "after_distance_m": after["final_distance_m"], "after_speed_mps": after["final_speed_mps"]})
     return {"seed": seed, "variants": out}
+
+
+def _policy_episodes(policy: Any, model: Any, seed: int, n: int, cloth: dict[str, float]) -> Any:
+    """``n`` episodes of ``policy`` (through the filter of ``model``) with the MBRL loop's exploration
+    noise on the true env with ``cloth``, to the goals of the loop's first collection of ``seed``."""
+    from agents.common import seeding
+    from agents.control.wrappers import LatentObservationWrapper
+    from agents.loop.mbrl import MBRLConfig
+    from agents.loop.rollouts import run_episodes
+    from cloth_gym import ClothDeadlineTransportEnv
+    from cloth_gym.sim import ClothConfig
+
+    env = LatentObservationWrapper(ClothDeadlineTransportEnv(task=_task(), config=ClothConfig(**cloth)), model)
+    try:
+        return run_episodes(env, policy, seeding.collection_episode_seeds(seed, 0, n),
+                            action_noise=MBRLConfig.action_noise, noise_seed=seeding.collection_noise_seed(seed, 0))
+    finally:
+        env.close()
 
 
 def _copy(policy: Any) -> Any:
@@ -412,10 +463,14 @@ def main(argv: list[str] | None = None) -> None:
     if "adapt" in by_stage:
         report += ["\n## Adaptation to another cloth\n",
                    "The recipe's policy trained on the default cloth, on a cloth its model was not "
-                   "fitted on, before and after K true episodes there (the model refitted on them "
+                   "fitted on, before and after K true episodes there ("
+                   + ("the nominal policy with exploration noise" if args.adapt_source == "policy"
+                      else "oscillation-law and noisy min-jerk moves") + "; the model refitted on them "
                    + ("and the nominal episodes" if args.adapt_data == "all" else "alone") + ", then "
                    + ("the same policy trained 100 iterations further" if args.adapt_mode == "continue"
-                      else "a fresh recipe policy trained in it") + "):\n", adapt_table(by_stage["adapt"])]
+                      else "a fresh recipe policy trained in it")
+                   + (f", {args.adapt_branch:.0%} of each batch branched from the real states of the new goal-directed "
+                      "episodes" if args.adapt_branch > 0 else "") + "):\n", adapt_table(by_stage["adapt"])]
     text = "\n".join(report)
     print(text)
     targets = [args.out_dir] + ([REPO_ROOT / "docs"] if args.docs else [])

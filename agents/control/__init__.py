@@ -10,7 +10,8 @@ action wrappers, the reference controllers, MPC, the Stable-Baselines3 glue and 
 - :mod:`~agents.control.sb3` (:func:`train_in_surrogate`, :func:`train_on_true_sim`,
   :class:`SB3Policy`), :mod:`~agents.control.policy_io` (policy files without pickle);
 - :mod:`~agents.control.latent_policy` (:class:`LatentPolicy`, :func:`train_latent_policy`), trained
-  through :mod:`~agents.control.differentiable`.
+  through :mod:`~agents.control.differentiable`, optionally from real latent states
+  (:mod:`~agents.control.branching`: :class:`BranchStarts`, :func:`branch_starts`).
 
 May import :mod:`agents.model` only. Names are imported on first use (see :mod:`agents`).
 """
@@ -39,6 +40,8 @@ _EXPORTS = {
     "LatentPolicy": "agents.control.latent_policy",
     "LatentPolicyConfig": "agents.control.latent_policy",
     "train_latent_policy": "agents.control.latent_policy",
+    "BranchStarts": "agents.control.branching",
+    "branch_starts": "agents.control.branching",
 }
 
 __all__ = sorted(_EXPORTS)

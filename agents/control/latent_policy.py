@@ -19,7 +19,9 @@ the predictive). The loss is the expected cost under that noise, so a policy can
 details of the mean dynamics that the model does not know; validation runs the mean dynamics.
 ``obs_noise`` perturbs the latent the policy sees (the filter's error on the true cloth), and
 ``smoothness_penalty`` charges action changes (keeps the moves in the smooth regime the model was
-fitted on). Every ``eval_every`` iterations the policy is scored on fixed
+fitted on). With ``starts=`` (:func:`agents.control.branching.branch_starts`) and ``branch_fraction``,
+that share of every batch starts at real latent states of recorded true episodes, MBPO-style,
+instead of the model's initial state. Every ``eval_every`` iterations the policy is scored on fixed
 validation goals under the mean dynamics (no real steps); the best weights are kept.
 
 The trained policy runs unchanged on the surrogate env and, through
