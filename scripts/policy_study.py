@@ -69,6 +69,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--ablations", action=argparse.BooleanOptionalAction, default=True,
                         help="the ablation rows and the chosen-on-true-episodes row (--no-ablations: the recipe, "
                              "d = 3, the MPC and the baselines only)")
+    parser.add_argument("--balanced-sides", action="store_true",
+                        help="the min-jerk training goals alternate between the two sides (initial_episodes(balanced_sides=True))")
     parser.add_argument("--branch-fraction", type=float, default=0.25,
                         help="the branched row: this share of every training batch starts at the real latent states "
                              "of the min-jerk training episodes (0: no such row)")
@@ -101,14 +103,14 @@ def _task() -> Any:
     return DeadlineTransportTask()
 
 
-def _collect(seed: int, n_each: int, cloth: dict[str, float] | None = None) -> Any:
+def _collect(seed: int, n_each: int, cloth: dict[str, float] | None = None, balanced: bool = False) -> Any:
     from agents import initial_episodes
     from cloth_gym import ClothDeadlineTransportEnv
     from cloth_gym.sim import ClothConfig
 
     env = ClothDeadlineTransportEnv(task=_task(), config=ClothConfig(**(cloth or {})))
     try:
-        return initial_episodes(env, n_each, seed=seed)
+        return initial_episodes(env, n_each, seed=seed, balanced_sides=balanced)
     finally:
         env.close()
 
@@ -146,7 +148,7 @@ def main_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
     from agents.loop.policy_selection import choose_on_true_episodes
 
     task = _task()
-    data = _collect(seed, args.episodes)
+    data = _collect(seed, args.episodes, balanced=args.balanced_sides)
     dims = sorted({3, POLICY_LATENT_DIM, *(args.select_dims if args.ablations else ())})
     fits = {d: _timed(fit_cloth_model, data.Ys, data.Us, latent_dim=d, seed=seed) for d in dims}
     model, fit_s = fits[POLICY_LATENT_DIM]
@@ -222,7 +224,7 @@ def curve_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
 
     points = []
     for n_each in sorted({1, 2, 4, args.episodes}):
-        data = _collect(seed, n_each)
+        data = _collect(seed, n_each, balanced=args.balanced_sides)
         model = fit_cloth_model(data.Ys, data.Us, latent_dim=POLICY_LATENT_DIM, seed=seed)
         policy, _ = train_latent_policy(model, _task(), _policy_config(seed, args))
         row = _evaluate({RECIPE: policy}, model, args)[0]
@@ -248,12 +250,12 @@ def adapt_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
             new = _policy_episodes(policy, model, seed + 500, 2 * args.adapt_episodes, cloth)
             goal_directed = new
         else:
-            new = _collect(seed + 500, args.adapt_episodes, cloth)
+            new = _collect(seed + 500, args.adapt_episodes, cloth, balanced=args.balanced_sides)
             goal_directed = EpisodeBatch(Ys=new.Ys[args.adapt_episodes:], Us=new.Us[args.adapt_episodes:],
                                          goals=new.goals[args.adapt_episodes:])
         fit_on = new
         if args.adapt_data == "all":
-            fit_on = _collect(seed, args.episodes)
+            fit_on = _collect(seed, args.episodes, balanced=args.balanced_sides)
             fit_on.extend(new)
         refit = fit_cloth_model(fit_on.Ys, fit_on.Us, latent_dim=POLICY_LATENT_DIM, seed=seed)
         branch: dict[str, Any] = {}

@@ -89,14 +89,23 @@ def open_loop_error(model: Any, batch: EpisodeBatch) -> float:
     return float(np.mean(errors))
 
 
-def initial_episodes(env: Any, n: int, seed: int, action_noise: float = 0.02) -> EpisodeBatch:
-    """``n`` oscillation-law episodes and ``n`` noisy min-jerk transports to seeded goals on the true env."""
+def initial_episodes(env: Any, n: int, seed: int, action_noise: float = 0.02,
+                     balanced_sides: bool = False) -> EpisodeBatch:
+    """``n`` oscillation-law episodes and ``n`` noisy min-jerk transports to seeded goals on the true env.
+
+    ``balanced_sides``: the min-jerk goals alternate between +ΔY and −ΔY (their |ΔY| and ΔZ as drawn),
+    so that both sides of the transport are in the data whatever the seed; otherwise each side is a
+    coin flip per goal (with 8 goals, all but at most one land on the same side in 7 % of the seeds)."""
+    if not isinstance(balanced_sides, bool):
+        raise TypeError(f"balanced_sides must be a bool, got {type(balanced_sides).__name__}")
     data = collect_oscillation_episodes(env, n, seed=seed)
     task = env.unwrapped.task
     controller = MinJerkController(task.episode_steps, 0.4, float(env.action_space.high[0]))
     rng = seeding.min_jerk_goal_rng(seed)
     for i in range(n):
         offset = task.sample_goal_offset(rng)
+        if balanced_sides:
+            offset[0] = abs(offset[0]) * (1.0 if i % 2 == 0 else -1.0)
         data.extend(run_episodes(env, OpenLoop(controller.plan(offset)), [seeding.min_jerk_episode_seed(seed, i)],
                                  action_noise=action_noise, noise_seed=seeding.min_jerk_noise_seed(seed, i), goal_offsets=[offset]))
     return data
