@@ -190,3 +190,23 @@ def test_the_loop_branches_from_its_goal_directed_episodes(tmp_path):
     n_goal_directed = len(data.Us) - 1
     assert len(starts) == n_goal_directed * TASK.episode_steps
     np.testing.assert_array_equal(starts.offsets[::TASK.episode_steps].numpy(), np.stack(data.goals[1:]))
+
+
+def test_balanced_initial_goals_alternate_sides_and_keep_the_draws():
+    """``initial_episodes(balanced_sides=True)``: the min-jerk goals alternate +ΔY/−ΔY with the same
+    |ΔY| and ΔZ as the default draws; the oscillation episodes are untouched."""
+    from agents.loop.mbrl import initial_episodes
+
+    env = ClothDeadlineTransportEnv(task=TASK)
+    try:
+        plain = initial_episodes(env, 3, seed=5)
+        balanced = initial_episodes(env, 3, seed=5, balanced_sides=True)
+    finally:
+        env.close()
+    drawn, sided = np.stack(plain.goals[3:]), np.stack(balanced.goals[3:])
+    np.testing.assert_array_equal(np.sign(sided[:, 0]), [1.0, -1.0, 1.0])
+    np.testing.assert_array_equal(np.abs(sided), np.abs(drawn))
+    for Y, Z in zip(plain.Ys[:3], balanced.Ys[:3]):
+        np.testing.assert_array_equal(Y, Z)
+    with pytest.raises(TypeError, match="balanced_sides"):
+        initial_episodes(env, 1, seed=0, balanced_sides=1)
