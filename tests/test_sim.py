@@ -403,3 +403,88 @@ def test_copying_or_pickling_a_sim_is_refused_and_the_original_survives(sim):
         with pytest.raises(TypeError, match="ClothSim"):
             attempt(sim)
     assert np.isfinite(sim.step(np.array([0.0, 0.05, 0.0]))).all()
+
+
+# ---------------------------------------------------------------------- alternating drag proxies
+# The default drag-damped cloth as the code before drag_nodes="alternating" produced it (nodes 0,
+# 7, 27 of the rest mesh and after 40 oscillation-law steps, R = 90°, oscillation seed 3).
+DEFAULT_REST = [[-0.499587471766, 0.001366581873, 0.498002561621],
+                [0.500352559524, 0.001439227476, 0.498205585811],
+                [-0.071156010558, 0.002012986445, 0.926764752831]]
+DEFAULT_AFTER_40 = [[-0.499942883115, 0.24441659369, 0.859784856956],
+                    [0.498516945766, 0.220126451253, 0.82310343725],
+                    [-0.071581726503, -0.122003961869, 1.081541145069]]
+ALTERNATING = dict(drag_nodes="alternating", damping_stiffness=0.0)
+
+
+def test_default_drag_cloth_is_unchanged_by_the_alternating_option():
+    config = ClothConfig()
+    assert config.drag_swap_steps == 0 and config.drag_node_sets == (config.drag_node_indices,)
+    assert config.proxy_masses == (config.proxy_mass,)
+    with ClothSim(config) as cloth:
+        np.testing.assert_allclose(cloth.rest_mesh[[0, 7, 27]], DEFAULT_REST, atol=1e-9)
+        for delta in oscillation_deltas(90, seed=3, n_steps=40):
+            mesh = cloth.step(delta)
+    np.testing.assert_allclose(mesh[[0, 7, 27]], DEFAULT_AFTER_40, atol=1e-9)
+
+
+@pytest.mark.parametrize("n_side", [8, 7])
+def test_alternating_sets_cover_the_free_nodes_and_carry_the_configured_drag(n_side):
+    config = ClothConfig(n_side=n_side, **ALTERNATING)
+    even, odd = config.drag_node_sets
+    free = set(range(config.n_nodes)) - set(held_nodes(n_side))
+    assert set(even) | set(odd) == free and not set(even) & set(odd)
+    assert config.drag_node_indices == even == ClothConfig(n_side=n_side).drag_node_indices
+    m_n, dt = config.node_mass, config.physics_dt
+    for nodes, m_p in zip(config.drag_node_sets, config.proxy_masses):
+        # each set's proxies together carry the drag of every free node
+        total = len(nodes) * m_p * m_n / ((m_n + m_p) * dt)
+        assert total == pytest.approx(config.drag_coefficient * len(free), rel=1e-12)
+    assert config.proxy_mass == config.proxy_masses[0]
+    assert config.drag_fraction == pytest.approx(max(
+        m_p / (m_n + m_p) for m_p in config.proxy_masses), rel=1e-12)
+    assert config.drag_swap_steps == 60  # 0.1 s at 600 Hz
+    assert ClothConfig(physics_hz=1200.0, **ALTERNATING).drag_swap_steps == 120
+    assert ClothConfig(air_drag=0.0, drag_nodes="alternating").drag_node_sets == ()
+
+
+def test_bad_drag_layout_is_refused_naming_the_choices():
+    with pytest.raises(ValueError, match="drag_nodes must be one of .*alternating"):
+        ClothConfig(drag_nodes="alternate")
+    with pytest.raises(ValueError, match="air_drag=80.0 .*at most 25 %"):  # 27 % of the velocity per step
+        ClothConfig(drag_nodes="alternating", air_drag=80.0)
+
+
+@pytest.mark.parametrize("n_side", [8, 7])
+def test_alternating_proxies_move_to_the_other_sublattice_every_tenth_of_a_second(n_side):
+    config = ClothConfig(n_side=n_side, **ALTERNATING)
+    with ClothSim(config) as cloth:
+        client = cloth.bullet_handles.client
+
+        def proxy_positions() -> np.ndarray:
+            return np.array([client.getBasePositionAndOrientation(body)[0]
+                             for body in range(3, client.getNumBodies())])
+
+        for steps, nodes in ((1, 0), (2, 1), (3, 1), (4, 0)):  # 2 control steps = 0.1 s per set
+            mesh = cloth.step(np.array([0.0, 0.02, 0.0]))
+            assert client.getNumBodies() == 3 + len(config.drag_node_sets[nodes]), steps
+            if steps % 2 == 0:  # just moved: every proxy sits on a node of the new set
+                np.testing.assert_allclose(proxy_positions(), mesh[list(config.drag_node_sets[nodes])],
+                                           atol=1e-6)
+        # a reset starts from the first set again
+        cloth.reset()
+        assert client.getNumBodies() == 3 + len(config.drag_node_sets[0])
+
+
+def test_alternating_drag_settles_without_spring_damping():
+    """The checkerboard without spring damping keeps ringing (its other sublattice has no
+    drag); moving the proxies between the sublattices damps every node."""
+    speeds = {}
+    for label, config in (("checkerboard", ClothConfig(damping_stiffness=0.0)),
+                          ("alternating", ClothConfig(**ALTERNATING))):
+        with ClothSim(config) as cloth:
+            for delta in oscillation_deltas(120, seed=1, n_steps=40):
+                cloth.step(delta)
+            meshes = [cloth.step(np.zeros(3)) for _ in range(61)]
+        speeds[label] = np.linalg.norm(meshes[-1] - meshes[-2], axis=1).max() * config.control_hz
+    assert speeds["alternating"] < 0.01 < 0.03 < speeds["checkerboard"], speeds

@@ -143,14 +143,22 @@ class ClothSim:
         start = self._ee
         substeps = self.config.substeps
         client = self._client
+        swap_steps = self.config.drag_swap_steps
+        raw = None
         for i in range(1, substeps + 1):
             ee = start + delta * (i / substeps)
             for body, offset in zip(self._ee_bodies, self._ee_offsets):
                 client.resetBasePositionAndOrientation(body, (ee + offset).tolist(), _IDENTITY_QUATERNION)
             client.stepSimulation()
+            if swap_steps:
+                self._drag_clock += 1
+                if self._drag_clock == swap_steps:
+                    raw = self._read_raw()
+                    self._swap_drag_proxies(raw)
+                    raw = raw if i == substeps else None
         self._ee = start + delta
         self._n_steps += 1
-        mesh = self._read_mesh()
+        mesh = self._read_mesh() if raw is None else raw[self._perm]
         if self._is_sound(mesh):
             self._mesh = mesh
         else:
@@ -318,16 +326,45 @@ class ClothSim:
         takes the fraction ``m_p / (m_n + m_p)`` of the node's momentum each physics step.
         """
         cfg, client = self.config, self._client
+        self._drag_proxies: list[list[int]] = []  # [proxy body id, anchor id] per drag node
+        self._drag_set, self._drag_clock = 0, 0
         if not cfg.drag_node_indices:
             return
         for node in cfg.drag_node_indices:
             engine_node = int(self._perm[node])
-            proxy = client.createMultiBody(
-                baseMass=cfg.proxy_mass, baseCollisionShapeIndex=-1,
-                basePosition=engine_positions[engine_node], useMaximalCoordinates=1)
-            client.changeDynamics(proxy, -1, linearDamping=1.0, angularDamping=1.0,
-                                  activationState=p.ACTIVATION_STATE_DISABLE_SLEEPING)
-            client.createSoftBodyAnchor(self._cloth, engine_node, proxy, -1)
+            self._drag_proxies.append(self._new_drag_proxy(cfg.proxy_mass, engine_positions[engine_node]))
+            self._drag_proxies[-1].append(client.createSoftBodyAnchor(self._cloth, engine_node,
+                                                                      self._drag_proxies[-1][0], -1))
+
+    def _new_drag_proxy(self, mass: float, position) -> list[int]:
+        client = self._client
+        proxy = client.createMultiBody(
+            baseMass=mass, baseCollisionShapeIndex=-1, basePosition=position, useMaximalCoordinates=1)
+        client.changeDynamics(proxy, -1, linearDamping=1.0, angularDamping=1.0,
+                              activationState=p.ACTIVATION_STATE_DISABLE_SLEEPING)
+        return [proxy]
+
+    def _swap_drag_proxies(self, raw: np.ndarray) -> None:
+        """``drag_nodes="alternating"``: move the proxies to the other sublattice. Each proxy lets
+        go of its node, is placed on its new node (engine positions ``raw``) and anchored there;
+        proxies are added or removed where the two sets differ in size (odd ``n_side``)."""
+        cfg, client = self.config, self._client
+        self._drag_set = 1 - self._drag_set
+        self._drag_clock = 0
+        nodes, mass = cfg.drag_node_sets[self._drag_set], cfg.proxy_masses[self._drag_set]
+        for entry in self._drag_proxies:
+            client.removeConstraint(entry[1])
+        while len(self._drag_proxies) > len(nodes):
+            client.removeBody(self._drag_proxies.pop()[0])
+        while len(self._drag_proxies) < len(nodes):
+            self._drag_proxies.append(self._new_drag_proxy(mass, raw[int(self._perm[nodes[0]])].tolist()) + [-1])
+        resize = cfg.proxy_masses[0] != cfg.proxy_masses[1]
+        for entry, node in zip(self._drag_proxies, nodes):
+            engine_node = int(self._perm[node])
+            client.resetBasePositionAndOrientation(entry[0], raw[engine_node].tolist(), _IDENTITY_QUATERNION)
+            if resize:
+                client.changeDynamics(entry[0], -1, mass=mass)
+            entry[1] = client.createSoftBodyAnchor(self._cloth, engine_node, entry[0], -1)
 
     def _engine_positions(self, mesh: np.ndarray) -> tuple:
         """``mesh`` [n_nodes, 3] (documented order) as a tuple of rows in PyBullet's node order.

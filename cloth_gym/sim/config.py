@@ -9,7 +9,9 @@ from dataclasses import dataclass, fields
 from cloth_gym.sim.mesh import held_nodes
 
 _SUBSTEP_TOLERANCE = 1e-9
-DRAG_NODE_CHOICES = ("checkerboard", "all")
+DRAG_NODE_CHOICES = ("checkerboard", "all", "alternating")
+# drag_nodes="alternating": the proxies change sublattice this many times per simulated second.
+DRAG_SWAP_HZ = 10.0
 # Physics rates at which the drag proxies were measured stable (10 × 300 random steps at the
 # action bound) with a rate-independent response; see scripts/calibrate_cloth.py --rates.
 DRAG_PHYSICS_HZ = (600.0, 2400.0)
@@ -74,7 +76,9 @@ class ClothConfig:
     which only the other nodes move undamped: a small spring damping of 0.002 N·s/m stops
     them ringing (largest node speed 3 s after the hands stop 0.06–0.08 → 0.010 m/s) and
     changes the swing by < 4 %. ``air_drag = 0`` with ``damping_stiffness = 0.012`` is the
-    earlier undamped cloth, bit for bit.
+    earlier undamped cloth, bit for bit. PyBullet's spring damping costs a quarter to a third
+    of the step rate; ``drag_nodes="alternating"`` with ``damping_stiffness=0`` damps those
+    modes instead by moving the proxies between the two sublattices (see ``drag_nodes``).
 
     Attributes:
         n_side: nodes per side (``n_side**2`` nodes), >= 2.
@@ -94,7 +98,14 @@ class ClothConfig:
             :attr:`drag_coefficient` = ``air_drag·mass/n_nodes`` N·s/m. 0: no drag, no proxies.
         drag_nodes: which free nodes carry drag proxies: ``"checkerboard"`` (those with even
             row + column; each carries the drag of two nodes, so the total is unchanged;
-            30 % faster than ``"all"`` with the same response) or ``"all"``.
+            30 % faster than ``"all"`` with the same response), ``"all"``, or
+            ``"alternating"``: the checkerboard at reset, then the proxies move to the other
+            sublattice (odd row + column) and back every ``1/DRAG_SWAP_HZ`` = 0.1 s of
+            simulated time (counted in physics steps, during :meth:`ClothSim.step`; the rest
+            shape settles with the first set), so every free node carries the drag of two
+            nodes half of the time and no mode is left undamped: the cost of the checkerboard
+            (plus one re-anchoring per swap) without spring damping. Each set carries the drag
+            of all ``n_nodes − 2`` free nodes (:attr:`drag_node_sets`, :attr:`proxy_masses`).
         friction: contact friction coefficient (only matters if something touches the cloth).
         collision_margin: contact margin of the cloth, m.
         use_self_collision: let the cloth collide with itself (slower).
@@ -179,30 +190,63 @@ class ClothConfig:
 
     @property
     def drag_node_indices(self) -> tuple[int, ...]:
-        """Documented indices of the nodes that carry a drag proxy (empty without drag)."""
+        """Documented indices of the nodes that carry a drag proxy (at reset for
+        ``drag_nodes="alternating"``; empty without drag)."""
+        return self.drag_node_sets[0] if self.drag_node_sets else ()
+
+    @property
+    def drag_node_sets(self) -> tuple[tuple[int, ...], ...]:
+        """The sets of nodes that carry the proxies in turn: one set, or for
+        ``drag_nodes="alternating"`` the two checkerboard sublattices, even row + column first
+        (empty without drag)."""
         if self.air_drag == 0:
             return ()
         held = held_nodes(self.n_side)
         free = [k for k in range(self.n_nodes) if k not in held]
         if self.drag_nodes == "all":
-            return tuple(free)
-        return tuple(k for k in free if (k // self.n_side + k % self.n_side) % 2 == 0)
+            return (tuple(free),)
+        parity = [tuple(k for k in free if (k // self.n_side + k % self.n_side) % 2 == p) for p in (0, 1)]
+        return tuple(parity) if self.drag_nodes == "alternating" else (parity[0],)
 
     @property
     def drag_fraction(self) -> float:
-        """Fraction of a proxy node's velocity removed per physics step (0 without drag)."""
-        proxies = len(self.drag_node_indices)
-        if proxies == 0:
+        """Fraction of a proxy node's velocity removed per physics step (0 without drag; the
+        largest of the two sets for ``drag_nodes="alternating"``)."""
+        sets = self.drag_node_sets
+        if not sets:
             return 0.0
+        return max(self._lumped_fraction(len(nodes)) for nodes in sets)
+
+    def _lumped_fraction(self, proxies: int) -> float:
         lumped = self.drag_coefficient * (self.n_nodes - 2) / proxies  # N·s/m on each proxy node
         return lumped * self.physics_dt / self.node_mass
 
     @property
     def proxy_mass(self) -> float:
         """Mass of each drag proxy, kg: ``m_p = f·m_n / (1 − f)`` for the fraction ``f`` =
-        :attr:`drag_fraction`, i.e. ``c = m_p·m_n / ((m_n + m_p)·dt)`` (0 without drag)."""
+        :attr:`drag_fraction`, i.e. ``c = m_p·m_n / ((m_n + m_p)·dt)`` (0 without drag). For
+        ``drag_nodes="alternating"`` the mass of the set at reset (see :attr:`proxy_masses`)."""
+        if self.drag_nodes == "alternating" and self.air_drag != 0:
+            return self.proxy_masses[0]
         f = self.drag_fraction
         return f * self.node_mass / (1.0 - f)
+
+    @property
+    def proxy_masses(self) -> tuple[float, ...]:
+        """Proxy mass, kg, for each of :attr:`drag_node_sets` (the sets differ in size, and so in
+        proxy mass, for ``drag_nodes="alternating"`` with an odd ``n_side``)."""
+        if self.drag_nodes != "alternating":
+            return tuple(self.proxy_mass for _ in self.drag_node_sets)
+        fractions = (self._lumped_fraction(len(nodes)) for nodes in self.drag_node_sets)
+        return tuple(f * self.node_mass / (1.0 - f) for f in fractions)
+
+    @property
+    def drag_swap_steps(self) -> int:
+        """Physics steps between two swaps of the proxies' sublattice (``drag_nodes="alternating"``),
+        ``round(physics_hz / DRAG_SWAP_HZ)``; 0 for the other layouts and without drag."""
+        if self.drag_nodes != "alternating" or self.air_drag == 0:
+            return 0
+        return max(1, int(round(self.physics_hz / DRAG_SWAP_HZ)))
 
     def validate(self) -> None:
         """Raise ValueError naming the first invalid field (types, then :data:`FIELD_RANGES`)."""
