@@ -11,6 +11,7 @@ are checked against the ±15 % target of the air-drag calibration.
     python scripts/calibrate_cloth.py                      # 30 trajectories per range, defaults
     python scripts/calibrate_cloth.py --set air_drag=0 --set damping_stiffness=0.012   # undamped
     python scripts/calibrate_cloth.py --set physics_hz=1200                             # rate check
+    python scripts/calibrate_cloth.py --out docs/calibration.md   # also write the Markdown to a file
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from tqdm import tqdm
 from cloth_gym.controls import oscillation_controls, sample_oscillation_params
 from cloth_gym.data import AUTHORS_RESPONSE, response_statistics
 from cloth_gym.sim import ClothConfig, ClothSim, edge_strain
-from cloth_gym.utils import field_overrides
+from cloth_gym.utils import atomic_open, field_overrides
 
 N_STEPS = 100
 REST_CHECK_SECONDS = 3.0
@@ -125,6 +126,8 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the oscillation parameters")
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                         help="override a ClothConfig field (repeatable)")
+    parser.add_argument("--out", default=None, metavar="PATH",
+                        help="also write the printed Markdown (config line and table) to PATH (atomically)")
     args = parser.parse_args()
     if args.trajectories < 1:
         raise ValueError(f"--trajectories must be >= 1, got {args.trajectories}")
@@ -133,8 +136,12 @@ def main() -> None:
         raise ValueError(f"--workers must be >= 1, got {args.workers}")
     rows = calibrate(config, args.trajectories, args.seed, args.workers)
     changed = {f.name: getattr(config, f.name) for f in dataclasses.fields(config)}
-    print(f"\nClothConfig: {changed}\n")
-    print(markdown_table(rows))
+    text = (f"ClothConfig: {changed}\n\n{args.trajectories} trajectories per range, seed {args.seed}.\n\n"
+            f"{markdown_table(rows)}\n")
+    print(f"\n{text}", end="")
+    if args.out is not None:
+        with atomic_open(args.out, "w") as handle:
+            handle.write(text)
 
 
 if __name__ == "__main__":
