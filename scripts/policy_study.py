@@ -20,7 +20,8 @@ fits ``ClothModel`` s (CGPDM, held-edge frame) and trains in them:
 then evaluates every row on the same ``--goals`` seeded goals (never used in training) on the true
 sim AND inside the model (the reality gap), beside the CEM MPC in the same model, the scripted
 min-jerk move and a random policy. Rows give the mean over seeds and the per-seed values.
-``--curve`` adds success against real steps (fewer training episodes); ``--adapt`` the recipe's
+``--curve`` adds success against real steps (fewer training episodes); ``--sb3`` SAC in the
+CGPDM surrogate and SAC/PPO in the PCALinear surrogate; ``--adapt`` the recipe's
 policy on other cloths (heavier, stiffer, less and more air drag) before and after K true episodes
 there (the model refitted on them; a fresh recipe policy, or with ``--adapt-mode continue`` the same
 policy trained further). Results are cached per (stage, seed) as JSON under ``--out-dir``.
@@ -76,6 +77,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                              "of the min-jerk training episodes (0: no such row)")
     parser.add_argument("--curve", action="store_true", help="success vs real steps (1, 2, 4 and --episodes of each kind)")
     parser.add_argument("--adapt", action="store_true", help="adaptation to the cloth variants")
+    parser.add_argument("--sb3", action="store_true",
+                        help="SB3 agents in the surrogates: SAC in the CGPDM, SAC and PPO in the PCALinear model")
+    parser.add_argument("--sac-steps", type=cli_int(1), default=200_000, help="SAC surrogate steps (--sb3)")
     parser.add_argument("--adapt-episodes", type=cli_int(1), default=8,
                         help="K/2: true episodes of each kind collected on the new cloth")
     parser.add_argument("--adapt-data", choices=["new", "all"], default="new",
@@ -303,7 +307,29 @@ def _copy(policy: Any) -> Any:
     return clone
 
 
-STAGES = {"main": main_stage, "curve": curve_stage, "adapt": adapt_stage}
+def sb3_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
+    """SAC in the seed's CGPDM (saved by main_stage), SAC and PPO in a PCALinear model of the same data,
+    each in the batched surrogate with per-step noise, judged like the main rows."""
+    from agents import ClothModel, SB3Policy, fit_cloth_model, train_in_surrogate
+
+    task = _task()
+    data = _collect(seed, args.episodes, balanced=args.balanced_sides)
+    model = ClothModel.load(args.out_dir / f"seed{seed}_model.pt")  # written by main_stage
+    pca = fit_cloth_model(data.Ys, data.Us, kind="pca", latent_dim=POLICY_LATENT_DIM, seed=seed)
+    agents = {f"SAC in the CGPDM surrogate ({args.sac_steps} steps)": (model, "sac", args.sac_steps, 256),
+              f"SAC in the PCALinear surrogate ({args.sac_steps} steps)": (pca, "sac", args.sac_steps, 256),
+              f"PPO in the PCALinear surrogate ({args.ppo_steps} steps)": (pca, "ppo", args.ppo_steps, 512)}
+    rows = []
+    for name, (inner, algo, steps, n_envs) in agents.items():
+        if steps == 0:
+            continue
+        agent, cpu = _timed(train_in_surrogate, inner, task, algo, steps, n_envs=n_envs, seed=seed)
+        row = _evaluate({name: SB3Policy(agent)}, inner, args)[0]
+        rows.append({**row, "train_cpu_s": cpu, "real_steps": data.n_steps})
+    return {"seed": seed, "real_steps": data.n_steps, "rows": rows}
+
+
+STAGES = {"main": main_stage, "curve": curve_stage, "adapt": adapt_stage, "sb3": sb3_stage}
 
 
 def run_seed(seed: int, stages: list[str], args: argparse.Namespace) -> list[dict[str, Any]]:
@@ -436,7 +462,7 @@ def adapt_table(adapts: list[dict[str, Any]]) -> str:
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     args.out_dir.mkdir(parents=True, exist_ok=True)
-    stages = ["main"] + (["curve"] if args.curve else []) + (["adapt"] if args.adapt else [])
+    stages = ["main"] + [stage for stage in ("curve", "adapt", "sb3") if getattr(args, stage)]
     n = len(args.seeds)
     if args.workers > 1:
         with ProcessPoolExecutor(min(args.workers, n)) as pool:
@@ -473,6 +499,12 @@ def main(argv: list[str] | None = None) -> None:
                       else "a fresh recipe policy trained in it")
                    + (f", {args.adapt_branch:.0%} of each batch branched from the real states of the new goal-directed "
                       "episodes" if args.adapt_branch > 0 else "") + "):\n", adapt_table(by_stage["adapt"])]
+    if "sb3" in by_stage:
+        sb3_md, _ = table(by_stage["sb3"], None)
+        report += ["\n## SB3 agents in the surrogates\n",
+                   "Off-policy SAC and on-policy PPO trained in the batched surrogate (`VecCGPDMSurrogate`, per-step "
+                   "latent noise, actions in [−1, 1]) of the same seed's CGPDM or of a PCALinear model of the same "
+                   "data, judged like the rows above:\n", sb3_md]
     text = "\n".join(report)
     print(text)
     targets = [args.out_dir] + ([REPO_ROOT / "docs"] if args.docs else [])

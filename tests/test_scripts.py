@@ -78,13 +78,16 @@ def test_policy_study_tiny_run_counts_real_steps_and_reads_its_cache(tmp_path, c
     and a second run reads the cached stage instead of recomputing it."""
     study = load_script("policy_study")
     argv = ["--seeds", "0", "--goals", "1", "--episodes", "1", "--ppo-steps", "0", "--policy-iterations", "1",
-            "--no-ablations", "--out-dir", str(tmp_path)]
+            "--no-ablations", "--sb3", "--sac-steps", "512", "--out-dir", str(tmp_path)]
     study.main(argv)
     cached = (tmp_path / "main_seed0.json").read_text()
     rows = {row["controller"]: row for row in __import__("json").loads(cached)["rows"]}
-    assert set(rows) == {study.RECIPE, study._dim_name(3), "CEM MPC in the CGPDM (planning every step)",
-                         "scripted min-jerk", "random"}
+    assert set(rows) == {study.RECIPE, study._dim_name(3), study._branch_name(study.parse_args(argv)),
+                         "CEM MPC in the CGPDM (planning every step)", "scripted min-jerk", "random"}
     assert rows[study.RECIPE]["real_steps"] == 2 * 20 and rows["scripted min-jerk"]["real_steps"] == 0
+    sb3 = __import__("json").loads((tmp_path / "sb3_seed0.json").read_text())["rows"]
+    assert [row["controller"] for row in sb3] == ["SAC in the CGPDM surrogate (512 steps)",
+                                                  "SAC in the PCALinear surrogate (512 steps)"]
     first = capsys.readouterr().out
     study.main(argv)
     assert capsys.readouterr().out == first and (tmp_path / "main_seed0.json").read_text() == cached
