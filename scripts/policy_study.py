@@ -51,6 +51,7 @@ EVAL_SEED = HELD_OUT_SEED_OFFSET  # the goals of seed 0 + offset: every training
 VARIANTS = {"heavier (mass 0.45 kg, +50 %)": {"mass": 0.45},
             "stiffer (bending 300 N/m, ×1.5)": {"bending_stiffness": 300.0},
             "less air drag (5 s⁻¹, −33 %)": {"air_drag": 5.0},
+            "more air drag (12 s⁻¹, ×1.6)": {"air_drag": 12.0},
             "more air drag (15 s⁻¹, ×2)": {"air_drag": 15.0}}
 RECIPE = f"LatentPolicy (d = {POLICY_LATENT_DIM}, per-step latent noise)"
 
