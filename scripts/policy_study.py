@@ -476,7 +476,9 @@ def main(argv: list[str] | None = None) -> None:
     caption = (f"Deadline transport (`ClothDeadlineTransport-v1`), {args.goals} seeded goals never used in training "
               f"(evaluation seed {EVAL_SEED}), training seeds {args.seeds}; every agent in the same seed's model, "
               f"fitted on {by_stage['main'][0]['real_steps']} real steps ({args.episodes} oscillation + "
-              f"{args.episodes} noisy min-jerk episodes). \"In the model\": the same policy on the same goals inside "
+              f"{args.episodes} noisy min-jerk episodes"
+              + (", their goals alternating between the two sides" if args.balanced_sides else "")
+              + "). \"In the model\": the same policy on the same goals inside "
               "the learned model (mean dynamics).\n")
     report = ["## Headline\n", caption, headline, "\n## Every row: the recipe, its ablations, PPO, baselines\n",
               caption, md]
