@@ -48,11 +48,12 @@ from cloth_gym.utils import atomic_open, cli_int
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 EVAL_SEED = HELD_OUT_SEED_OFFSET  # the goals of seed 0 + offset: every training seed here is evaluated on them
-VARIANTS = {"heavier (mass 0.45 kg, +50 %)": {"mass": 0.45},
-            "stiffer (bending 300 N/m, ×1.5)": {"bending_stiffness": 300.0},
-            "less air drag (5 s⁻¹, −33 %)": {"air_drag": 5.0},
-            "more air drag (12 s⁻¹, ×1.6)": {"air_drag": 12.0},
-            "more air drag (15 s⁻¹, ×2)": {"air_drag": 15.0}}
+VARIANTS = {"heavier": ("heavier (mass 0.45 kg, +50 %)", {"mass": 0.45}),
+            "stiffer": ("stiffer (bending 300 N/m, ×1.5)", {"bending_stiffness": 300.0}),
+            "less-drag": ("less air drag (5 s⁻¹, −33 %)", {"air_drag": 5.0}),
+            "more-drag-12": ("more air drag (12 s⁻¹, ×1.6)", {"air_drag": 12.0}),
+            "more-drag-15": ("more air drag (15 s⁻¹, ×2)", {"air_drag": 15.0})}
+"""The cloths of ``--adapt``: key -> (name in the tables, :class:`cloth_gym.sim.ClothConfig` fields)."""
 RECIPE = f"LatentPolicy (d = {POLICY_LATENT_DIM}, per-step latent noise)"
 
 
@@ -85,6 +86,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="K/2: true episodes of each kind collected on the new cloth")
     parser.add_argument("--adapt-data", choices=["new", "all"], default="new",
                         help="the refit on the new cloth: its K episodes alone (default) or with the nominal episodes")
+    parser.add_argument("--adapt-variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS),
+                        help="the cloths of --adapt (default all)")
     parser.add_argument("--adapt-source", choices=["explore", "policy"], default="explore",
                         help="the K episodes on the new cloth: explore = the oscillation law and noisy min-jerk "
                              "moves (as the nominal data); policy = the nominal policy with exploration noise")
@@ -249,7 +252,7 @@ def adapt_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
     model = ClothModel.load(args.out_dir / f"seed{seed}_model.pt")  # written by main_stage
     policy = LatentPolicy.load(args.out_dir / f"seed{seed}_policy.pt")
     out = []
-    for name, cloth in VARIANTS.items():
+    for name, cloth in (VARIANTS[key] for key in args.adapt_variants):
         before = _evaluate({"before": policy}, model, args, cloth=cloth)[0]
         if args.adapt_source == "policy":  # as many episodes as the exploratory source
             new = _policy_episodes(policy, model, seed + 500, 2 * args.adapt_episodes, cloth)
