@@ -52,6 +52,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--branch-fraction", type=float, default=policy.branch_fraction,
                         help="share of policy training episodes started at the real latent states of the loop's "
                              "goal-directed true episodes (MBPO-style branches; --agent policy)")
+    parser.add_argument("--fit-on-evaluation", action="store_true",
+                        help="also fit the models on the evaluation episodes (the behaviour before this option)")
     parser.add_argument("--seed", type=int, default=defaults.seed)
     parser.add_argument("--resume", action="store_true", help="continue from --out-dir's checkpoint")
     parser.add_argument("--out-dir", type=Path, default=REPO_ROOT / "outputs" / "mbrl")
@@ -69,12 +71,12 @@ def main(argv: list[str] | None = None) -> list[dict]:
                         policy={"iterations": args.policy_iterations, "latent_noise": args.latent_noise,
                                 "branch_fraction": args.branch_fraction},
                         policy_refine_iterations=args.policy_refine_iterations,
-                        policy_warm_start=not args.fresh_policy)
+                        policy_warm_start=not args.fresh_policy, fit_on_evaluation=args.fit_on_evaluation)
     log = run_mbrl(config, args.out_dir, resume=args.resume)
-    print("\n| iteration | real steps | success rate | final distance (m) | final speed (m/s) | return | "
-          "model error on new episodes (m) | filter recon. error (m) |\n|---|---|---|---|---|---|---|---|")
+    print("\n| iteration | real steps (fitted on) | all true steps | success rate | final distance (m) | final speed (m/s) | return | "
+          "model error on new episodes (m) | filter recon. error (m) |\n|---|---|---|---|---|---|---|---|---|")
     for row in log:
-        print(f"| {row['iteration']} | {row['real_steps']} | {row['success_rate']:.2f} | {row['final_distance']:.3f} | "
+        print(f"| {row['iteration']} | {row['real_steps']} | {row['all_true_steps']} | {row['success_rate']:.2f} | {row['final_distance']:.3f} | "
               f"{row['final_speed']:.3f} | {row['true_return']:.2f} | {row['model_error_new_episodes']:.3f} | "
               f"{row['filter_reconstruction_error']:.4f} |")
     return log

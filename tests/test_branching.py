@@ -186,6 +186,11 @@ def test_the_loop_branches_from_its_goal_directed_episodes(tmp_path):
     assert [row["success_rate"] for row in straight] == [row["success_rate"] for row in resumed]
     assert [row["final_distance"] for row in straight] == [row["final_distance"] for row in resumed]
     _, _, data, model = load_checkpoint(tmp_path / "a")
+    # fitted on: 1 oscillation + 1 min-jerk episode, then 1 collected per iteration (not the evaluations)
+    assert len(data.Us) == 2 + 2
+    T = TASK.episode_steps
+    assert [row["real_steps"] for row in straight] == [3 * T, 4 * T]
+    assert [row["all_true_steps"] for row in straight] == [4 * T, 6 * T]  # + one evaluation episode each
     starts = goal_directed_starts(model, data, 1, TASK)
     n_goal_directed = len(data.Us) - 1
     assert len(starts) == n_goal_directed * TASK.episode_steps

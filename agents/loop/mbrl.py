@@ -17,8 +17,13 @@ controller (:mod:`cloth_gym.controls`) and ``initial_episodes`` scripted min-jer
    states of the goal-directed episodes so far (:func:`goal_directed_starts`),
 4. collects ``episodes_per_iter`` more true episodes with the agent plus Gaussian action noise,
 
-and logs per iteration the true-sim mean return, final distance, success rate, the real steps so
-far (every true-sim step counts: collection and evaluation), and the model error.
+and logs per iteration the true-sim mean return, final distance, success rate, ``real_steps`` (the
+true steps the models are fitted on: the initial and the collected episodes, and the evaluation
+episodes only with ``fit_on_evaluation=True``), ``all_true_steps`` (every true-sim step so far,
+evaluation included) and the model error. The evaluation episodes judge the agent; they are not
+fitted on by default: fitted on (``fit_on_evaluation=True``, the behaviour before it was an option), the policy's
+noise-free episodes on the same evaluation goals left models in which a fresh policy failed even
+inside the model (docs/agents.md, "The loop").
 
 Checkpoint: after every iteration the config, the log, the episodes, the model (and the policy of
 ``agent="policy"``) are written as ONE file, ``checkpoint.npz`` (one atomic write: an interrupted run leaves the previous iteration's
@@ -151,12 +156,14 @@ class MBRLConfig:
     policy: dict[str, Any] = dataclasses.field(default_factory=dict)  # LatentPolicyConfig kwargs (no seed)
     policy_refine_iterations: int = 100  # training iterations per refit after the first
     policy_warm_start: bool = True  # False: a fresh policy in every refit (policy["iterations"] each)
+    fit_on_evaluation: bool = False  # True: the evaluation episodes are fitted on too (and counted in real_steps)
 
     def __post_init__(self) -> None:
         if self.agent not in AGENTS:
             raise ValueError(f"agent must be one of {AGENTS}, got {self.agent!r}")
-        if not isinstance(self.policy_warm_start, bool):
-            raise ValueError(f"policy_warm_start must be a bool, got {self.policy_warm_start!r}")
+        for name in ("policy_warm_start", "fit_on_evaluation"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
         if "seed" in self.policy:
             raise ValueError("policy must not set 'seed': the policy's seeds derive from MBRLConfig.seed")
         LatentPolicyConfig(**self.policy)  # refuse bad policy settings before any real step
@@ -224,6 +231,7 @@ def run_mbrl(config: MBRLConfig, out_dir: str | Path, resume: bool = False,
         bar = tqdm(range(len(log), config.iterations), desc="MBRL iterations", disable=not show_progress(progress))
         for it in bar:
             start = time.perf_counter()
+            steps_before = data.n_steps
             model_error = float("nan")
             if log:  # the previous model on the episodes added since it was fitted
                 n_fit = log[-1]["n_fit_episodes"]
@@ -236,17 +244,20 @@ def run_mbrl(config: MBRLConfig, out_dir: str | Path, resume: bool = False,
             agent = build_agent(model, it, data)
             evaluation = run_episodes(wrapped, agent, eval_seeds(config.seed, config.eval_goals),
                                       progress="true-sim evaluation" if progress else False)
-            data.extend(evaluation)
+            if config.fit_on_evaluation:
+                data.extend(evaluation)
             new = run_episodes(wrapped, agent, seeding.collection_episode_seeds(config.seed, it, config.episodes_per_iter),
                                action_noise=config.action_noise,
                                noise_seed=seeding.collection_noise_seed(config.seed, it))
             data.extend(new)
-            real_steps = data.n_steps  # every true-sim step so far (collection and evaluation) is in data
+            real_steps = data.n_steps  # the steps the models are fitted on
+            previous = log[-1].get("all_true_steps", log[-1]["real_steps"]) if log else steps_before
+            all_steps = previous + evaluation.n_steps + new.n_steps
             summary = evaluation.summary()
             log.append({
                 "iteration": it, "true_return": summary["return"], "final_distance": summary["final_distance"],
                 "final_speed": summary["final_speed"], "success_rate": summary["success_rate"],
-                "real_steps": int(real_steps), "eval_steps": evaluation.n_steps,
+                "real_steps": int(real_steps), "eval_steps": evaluation.n_steps, "all_true_steps": int(all_steps),
                 "model_error_new_episodes": model_error,
                 "filter_reconstruction_error": float(np.nanmean(evaluation.reconstruction_error)),
                 "n_fit_episodes": n_fit_episodes, "wall_s": time.perf_counter() - start,
