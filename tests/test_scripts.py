@@ -91,3 +91,18 @@ def test_policy_study_tiny_run_counts_real_steps_and_reads_its_cache(tmp_path, c
     first = capsys.readouterr().out
     study.main(argv)
     assert capsys.readouterr().out == first and (tmp_path / "main_seed0.json").read_text() == cached
+
+
+def test_policy_study_tiny_adaptation_from_the_policys_own_episodes(tmp_path):
+    """``--adapt --adapt-source policy --adapt-branch``: the nominal policy's noisy episodes on the new
+    cloth feed the refit and the branches; K counts them."""
+    study = load_script("policy_study")
+    argv = ["--seeds", "0", "--goals", "1", "--episodes", "1", "--ppo-steps", "0", "--policy-iterations", "1",
+            "--no-ablations", "--branch-fraction", "0", "--adapt", "--adapt-variants", "heavier",
+            "--adapt-episodes", "1", "--adapt-source", "policy", "--adapt-data", "all", "--adapt-branch", "0.5",
+            "--out-dir", str(tmp_path)]
+    study.main(argv)
+    variants = __import__("json").loads((tmp_path / "adapt_seed0.json").read_text())["variants"]
+    assert [v["variant"] for v in variants] == [study.VARIANTS["heavier"][0]]
+    assert variants[0]["K"] == 2 and variants[0]["K_real_steps"] == 2 * 20
+    assert 0.0 <= variants[0]["after"] <= 1.0
