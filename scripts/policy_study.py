@@ -244,9 +244,8 @@ def curve_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
 def adapt_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
     """The nominal recipe policy on each cloth variant, before and after K true episodes there."""
     from agents import ClothModel, fit_cloth_model
-    from agents.control.branching import branch_starts
     from agents.control.latent_policy import LatentPolicy, train_latent_policy
-    from agents.loop.rollouts import EpisodeBatch
+    from agents.loop.mbrl import goal_directed_starts
 
     task = _task()
     model = ClothModel.load(args.out_dir / f"seed{seed}_model.pt")  # written by main_stage
@@ -254,28 +253,22 @@ def adapt_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
     out = []
     for name, cloth in (VARIANTS[key] for key in args.adapt_variants):
         before = _evaluate({"before": policy}, model, args, cloth=cloth)[0]
-        if args.adapt_source == "policy":  # as many episodes as the exploratory source
-            new = _policy_episodes(policy, model, seed + 500, 2 * args.adapt_episodes, cloth)
-            goal_directed = new
+        if args.adapt_source == "policy":  # as many episodes as the exploratory source, all goal-directed
+            new, n_oscillation = _policy_episodes(policy, model, seed + 500, 2 * args.adapt_episodes, cloth), 0
         else:
             new = _collect(seed + 500, args.adapt_episodes, cloth, balanced=args.balanced_sides)
-            goal_directed = EpisodeBatch(Ys=new.Ys[args.adapt_episodes:], Us=new.Us[args.adapt_episodes:],
-                                         goals=new.goals[args.adapt_episodes:])
+            n_oscillation = args.adapt_episodes
         fit_on = new
         if args.adapt_data == "all":
             fit_on = _collect(seed, args.episodes, balanced=args.balanced_sides)
             fit_on.extend(new)
         refit = fit_cloth_model(fit_on.Ys, fit_on.Us, latent_dim=POLICY_LATENT_DIM, seed=seed)
-        branch: dict[str, Any] = {}
-        if args.adapt_branch > 0:
-            branch = {"starts": branch_starts(refit, goal_directed.Ys, goal_directed.Us, goal_directed.goals, task)}
-        if args.adapt_mode == "continue":  # the refit's latent coordinates differ from the nominal model's
-            adapted, _ = train_latent_policy(refit, task, _policy_config(seed, args, iterations=100,
-                                                                         branch_fraction=args.adapt_branch),
-                                             policy=_copy(policy), **branch)
-        else:
-            adapted, _ = train_latent_policy(refit, task, _policy_config(seed, args, branch_fraction=args.adapt_branch),
-                                             **branch)
+        starts = goal_directed_starts(refit, new, n_oscillation, task) if args.adapt_branch > 0 else None
+        # continue: the nominal policy trained further (the refit's latent coordinates differ from the nominal model's)
+        further = args.adapt_mode == "continue"
+        adapted, _ = train_latent_policy(refit, task, _policy_config(seed, args, branch_fraction=args.adapt_branch,
+                                                                     **({"iterations": 100} if further else {})),
+                                         policy=_copy(policy) if further else None, starts=starts)
         after = _evaluate({"after": adapted}, refit, args, cloth=cloth)[0]
         out.append({"variant": name, "K": len(new.Us), "K_real_steps": new.n_steps,
                     "before": before["success"], "before_distance_m": before["final_distance_m"],

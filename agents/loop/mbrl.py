@@ -21,9 +21,9 @@ and logs per iteration the true-sim mean return, final distance, success rate, `
 true steps the models are fitted on: the initial and the collected episodes, and the evaluation
 episodes only with ``fit_on_evaluation=True``), ``all_true_steps`` (every true-sim step so far,
 evaluation included) and the model error. The evaluation episodes judge the agent; they are not
-fitted on by default: fitted on (``fit_on_evaluation=True``, the behaviour before it was an option), the policy's
-noise-free episodes on the same evaluation goals left models in which a fresh policy failed even
-inside the model (docs/agents.md, "The loop").
+fitted on by default: fitted on (``fit_on_evaluation=True``, the behaviour before it was an option),
+the policy's noise-free episodes on the same evaluation goals left models in which a fresh policy
+failed even inside the model (docs/agents.md, "The loop").
 
 Checkpoint: after every iteration the config, the log, the episodes, the model (and the policy of
 ``agent="policy"``) are written as ONE file, ``checkpoint.npz`` (one atomic write: an interrupted run leaves the previous iteration's
@@ -251,8 +251,7 @@ def run_mbrl(config: MBRLConfig, out_dir: str | Path, resume: bool = False,
                                noise_seed=seeding.collection_noise_seed(config.seed, it))
             data.extend(new)
             real_steps = data.n_steps  # the steps the models are fitted on
-            previous = log[-1].get("all_true_steps", log[-1]["real_steps"]) if log else steps_before
-            all_steps = previous + evaluation.n_steps + new.n_steps
+            all_steps = (log[-1]["all_true_steps"] if log else steps_before) + evaluation.n_steps + new.n_steps
             summary = evaluation.summary()
             log.append({
                 "iteration": it, "true_return": summary["return"], "final_distance": summary["final_distance"],
