@@ -44,7 +44,7 @@ from tqdm import tqdm
 
 from cloth_gym.controls import oscillation_controls, sample_oscillation_params
 from cloth_gym.sim import ClothConfig, ClothSim
-from cloth_gym.utils import atomic_open, field_overrides
+from cloth_gym.utils import atomic_open, cli_int, field_overrides
 
 EPISODE_STEPS = 100
 ENV_ID = "cloth_gym/ClothDynamics-v0"
@@ -229,15 +229,15 @@ def markdown_row(name: str, n_envs: int, result: tuple[float, float, int], raw: 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--steps", type=int, default=2000, help="control steps per row (default 2000)")
+    parser.add_argument("--steps", type=cli_int(1), default=2000, help="control steps per row (default 2000)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the oscillation parameters and env resets")
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                         help="a candidate cloth: override a ClothConfig field (repeatable; one candidate)")
     parser.add_argument("--candidate", action="append", default=[], metavar="'NAME=VALUE ...'",
                         help="another candidate cloth, its overrides separated by spaces (repeatable)")
-    parser.add_argument("--repeats", type=int, default=3,
+    parser.add_argument("--repeats", type=cli_int(1), default=3,
                         help="interleaved rounds of the cloth ratio table after a warm-up round (default 3)")
-    parser.add_argument("--ratio-steps", type=int, default=None,
+    parser.add_argument("--ratio-steps", type=cli_int(1), default=None,
                         help="control steps per cloth and round of the ratio table (default: --steps)")
     parser.add_argument("--ratios-only", action="store_true", help="print only the cloth ratio table")
     parser.add_argument("--out", default=None, metavar="PATH",
@@ -245,11 +245,7 @@ def main() -> None:
     args = parser.parse_args()
     if args.steps < EPISODE_STEPS:
         raise ValueError(f"--steps must be >= {EPISODE_STEPS}, got {args.steps}")
-    if args.repeats < 1:
-        raise ValueError(f"--repeats must be >= 1, got {args.repeats}")
     ratio_steps = args.steps if args.ratio_steps is None else args.ratio_steps
-    if ratio_steps < 1:
-        raise ValueError(f"--ratio-steps must be >= 1, got {ratio_steps}")
     cloths = {"raw cloth": ClothConfig(**RAW_CLOTH), "no drag (undamped)": ClothConfig(**UNDAMPED_CLOTH),
               "drag (default)": ClothConfig()}
     specs = ([args.set] if args.set else []) + [spec.split() for spec in args.candidate]

@@ -76,9 +76,10 @@ class ClothConfig:
     which only the other nodes move undamped: a small spring damping of 0.002 N·s/m stops
     them ringing (largest node speed 3 s after the hands stop 0.06–0.08 → 0.010 m/s) and
     changes the swing by < 4 %. ``air_drag = 0`` with ``damping_stiffness = 0.012`` is the
-    earlier undamped cloth, bit for bit. PyBullet's spring damping costs a quarter to a third
-    of the step rate; ``drag_nodes="alternating"`` with ``damping_stiffness=0`` damps those
-    modes instead by moving the proxies between the two sublattices (see ``drag_nodes``).
+    earlier undamped cloth, bit for bit. PyBullet's spring damping costs a sizeable share
+    of the step rate (docs/simulator.md); ``drag_nodes="alternating"`` with
+    ``damping_stiffness=0`` damps those modes instead by moving the proxies between the two
+    sublattices (see ``drag_nodes``).
 
     Attributes:
         n_side: nodes per side (``n_side**2`` nodes), >= 2.
