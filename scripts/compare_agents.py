@@ -5,7 +5,8 @@
   sim (budget ``--sac-steps``);
 - a final table on ``--goals`` seeded goals the loop never saw (evaluation seed ``--seed`` + 1000;
   mean ± 95 % CI, and every latent agent also inside its model on the same goals: the reality gap):
-  the loop's last agent, a ``LatentPolicy`` and PPO trained in the loop's CGPDM, SAC on the true sim,
+  the loop's last agent, the recipe's ``LatentPolicy`` (in a d = ``POLICY_LATENT_DIM`` CGPDM of the same
+  episodes) and PPO trained in the loop's CGPDM, SAC on the true sim,
   PPO in a PCALinear surrogate (same data, what the CGPDM buys), the scripted min-jerk move and a
   random policy.
 
@@ -39,7 +40,7 @@ from agents.loop.evaluation import (
     markdown_table,
     write_tables,
 )
-from agents.loop.mbrl import MBRLConfig, fit_cloth_model, load_checkpoint, mpc_agent, run_mbrl
+from agents.loop.mbrl import POLICY_LATENT_DIM, MBRLConfig, fit_cloth_model, load_checkpoint, mpc_agent, run_mbrl
 from agents.loop.rollouts import EpisodeBatch, run_episodes
 from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask
 from cloth_gym.utils import atomic_open
@@ -149,18 +150,21 @@ def main(argv: list[str] | None = None) -> list[dict]:
     pca_model = fit_cloth_model(data.Ys, data.Us, kind="pca", latent_dim=3)
     ppo_cgpdm = train_in_surrogate(cgpdm_model, task, "ppo", args.ppo_steps, n_envs=512, seed=args.seed)
     ppo_pca = train_in_surrogate(pca_model, task, "ppo", args.ppo_steps, n_envs=512, seed=args.seed)
-    latent, _ = train_latent_policy(cgpdm_model, task, LatentPolicyConfig(seed=args.seed))
+    # the recipe: a LatentPolicy in a d = POLICY_LATENT_DIM model of the same episodes
+    policy_model = fit_cloth_model(data.Ys, data.Us, kind="cgpdm", latent_dim=POLICY_LATENT_DIM, seed=args.seed)
+    latent, _ = train_latent_policy(policy_model, task, LatentPolicyConfig(seed=args.seed))
     steps = sum(len(U) for U in data.Us)  # real steps behind these models
     eval_seed = args.seed + HELD_OUT_SEED_OFFSET  # the loop evaluated on the first 10 goals of args.seed
     rows = evaluate_on_true_sim({
         f"model-based: CEM MPC in the CGPDM ({steps} real steps)": mpc_agent(cgpdm_model, task, args.n_samples,
                                                                               seed=args.seed),
-        f"LatentPolicy trained in the CGPDM ({steps} real steps)": latent,
         f"PPO in the CGPDM surrogate ({steps} real steps)": SB3Policy(ppo_cgpdm),
         "scripted min-jerk": SCRIPTED,
         "random": "random",
         f"SAC on the true sim ({args.sac_steps} real steps)": OnRawEnv(SB3Policy(sac_agent)),
     }, cgpdm_model, task, n_goals=args.goals, seed=eval_seed, in_surrogate=True)
+    rows += evaluate_on_true_sim({f"LatentPolicy trained in the CGPDM, d = {POLICY_LATENT_DIM} ({steps} real steps)": latent},
+                                 policy_model, task, n_goals=args.goals, seed=eval_seed, in_surrogate=True)
     rows += evaluate_on_true_sim({f"PPO in the PCALinear surrogate ({steps} real steps)": SB3Policy(ppo_pca)},
                                  pca_model, task, n_goals=args.goals, seed=eval_seed, in_surrogate=True)
     print("\n" + markdown_table(rows, task))
