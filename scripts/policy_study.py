@@ -52,7 +52,9 @@ VARIANTS = {"heavier": ("heavier (mass 0.45 kg, +50 %)", {"mass": 0.45}),
             "stiffer": ("stiffer (bending 300 N/m, ×1.5)", {"bending_stiffness": 300.0}),
             "less-drag": ("less air drag (5 s⁻¹, −33 %)", {"air_drag": 5.0}),
             "more-drag-12": ("more air drag (12 s⁻¹, ×1.6)", {"air_drag": 12.0}),
-            "more-drag-15": ("more air drag (15 s⁻¹, ×2)", {"air_drag": 15.0})}
+            "more-drag-15": ("more air drag (15 s⁻¹, ×2)", {"air_drag": 15.0}),
+            "half-drag": ("half the air drag (3.75 s⁻¹, ×0.5)", {"air_drag": 3.75}),
+            "smaller": ("smaller (side 0.8 m, −20 %)", {"side_length": 0.8})}
 """The cloths of ``--adapt``: key -> (name in the tables, :class:`cloth_gym.sim.ClothConfig` fields)."""
 RECIPE = f"LatentPolicy (d = {POLICY_LATENT_DIM}, per-step latent noise)"
 
