@@ -20,9 +20,10 @@ fits ``ClothModel`` s (CGPDM, held-edge frame) and trains in them:
 then evaluates every row on the same ``--goals`` seeded goals (never used in training) on the true
 sim AND inside the model (the reality gap), beside the CEM MPC in the same model, the scripted
 min-jerk move and a random policy. Rows give the mean over seeds and the per-seed values.
-``--curve`` adds success against real steps (fewer training episodes); ``--sb3`` SAC in the
+``--curve`` adds success against real steps (fewer training episodes); ``--sac-true`` model-free SAC on
+the true sim per training seed (its curve to ``--sac-true-steps``, its row on the same goals); ``--sb3`` SAC in the
 CGPDM surrogate and SAC/PPO in the PCALinear surrogate; ``--adapt`` the recipe's
-policy on other cloths (heavier, stiffer, less and more air drag) before and after K true episodes
+policy on other cloths (heavier, stiffer, less and more air drag, smaller) before and after K true episodes
 there (the model refitted on them; a fresh recipe policy, or with ``--adapt-mode continue`` the same
 policy trained further). Results are cached per (stage, seed) as JSON under ``--out-dir``.
 
@@ -84,6 +85,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--sb3", action="store_true",
                         help="SB3 agents in the surrogates: SAC in the CGPDM, SAC and PPO in the PCALinear model")
     parser.add_argument("--sac-steps", type=cli_int(1), default=200_000, help="SAC surrogate steps (--sb3)")
+    parser.add_argument("--sac-true", action="store_true",
+                        help="model-free SAC on the true sim, one run per training seed, judged on the same goals")
+    parser.add_argument("--sac-true-steps", type=cli_int(1), default=100_000, help="true-sim steps of --sac-true")
+    parser.add_argument("--sac-true-eval-every", type=cli_int(1), default=10_000,
+                        help="true-sim steps between the points of --sac-true's learning curve (10 of the goals)")
     parser.add_argument("--adapt-episodes", type=cli_int(1), default=8,
                         help="K/2: true episodes of each kind collected on the new cloth")
     parser.add_argument("--adapt-data", choices=["new", "all"], default="new",
@@ -328,7 +334,31 @@ def sb3_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
     return {"seed": seed, "real_steps": data.n_steps, "rows": rows}
 
 
-STAGES = {"main": main_stage, "curve": curve_stage, "adapt": adapt_stage, "sb3": sb3_stage}
+SAC_TRUE_HYPERPARAMETERS = {"batch_size": 256, "train_freq": 2}  # as docs/compare_agents.md's SAC
+SAC_CURVE_GOALS = 10
+
+
+def sac_true_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
+    """Model-free SAC on the true sim (seed ``seed``), its learning curve on the first
+    ``SAC_CURVE_GOALS`` evaluation goals (at most ``--goals``) and its row on all of them."""
+    from agents import SB3Policy
+    from agents.control.sb3 import train_on_true_sim
+    from agents.loop.evaluation import OnRawEnv
+
+    points: list[dict[str, Any]] = []
+
+    def on_curve(agent: Any, steps: int) -> None:
+        row = _evaluate({"curve": OnRawEnv(SB3Policy(agent))}, None, args, n_goals=min(SAC_CURVE_GOALS, args.goals))[0]
+        points.append({"real_steps": steps, "success": row["success"], "final_distance_m": row["final_distance_m"]})
+
+    agent, cpu = _timed(train_on_true_sim, _task(), "sac", args.sac_true_steps, seed=seed,
+                        eval_every=args.sac_true_eval_every, eval_fn=on_curve, **SAC_TRUE_HYPERPARAMETERS)
+    name = f"SAC on the true sim ({args.sac_true_steps} real steps)"
+    row = _evaluate({name: OnRawEnv(SB3Policy(agent))}, None, args)[0]
+    return {"seed": seed, "rows": [{**row, "train_cpu_s": cpu, "real_steps": args.sac_true_steps}], "points": points}
+
+
+STAGES = {"main": main_stage, "curve": curve_stage, "adapt": adapt_stage, "sb3": sb3_stage, "sac_true": sac_true_stage}
 
 
 def run_seed(seed: int, stages: list[str], args: argparse.Namespace) -> list[dict[str, Any]]:
@@ -411,7 +441,9 @@ def sac_row() -> dict[str, Any] | None:
     return None
 
 
-def plot_curve(curves: list[dict[str, Any]], path: Path) -> Path:
+def plot_curve(curves: list[dict[str, Any]], path: Path, sac_true: list[dict[str, Any]] | None = None) -> Path:
+    """The recipe's success against real steps (mean and min–max over seeds), beside SAC on the true sim
+    (``sac_true``: its runs of the same seeds; else docs/curves.json's one run) and the MPC loop."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -425,11 +457,18 @@ def plot_curve(curves: list[dict[str, Any]], path: Path) -> Path:
     others = REPO_ROOT / "docs" / "curves.json"  # written by scripts/compare_agents.py (one seed, 10 goals)
     if others.exists():
         curves_json = json.loads(others.read_text())
-        for key, style, color in (("SAC on the true sim", "s--", "C3"), ("model-based (CGPDM + CEM MPC)", "^:", "C2")):
+        keys = (("SAC on the true sim", "s--", "C3"),) * (sac_true is None) + (("model-based (CGPDM + CEM MPC)", "^:", "C2"),)
+        for key, style, color in keys:
             points = curves_json.get(key, [])
             if points:
                 ax.plot([p["real_steps"] for p in points], [p["success_rate"] for p in points], style, color=color,
                         label=f"{key} (docs/curves.json: one seed, 10 goals)")
+    if sac_true:
+        sac_steps = [p["real_steps"] for p in sac_true[0]["points"]]
+        sac_success = np.array([[p["success"] for p in run["points"]] for run in sac_true])
+        ax.plot(sac_steps, sac_success.mean(0), "s--", color="C3",
+                label=f"SAC on the true sim, mean of {len(sac_true)} seeds ({SAC_CURVE_GOALS} goals)")
+        ax.fill_between(sac_steps, sac_success.min(0), sac_success.max(0), color="C3", alpha=0.15)
     ax.set_xscale("log")
     ax.set_xlabel("real (true-sim) steps used for training")
     ax.set_ylabel("true-sim success rate")
@@ -461,7 +500,7 @@ def adapt_table(adapts: list[dict[str, Any]]) -> str:
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     args.out_dir.mkdir(parents=True, exist_ok=True)
-    stages = ["main"] + [stage for stage in ("curve", "adapt", "sb3") if getattr(args, stage)]
+    stages = ["main"] + [stage for stage in ("curve", "adapt", "sb3", "sac_true") if getattr(args, stage)]
     n = len(args.seeds)
     if args.workers > 1:
         with ProcessPoolExecutor(min(args.workers, n)) as pool:
@@ -469,8 +508,13 @@ def main(argv: list[str] | None = None) -> None:
     else:
         per_seed = [run_seed(seed, stages, args) for seed in args.seeds]
     by_stage = {stage: [results[i] for results in per_seed] for i, stage in enumerate(stages)}
-    md, rows = table(by_stage["main"], sac_row())
-    headline, _ = table(by_stage["main"], sac_row(), HEADLINE)
+    main_rows, sac = by_stage["main"], sac_row()
+    if "sac_true" in by_stage:  # SAC's own seeds on the same goals replace docs/compare_agents.csv's one run
+        main_rows = [{**r, "rows": r["rows"] + t["rows"]} for r, t in zip(main_rows, by_stage["sac_true"])]
+        sac = None
+    shown = HEADLINE + tuple(row["controller"] for t in by_stage.get("sac_true", [])[:1] for row in t["rows"])
+    md, rows = table(main_rows, sac)
+    headline, _ = table(main_rows, sac, shown)
     caption = (f"Deadline transport (`ClothDeadlineTransport-v1`), {args.goals} seeded goals never used in training "
               f"(evaluation seed {EVAL_SEED}), training seeds {args.seeds}; every agent in the same seed's model, "
               f"fitted on {by_stage['main'][0]['real_steps']} real steps ({args.episodes} oscillation + "
@@ -517,7 +561,7 @@ def main(argv: list[str] | None = None) -> None:
             writer.writeheader()
             writer.writerows(rows)
         if "curve" in by_stage:
-            plot_curve(by_stage["curve"], folder / "learning_curves.png")
+            plot_curve(by_stage["curve"], folder / "learning_curves.png", by_stage.get("sac_true"))
 
 
 if __name__ == "__main__":

@@ -78,7 +78,8 @@ def test_policy_study_tiny_run_counts_real_steps_and_reads_its_cache(tmp_path, c
     and a second run reads the cached stage instead of recomputing it."""
     study = load_script("policy_study")
     argv = ["--seeds", "0", "--goals", "1", "--episodes", "1", "--ppo-steps", "0", "--policy-iterations", "1",
-            "--no-ablations", "--sb3", "--sac-steps", "512", "--out-dir", str(tmp_path)]
+            "--no-ablations", "--sb3", "--sac-steps", "512", "--sac-true", "--sac-true-steps", "64",
+            "--sac-true-eval-every", "32", "--out-dir", str(tmp_path)]
     study.main(argv)
     cached = (tmp_path / "main_seed0.json").read_text()
     rows = {row["controller"]: row for row in __import__("json").loads(cached)["rows"]}
@@ -88,7 +89,12 @@ def test_policy_study_tiny_run_counts_real_steps_and_reads_its_cache(tmp_path, c
     sb3 = __import__("json").loads((tmp_path / "sb3_seed0.json").read_text())["rows"]
     assert [row["controller"] for row in sb3] == ["SAC in the CGPDM surrogate (512 steps)",
                                                   "SAC in the PCALinear surrogate (512 steps)"]
+    sac_true = __import__("json").loads((tmp_path / "sac_true_seed0.json").read_text())
+    assert [p["real_steps"] for p in sac_true["points"]] == [32, 64]
+    assert sac_true["rows"][0]["real_steps"] == 64
     first = capsys.readouterr().out
+    assert "| SAC on the true sim (64 real steps) | **" in first  # its own seeds' row, not docs/compare_agents.csv's
+    assert "docs/compare_agents.csv" not in first
     study.main(argv)
     assert capsys.readouterr().out == first and (tmp_path / "main_seed0.json").read_text() == cached
 
