@@ -122,10 +122,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     task = DeadlineTransportTask()
     start = time.perf_counter()
     if args.stage in ("all", "mbrl"):
-        # fit_on_evaluation=True: the loop of docs/compare_agents.md fitted on its evaluation episodes too
         config = MBRLConfig(iterations=args.iterations, initial_episodes=args.initial_episodes,
-                            eval_goals=args.curve_goals, n_samples=args.n_samples, seed=args.seed,
-                            fit_on_evaluation=True)
+                            eval_goals=args.curve_goals, n_samples=args.n_samples, seed=args.seed)
         run_mbrl(config, out / "mbrl", resume=True)
         print(f"model-based loop: {time.perf_counter() - start:.0f} s", flush=True)
     if args.stage in ("all", "sac"):
