@@ -13,7 +13,8 @@
     OMP_NUM_THREADS=1 python scripts/compare_agents.py --goals 50
     # or in stages: --stage mbrl & --stage sac in two processes, then --stage table
 
-Writes ``learning_curves.png``, ``compare_agents.md``/``.csv``, ``curves.json`` and the SAC agent's
+Writes ``learning_curves.png``, ``compare_agents.md``/``.csv``, ``curves.json`` (with ``--docs`` also into
+docs/, beside the loop's log as docs/mbrl_log.json) and the SAC agent's
 policy (``sac_true_sim.pt``: weights + JSON settings, :mod:`agents.control.policy_io`; reloaded without
 unpickling, unlike SB3's ``.zip``) under ``--out-dir``. ``--stage table`` reads the loop's state only
 from its verified checkpoint (:func:`agents.loop.mbrl.load_checkpoint`).
@@ -67,6 +68,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="run one stage (each is saved under --out-dir; 'mbrl' and 'sac' can run in parallel "
                              "processes, 'table' then reuses both)")
     parser.add_argument("--out-dir", type=Path, default=REPO_ROOT / "outputs" / "compare_agents")
+    parser.add_argument("--docs", action="store_true",
+                        help="the table stage also writes docs/compare_agents.md/.csv, docs/curves.json and "
+                             "docs/mbrl_log.json (the loop's log)")
     return parser.parse_args(argv)
 
 
@@ -167,6 +171,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
                                  pca_model, task, n_goals=args.goals, seed=eval_seed, in_surrogate=True)
     print("\n" + markdown_table(rows, task))
     write_tables(rows, task, out / "compare_agents")
+    if args.docs:
+        docs = REPO_ROOT / "docs"
+        write_tables(rows, task, docs / "compare_agents")
+        with atomic_open(docs / "curves.json", "w") as fh:
+            json.dump(curves, fh, indent=1)
+        with atomic_open(docs / "mbrl_log.json", "w") as fh:  # the loop's own export (config + log), as written
+            fh.write((out / "mbrl" / "log.json").read_text())
     print(f"total {time.perf_counter() - start:.0f} s; wrote {out}")
     return rows
 
