@@ -6,6 +6,7 @@ rate, real steps so far, model error on the new episodes), ``episodes.npz`` and 
 
     OMP_NUM_THREADS=1 python scripts/mbrl.py --iterations 3 --eval-goals 10
     OMP_NUM_THREADS=1 python scripts/mbrl.py --agent policy   # a policy trained in the model, no planning
+    OMP_NUM_THREADS=1 python scripts/mbrl.py --agent policy --cloth side_length=0.8   # on another cloth
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ import torch
 
 from agents.control.latent_policy import LatentPolicyConfig
 from agents.loop.mbrl import POLICY_LATENT_DIM, MBRLConfig, run_mbrl
+from cloth_gym.sim import ClothConfig
+from cloth_gym.utils import field_overrides
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
@@ -54,6 +57,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                              "goal-directed true episodes (MBPO-style branches; --agent policy)")
     parser.add_argument("--fit-on-evaluation", action="store_true",
                         help="also fit the models on the evaluation episodes (the behaviour before this option)")
+    parser.add_argument("--cloth", nargs="+", default=[], metavar="FIELD=VALUE",
+                        help="the true env's cloth: ClothConfig fields, e.g. --cloth side_length=0.8 air_drag=3.75")
     parser.add_argument("--seed", type=int, default=defaults.seed)
     parser.add_argument("--resume", action="store_true", help="continue from --out-dir's checkpoint")
     parser.add_argument("--out-dir", type=Path, default=REPO_ROOT / "outputs" / "mbrl")
@@ -71,7 +76,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
                         policy={"iterations": args.policy_iterations, "latent_noise": args.latent_noise,
                                 "branch_fraction": args.branch_fraction},
                         policy_refine_iterations=args.policy_refine_iterations,
-                        policy_warm_start=not args.fresh_policy, fit_on_evaluation=args.fit_on_evaluation)
+                        policy_warm_start=not args.fresh_policy, fit_on_evaluation=args.fit_on_evaluation,
+                        cloth=field_overrides(ClothConfig, args.cloth, "--cloth"))
     log = run_mbrl(config, args.out_dir, resume=args.resume)
     print("\n| iteration | real steps (fitted on) | all true steps | success rate | final distance (m) | final speed (m/s) | return | "
           "model error on new episodes (m) | filter recon. error (m) |\n|---|---|---|---|---|---|---|---|---|")

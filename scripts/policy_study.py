@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 
 from agents.loop.evaluation import HELD_OUT_SEED_OFFSET
-from agents.loop.mbrl import POLICY_LATENT_DIM
+from agents.loop.mbrl import POLICY_LATENT_DIM, MBRLConfig
 from cloth_gym.utils import atomic_open, cli_int
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -57,6 +57,8 @@ VARIANTS = {"heavier": ("heavier (mass 0.45 kg, +50 %)", {"mass": 0.45}),
             "half-drag": ("half the air drag (3.75 s⁻¹, ×0.5)", {"air_drag": 3.75}),
             "smaller": ("smaller (side 0.8 m, −20 %)", {"side_length": 0.8})}
 """The cloths of ``--adapt``: key -> (name in the tables, :class:`cloth_gym.sim.ClothConfig` fields)."""
+ADAPT_SEED_OFFSET = 500
+"""The new cloth's episodes (and its loop, ``--adapt-loop``) use seed + this: apart from the nominal ones."""
 RECIPE = f"LatentPolicy (d = {POLICY_LATENT_DIM}, per-step latent noise)"
 
 
@@ -102,6 +104,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--adapt-branch", type=float, default=0.0,
                         help="share of each training batch of the adapted policy started at the real states of the "
                              "goal-directed new episodes (0: none)")
+    parser.add_argument("--adapt-loop", type=cli_int(0), default=0,
+                        help="iterations of the model-based loop on the new cloth (agents.run_mbrl with the policy "
+                             "route, MBRLConfig.cloth; its first collection = the K episodes): the policy after its "
+                             "last iteration is judged. 0 (default): one refit on the K episodes (--adapt-data)")
     parser.add_argument("--adapt-mode", choices=["fresh", "continue"], default="fresh",
                         help="after the refit on the new cloth: a fresh recipe policy (default) or the nominal "
                              "policy trained 100 iterations further")
@@ -259,12 +265,19 @@ def adapt_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
     model = ClothModel.load(args.out_dir / f"seed{seed}_model.pt")  # written by main_stage
     policy = LatentPolicy.load(args.out_dir / f"seed{seed}_policy.pt")
     out = []
-    for name, cloth in (VARIANTS[key] for key in args.adapt_variants):
+    for key in args.adapt_variants:
+        name, cloth = VARIANTS[key]
         before = _evaluate({"before": policy}, model, args, cloth=cloth)[0]
+        if args.adapt_loop:
+            adapted, refit, fitted, all_steps = _adapt_loop(seed, key, cloth, args)
+            after = _evaluate({"after": adapted}, refit, args, cloth=cloth)[0]
+            out.append(_adapt_row(name, fitted, before, after, all_steps))
+            continue
         if args.adapt_source == "policy":  # as many episodes as the exploratory source, all goal-directed
-            new, n_oscillation = _policy_episodes(policy, model, seed + 500, 2 * args.adapt_episodes, cloth), 0
+            new, n_oscillation = _policy_episodes(policy, model, seed + ADAPT_SEED_OFFSET, 2 * args.adapt_episodes,
+                                                  cloth), 0
         else:
-            new = _collect(seed + 500, args.adapt_episodes, cloth, balanced=args.balanced_sides)
+            new = _collect(seed + ADAPT_SEED_OFFSET, args.adapt_episodes, cloth, balanced=args.balanced_sides)
             n_oscillation = args.adapt_episodes
         fit_on = new
         if args.adapt_data == "all":
@@ -278,11 +291,34 @@ def adapt_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
                                                                      **({"iterations": 100} if further else {})),
                                          policy=_copy(policy) if further else None, starts=starts)
         after = _evaluate({"after": adapted}, refit, args, cloth=cloth)[0]
-        out.append({"variant": name, "K": len(new.Us), "K_real_steps": new.n_steps,
-                    "before": before["success"], "before_distance_m": before["final_distance_m"],
-                    "before_speed_mps": before["final_speed_mps"], "after": after["success"],
-                    "after_distance_m": after["final_distance_m"], "after_speed_mps": after["final_speed_mps"]})
+        out.append(_adapt_row(name, new, before, after, new.n_steps))
     return {"seed": seed, "variants": out}
+
+
+def _adapt_row(name: str, fitted: Any, before: dict[str, Any], after: dict[str, Any], all_steps: int) -> dict[str, Any]:
+    return {"variant": name, "K": len(fitted.Us), "K_real_steps": fitted.n_steps, "all_true_steps": int(all_steps),
+            "before": before["success"], "before_distance_m": before["final_distance_m"],
+            "before_speed_mps": before["final_speed_mps"], "after": after["success"],
+            "after_distance_m": after["final_distance_m"], "after_speed_mps": after["final_speed_mps"],
+            "after_in_model": after.get("surrogate_success", float("nan"))}
+
+
+def _adapt_loop(seed: int, key: str, cloth: dict[str, float], args: argparse.Namespace) -> tuple[Any, Any, Any, int]:
+    """``--adapt-loop`` iterations of :func:`agents.run_mbrl` (policy route, d = POLICY_LATENT_DIM) on
+    ``cloth``, checkpointed under ``out_dir``: its last policy and model, the episodes that model was
+    fitted on, and every true step the loop took (its evaluations included)."""
+    from agents.loop.mbrl import MBRLConfig, checkpoint_policy, load_checkpoint, run_mbrl
+    from agents.loop.rollouts import EpisodeBatch
+
+    config = MBRLConfig(iterations=args.adapt_loop, initial_episodes=args.adapt_episodes, agent="policy",
+                        latent_dim=POLICY_LATENT_DIM, seed=seed + ADAPT_SEED_OFFSET, cloth=cloth,
+                        policy={} if args.policy_iterations is None else {"iterations": args.policy_iterations})
+    folder = args.out_dir / f"adapt_loop_{key}_seed{seed}"
+    run_mbrl(config, folder, resume=(folder / "checkpoint.npz").exists(), progress=False)
+    _, log, data, model = load_checkpoint(folder)
+    n_fit = log[-1]["n_fit_episodes"]
+    return checkpoint_policy(folder), model, EpisodeBatch(Ys=data.Ys[:n_fit], Us=data.Us[:n_fit]), \
+        log[-1]["all_true_steps"]
 
 
 def _policy_episodes(policy: Any, model: Any, seed: int, n: int, cloth: dict[str, float]) -> Any:
@@ -484,14 +520,18 @@ def plot_curve(curves: list[dict[str, Any]], path: Path, sac_true: list[dict[str
 
 
 def adapt_table(adapts: list[dict[str, Any]]) -> str:
-    lines = ["| cloth | K true episodes (real steps) | success before, mean (per seed) | after | "
-             "final speed before → after (m/s) |", "|---|---|---|---|---|"]
+    lines = ["| cloth | K true episodes fitted on (real steps) | all true steps on the new cloth | "
+             "success before, mean (per seed) | after | after, in its model | final speed before → after (m/s) |",
+             "|---|---|---|---|---|---|---|"]
     for i, variant in enumerate(adapts[0]["variants"]):
         runs = [a["variants"][i] for a in adapts]
         before, after = np.array([r["before"] for r in runs]), np.array([r["after"] for r in runs])
-        lines.append(f"| {variant['variant']} | {variant['K']} ({variant['K_real_steps']}) | {before.mean():.2f} "
-                     f"({' / '.join(f'{v:.2f}' for v in before)}) | {after.mean():.2f} "
-                     f"({' / '.join(f'{v:.2f}' for v in after)}) | "
+        steps = " / ".join(sorted({f"{r['K']} ({r['K_real_steps']})" for r in runs}))
+        all_steps = " / ".join(sorted({str(r.get("all_true_steps", r["K_real_steps"])) for r in runs}))
+        in_model = np.mean([r.get("after_in_model", np.nan) for r in runs])
+        lines.append(f"| {variant['variant']} | {steps} | {all_steps} | {before.mean():.2f} "
+                     f"({' / '.join(f'{v:.2f}' for v in before)}) | **{after.mean():.2f}** "
+                     f"({' / '.join(f'{v:.2f}' for v in after)}) | {'–' if np.isnan(in_model) else f'{in_model:.2f}'} | "
                      f"{np.mean([r['before_speed_mps'] for r in runs]):.3f} → "
                      f"{np.mean([r['after_speed_mps'] for r in runs]):.3f} |")
     return "\n".join(lines) + "\n"
@@ -533,7 +573,17 @@ def main(argv: list[str] | None = None) -> None:
             report.append(f"| {point['real_steps']} | " + " | ".join(f"{v:.2f}" for v in values)
                           + f" | {np.mean(values):.2f} |")
         report.append("")
-    if "adapt" in by_stage:
+    if "adapt" in by_stage and args.adapt_loop:
+        report += ["\n## Adaptation to another cloth\n",
+                   "The recipe's policy trained on the default cloth, on a cloth its model was not fitted on, before "
+                   f"and after {args.adapt_loop} iterations of the model-based loop there (`agents.run_mbrl`, policy "
+                   f"route, d = {POLICY_LATENT_DIM}, `MBRLConfig.cloth`): {args.adapt_episodes} oscillation-law and "
+                   f"{args.adapt_episodes} noisy min-jerk episodes, a refit and a fresh recipe policy, then per "
+                   f"iteration {MBRLConfig.episodes_per_iter} noisy episodes of the current policy, a refit on all of "
+                   "them and the same policy trained further. K counts the episodes the last model was fitted on; all "
+                   f"true steps add the loop's {MBRLConfig.eval_goals}-goal evaluations (not fitted on) and its last "
+                   "collection:\n", adapt_table(by_stage["adapt"])]
+    elif "adapt" in by_stage:
         report += ["\n## Adaptation to another cloth\n",
                    "The recipe's policy trained on the default cloth, on a cloth its model was not "
                    "fitted on, before and after K true episodes there ("

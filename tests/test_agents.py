@@ -11,7 +11,7 @@ import pytest
 from agents.control.baselines import MinJerkController, RandomPolicy, min_jerk_positions
 from agents.control.sb3 import SB3Policy, train_in_surrogate
 from agents.control.wrappers import LatentObservationWrapper
-from agents.loop.mbrl import MBRLConfig, run_mbrl
+from agents.loop.mbrl import MBRLConfig, load_checkpoint, run_mbrl
 from agents.loop.rollouts import OpenLoop, run_episodes
 from cloth_gym import ClothDeadlineTransportEnv
 from tests.agents_models import TASK, tiny_model
@@ -107,3 +107,18 @@ def test_mbrl_loop_logs_checkpoints_and_resumes(tmp_path):
     assert log[1]["real_steps"] > log[0]["real_steps"]
     assert np.isfinite(log[1]["model_error_new_episodes"])
     assert json.loads((tmp_path / "log.json").read_text())["log"] == log
+
+
+def test_mbrl_loop_runs_on_the_configured_cloth_and_refuses_a_bad_one(tmp_path):
+    """``MBRLConfig.cloth`` sets the true env's cloth (a 0.8 m cloth's top edge is 0.8 m wide in every
+    stored episode); an unknown field or an out-of-range value is refused before any real step."""
+    for bad, match in (({"sidelength": 0.8}, "ClothConfig fields"), ({"mass": -1.0}, "mass must be")):
+        with pytest.raises(ValueError, match=match):
+            MBRLConfig(cloth=bad)
+    config = MBRLConfig(iterations=1, initial_episodes=1, episodes_per_iter=1, eval_goals=1, max_iter=5,
+                        n_samples=8, n_iters=1, task={"deadline_steps": 4}, cloth={"side_length": 0.8})
+    run_mbrl(config, tmp_path, progress=False)
+    _, _, data, _ = load_checkpoint(tmp_path)
+    for Y in data.Ys:
+        corners = Y[0].reshape(-1, 3)[[56, 63]]  # the two held corners of the 8 x 8 mesh at t = 0
+        assert np.linalg.norm(corners[0] - corners[1]) == pytest.approx(0.8, abs=0.02)

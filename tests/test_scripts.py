@@ -112,3 +112,27 @@ def test_policy_study_tiny_adaptation_from_the_policys_own_episodes(tmp_path):
     assert [v["variant"] for v in variants] == [study.VARIANTS["heavier"][0]]
     assert variants[0]["K"] == 2 and variants[0]["K_real_steps"] == 2 * 20
     assert 0.0 <= variants[0]["after"] <= 1.0
+
+
+def test_policy_study_tiny_adaptation_through_the_loop_on_the_new_cloth(tmp_path):
+    """``--adapt-loop``: the model-based loop runs on the new cloth (its checkpoint's episodes are that
+    cloth's), K counts the episodes its last model was fitted on, and the loop's evaluations are in the
+    true steps."""
+    study = load_script("policy_study")
+    argv = ["--seeds", "0", "--goals", "1", "--episodes", "1", "--ppo-steps", "0", "--policy-iterations", "1",
+            "--no-ablations", "--branch-fraction", "0", "--adapt", "--adapt-variants", "smaller",
+            "--adapt-episodes", "1", "--adapt-loop", "2", "--out-dir", str(tmp_path)]
+    study.main(argv)
+    variant = __import__("json").loads((tmp_path / "adapt_seed0.json").read_text())["variants"][0]
+    assert variant["variant"] == study.VARIANTS["smaller"][0]
+    per_iter, evals = study.MBRLConfig.episodes_per_iter, study.MBRLConfig.eval_goals
+    assert variant["K"] == 2 + per_iter and variant["K_real_steps"] == 20 * variant["K"]
+    assert variant["all_true_steps"] == 20 * (2 + 2 * per_iter + 2 * evals)
+    import numpy as np
+
+    from agents.loop.mbrl import load_checkpoint
+
+    config, _, data, _ = load_checkpoint(tmp_path / "adapt_loop_smaller_seed0")
+    assert config["cloth"] == {"side_length": 0.8} and config["seed"] == study.ADAPT_SEED_OFFSET
+    corners = data.Ys[0][0].reshape(-1, 3)[[56, 63]]
+    assert abs(float(np.linalg.norm(corners[0] - corners[1])) - 0.8) < 0.02

@@ -61,6 +61,7 @@ from agents.loop.rollouts import EpisodeBatch, OpenLoop, collect_oscillation_epi
 from agents.model.presets import fit_cloth_model as fit_cloth_model  # re-exported: scripts import it from here
 from agents.model.presets import make_inner_model as make_inner_model
 from cloth_gym.envs import ClothDeadlineTransportEnv
+from cloth_gym.sim import ClothConfig
 from cloth_gym.tasks import DeadlineTransportTask, mean_node_distance
 from cloth_gym.utils import as_real_array, atomic_open, show_progress
 
@@ -157,6 +158,7 @@ class MBRLConfig:
     policy_refine_iterations: int = 100  # training iterations per refit after the first
     policy_warm_start: bool = True  # False: a fresh policy in every refit (policy["iterations"] each)
     fit_on_evaluation: bool = False  # True: the evaluation episodes are fitted on too (and counted in real_steps)
+    cloth: dict[str, Any] = dataclasses.field(default_factory=dict)  # ClothConfig fields of the true env (default cloth)
 
     def __post_init__(self) -> None:
         if self.agent not in AGENTS:
@@ -167,6 +169,12 @@ class MBRLConfig:
         if "seed" in self.policy:
             raise ValueError("policy must not set 'seed': the policy's seeds derive from MBRLConfig.seed")
         LatentPolicyConfig(**self.policy)  # refuse bad policy settings before any real step
+        if not isinstance(self.cloth, dict):
+            raise ValueError(f"cloth must be a dict of ClothConfig fields, got {self.cloth!r}")
+        try:
+            ClothConfig(**self.cloth)  # and a cloth that cannot be simulated
+        except TypeError as error:  # an unknown field
+            raise ValueError(f"cloth: {error}; its keys must be ClothConfig fields") from None
         if isinstance(self.policy_refine_iterations, bool) or not isinstance(self.policy_refine_iterations, int) \
                 or self.policy_refine_iterations < 0:
             raise ValueError(f"policy_refine_iterations must be an integer >= 0, got {self.policy_refine_iterations!r}")
@@ -207,7 +215,7 @@ def run_mbrl(config: MBRLConfig, out_dir: str | Path, resume: bool = False,
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     task = DeadlineTransportTask(**config.task)
-    env = ClothDeadlineTransportEnv(task=task)
+    env = ClothDeadlineTransportEnv(task=task, config=ClothConfig(**config.cloth))
     policy: LatentPolicy | None = None
 
     def build_agent(model: Any, iteration: int, data: EpisodeBatch) -> Any:
