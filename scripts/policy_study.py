@@ -451,7 +451,8 @@ def table(results: list[dict[str, Any]], sac: dict[str, Any] | None, only: tuple
                     "final_distance_m": dist, "final_speed_mps": speed, "surrogate_success": s_success,
                     "surrogate_final_speed_mps": s_speed, "real_steps": steps, "train_cpu_s": cpu})
     if sac is not None:
-        lines.append(f"| SAC on the true sim (docs/compare_agents.csv, one seed, its own 50 goals) | "
+        lines.append(f"| SAC on the true sim (docs/compare_agents.csv: one run, the first {sac['episodes']} goals of "
+                     f"evaluation seed {EVAL_SEED}) | "
                      f"{float(sac['success']):.2f} | – | {float(sac['final_distance_m']):.3f} | "
                      f"{float(sac['final_speed_mps']):.3f} | – | {sac['real_steps']} | – |")
     return "\n".join(lines) + "\n", out
