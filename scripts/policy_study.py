@@ -521,7 +521,7 @@ def plot_curve(curves: list[dict[str, Any]], path: Path, sac_true: list[dict[str
 
 
 def adapt_table(adapts: list[dict[str, Any]]) -> str:
-    lines = ["| cloth | K true episodes fitted on (real steps) | all true steps on the new cloth | "
+    lines = ["| cloth | K new-cloth episodes fitted on (real steps) | all true steps on the new cloth | "
              "success before, mean (per seed) | after | after, in its model | final speed before → after (m/s) |",
              "|---|---|---|---|---|---|---|"]
     for i, variant in enumerate(adapts[0]["variants"]):
