@@ -269,9 +269,10 @@ def adapt_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
         name, cloth = VARIANTS[key]
         before = _evaluate({"before": policy}, model, args, cloth=cloth)[0]
         if args.adapt_loop:
-            adapted, refit, fitted, all_steps = _adapt_loop(seed, key, cloth, args)
+            adapted, refit, fitted, log = _adapt_loop(seed, key, cloth, args)
             after = _evaluate({"after": adapted}, refit, args, cloth=cloth)[0]
-            out.append(_adapt_row(name, fitted, before, after, all_steps))
+            out.append({**_adapt_row(name, fitted, before, after, log[-1]["all_true_steps"]),
+                        "loop_success": [row["success_rate"] for row in log]})
             continue
         if args.adapt_source == "policy":  # as many episodes as the exploratory source, all goal-directed
             new, n_oscillation = _policy_episodes(policy, model, seed + ADAPT_SEED_OFFSET, 2 * args.adapt_episodes,
@@ -303,10 +304,11 @@ def _adapt_row(name: str, fitted: Any, before: dict[str, Any], after: dict[str, 
             "after_in_model": after.get("surrogate_success", float("nan"))}
 
 
-def _adapt_loop(seed: int, key: str, cloth: dict[str, float], args: argparse.Namespace) -> tuple[Any, Any, Any, int]:
+def _adapt_loop(seed: int, key: str, cloth: dict[str, float], args: argparse.Namespace
+                ) -> tuple[Any, Any, Any, list[dict[str, Any]]]:
     """``--adapt-loop`` iterations of :func:`agents.run_mbrl` (policy route, d = POLICY_LATENT_DIM) on
     ``cloth``, checkpointed under ``out_dir``: its last policy and model, the episodes that model was
-    fitted on, and every true step the loop took (its evaluations included)."""
+    fitted on, and the loop's log."""
     from agents.loop.mbrl import MBRLConfig, checkpoint_policy, load_checkpoint, run_mbrl
     from agents.loop.rollouts import EpisodeBatch
 
@@ -317,8 +319,7 @@ def _adapt_loop(seed: int, key: str, cloth: dict[str, float], args: argparse.Nam
     run_mbrl(config, folder, resume=(folder / "checkpoint.npz").exists(), progress=False)
     _, log, data, model = load_checkpoint(folder)
     n_fit = log[-1]["n_fit_episodes"]
-    return checkpoint_policy(folder), model, EpisodeBatch(Ys=data.Ys[:n_fit], Us=data.Us[:n_fit]), \
-        log[-1]["all_true_steps"]
+    return checkpoint_policy(folder), model, EpisodeBatch(Ys=data.Ys[:n_fit], Us=data.Us[:n_fit]), log
 
 
 def _policy_episodes(policy: Any, model: Any, seed: int, n: int, cloth: dict[str, float]) -> Any:
@@ -521,20 +522,25 @@ def plot_curve(curves: list[dict[str, Any]], path: Path, sac_true: list[dict[str
 
 
 def adapt_table(adapts: list[dict[str, Any]]) -> str:
+    """The adaptation rows; with ``--adapt-loop``, a last column of the loop's own success on its
+    evaluation goals per iteration (per seed, seeds apart by ·)."""
+    looped = "loop_success" in adapts[0]["variants"][0]
     lines = ["| cloth | K new-cloth episodes fitted on (real steps) | all true steps on the new cloth | "
-             "success before, mean (per seed) | after | after, in its model | final speed before → after (m/s) |",
-             "|---|---|---|---|---|---|---|"]
+             "success before, mean (per seed) | after | after, in its model | final speed before → after (m/s) |"
+             + (f" the loop's success on its {MBRLConfig.eval_goals} goals by iteration |" if looped else ""),
+             "|---|---|---|---|---|---|---|" + ("---|" if looped else "")]
     for i, variant in enumerate(adapts[0]["variants"]):
         runs = [a["variants"][i] for a in adapts]
         before, after = np.array([r["before"] for r in runs]), np.array([r["after"] for r in runs])
         steps = " / ".join(sorted({f"{r['K']} ({r['K_real_steps']})" for r in runs}))
         all_steps = " / ".join(sorted({str(r.get("all_true_steps", r["K_real_steps"])) for r in runs}))
         in_model = np.mean([r.get("after_in_model", np.nan) for r in runs])
+        loop = " · ".join(" / ".join(f"{v:.1f}" for v in r["loop_success"]) for r in runs if "loop_success" in r)
         lines.append(f"| {variant['variant']} | {steps} | {all_steps} | {before.mean():.2f} "
                      f"({' / '.join(f'{v:.2f}' for v in before)}) | **{after.mean():.2f}** "
                      f"({' / '.join(f'{v:.2f}' for v in after)}) | {'–' if np.isnan(in_model) else f'{in_model:.2f}'} | "
                      f"{np.mean([r['before_speed_mps'] for r in runs]):.3f} → "
-                     f"{np.mean([r['after_speed_mps'] for r in runs]):.3f} |")
+                     f"{np.mean([r['after_speed_mps'] for r in runs]):.3f} |" + (f" {loop} |" if looped else ""))
     return "\n".join(lines) + "\n"
 
 

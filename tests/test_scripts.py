@@ -128,6 +128,7 @@ def test_policy_study_tiny_adaptation_through_the_loop_on_the_new_cloth(tmp_path
     per_iter, evals = study.MBRLConfig.episodes_per_iter, study.MBRLConfig.eval_goals
     assert variant["K"] == 2 + per_iter and variant["K_real_steps"] == 20 * variant["K"]
     assert variant["all_true_steps"] == 20 * (2 + 2 * per_iter + 2 * evals)
+    assert len(variant["loop_success"]) == 2  # the loop's own evaluation, per iteration
     import numpy as np
 
     from agents.loop.mbrl import load_checkpoint
