@@ -210,7 +210,9 @@ COLLECTION_ARGUMENTS = {
     "n_trajectories": st.one_of(junk_no_huge_ints, st.integers(max_value=0), st.floats(0.5, 3.5)),
     "seed": st.one_of(junk_no_huge_ints, st.integers(max_value=-1), st.floats(0.5, 3.5)),
     "n_steps": st.one_of(junk_no_huge_ints, st.integers(max_value=0), st.floats(0.5, 3.5)),
-    "amplitude": st.one_of(junk_scalars, st.floats(max_value=0.0)),
+    # not junk_scalars: its huge_ints include small positive ints, which are valid amplitudes
+    "amplitude": st.one_of(junk_no_huge_ints, st.integers(min_value=2**1024), st.integers(max_value=0),
+                           st.floats(max_value=0.0)),
     "frequency_range": st.one_of(bad_vector(2), st.tuples(st.floats(1, 2), st.floats(0.01, 0.99))),
     "config": st.one_of(st.text(max_size=3), st.dictionaries(st.text(max_size=3), st.floats(), max_size=2), st.integers()),
     "workers": st.one_of(st.integers(max_value=0), st.floats(0.5, 3.5), st.text(max_size=2)),
