@@ -309,14 +309,14 @@ def _adapt_loop(seed: int, key: str, cloth: dict[str, float], args: argparse.Nam
     """``--adapt-loop`` iterations of :func:`agents.run_mbrl` (policy route, d = POLICY_LATENT_DIM) on
     ``cloth``, checkpointed under ``out_dir``: its last policy and model, the episodes that model was
     fitted on, and the loop's log."""
-    from agents.loop.mbrl import MBRLConfig, checkpoint_policy, load_checkpoint, run_mbrl
+    from agents.loop.mbrl import CHECKPOINT, checkpoint_policy, load_checkpoint, run_mbrl
     from agents.loop.rollouts import EpisodeBatch
 
     config = MBRLConfig(iterations=args.adapt_loop, initial_episodes=args.adapt_episodes, agent="policy",
                         latent_dim=POLICY_LATENT_DIM, seed=seed + ADAPT_SEED_OFFSET, cloth=cloth,
                         policy={} if args.policy_iterations is None else {"iterations": args.policy_iterations})
     folder = args.out_dir / f"adapt_loop_{key}_seed{seed}"
-    run_mbrl(config, folder, resume=(folder / "checkpoint.npz").exists(), progress=False)
+    run_mbrl(config, folder, resume=(folder / CHECKPOINT).exists(), progress=False)
     _, log, data, model = load_checkpoint(folder)
     n_fit = log[-1]["n_fit_episodes"]
     return checkpoint_policy(folder), model, EpisodeBatch(Ys=data.Ys[:n_fit], Us=data.Us[:n_fit]), log
@@ -383,16 +383,18 @@ def sac_true_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
     from agents.loop.evaluation import OnRawEnv
 
     points: list[dict[str, Any]] = []
+    curve_goals = min(SAC_CURVE_GOALS, args.goals)
 
     def on_curve(agent: Any, steps: int) -> None:
-        row = _evaluate({"curve": OnRawEnv(SB3Policy(agent))}, None, args, n_goals=min(SAC_CURVE_GOALS, args.goals))[0]
+        row = _evaluate({"curve": OnRawEnv(SB3Policy(agent))}, None, args, n_goals=curve_goals)[0]
         points.append({"real_steps": steps, "success": row["success"], "final_distance_m": row["final_distance_m"]})
 
     agent, cpu = _timed(train_on_true_sim, _task(), "sac", args.sac_true_steps, seed=seed,
                         eval_every=args.sac_true_eval_every, eval_fn=on_curve, **SAC_TRUE_HYPERPARAMETERS)
     name = f"SAC on the true sim ({args.sac_true_steps} real steps)"
     row = _evaluate({name: OnRawEnv(SB3Policy(agent))}, None, args)[0]
-    return {"seed": seed, "rows": [{**row, "train_cpu_s": cpu, "real_steps": args.sac_true_steps}], "points": points}
+    return {"seed": seed, "rows": [{**row, "train_cpu_s": cpu, "real_steps": args.sac_true_steps}], "points": points,
+            "curve_goals": curve_goals}
 
 
 STAGES = {"main": main_stage, "curve": curve_stage, "adapt": adapt_stage, "sb3": sb3_stage, "sac_true": sac_true_stage}
@@ -495,7 +497,9 @@ def plot_curve(curves: list[dict[str, Any]], path: Path, sac_true: list[dict[str
     others = REPO_ROOT / "docs" / "curves.json"  # written by scripts/compare_agents.py (one seed, 10 goals)
     if others.exists():
         curves_json = json.loads(others.read_text())
-        keys = (("SAC on the true sim", "s--", "C3"),) * (sac_true is None) + (("model-based (CGPDM + CEM MPC)", "^:", "C2"),)
+        keys = [("model-based (CGPDM + CEM MPC)", "^:", "C2")]
+        if sac_true is None:  # else SAC's own runs below
+            keys.insert(0, ("SAC on the true sim", "s--", "C3"))
         for key, style, color in keys:
             points = curves_json.get(key, [])
             if points:
@@ -505,7 +509,8 @@ def plot_curve(curves: list[dict[str, Any]], path: Path, sac_true: list[dict[str
         sac_steps = [p["real_steps"] for p in sac_true[0]["points"]]
         sac_success = np.array([[p["success"] for p in run["points"]] for run in sac_true])
         ax.plot(sac_steps, sac_success.mean(0), "s--", color="C3",
-                label=f"SAC on the true sim, mean of {len(sac_true)} seeds ({SAC_CURVE_GOALS} goals)")
+                label=f"SAC on the true sim, mean of {len(sac_true)} seeds "
+                      f"({sac_true[0].get('curve_goals', SAC_CURVE_GOALS)} goals)")  # stages cached before the key: 10
         ax.fill_between(sac_steps, sac_success.min(0), sac_success.max(0), color="C3", alpha=0.15)
     ax.set_xscale("log")
     ax.set_xlabel("real (true-sim) steps used for training")

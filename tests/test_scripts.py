@@ -91,7 +91,7 @@ def test_policy_study_tiny_run_counts_real_steps_and_reads_its_cache(tmp_path, c
                                                   "SAC in the PCALinear surrogate (512 steps)"]
     sac_true = __import__("json").loads((tmp_path / "sac_true_seed0.json").read_text())
     assert [p["real_steps"] for p in sac_true["points"]] == [32, 64]
-    assert sac_true["rows"][0]["real_steps"] == 64
+    assert sac_true["rows"][0]["real_steps"] == 64 and sac_true["curve_goals"] == 1  # at most --goals
     first = capsys.readouterr().out
     assert "| SAC on the true sim (64 real steps) | **" in first  # its own seeds' row, not docs/compare_agents.csv's
     assert "docs/compare_agents.csv" not in first
