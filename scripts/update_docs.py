@@ -14,6 +14,7 @@ copies those files into the pages, so a page never holds a number typed by hand.
 
     python scripts/update_docs.py            # rewrite every stale block (atomic per file)
     python scripts/update_docs.py --check    # list stale blocks, exit 1 if any (tests/test_docs.py)
+    python scripts/update_docs.py --commands # every command behind a block, once, with what it fills
 """
 
 from __future__ import annotations
@@ -150,6 +151,16 @@ def stale_blocks(root: Path = REPO_ROOT) -> list[Block]:
     return [block for page in pages(root) for block in updated_text(page, root)[1]]
 
 
+def block_commands(root: Path = REPO_ROOT) -> dict[str, list[str]]:
+    """Each distinct ``by:`` command of every page, in page order -> the blocks it fills (labels)."""
+    commands: dict[str, list[str]] = {}
+    for page in pages(root):
+        for block in find_blocks(page):
+            if block.command:
+                commands.setdefault(block.command, []).append(block.label)
+    return commands
+
+
 def write_atomic(path: Path, text: str) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text(text, encoding="utf-8")
@@ -160,7 +171,13 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--check", action="store_true", help="only list stale blocks; exit 1 if any")
     parser.add_argument("--root", type=Path, default=REPO_ROOT, help="repository root (default: this checkout)")
+    parser.add_argument("--commands", action="store_true",
+                        help="print each command that writes a block's source, once, with the blocks it fills")
     args = parser.parse_args(argv)
+    if args.commands:
+        for command, labels in block_commands(args.root).items():
+            print(f"{command}\n    fills: {'; '.join(labels)}")
+        return 0
     stale = []
     for page in pages(args.root):
         text, changed = updated_text(page, args.root)

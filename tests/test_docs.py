@@ -135,6 +135,16 @@ def test_update_docs_fills_md_sections_and_csv_tables_and_check_reports_stale(tm
     assert [b.source for b in update_docs.stale_blocks(root)] == ["docs/t.csv"]
 
 
+def test_update_docs_commands_lists_each_command_once_with_every_block_it_fills(tmp_path, capsys):
+    page = ("<!-- generated: docs/a.md; by: python a.py -->\n<!-- end generated -->\n"
+            "<!-- generated: docs/b.md -->\n<!-- end generated -->\n"
+            "<!-- generated: docs/a.md#S; by: python a.py -->\n<!-- end generated -->\n")
+    root = _repo(tmp_path, page, {"docs/a.md": "## S\n1\n", "docs/b.md": "2\n"})
+    assert update_docs.main(["--commands", "--root", str(root)]) == 0
+    assert capsys.readouterr().out == ("python a.py\n    fills: README.md:1 <- docs/a.md; README.md:5 <- docs/a.md#S\n")
+    assert (root / "README.md").read_text(encoding="utf-8") == page  # listing rewrites nothing
+
+
 @pytest.mark.parametrize("page, message", [
     ("<!-- generated: docs/a.md -->\nx\n", "not closed"),
     ("x\n<!-- end generated -->\n", "without a start marker"),
