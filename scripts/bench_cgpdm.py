@@ -284,6 +284,8 @@ def main() -> None:
         return
     from tqdm.auto import tqdm
 
+    from cloth_gym.utils import show_progress
+
     cases = [f"fit:{P}" for P in args.sizes]
     if ROLLOUT_MODEL_P not in args.sizes:
         cases.insert(0, f"fit:{ROLLOUT_MODEL_P}")
@@ -292,7 +294,7 @@ def main() -> None:
         workdir = Path(tmp)
         source = write_data(args, workdir)
         results = {}
-        for case in tqdm(cases, desc="benchmark cases", unit="case"):
+        for case in tqdm(cases, desc="benchmark cases", unit="case", disable=not show_progress(True)):
             results[case] = spawn(args, case, workdir)
     fits = [results[f"fit:{P}"] for P in args.sizes]
     rollouts = [results[f"rollout:{B}"] for B in args.batch_sizes]

@@ -44,7 +44,7 @@ from tqdm import tqdm
 
 from cloth_gym.controls import oscillation_controls, sample_oscillation_params
 from cloth_gym.sim import ClothConfig, ClothSim
-from cloth_gym.utils import atomic_open, cli_int, field_overrides
+from cloth_gym.utils import atomic_open, cli_int, field_overrides, show_progress
 
 EPISODE_STEPS = 100
 ENV_ID = "cloth_gym/ClothDynamics-v0"
@@ -73,7 +73,7 @@ def raw_stepper(sim: ClothSim, n_steps: int, controls: np.ndarray, progress: boo
 
     def run() -> int:
         ee = sim.ee_position
-        for t in tqdm(range(n_steps), desc="raw pybullet", leave=False, disable=not progress):
+        for t in tqdm(range(n_steps), desc="raw pybullet", leave=False, disable=not show_progress(progress)):
             delta = np.array([0.0, *controls[t % EPISODE_STEPS]])
             for i in range(1, substeps + 1):
                 point = ee + delta * (i / substeps)
@@ -105,7 +105,7 @@ def cloth_ratios(configs: dict[str, ClothConfig], n_steps: int, controls: np.nda
     sims = {label: ClothSim(config) for label, config in configs.items()}
     best = {label: {"raw": float("inf"), "sim": float("inf")} for label in configs}
     try:
-        for round_ in tqdm(range(repeats + 1), desc="interleaved rounds", leave=False):
+        for round_ in tqdm(range(repeats + 1), desc="interleaved rounds", leave=False, disable=not show_progress(True)):
             for label, sim in sims.items():
                 for kind in ("raw", "sim"):
                     sim.reset()
@@ -150,7 +150,7 @@ def bench_sim(n_steps: int, controls: np.ndarray, config: ClothConfig) -> tuple[
     sim = ClothSim(config)
 
     def run() -> int:
-        for t in tqdm(range(n_steps), desc="ClothSim", leave=False):
+        for t in tqdm(range(n_steps), desc="ClothSim", leave=False, disable=not show_progress(True)):
             if t % EPISODE_STEPS == 0:
                 sim.reset()
             sim.step(np.array([0.0, *controls[t % EPISODE_STEPS]]))
@@ -180,7 +180,7 @@ def bench_env(n_steps: int, controls: np.ndarray, seed: int, config: ClothConfig
     env.reset(seed=seed)
 
     def run() -> int:
-        for t in tqdm(range(n_steps), desc="gym env", leave=False):
+        for t in tqdm(range(n_steps), desc="gym env", leave=False, disable=not show_progress(True)):
             _, _, terminated, truncated, _ = env.step(controls[t % EPISODE_STEPS].astype(np.float32))
             if terminated or truncated:
                 env.reset()
@@ -203,7 +203,7 @@ def bench_vector(kind: str, n_envs: int, n_steps: int, controls: np.ndarray, see
     n_vector_steps = max(1, n_steps // n_envs)
 
     def run() -> int:
-        for t in tqdm(range(n_vector_steps), desc=f"{kind} x{n_envs}", leave=False):
+        for t in tqdm(range(n_vector_steps), desc=f"{kind} x{n_envs}", leave=False, disable=not show_progress(True)):
             action = np.repeat(controls[t % EPISODE_STEPS][None].astype(np.float32), n_envs, axis=0)
             envs.step(action)  # autoreset: truncated envs restart on their next step
         return n_vector_steps * n_envs

@@ -26,7 +26,7 @@ from tqdm import tqdm
 from cloth_gym.controls import oscillation_controls, sample_oscillation_params
 from cloth_gym.data import AUTHORS_RESPONSE, response_statistics
 from cloth_gym.sim import ClothConfig, ClothSim, edge_strain
-from cloth_gym.utils import atomic_open, field_overrides
+from cloth_gym.utils import atomic_open, field_overrides, show_progress
 
 N_STEPS = 100
 REST_CHECK_SECONDS = 3.0
@@ -78,7 +78,7 @@ def calibrate(config: ClothConfig, n_trajectories: int, seed: int, workers: int 
     jobs = [(range_deg, chunk) for range_deg in AUTHORS_RESPONSE for chunk in chunks]
     results: dict[float, list[tuple[float, ...]]] = {r: [] for r in AUTHORS_RESPONSE}
     with ProcessPoolExecutor(max_workers=workers) as pool, \
-            tqdm(total=len(jobs), desc="calibration (range × worker chunk)") as progress:
+            tqdm(total=len(jobs), desc="calibration (range × worker chunk)", disable=not show_progress(True)) as progress:
         futures = [(range_deg, pool.submit(trajectory_statistics, config, range_deg, chunk))
                    for range_deg, chunk in jobs]
         for range_deg, future in futures:

@@ -47,7 +47,7 @@ from tqdm.auto import tqdm
 from cgpdm import CGPDM, PCALinear, mean_node_distance
 from cgpdm.benchmarks import benchmark_sequences, open_loop_error
 from cloth_gym.data import collect_dataset
-from cloth_gym.utils import atomic_open
+from cloth_gym.utils import atomic_open, show_progress
 
 STRUCTURES = ("advanced", "naive")
 LATENTS = {"auto": "auto", "joint": True, "fixed": False}  # --latents label -> fit(optimise_latents=...)
@@ -297,7 +297,7 @@ def main() -> None:
     test = (np.stack([u[:T] for u in U_test_list]), np.stack(Y_test_list))
     runs, baseline = [], {}
     jobs = [(config, seed) for seed in range(args.seeds) for config in configurations(args)]
-    for config, seed in tqdm(jobs, desc="balance study", unit="fit"):
+    for config, seed in tqdm(jobs, desc="balance study", unit="fit", disable=not show_progress(True)):
         train, val = split(args, seed, pool)
         if seed not in baseline:
             base = PCALinear(args.latent_dim).fit(*train)

@@ -137,3 +137,13 @@ def test_policy_study_tiny_adaptation_through_the_loop_on_the_new_cloth(tmp_path
     assert config["cloth"] == {"side_length": 0.8} and config["seed"] == study.ADAPT_SEED_OFFSET
     corners = data.Ys[0][0].reshape(-1, 3)[[56, 63]]
     assert abs(float(np.linalg.norm(corners[0] - corners[1])) - 0.8) < 0.02
+
+
+def test_a_script_writing_to_a_log_draws_no_progress_bar():
+    """Bars are for terminals: with stderr redirected (a pipe here, a log file in CI) the log stays readable."""
+    script = Path(__file__).resolve().parents[1] / "scripts" / "bench_env.py"
+    result = subprocess.run([sys.executable, str(script), "--ratios-only", "--ratio-steps", "2", "--repeats", "1"],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "| cloth |" in result.stdout
+    assert "it/s" not in result.stderr and "\r" not in result.stderr, result.stderr[-500:]
