@@ -15,9 +15,11 @@ off (``air_drag=0, damping_stiffness=0.012``, the earlier undamped cloth), side 
 Targets (air-drag issue): ≥ 500 control steps/s on one core at defaults, env overhead over raw
 stepping of the same cloth ≤ 20 %, reset ≤ 15 ms. Run with ``OMP_NUM_THREADS=1`` on a quiet machine.
 
-"time/step vs raw" is the time per control step relative to the raw row (the overhead ratio).
-Wall-clock rates depend on what else runs on the machine; the CPU-time column (this
-process only, so not for AsyncVectorEnv) is less sensitive to that.
+"time/step vs raw" is the time per control step relative to the raw row of the same cloth (the
+overhead ratio). The rows run in turn, ``--steps`` control steps each, round by round after a
+warm-up round, and each keeps its best of ``--repeats`` rounds, so a machine whose speed drifts
+moves all rows together. Wall-clock rates depend on what else runs on the machine; the CPU-time
+column (this process only, so not for AsyncVectorEnv) is less sensitive to that.
 
 A second table compares cloths by the CPU time of raw PyBullet stepping (the cost of the cloth
 itself), each as a rate ratio to the raw cloth without drag or spring damping
@@ -26,7 +28,7 @@ any candidates (``--set``, ``--candidate``), interleaved round by round after a 
 best of ``--repeats`` rounds per cloth; both raw stepping and ``ClothSim.step`` (only the latter
 moves the proxies of ``drag_nodes="alternating"``, so compare that column for it). ``--ratios-only`` prints only that table.
 
-    OMP_NUM_THREADS=1 python scripts/bench_env.py --steps 2000 --seed 0
+    OMP_NUM_THREADS=1 python scripts/bench_env.py --out docs/bench_env.md   # both tables, defaults
     OMP_NUM_THREADS=1 python scripts/bench_env.py --ratios-only --set drag_nodes=all --set damping_stiffness=0
     OMP_NUM_THREADS=1 python scripts/bench_env.py --ratios-only --out docs/cloth_speed.md \
         --candidate "drag_nodes=all damping_stiffness=0" --candidate "damping_stiffness=0"
@@ -35,6 +37,7 @@ moves the proxies of ``drag_nodes="alternating"``, so compare that column for it
 from __future__ import annotations
 
 import argparse
+import functools
 import time
 from collections.abc import Callable
 
@@ -50,12 +53,17 @@ EPISODE_STEPS = 100
 ENV_ID = "cloth_gym/ClothDynamics-v0"
 RAW_CLOTH = dict(air_drag=0.0, damping_stiffness=0.0)  # the reference of the ratio table
 UNDAMPED_CLOTH = dict(air_drag=0.0, damping_stiffness=0.012)  # the cloth before air drag
+SPEED_HEADING = "Simulator and env speed"  # the two tables' headings in the full output (docs include each)
+RATIO_HEADING = "Each cloth's cost"
 
 
 def episode_controls(seed: int, config: ClothConfig) -> np.ndarray:
     """(ΔY, ΔZ) [EPISODE_STEPS, 2] of one oscillation-law trajectory."""
     params = sample_oscillation_params(np.random.default_rng(seed), 90.0)
     return oscillation_controls(params, EPISODE_STEPS, dt=config.control_dt)
+
+
+CHUNK_STEPS = 20  # control steps one row runs before the next row's turn (divides EPISODE_STEPS)
 
 
 def timed(run: Callable[[], int]) -> tuple[float, float, int]:
@@ -65,69 +73,132 @@ def timed(run: Callable[[], int]) -> tuple[float, float, int]:
     return time.perf_counter() - wall, time.process_time() - cpu, n
 
 
-def raw_stepper(sim: ClothSim, n_steps: int, controls: np.ndarray, progress: bool = True) -> Callable[[], int]:
-    """``run()`` that drives ``sim``'s PyBullet world directly for ``n_steps`` control steps from
-    its current state (``substeps`` × (move both hands + stepSimulation) + one getMeshData each)."""
-    client, cloth_id, bodies = sim.bullet_handles
-    substeps, offsets = sim.config.substeps, (-0.5 * sim.config.side_length, 0.5 * sim.config.side_length)
+class SimDriver:
+    """Drives a ``ClothSim(config)`` with the episode ``controls``: raw PyBullet stepping (``raw``:
+    per control step ``substeps`` × (move both hands + stepSimulation) + one getMeshData) or
+    ``ClothSim.step``; a reset every ``EPISODE_STEPS`` steps, inside the timed chunk
+    (``timed_resets``) or before it."""
 
-    def run() -> int:
-        ee = sim.ee_position
-        for t in tqdm(range(n_steps), desc="raw pybullet", leave=False, disable=not show_progress(progress)):
-            delta = np.array([0.0, *controls[t % EPISODE_STEPS]])
-            for i in range(1, substeps + 1):
-                point = ee + delta * (i / substeps)
-                for body, dx in zip(bodies, offsets):
-                    client.resetBasePositionAndOrientation(
-                        body, (point[0] + dx, point[1], point[2]), (0.0, 0.0, 0.0, 1.0))
-                client.stepSimulation()
-            ee = ee + delta
-            client.getMeshData(cloth_id, -1, flags=pybullet.MESH_DATA_SIMULATION_MESH)
+    def __init__(self, config: ClothConfig, controls: np.ndarray, raw: bool, timed_resets: bool) -> None:
+        self.sim, self.controls, self.raw, self.timed_resets = ClothSim(config), controls, raw, timed_resets
+        self.t = 0
+        self.offsets = (-0.5 * config.side_length, 0.5 * config.side_length)
+        self.ee = self.sim.ee_position  # where raw stepping has moved the hands
+
+    def before_chunk(self) -> None:
+        if not self.timed_resets and self.t % EPISODE_STEPS == 0:
+            self._reset()
+
+    def _reset(self) -> None:
+        self.sim.reset()
+        self.ee = self.sim.ee_position
+
+    def chunk(self, n_steps: int) -> int:
+        for _ in range(n_steps):
+            if self.timed_resets and self.t % EPISODE_STEPS == 0:
+                self._reset()
+            delta = np.array([0.0, *self.controls[self.t % EPISODE_STEPS]])
+            if self.raw:
+                self._raw_step(delta)
+            else:
+                self.sim.step(delta)
+            self.t += 1
         return n_steps
 
-    return run
+    def _raw_step(self, delta: np.ndarray) -> None:
+        client, cloth_id, bodies = self.sim.bullet_handles
+        substeps = self.sim.config.substeps
+        for i in range(1, substeps + 1):
+            point = self.ee + delta * (i / substeps)
+            for body, dx in zip(bodies, self.offsets):
+                client.resetBasePositionAndOrientation(body, (point[0] + dx, point[1], point[2]), (0.0, 0.0, 0.0, 1.0))
+            client.stepSimulation()
+        self.ee = self.ee + delta
+        client.getMeshData(cloth_id, -1, flags=pybullet.MESH_DATA_SIMULATION_MESH)
+
+    def close(self) -> None:
+        self.sim.close()
 
 
-def bench_raw(n_steps: int, controls: np.ndarray, config: ClothConfig) -> tuple[float, float, int]:
-    sim = ClothSim(config)
+class EnvDriver:
+    """``gym.make(ENV_ID, config=config)`` (one env) or a Sync/Async vector env of ``n_envs`` default
+    envs, stepped with the episode ``controls``; resets (after ``reset(seed=seed)``) happen in its steps."""
+
+    def __init__(self, controls: np.ndarray, seed: int, config: ClothConfig | None = None,
+                 vector: str | None = None, n_envs: int = 1) -> None:
+        import gymnasium as gym
+
+        import cloth_gym  # noqa: F401  (registers the envs)
+
+        self.controls, self.n_envs, self.t = controls, n_envs, 0
+        if vector is None:
+            self.env = gym.make(ENV_ID, config=config)
+        else:
+            vector_class = gym.vector.SyncVectorEnv if vector == "sync" else gym.vector.AsyncVectorEnv
+            self.env = vector_class([lambda: gym.make(ENV_ID) for _ in range(n_envs)])
+        self.vector = vector
+        self.env.reset(seed=seed)
+
+    def before_chunk(self) -> None:
+        pass
+
+    def chunk(self, n_steps: int) -> int:
+        """At least one step; ``n_steps // n_envs`` vector steps of a vector env. Returns env steps done."""
+        n_calls = max(1, n_steps // self.n_envs)
+        for _ in range(n_calls):
+            control = self.controls[self.t % EPISODE_STEPS].astype(np.float32)
+            if self.vector is None:
+                _, _, terminated, truncated, _ = self.env.step(control)
+                if terminated or truncated:
+                    self.env.reset()
+            else:  # autoreset: truncated envs restart on their next step
+                self.env.step(np.repeat(control[None], self.n_envs, axis=0))
+            self.t += 1
+        return n_calls * self.n_envs
+
+    def close(self) -> None:
+        self.env.close()
+
+
+Driver = SimDriver | EnvDriver
+
+
+def interleaved_best(drivers: dict[str, Driver], n_steps: int, repeats: int) -> dict[str, tuple[float, float, int]]:
+    """(least wall s, least CPU s, env steps) per driver of one round of ``n_steps`` control steps,
+    over ``repeats`` rounds after a warm-up round. Within a round the drivers take turns every
+    ``CHUNK_STEPS`` steps, so all of them sample the same moments of a machine whose speed drifts.
+    Every driver is closed at the end."""
+    best: dict[str, tuple[float, float, int]] = {}
     try:
-        return timed(raw_stepper(sim, n_steps, controls))
+        for round_ in tqdm(range(repeats + 1), desc="interleaved rounds", leave=False,
+                           disable=not show_progress(True)):
+            totals = {name: [0.0, 0.0, 0] for name in drivers}
+            for _ in range(max(1, n_steps // CHUNK_STEPS)):
+                for name, driver in drivers.items():
+                    driver.before_chunk()
+                    wall, cpu, n = timed(functools.partial(driver.chunk, CHUNK_STEPS))
+                    total = totals[name]
+                    total[0], total[1], total[2] = total[0] + wall, total[1] + cpu, total[2] + n
+            if round_ == 0:  # warm-up
+                continue
+            for name, (wall, cpu, n) in totals.items():
+                previous = best.get(name, (wall, cpu, n))
+                best[name] = (min(wall, previous[0]), min(cpu, previous[1]), n)
     finally:
-        sim.close()
+        for driver in drivers.values():
+            driver.close()
+    return best
 
 
 def cloth_ratios(configs: dict[str, ClothConfig], n_steps: int, controls: np.ndarray,
                  repeats: int) -> dict[str, dict[str, float]]:
-    """Best (least) CPU seconds of ``n_steps`` control steps per cloth, raw PyBullet stepping
-    (``"raw"``) and ``ClothSim.step`` (``"sim"``, which alone moves ``drag_nodes="alternating"``
-    proxies), the cloths and both kinds interleaved round by round (each run starts from a reset)
-    after one warm-up round."""
-    sims = {label: ClothSim(config) for label, config in configs.items()}
-    best = {label: {"raw": float("inf"), "sim": float("inf")} for label in configs}
-    try:
-        for round_ in tqdm(range(repeats + 1), desc="interleaved rounds", leave=False, disable=not show_progress(True)):
-            for label, sim in sims.items():
-                for kind in ("raw", "sim"):
-                    sim.reset()
-                    run = raw_stepper(sim, n_steps, controls, progress=False) if kind == "raw" else \
-                        sim_stepper(sim, n_steps, controls)
-                    _, cpu, _ = timed(run)
-                    if round_ > 0:  # round 0 warms up
-                        best[label][kind] = min(best[label][kind], cpu)
-    finally:
-        for sim in sims.values():
-            sim.close()
-    return best
-
-
-def sim_stepper(sim: ClothSim, n_steps: int, controls: np.ndarray) -> Callable[[], int]:
-    """``run()`` of ``n_steps`` ``sim.step`` calls from its current state (no resets)."""
-    def run() -> int:
-        for t in range(n_steps):
-            sim.step(np.array([0.0, *controls[t % EPISODE_STEPS]]))
-        return n_steps
-
-    return run
+    """Best (least) CPU seconds of a round of ``n_steps`` control steps per cloth, raw PyBullet
+    stepping (``"raw"``) and ``ClothSim.step`` (``"sim"``, which alone moves ``drag_nodes="alternating"``
+    proxies), all interleaved (:func:`interleaved_best`); resets every episode, not timed."""
+    drivers: dict[str, Driver] = {f"{label}|{kind}": SimDriver(config, controls, raw=kind == "raw", timed_resets=False)
+                                  for label, config in configs.items() for kind in ("raw", "sim")}
+    best = interleaved_best(drivers, n_steps, repeats)
+    return {label: {kind: best[f"{label}|{kind}"][1] for kind in ("raw", "sim")} for label in configs}
 
 
 def ratio_table(configs: dict[str, ClothConfig], best: dict[str, dict[str, float]], n_steps: int) -> str:
@@ -146,22 +217,6 @@ def ratio_table(configs: dict[str, ClothConfig], best: dict[str, dict[str, float
     return "\n".join(lines)
 
 
-def bench_sim(n_steps: int, controls: np.ndarray, config: ClothConfig) -> tuple[float, float, int]:
-    sim = ClothSim(config)
-
-    def run() -> int:
-        for t in tqdm(range(n_steps), desc="ClothSim", leave=False, disable=not show_progress(True)):
-            if t % EPISODE_STEPS == 0:
-                sim.reset()
-            sim.step(np.array([0.0, *controls[t % EPISODE_STEPS]]))
-        return n_steps
-
-    try:
-        return timed(run)
-    finally:
-        sim.close()
-
-
 def bench_reset(config: ClothConfig, n_resets: int = 200) -> float:
     """Mean wall time of ``ClothSim.reset()`` in ms (rest shape already cached)."""
     with ClothSim(config) as sim:
@@ -169,49 +224,6 @@ def bench_reset(config: ClothConfig, n_resets: int = 200) -> float:
         for _ in range(n_resets):
             sim.reset()
         return 1e3 * (time.perf_counter() - start) / n_resets
-
-
-def bench_env(n_steps: int, controls: np.ndarray, seed: int, config: ClothConfig) -> tuple[float, float, int]:
-    import gymnasium as gym
-
-    import cloth_gym  # noqa: F401  (registers the envs)
-
-    env = gym.make(ENV_ID, config=config)
-    env.reset(seed=seed)
-
-    def run() -> int:
-        for t in tqdm(range(n_steps), desc="gym env", leave=False, disable=not show_progress(True)):
-            _, _, terminated, truncated, _ = env.step(controls[t % EPISODE_STEPS].astype(np.float32))
-            if terminated or truncated:
-                env.reset()
-        return n_steps
-
-    try:
-        return timed(run)
-    finally:
-        env.close()
-
-
-def bench_vector(kind: str, n_envs: int, n_steps: int, controls: np.ndarray, seed: int) -> tuple[float, float, int]:
-    import gymnasium as gym
-
-    import cloth_gym  # noqa: F401
-
-    vector_class = gym.vector.SyncVectorEnv if kind == "sync" else gym.vector.AsyncVectorEnv
-    envs = vector_class([lambda: gym.make(ENV_ID) for _ in range(n_envs)])
-    envs.reset(seed=seed)
-    n_vector_steps = max(1, n_steps // n_envs)
-
-    def run() -> int:
-        for t in tqdm(range(n_vector_steps), desc=f"{kind} x{n_envs}", leave=False, disable=not show_progress(True)):
-            action = np.repeat(controls[t % EPISODE_STEPS][None].astype(np.float32), n_envs, axis=0)
-            envs.step(action)  # autoreset: truncated envs restart on their next step
-        return n_vector_steps * n_envs
-
-    try:
-        return timed(run)
-    finally:
-        envs.close()
 
 
 def markdown_row(name: str, n_envs: int, result: tuple[float, float, int], raw: tuple[float, float, int],
@@ -229,14 +241,15 @@ def markdown_row(name: str, n_envs: int, result: tuple[float, float, int], raw: 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--steps", type=cli_int(1), default=2000, help="control steps per row (default 2000)")
+    parser.add_argument("--steps", type=cli_int(1), default=400,
+                        help="control steps per row and round of the speed table (default 400)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the oscillation parameters and env resets")
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                         help="a candidate cloth: override a ClothConfig field (repeatable; one candidate)")
     parser.add_argument("--candidate", action="append", default=[], metavar="'NAME=VALUE ...'",
                         help="another candidate cloth, its overrides separated by spaces (repeatable)")
     parser.add_argument("--repeats", type=cli_int(1), default=3,
-                        help="interleaved rounds of the cloth ratio table after a warm-up round (default 3)")
+                        help="interleaved rounds of each table after a warm-up round (default 3)")
     parser.add_argument("--ratio-steps", type=cli_int(1), default=None,
                         help="control steps per cloth and round of the ratio table (default: --steps)")
     parser.add_argument("--ratios-only", action="store_true", help="print only the cloth ratio table")
@@ -246,6 +259,10 @@ def main() -> None:
     if args.steps < EPISODE_STEPS:
         raise ValueError(f"--steps must be >= {EPISODE_STEPS}, got {args.steps}")
     ratio_steps = args.steps if args.ratio_steps is None else args.ratio_steps
+    for flag, value in (("--steps", args.steps), ("--ratio-steps", ratio_steps)):
+        if value % CHUNK_STEPS:
+            raise ValueError(f"{flag} must be a multiple of {CHUNK_STEPS} (the rows take turns every "
+                             f"{CHUNK_STEPS} steps), got {value}")
     cloths = {"raw cloth": ClothConfig(**RAW_CLOTH), "no drag (undamped)": ClothConfig(**UNDAMPED_CLOTH),
               "drag (default)": ClothConfig()}
     specs = ([args.set] if args.set else []) + [spec.split() for spec in args.candidate]
@@ -254,10 +271,12 @@ def main() -> None:
     controls = episode_controls(args.seed, cloths["drag (default)"])
     output = []
     if not args.ratios_only:
-        output.append(speed_tables(args.steps, args.seed, controls))
+        output.append(f"## {SPEED_HEADING}\n" + speed_tables(args.steps, args.seed, controls, args.repeats) + "\n")
+        output.append(f"## {RATIO_HEADING}")
     best = cloth_ratios(cloths, ratio_steps, controls, args.repeats)
-    output.append(f"\nRaw PyBullet stepping and ClothSim.step per cloth, CPU time of this process, best of {args.repeats} interleaved "
-                  f"rounds of {ratio_steps} control steps after a warm-up round; rate relative to the raw cloth "
+    output.append(f"\nRaw PyBullet stepping and ClothSim.step per cloth, CPU time of this process: every row runs "
+                  f"{ratio_steps} control steps per round, taking turns with the others every {CHUNK_STEPS} steps "
+                  f"(resets not timed); best of {args.repeats} rounds after a warm-up round; rate relative to the raw cloth "
                   f"({', '.join(f'{k}={v!r}' for k, v in RAW_CLOTH.items())}) in the same run.\n")
     output.append(ratio_table(cloths, best, ratio_steps))
     text = "\n".join(output)
@@ -267,39 +286,46 @@ def main() -> None:
             handle.write(text.lstrip("\n") + "\n")
 
 
-def speed_tables(n_steps: int, seed: int, controls: np.ndarray) -> str:
-    """The raw / ClothSim / env / vector-env and reset tables (Markdown) of the default and undamped cloth."""
+def speed_tables(n_steps: int, seed: int, controls: np.ndarray, repeats: int) -> str:
+    """The raw / ClothSim / env / vector-env and reset tables (Markdown) of the default and undamped
+    cloth, all rows interleaved (:func:`interleaved_best`, resets every episode timed in every row)."""
     configs = {"drag (default)": ClothConfig(), "no drag": ClothConfig(**UNDAMPED_CLOTH)}
-    rows, resets, notes = [], {}, []
+    notes = []
     try:
         import cloth_gym  # noqa: F401
     except ImportError as error:
         notes.append(f"Gymnasium rows skipped: `import cloth_gym` failed ({error}).")
         cloth_gym = None
+    drivers: dict[str, Driver] = {}
+    rows: list[tuple[str, int, str, bool]] = []  # (name, n_envs, name of its raw row, CPU column valid)
     for label, config in configs.items():
-        raw = bench_raw(n_steps, controls, config)
-        rows += [markdown_row(f"{label}: raw PyBullet (substeps + anchors + getMeshData)", 1, raw, raw),
-                 markdown_row(f"{label}: ClothSim.step (+ reset every 100)", 1,
-                              bench_sim(n_steps, controls, config), raw)]
+        raw_name = f"{label}: raw PyBullet (substeps + anchors + getMeshData, + reset every 100)"
+        single: dict[str, Driver] = {
+            raw_name: SimDriver(config, controls, raw=True, timed_resets=True),
+            f"{label}: ClothSim.step (+ reset every 100)": SimDriver(config, controls, raw=False, timed_resets=True)}
         if cloth_gym is not None:
-            rows.append(markdown_row(f'{label}: gym.make("{ENV_ID}")', 1,
-                                     bench_env(n_steps, controls, seed, config), raw))
-            if label == "drag (default)":
-                for kind in ("sync", "async"):
-                    for n_envs in (2, 4):
-                        result = bench_vector(kind, n_envs, n_steps, controls, seed)
-                        name = "SyncVectorEnv" if kind == "sync" else "AsyncVectorEnv"
-                        rows.append(markdown_row(f"{label}: {name}", n_envs, result, raw, cpu_valid=kind == "sync"))
-        resets[label] = bench_reset(config)
+            single[f'{label}: gym.make("{ENV_ID}")'] = EnvDriver(controls, seed, config=config)
+        drivers.update(single)
+        rows += [(name, 1, raw_name, True) for name in single]
+        if cloth_gym is not None and label == "drag (default)":
+            for kind, class_name in (("sync", "SyncVectorEnv"), ("async", "AsyncVectorEnv")):
+                for n_envs in (2, 4):
+                    name = f"{label}: {class_name} ×{n_envs}"
+                    drivers[name] = EnvDriver(controls, seed, vector=kind, n_envs=n_envs)
+                    rows.append((name, n_envs, raw_name, kind == "sync"))
+    best = interleaved_best(drivers, n_steps, repeats)
+    resets = {label: bench_reset(config) for label, config in configs.items()}
 
     default = configs["drag (default)"]
     lines = [f"\nPhysics {default.physics_hz:g} Hz, control {default.control_hz:g} Hz ({default.substeps} substeps), "
-             f"{default.n_nodes} nodes, {len(default.drag_node_indices)} drag proxies; {n_steps} control steps "
-             f"per row.\n",
+             f"{default.n_nodes} nodes, {len(default.drag_node_indices)} drag proxies. Every row runs {n_steps} "
+             f"control steps per round, taking turns with the other rows every {CHUNK_STEPS} steps; best of "
+             f"{repeats} rounds after a warm-up round (wall and CPU separately).\n",
              "| mode | envs | steps/s total (wall) | steps/s per env (wall) | time/step vs raw (wall) "
              "| steps/s (CPU time) | time/step vs raw (CPU) |",
              "|---|---|---|---|---|---|---|",
-             *rows,
+             *(markdown_row(name, n_envs, best[name], best[raw_name], cpu_valid=cpu_valid)
+               for name, n_envs, raw_name, cpu_valid in rows),
              "\n| cloth | ClothSim.reset() (ms, mean of 200) |\n|---|---|",
              *(f"| {label} | {ms:.1f} |" for label, ms in resets.items()),
              *(f"\n{note}" for note in notes)]

@@ -142,7 +142,7 @@ def test_policy_study_tiny_adaptation_through_the_loop_on_the_new_cloth(tmp_path
 def test_a_script_writing_to_a_log_draws_no_progress_bar():
     """Bars are for terminals: with stderr redirected (a pipe here, a log file in CI) the log stays readable."""
     script = Path(__file__).resolve().parents[1] / "scripts" / "bench_env.py"
-    result = subprocess.run([sys.executable, str(script), "--ratios-only", "--ratio-steps", "2", "--repeats", "1"],
+    result = subprocess.run([sys.executable, str(script), "--ratios-only", "--ratio-steps", "20", "--repeats", "1"],
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr[-2000:]
     assert "| cloth |" in result.stdout
