@@ -45,7 +45,7 @@ import numpy as np
 
 from agents.loop.evaluation import HELD_OUT_SEED_OFFSET
 from agents.loop.mbrl import POLICY_LATENT_DIM, MBRLConfig
-from cloth_gym.utils import atomic_open, cli_int
+from cloth_gym.utils import atomic_open, cli_int, field_overrides
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 EVAL_SEED = HELD_OUT_SEED_OFFSET  # the goals of seed 0 + offset: every training seed here is evaluated on them
@@ -111,11 +111,41 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--adapt-mode", choices=["fresh", "continue"], default="fresh",
                         help="after the refit on the new cloth: a fresh recipe policy (default) or the nominal "
                              "policy trained 100 iterations further")
+    parser.add_argument("--cloth", nargs="+", default=[], metavar="FIELD=VALUE",
+                        help="the true cloth of the main stage and --curve (data, evaluation, MPC): ClothConfig "
+                             "fields, e.g. --cloth drag_nodes=alternating damping_stiffness=0 (not with --adapt, "
+                             "--sb3 or --sac-true)")
     parser.add_argument("--workers", type=cli_int(1), default=1, help="processes (one seed each)")
     parser.add_argument("--out-dir", type=Path, default=REPO_ROOT / "outputs" / "policy_study")
     parser.add_argument("--docs", action="store_true", help="also write docs/<docs-name>.md/.csv and the curve figure")
     parser.add_argument("--docs-name", default="policy_study", help="file stem of the tables (default policy_study)")
-    return parser.parse_args(argv)
+    args = parser.parse_args(argv)
+    from cloth_gym.sim import ClothConfig
+
+    args.cloth = field_overrides(ClothConfig, args.cloth, "--cloth")
+    ClothConfig(**args.cloth)  # refuse an invalid cloth before any work
+    clashing = [flag for flag, on in (("--adapt", args.adapt), ("--sb3", args.sb3), ("--sac-true", args.sac_true)) if on]
+    if args.cloth and clashing:
+        raise ValueError(f"--cloth applies to the main stage and --curve only; drop {', '.join(clashing)}")
+    return args
+
+
+CLOTH_RECORD = "cloth.json"
+"""In ``--out-dir``: the ``--cloth`` fields its cached results were computed with."""
+
+
+def check_out_dir_cloth(out_dir: Path, cloth: dict[str, Any]) -> None:
+    """Record ``cloth`` in ``out_dir`` (first use) or refuse one that differs from the recorded one,
+    so that cached results of one cloth are never reported as another's."""
+    path = out_dir / CLOTH_RECORD
+    recorded = json.loads(path.read_text()) if path.exists() else {}
+    if recorded != cloth:
+        if path.exists() or any(out_dir.glob("*_seed*.json")):
+            raise ValueError(f"{out_dir} holds results for the cloth {recorded or 'default'}, not {cloth or 'default'}: "
+                             "use another --out-dir")
+    if cloth and not path.exists():
+        with atomic_open(path, "w") as handle:
+            json.dump(cloth, handle, indent=1, sort_keys=True)
 
 
 # ---------------------------------------------------------------------------------------- building blocks
@@ -170,7 +200,7 @@ def main_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
     from agents.loop.policy_selection import choose_on_true_episodes
 
     task = _task()
-    data = _collect(seed, args.episodes, balanced=args.balanced_sides)
+    data = _collect(seed, args.episodes, args.cloth, balanced=args.balanced_sides)
     dims = sorted({3, POLICY_LATENT_DIM, *(args.select_dims if args.ablations else ())})
     fits = {d: _timed(fit_cloth_model, data.Ys, data.Us, latent_dim=d, seed=seed) for d in dims}
     model, fit_s = fits[POLICY_LATENT_DIM]
@@ -197,7 +227,7 @@ def main_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
     if args.ablations:
         candidates = [RECIPE if d == POLICY_LATENT_DIM else _dim_name(d) for d in args.select_dims]
         chosen, scores = choose_on_true_episodes({name: policies[name] for name in candidates}, task,
-                                                 n_episodes=args.select_episodes, seed=seed)
+                                                 n_episodes=args.select_episodes, seed=seed, cloth=args.cloth)
         selected = _selected_name(args)
         policies[selected] = policies[chosen]
         train_cpu[selected] = sum(train_cpu[name] for name in candidates)
@@ -213,11 +243,11 @@ def main_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
     policies["CEM MPC in the CGPDM (planning every step)"] = (mpc_agent(model, task, seed=seed), model)
     rows = []
     for name, (policy, inner) in policies.items():
-        row = _evaluate({name: policy}, inner, args)[0]
+        row = _evaluate({name: policy}, inner, args, cloth=args.cloth)[0]
         row["train_cpu_s"] = train_cpu.get(name, float("nan"))
         row["real_steps"] = real_steps.get(name, data.n_steps)
         rows.append(row)
-    for row in _evaluate({"scripted min-jerk": "scripted", "random": "random"}, None, args):
+    for row in _evaluate({"scripted min-jerk": "scripted", "random": "random"}, None, args, cloth=args.cloth):
         rows.append({**row, "real_steps": 0})
     selection = [{"candidate": score["controller"], "success": score["success"],
                   "selection_margin": score["selection_margin"]} for score in scores]
@@ -246,10 +276,10 @@ def curve_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
 
     points = []
     for n_each in sorted({1, 2, 4, args.episodes}):
-        data = _collect(seed, n_each, balanced=args.balanced_sides)
+        data = _collect(seed, n_each, args.cloth, balanced=args.balanced_sides)
         model = fit_cloth_model(data.Ys, data.Us, latent_dim=POLICY_LATENT_DIM, seed=seed)
         policy, _ = train_latent_policy(model, _task(), _policy_config(seed, args))
-        row = _evaluate({RECIPE: policy}, model, args)[0]
+        row = _evaluate({RECIPE: policy}, model, args, cloth=args.cloth)[0]
         points.append({"real_steps": data.n_steps, "success": row["success"], "final_distance_m": row["final_distance_m"],
                        "final_speed_mps": row["final_speed_mps"], "surrogate_success": row["surrogate_success"]})
     return {"seed": seed, "points": points}
@@ -552,6 +582,7 @@ def adapt_table(adapts: list[dict[str, Any]]) -> str:
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     args.out_dir.mkdir(parents=True, exist_ok=True)
+    check_out_dir_cloth(args.out_dir, args.cloth)
     stages = ["main"] + [stage for stage in ("curve", "adapt", "sb3", "sac_true") if getattr(args, stage)]
     n = len(args.seeds)
     if args.workers > 1:
@@ -567,7 +598,9 @@ def main(argv: list[str] | None = None) -> None:
     shown = HEADLINE + tuple(row["controller"] for t in by_stage.get("sac_true", [])[:1] for row in t["rows"])
     md, rows = table(main_rows, sac)
     headline, _ = table(main_rows, sac, shown)
-    caption = (f"Deadline transport (`ClothDeadlineTransport-v1`), {args.goals} seeded goals never used in training "
+    on_cloth = (" on the cloth `ClothConfig(" + ", ".join(f"{k}={v!r}" for k, v in sorted(args.cloth.items())) + ")`"
+                if args.cloth else "")
+    caption = (f"Deadline transport (`ClothDeadlineTransport-v1`{on_cloth}), {args.goals} seeded goals never used in training "
               f"(evaluation seed {EVAL_SEED}), training seeds {args.seeds}; every agent in the same seed's model, "
               f"fitted on {by_stage['main'][0]['real_steps']} real steps ({args.episodes} oscillation + "
               f"{args.episodes} noisy min-jerk episodes"

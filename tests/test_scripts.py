@@ -139,6 +139,29 @@ def test_policy_study_tiny_adaptation_through_the_loop_on_the_new_cloth(tmp_path
     assert abs(float(np.linalg.norm(corners[0] - corners[1])) - 0.8) < 0.02
 
 
+def test_policy_study_on_another_cloth_uses_it_everywhere_and_guards_its_cache(tmp_path, monkeypatch, capsys):
+    """``--cloth``: the main stage's data, every evaluation and the caption use that cloth; its out-dir
+    records it and refuses to serve its cached results for another cloth (and a default-cloth cache to it)."""
+    study = load_script("policy_study")
+    seen = []
+    collect, evaluate = study._collect, study._evaluate
+    monkeypatch.setattr(study, "_collect", lambda *a, **k: seen.append(("collect", a[2])) or collect(*a, **k))
+    monkeypatch.setattr(study, "_evaluate", lambda *a, **k: seen.append(("evaluate", k.get("cloth"))) or evaluate(*a, **k))
+    argv = ["--seeds", "0", "--goals", "1", "--episodes", "1", "--ppo-steps", "0", "--policy-iterations", "1",
+            "--no-ablations", "--branch-fraction", "0", "--out-dir", str(tmp_path / "small")]
+    study.main(argv + ["--cloth", "side_length=0.8"])
+    assert seen and all(cloth == {"side_length": 0.8} for _, cloth in seen)
+    assert {kind for kind, _ in seen} == {"collect", "evaluate"}
+    assert "on the cloth `ClothConfig(side_length=0.8)`" in capsys.readouterr().out
+    with pytest.raises(ValueError, match="holds results for the cloth"):
+        study.main(argv)  # the default cloth from the smaller cloth's cache
+    (tmp_path / "default").mkdir()
+    (tmp_path / "default" / "main_seed0.json").write_text("{}")
+    with pytest.raises(ValueError, match="holds results for the cloth default"):
+        study.main(argv[:-1] + [str(tmp_path / "default"), "--cloth", "side_length=0.8"])
+    with pytest.raises(ValueError, match="--cloth applies to the main stage and --curve only; drop --sac-true"):
+        study.parse_args(["--cloth", "side_length=0.8", "--sac-true"])
+
 def test_a_script_writing_to_a_log_draws_no_progress_bar():
     """Bars are for terminals: with stderr redirected (a pipe here, a log file in CI) the log stays readable."""
     script = Path(__file__).resolve().parents[1] / "scripts" / "bench_env.py"
