@@ -591,7 +591,8 @@ def main(argv: list[str] | None = None) -> None:
     else:
         per_seed = [run_seed(seed, stages, args) for seed in args.seeds]
     by_stage = {stage: [results[i] for results in per_seed] for i, stage in enumerate(stages)}
-    main_rows, sac = by_stage["main"], sac_row()
+    main_rows = by_stage["main"]
+    sac = None if args.cloth else sac_row()  # docs/compare_agents.csv's run is on the default cloth
     if "sac_true" in by_stage:  # SAC's own seeds on the same goals replace docs/compare_agents.csv's one run
         main_rows = [{**r, "rows": r["rows"] + t["rows"]} for r, t in zip(main_rows, by_stage["sac_true"])]
         sac = None

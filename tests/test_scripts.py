@@ -152,7 +152,9 @@ def test_policy_study_on_another_cloth_uses_it_everywhere_and_guards_its_cache(t
     study.main(argv + ["--cloth", "side_length=0.8"])
     assert seen and all(cloth == {"side_length": 0.8} for _, cloth in seen)
     assert {kind for kind, _ in seen} == {"collect", "evaluate"}
-    assert "on the cloth `ClothConfig(side_length=0.8)`" in capsys.readouterr().out
+    report = capsys.readouterr().out
+    assert "on the cloth `ClothConfig(side_length=0.8)`" in report
+    assert "docs/compare_agents.csv" not in report  # that SAC run is on the default cloth
     with pytest.raises(ValueError, match="holds results for the cloth"):
         study.main(argv)  # the default cloth from the smaller cloth's cache
     (tmp_path / "default").mkdir()
