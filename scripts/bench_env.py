@@ -16,16 +16,16 @@ Targets (air-drag issue): ≥ 500 control steps/s on one core at defaults, env o
 stepping of the same cloth ≤ 20 %, reset ≤ 15 ms. Run with ``OMP_NUM_THREADS=1`` on a quiet machine.
 
 "time/step vs raw" is the time per control step relative to the raw row of the same cloth (the
-overhead ratio). The rows run in turn, ``--steps`` control steps each, round by round after a
-warm-up round, and each keeps its best of ``--repeats`` rounds, so a machine whose speed drifts
-moves all rows together. Wall-clock rates depend on what else runs on the machine; the CPU-time
+overhead ratio). Each round every row runs ``--steps`` control steps, the rows taking turns every
+``CHUNK_STEPS`` steps, and each row keeps its best of ``--repeats`` rounds after a warm-up round,
+so a machine whose speed drifts moves all rows together. Wall-clock rates depend on what else runs on the machine; the CPU-time
 column (this process only, so not for AsyncVectorEnv) is less sensitive to that.
 
 A second table compares cloths by the CPU time of raw PyBullet stepping (the cost of the cloth
 itself), each as a rate ratio to the raw cloth without drag or spring damping
 (``air_drag=0, damping_stiffness=0``) in the same process: the undamped cloth, the default and
-any candidates (``--set``, ``--candidate``), interleaved round by round after a warm-up round,
-best of ``--repeats`` rounds per cloth; both raw stepping and ``ClothSim.step`` (only the latter
+any candidates (``--set``, ``--candidate``), interleaved in the same way (``--ratio-steps`` per
+round, resets not timed), best of ``--repeats`` rounds per cloth; both raw stepping and ``ClothSim.step`` (only the latter
 moves the proxies of ``drag_nodes="alternating"``, so compare that column for it). ``--ratios-only`` prints only that table.
 
     OMP_NUM_THREADS=1 python scripts/bench_env.py --out docs/bench_env.md   # both tables, defaults
@@ -83,7 +83,7 @@ class SimDriver:
         self.sim, self.controls, self.raw, self.timed_resets = ClothSim(config), controls, raw, timed_resets
         self.t = 0
         self.offsets = (-0.5 * config.side_length, 0.5 * config.side_length)
-        self.ee = self.sim.ee_position  # where raw stepping has moved the hands
+        self._at_reset()
 
     def before_chunk(self) -> None:
         if not self.timed_resets and self.t % EPISODE_STEPS == 0:
@@ -91,7 +91,11 @@ class SimDriver:
 
     def _reset(self) -> None:
         self.sim.reset()
-        self.ee = self.sim.ee_position
+        self._at_reset()
+
+    def _at_reset(self) -> None:
+        self.handles = self.sim.bullet_handles  # the rebuilt world's ids, read once per episode, not per step
+        self.ee = self.sim.ee_position  # where raw stepping has moved the hands
 
     def chunk(self, n_steps: int) -> int:
         for _ in range(n_steps):
@@ -106,7 +110,7 @@ class SimDriver:
         return n_steps
 
     def _raw_step(self, delta: np.ndarray) -> None:
-        client, cloth_id, bodies = self.sim.bullet_handles
+        client, cloth_id, bodies = self.handles
         substeps = self.sim.config.substeps
         for i in range(1, substeps + 1):
             point = self.ee + delta * (i / substeps)
