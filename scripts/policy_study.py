@@ -139,10 +139,9 @@ def check_out_dir_cloth(out_dir: Path, cloth: dict[str, Any]) -> None:
     so that cached results of one cloth are never reported as another's."""
     path = out_dir / CLOTH_RECORD
     recorded = json.loads(path.read_text()) if path.exists() else {}
-    if recorded != cloth:
-        if path.exists() or any(out_dir.glob("*_seed*.json")):
-            raise ValueError(f"{out_dir} holds results for the cloth {recorded or 'default'}, not {cloth or 'default'}: "
-                             "use another --out-dir")
+    if recorded != cloth and (path.exists() or any(out_dir.glob("*_seed*.json"))):
+        raise ValueError(f"{out_dir} holds results for the cloth {recorded or 'default'}, not {cloth or 'default'}: "
+                         "use another --out-dir")
     if cloth and not path.exists():
         with atomic_open(path, "w") as handle:
             json.dump(cloth, handle, indent=1, sort_keys=True)
@@ -511,9 +510,11 @@ def sac_row() -> dict[str, Any] | None:
     return None
 
 
-def plot_curve(curves: list[dict[str, Any]], path: Path, sac_true: list[dict[str, Any]] | None = None) -> Path:
+def plot_curve(curves: list[dict[str, Any]], path: Path, sac_true: list[dict[str, Any]] | None = None,
+               docs_references: bool = True) -> Path:
     """The recipe's success against real steps (mean and min–max over seeds), beside SAC on the true sim
-    (``sac_true``: its runs of the same seeds; else docs/curves.json's one run) and the MPC loop."""
+    (``sac_true``: its runs of the same seeds; else docs/curves.json's one run) and the MPC loop
+    (docs/curves.json, only with ``docs_references``: those runs are on the default cloth)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -525,7 +526,7 @@ def plot_curve(curves: list[dict[str, Any]], path: Path, sac_true: list[dict[str
     ax.plot(steps, success.mean(0), "o-", color="C0", label=f"{RECIPE}, mean of {len(curves)} seeds")
     ax.fill_between(steps, success.min(0), success.max(0), color="C0", alpha=0.2, label="min–max over seeds")
     others = REPO_ROOT / "docs" / "curves.json"  # written by scripts/compare_agents.py (one seed, 10 goals)
-    if others.exists():
+    if docs_references and others.exists():
         curves_json = json.loads(others.read_text())
         keys = [("model-based (CGPDM + CEM MPC)", "^:", "C2")]
         if sac_true is None:  # else SAC's own runs below
@@ -592,7 +593,8 @@ def main(argv: list[str] | None = None) -> None:
         per_seed = [run_seed(seed, stages, args) for seed in args.seeds]
     by_stage = {stage: [results[i] for results in per_seed] for i, stage in enumerate(stages)}
     main_rows = by_stage["main"]
-    sac = None if args.cloth else sac_row()  # docs/compare_agents.csv's run is on the default cloth
+    docs_references = not args.cloth  # compare_agents' runs in docs/ are on the default cloth
+    sac = sac_row() if docs_references else None
     if "sac_true" in by_stage:  # SAC's own seeds on the same goals replace docs/compare_agents.csv's one run
         main_rows = [{**r, "rows": r["rows"] + t["rows"]} for r, t in zip(main_rows, by_stage["sac_true"])]
         sac = None
@@ -657,7 +659,7 @@ def main(argv: list[str] | None = None) -> None:
             writer.writeheader()
             writer.writerows(rows)
         if "curve" in by_stage:
-            plot_curve(by_stage["curve"], folder / "learning_curves.png", by_stage.get("sac_true"))
+            plot_curve(by_stage["curve"], folder / "learning_curves.png", by_stage.get("sac_true"), docs_references)
 
 
 if __name__ == "__main__":
