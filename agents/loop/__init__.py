@@ -1,6 +1,7 @@
 """Episodes on an env (:func:`run_episodes`), evaluation on the true simulator
 (:func:`evaluate_on_true_sim`, mean ± CI: :func:`mean_ci`) and the model-based RL loop
-(:func:`run_mbrl` / :class:`MBRLConfig`: collect, fit a :class:`~agents.model.ClothModel`, act).
+(:func:`run_mbrl` / :class:`MBRLConfig`: collect, fit a :class:`~agents.model.ClothModel`, act) and the
+checked recipe (:func:`run_recipe`: self-checks of model and policy, :mod:`agents.loop.checks`, and repair).
 
 May import :mod:`agents.control` and :mod:`agents.model`. Names are imported on first use (see :mod:`agents`).
 """
@@ -24,6 +25,11 @@ _EXPORTS = {
     "run_mbrl": "agents.loop.mbrl",
     "POLICY_LATENT_DIM": "agents.loop.mbrl",
     "choose_on_true_episodes": "agents.loop.policy_selection",
+    "Check": "agents.loop.checks",
+    "CheckThresholds": "agents.loop.checks",
+    "RecipeConfig": "agents.loop.recipe",
+    "RecipeResult": "agents.loop.recipe",
+    "run_recipe": "agents.loop.recipe",
 }
 
 __all__ = sorted(_EXPORTS)

@@ -1,0 +1,143 @@
+"""Self-checks of a model-based run: verdicts in plain words, from evidence the run has or pays for.
+
+A policy trained inside a learned model can fail on the true cloth for three reasons: the model's fit
+is wrong (a bad optimum of its hyperparameters: the decoder ignores the latent, or interpolates the
+training meshes and nothing else), the policy's training failed inside a good model, or the policy
+exploits errors of the model that only the true cloth reveals. Each check below looks at one of them:
+
+============================  ==================================================  ===========
+check                         evidence                                            real steps
+============================  ==================================================  ===========
+``model fits its data``       open-loop error (m) on the episodes it was fitted    0
+                              on (:func:`agents.model.selection.validation_error`)
+``policy succeeds in model``  the policy's best validation success inside the      0
+                              model (mean dynamics, :class:`TrainingHistory`)
+``policy succeeds on cloth``  success on ``n`` true episodes to goals no training  ``n · T``
+                              or final evaluation uses
+``filter follows the cloth``  the latent filter's mean reconstruction error (m)    (same episodes)
+                              on those episodes
+``model predicts new data``   the model's open-loop error (m) on those episodes,   (same episodes)
+                              which it was not fitted on
+============================  ==================================================  ===========
+
+:class:`CheckThresholds` holds the limits (chosen on training seeds 0–19, docs/agents.md "Every
+seed"); :func:`verdict` turns a list of :class:`Check` into one sentence.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from agents.control.wrappers import LatentObservationWrapper
+from agents.loop.evaluation import eval_goals
+from agents.loop.rollouts import EpisodeBatch, run_episodes
+from agents.model.selection import validation_error
+from cloth_gym.envs import ClothDeadlineTransportEnv
+from cloth_gym.sim import ClothConfig
+from cloth_gym.utils import check_int, check_real
+
+
+@dataclass(frozen=True)
+class Check:
+    """One self-check: ``value`` against ``threshold`` (``higher_is_better`` says which side passes).
+
+    ``real_steps``: the true-sim steps this check itself took (0 for checks on data the run has)."""
+
+    name: str
+    value: float
+    threshold: float
+    higher_is_better: bool
+    unit: str = ""
+    real_steps: int = 0
+
+    @property
+    def passed(self) -> bool:
+        if not np.isfinite(self.value):
+            return False
+        return self.value >= self.threshold if self.higher_is_better else self.value <= self.threshold
+
+    def sentence(self) -> str:
+        """E.g. ``"FAIL policy succeeds in model: 0.00 (needs >= 0.50)"``."""
+        side = ">=" if self.higher_is_better else "<="
+        unit = f" {self.unit}" if self.unit else ""
+        return f"{'pass' if self.passed else 'FAIL'} {self.name}: {self.value:.3g}{unit} (needs {side} {self.threshold:g}{unit})"
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "value": float(self.value), "threshold": float(self.threshold),
+                "higher_is_better": self.higher_is_better, "unit": self.unit, "real_steps": int(self.real_steps),
+                "passed": self.passed}
+
+
+@dataclass(frozen=True)
+class CheckThresholds:
+    """Limits of the self-checks (m, success rates in [0, 1])."""
+
+    max_fit_error_m: float = 0.04
+    min_model_success: float = 0.5
+    min_true_success: float = 0.7
+    max_filter_error_m: float = 0.008
+    max_new_data_error_m: float = 0.04
+
+    def __post_init__(self) -> None:
+        for name in ("max_fit_error_m", "max_filter_error_m", "max_new_data_error_m"):
+            object.__setattr__(self, name, check_real(getattr(self, name), name, "a finite length > 0 (m)",
+                                                      minimum=0.0, strict=True))
+        for name in ("min_model_success", "min_true_success"):
+            value = check_real(getattr(self, name), name, "a success rate in [0, 1]", minimum=0.0)
+            if value > 1.0:
+                raise ValueError(f"{name} must be a success rate in [0, 1], got {value!r}")
+            object.__setattr__(self, name, value)
+
+
+def fit_check(model: Any, Ys: Sequence[np.ndarray], Us: Sequence[np.ndarray],
+              thresholds: CheckThresholds) -> Check:
+    """``model fits its data``: open-loop error (m) on the episodes it was fitted on (no real steps)."""
+    return Check("model fits its data", validation_error(model, Ys, Us), thresholds.max_fit_error_m, False, "m")
+
+
+def in_model_check(eval_success: Sequence[float], thresholds: CheckThresholds) -> Check:
+    """``policy succeeds in model``: the best validation success of its training (mean dynamics, no real steps)."""
+    best = max(eval_success) if len(eval_success) else float("nan")
+    return Check("policy succeeds in model", float(best), thresholds.min_model_success, True)
+
+
+def true_checks(policy: Any, model: Any, task: Any, n_episodes: int, seed: int, thresholds: CheckThresholds,
+                cloth: Any = None) -> tuple[list[Check], EpisodeBatch]:
+    """The three checks on ``n_episodes`` true episodes of ``policy`` (through ``model``'s filter) to the
+    evaluation goals of ``seed`` (:func:`agents.loop.evaluation.eval_goals`); returns them and the episodes.
+
+    Every step is a real step; the first check carries them all (``n_episodes · task.episode_steps``)."""
+    n_episodes = check_int(n_episodes, "n_episodes", minimum=1)
+    seeds, goals = eval_goals(task, seed, n_episodes)
+    config = ClothConfig(**cloth) if isinstance(cloth, dict) else cloth
+    env = LatentObservationWrapper(ClothDeadlineTransportEnv(task=task, config=config), model)
+    try:
+        batch = run_episodes(env, policy, seeds, goal_offsets=goals)
+    finally:
+        env.close()
+    checks = [Check("policy succeeds on cloth", float(np.mean(batch.success)), thresholds.min_true_success, True,
+                    real_steps=batch.n_steps),
+              Check("filter follows the cloth", float(np.nanmean(batch.reconstruction_error)),
+                    thresholds.max_filter_error_m, False, "m"),
+              Check("model predicts new data", validation_error(model, batch.Ys, batch.Us),
+                    thresholds.max_new_data_error_m, False, "m")]
+    return checks, batch
+
+
+def passed(checks: Sequence[Check]) -> bool:
+    """Whether every check passed (an empty list passes nothing)."""
+    return bool(checks) and all(check.passed for check in checks)
+
+
+def verdict(checks: Sequence[Check]) -> str:
+    """One sentence: ``"passed (5 checks)"`` or ``"FAILED: policy succeeds in model 0.00 (needs >= 0.5); …"``."""
+    failed = [check for check in checks if not check.passed]
+    if not checks:
+        return "not checked"
+    if not failed:
+        return f"passed ({len(checks)} checks)"
+    return "FAILED: " + "; ".join(check.sentence().removeprefix("FAIL ") for check in failed)

@@ -1,0 +1,149 @@
+"""The checked recipe: self-checks flag bad models and failed policies, repairs are counted, keep-best holds.
+
+Small settings (a 12-step task, 4 training episodes, a few policy iterations): every test takes seconds.
+The forced failures are real: the values the checks compare were measured on these data (the
+comments give them), with thresholds between them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agents.control.latent_policy import LatentPolicyConfig, train_latent_policy
+from agents.loop import checks as checks_module
+from agents.loop.checks import Check, CheckThresholds, fit_check, in_model_check, true_checks, verdict
+from agents.loop.recipe import Attempt, RecipeConfig, _best, run_recipe
+from agents.model.presets import fit_cloth_model
+from cloth_gym import ClothDeadlineTransportEnv
+from tests.agents_models import TASK, training_episodes
+
+TINY_POLICY = {"iterations": 6, "batch_size": 8, "eval_goals": 8, "eval_every": 3}
+LOOSE = {"min_model_success": 0.0, "min_true_success": 0.0, "max_filter_error_m": 1.0, "max_new_data_error_m": 1.0}
+
+
+@pytest.fixture(scope="module")
+def data():
+    return training_episodes()  # 2 oscillation-law + 2 min-jerk episodes of 12 steps
+
+
+def test_check_sentences_say_pass_or_fail_in_words():
+    good = Check("model fits its data", 0.01, 0.04, False, "m")
+    bad = Check("policy succeeds in model", 0.0, 0.5, True)
+    assert good.passed and not bad.passed
+    assert bad.sentence() == "FAIL policy succeeds in model: 0 (needs >= 0.5)"
+    assert verdict([good]) == "passed (1 checks)"
+    assert verdict([good, bad]) == "FAILED: policy succeeds in model: 0 (needs >= 0.5)"
+    assert not Check("filter follows the cloth", float("nan"), 0.008, False).passed  # no evidence is no pass
+
+
+def test_thresholds_refuse_values_outside_their_range_naming_them():
+    for field, value in (("min_true_success", 1.5), ("max_filter_error_m", 0.0), ("min_model_success", float("nan"))):
+        with pytest.raises(ValueError, match=field):
+            CheckThresholds(**{field: value})
+
+
+def test_a_model_fitted_on_one_kind_of_episode_is_flagged_on_new_true_episodes(data):
+    """Fitted on the oscillation-law episodes alone, the model mispredicts goal-directed moves (0.064 m
+    open loop on the check episodes, threshold 0.04 m); fitted on both kinds it passes (0.016 m)."""
+    thresholds = CheckThresholds()
+    results = {}
+    for name, index in (("oscillation only", [0, 1]), ("both kinds", [0, 1, 2, 3])):
+        model = fit_cloth_model([data.Ys[i] for i in index], [data.Us[i] for i in index], latent_dim=3, max_iter=25)
+        policy, _ = train_latent_policy(model, TASK, LatentPolicyConfig(**TINY_POLICY))
+        found, batch = true_checks(policy, model, TASK, 4, seed=2000, thresholds=thresholds)
+        results[name] = {check.name: check for check in found}
+        assert found[0].real_steps == batch.n_steps == 4 * TASK.episode_steps
+    assert not results["oscillation only"]["model predicts new data"].passed
+    assert results["both kinds"]["model predicts new data"].passed
+
+
+def test_a_policy_that_cannot_succeed_in_its_model_is_flagged(data):
+    model = fit_cloth_model(data.Ys, data.Us, latent_dim=3, max_iter=25)
+    untrained, history = train_latent_policy(model, TASK, LatentPolicyConfig(**{**TINY_POLICY, "iterations": 0}))
+    check = in_model_check(history.eval_success, CheckThresholds())
+    assert history.eval_success == [0.0] and not check.passed
+    assert fit_check(model, data.Ys, data.Us, CheckThresholds()).passed  # the model itself is fine
+
+
+class StepCounter:
+    """Counts every step of every true cloth env created while it is installed."""
+
+    def __init__(self, monkeypatch: pytest.MonkeyPatch) -> None:
+        self.steps = 0
+        original = ClothDeadlineTransportEnv.step
+
+        def counted(env, action):
+            self.steps += 1
+            return original(env, action)
+
+        monkeypatch.setattr(ClothDeadlineTransportEnv, "step", counted)
+
+
+def test_a_forced_failure_is_repaired_and_every_real_step_is_counted(data, monkeypatch):
+    """d = 3 fits these data to 0.025 m open loop, d = 2 to 0.016 m: with a 0.02 m limit the first
+    candidate fails its free check (no policy, no real step), the repair with d = 2 passes."""
+    counter = StepCounter(monkeypatch)
+    config = RecipeConfig(latent_dims=(3, 2), check_episodes=3, max_iter=25, policy=TINY_POLICY,
+                          thresholds=CheckThresholds(max_fit_error_m=0.02, **LOOSE))
+    result = run_recipe(config, data=data, task=TASK)
+    assert result.status == "repaired" and result.flagged and result.chosen == 1
+    first, second = result.attempts
+    assert not first.checks[0].passed and first.policy is None and first.real_steps == 0
+    assert second.passed and result.policy is second.policy and result.model is second.model
+    assert counter.steps == 3 * TASK.episode_steps  # the check episodes: the only new true steps
+    assert result.real_steps == data.n_steps + counter.steps
+    assert "repaired" in result.verdict() and "d = 2" in result.verdict()
+
+
+def test_when_nothing_passes_the_best_on_its_true_checks_is_kept_and_the_run_says_failed(data, monkeypatch):
+    counter = StepCounter(monkeypatch)
+    config = RecipeConfig(latent_dims=(3, 2, 4), check_episodes=3, max_iter=25, policy=TINY_POLICY,
+                          thresholds=CheckThresholds(**{**LOOSE, "max_fit_error_m": 1.0, "min_true_success": 1.0}))
+    result = run_recipe(config, data=data, task=TASK)
+    assert result.status == "failed" and len(result.attempts) == 3
+    scores = [attempt.true_success for attempt in result.attempts]
+    assert result.attempts[result.chosen].true_success == max(scores)
+    assert result.verdict().startswith("SELF-CHECK FAILED")
+    assert counter.steps == sum(attempt.real_steps for attempt in result.attempts) == 3 * 3 * TASK.episode_steps
+
+
+@pytest.mark.parametrize("order", [0, 1, 2, 3])
+def test_keep_best_never_returns_a_policy_scoring_lower_on_its_checks(order):
+    """Among candidates that all failed, the chosen one has the highest true-check success; ties go to the
+    higher in-model success, then the earlier candidate; a candidate without a policy is never chosen."""
+    rng = np.random.default_rng(order)
+    attempts = []
+    for i, (true, in_model) in enumerate(rng.permutation([(0.6, 1.0), (0.4, 1.0), (0.6, 0.9), (-1, -1)])):
+        checks = [Check("model fits its data", 0.01, 0.04, False, "m")]
+        if in_model >= 0:
+            checks.append(Check("policy succeeds in model", in_model, 0.5, True))
+        if true >= 0:
+            checks.append(Check("policy succeeds on cloth", true, 0.7, True, real_steps=10))
+        attempts.append(Attempt(i, None, None if true < 0 else object(), checks, 0.0))
+    best = attempts[_best(attempts)]
+    assert (best.true_success, best.checks[1].value) == (0.6, 1.0)
+
+
+def test_a_passing_first_candidate_is_the_plain_recipe(data):
+    """No repair: the returned policy is the one train_latent_policy gives in fit_cloth_model's model."""
+    config = RecipeConfig(latent_dims=(3,), check_episodes=2, max_iter=25, policy=TINY_POLICY,
+                          thresholds=CheckThresholds(**LOOSE))
+    result = run_recipe(config, data=data, task=TASK)
+    assert result.status == "passed" and not result.flagged
+    model = fit_cloth_model(data.Ys, data.Us, latent_dim=3, max_iter=25)
+    plain, _ = train_latent_policy(model, TASK, LatentPolicyConfig(**TINY_POLICY, seed=0))
+    obs = np.zeros((1, plain.obs_dim))
+    np.testing.assert_array_equal(result.policy(obs), plain(obs))
+
+
+def test_recipe_config_refuses_bad_settings_before_any_real_step(monkeypatch):
+    counter = StepCounter(monkeypatch)
+    for kwargs, field in (({"latent_dims": ()}, "latent_dims"), ({"latent_dims": (6, 6)}, "latent_dims"),
+                          ({"check_episodes": 0}, "check_episodes"), ({"policy": {"seed": 1}}, "policy"),
+                          ({"policy": {"iterations": -1}}, "iterations"), ({"cloth": {"nosuch": 1}}, "cloth"),
+                          ({"seed": True}, "seed")):
+        with pytest.raises(ValueError, match=field):
+            RecipeConfig(**kwargs)
+    assert counter.steps == 0
+    assert checks_module.passed([]) is False
