@@ -319,7 +319,7 @@ def adapt_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:
         further = args.adapt_mode == "continue"
         adapted, _ = train_latent_policy(refit, task, _policy_config(seed, args, branch_fraction=args.adapt_branch,
                                                                      **({"iterations": 100} if further else {})),
-                                         policy=_copy(policy) if further else None, starts=starts)
+                                         policy=policy.copy() if further else None, starts=starts)
         after = _evaluate({"after": adapted}, refit, args, cloth=cloth)[0]
         out.append(_adapt_row(name, new, before, after, new.n_steps))
     return {"seed": seed, "variants": out}
@@ -367,15 +367,6 @@ def _policy_episodes(policy: Any, model: Any, seed: int, n: int, cloth: dict[str
                             action_noise=MBRLConfig.action_noise, noise_seed=seeding.collection_noise_seed(seed, 0))
     finally:
         env.close()
-
-
-def _copy(policy: Any) -> Any:
-    from agents.control.latent_policy import LatentPolicy
-
-    clone = LatentPolicy(policy.obs_dim, policy.action_dim, policy.hidden, policy.max_delta, policy.obs_mean,
-                         policy.obs_std)
-    clone.load_state(policy.state())
-    return clone
 
 
 def sb3_stage(seed: int, args: argparse.Namespace) -> dict[str, Any]:

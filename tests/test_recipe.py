@@ -147,3 +147,40 @@ def test_recipe_config_refuses_bad_settings_before_any_real_step(monkeypatch):
             RecipeConfig(**kwargs)
     assert counter.steps == 0
     assert checks_module.passed([]) is False
+
+
+def test_the_loop_never_deploys_a_policy_that_scores_lower_than_the_deployed_one(tmp_path, monkeypatch):
+    """The policy trained in iteration 1 is sabotaged (its output layer saturated: every action the
+    largest step in +Y and +Z, ending metres from any goal): keep-best keeps iteration 0's policy,
+    says so, and the next iteration trains on from the kept one; without keep-best it is deployed."""
+    import torch
+
+    from agents.loop import mbrl
+    from agents.loop.mbrl import MBRLConfig, checkpoint_policy, run_mbrl
+
+    train = mbrl.train_latent_policy
+    calls = []
+
+    def sabotaged_in_iteration_1(model, task, settings, policy=None, starts=None):
+        trained, history = train(model, task, settings, policy=policy, starts=starts)
+        calls.append(policy)
+        if len(calls) == 2:
+            with torch.no_grad():
+                trained.net[-1].bias.fill_(50.0)
+        return trained, history
+
+    monkeypatch.setattr(mbrl, "train_latent_policy", sabotaged_in_iteration_1)
+    settings = {"iterations": 3, "initial_episodes": 2, "episodes_per_iter": 1, "eval_goals": 4, "max_iter": 15,
+                "agent": "policy", "latent_dim": 3, "task": {"deadline_steps": 12}, "policy_refine_iterations": 4,
+                "policy": {"iterations": 8, "batch_size": 8, "eval_goals": 8, "eval_every": 4}}
+    log = run_mbrl(MBRLConfig(**settings), tmp_path / "kept", progress=False)
+    assert [row["deployed_iteration"] for row in log[:2]] == [0, 0]
+    assert log[1]["candidate_final_distance"] > 0.5 > log[1]["final_distance"] == log[0]["final_distance"]
+    assert log[1]["verdict"].startswith("kept iteration 0's policy")
+    for previous, row in zip(log, log[1:]):
+        assert (row["success_rate"], -row["final_distance"]) >= (previous["success_rate"], -previous["final_distance"])
+    assert float(calls[2].net[-1].bias.detach().abs().max()) < 50.0  # iteration 2 trained on from the kept policy
+    assert checkpoint_policy(tmp_path / "kept") is not None
+    calls.clear()
+    plain = run_mbrl(MBRLConfig(**settings, keep_best=False), tmp_path / "plain", progress=False)
+    assert plain[1]["deployed_iteration"] == 1 and plain[1]["final_distance"] > 0.5

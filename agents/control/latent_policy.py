@@ -151,6 +151,13 @@ class LatentPolicy:
     def state(self) -> dict[str, Any]:
         return {k: v.detach().clone() for k, v in self.net.state_dict().items()}
 
+    def copy(self) -> LatentPolicy:
+        """An independent policy with the same weights, normalisation and settings (training one leaves
+        the other as it was)."""
+        clone = LatentPolicy(self.obs_dim, self.action_dim, self.hidden, self.max_delta, self.obs_mean, self.obs_std)
+        clone.load_state(self.state())
+        return clone
+
     def load_state(self, state: dict[str, Any]) -> None:
         self.net.load_state_dict(state)
 

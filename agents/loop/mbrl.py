@@ -15,9 +15,16 @@ controller (:mod:`cloth_gym.controls`) and ``initial_episodes`` scripted min-jer
    runs the policy that will be deployed, with no planning at run time; with
    ``policy={"branch_fraction": f}`` that share of its training episodes starts at the real latent
    states of the goal-directed episodes so far (:func:`goal_directed_starts`),
-4. collects ``episodes_per_iter`` more true episodes with the agent plus Gaussian action noise,
+4. collects ``episodes_per_iter`` more true episodes with the agent plus Gaussian action noise.
 
-and logs per iteration the true-sim mean return, final distance, success rate, ``real_steps`` (the
+**Keep-best** (``keep_best=True``, the default; policy route): the newly trained policy is judged on the
+evaluation goals first; when it scores lower than the deployed one (success rate, then final
+distance), the deployed policy and its model stay deployed (they collect the iteration's episodes,
+and the next iteration trains on from them), so the loop never deploys a worse policy on its own
+evidence. The log says which policy each iteration deploys (``deployed_iteration``, ``verdict`` in
+words) and what the new one scored (``candidate_*``); its success columns are the deployed policy's.
+
+The loop logs per iteration the true-sim mean return, final distance, success rate, ``real_steps`` (the
 true steps the models are fitted on: the initial and the collected episodes, and the evaluation
 episodes only with ``fit_on_evaluation=True``), ``all_true_steps`` (every true-sim step so far,
 evaluation included) and the model error. The evaluation episodes judge the agent; they are not
@@ -25,7 +32,7 @@ fitted on by default: fitted on (``fit_on_evaluation=True``, the behaviour befor
 the policy's noise-free episodes on the same evaluation goals left models in which a fresh policy
 failed even inside the model (docs/agents.md, "The loop").
 
-Checkpoint: after every iteration the config, the log, the episodes, the model (and the policy of
+Checkpoint: after every iteration the config, the log, the episodes, the deployed model (and the policy of
 ``agent="policy"``) are written as ONE file, ``checkpoint.npz`` (one atomic write: an interrupted run leaves the previous iteration's
 checkpoint whole), read back without pickle (``allow_pickle=False``; the model through
 :meth:`agents.ClothModel.load`, ``weights_only``). ``run_mbrl(..., resume=True)`` continues from it
@@ -158,12 +165,13 @@ class MBRLConfig:
     policy_refine_iterations: int = 100  # training iterations per refit after the first
     policy_warm_start: bool = True  # False: a fresh policy in every refit (policy["iterations"] each)
     fit_on_evaluation: bool = False  # True: the evaluation episodes are fitted on too (and counted in real_steps)
+    keep_best: bool = True  # policy route: never deploy a policy that scores lower than the deployed one
     cloth: dict[str, Any] = dataclasses.field(default_factory=dict)  # ClothConfig fields of the true env (default cloth)
 
     def __post_init__(self) -> None:
         if self.agent not in AGENTS:
             raise ValueError(f"agent must be one of {AGENTS}, got {self.agent!r}")
-        for name in ("policy_warm_start", "fit_on_evaluation"):
+        for name in ("policy_warm_start", "fit_on_evaluation", "keep_best"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
         if "seed" in self.policy:
@@ -236,8 +244,10 @@ def run_mbrl(config: MBRLConfig, out_dir: str | Path, resume: bool = False,
             policy = checkpoint_policy(out)
         if data is None:
             data = initial_episodes(env, config.initial_episodes, config.seed, config.action_noise)
+        keeps_best = config.keep_best and config.agent == "policy" and agent_factory is None
         bar = tqdm(range(len(log), config.iterations), desc="MBRL iterations", disable=not show_progress(progress))
         for it in bar:
+            deployed = (policy.copy(), previous_model) if keeps_best and policy is not None else None
             start = time.perf_counter()
             steps_before = data.n_steps
             model_error = float("nan")
@@ -252,6 +262,12 @@ def run_mbrl(config: MBRLConfig, out_dir: str | Path, resume: bool = False,
             agent = build_agent(model, it, data)
             evaluation = run_episodes(wrapped, agent, eval_seeds(config.seed, config.eval_goals),
                                       progress="true-sim evaluation" if progress else False)
+            candidate = _scores(evaluation.summary())
+            scores, kept_from = candidate, None
+            if deployed is not None and log and _rank(log[-1]) > _rank(candidate):
+                policy, model = deployed
+                agent, wrapped = policy, LatentObservationWrapper(env, model)
+                scores, kept_from = {key: log[-1][key] for key in candidate}, log[-1].get("deployed_iteration", it - 1)
             if config.fit_on_evaluation:
                 data.extend(evaluation)
             new = run_episodes(wrapped, agent, seeding.collection_episode_seeds(config.seed, it, config.episodes_per_iter),
@@ -260,10 +276,10 @@ def run_mbrl(config: MBRLConfig, out_dir: str | Path, resume: bool = False,
             data.extend(new)
             real_steps = data.n_steps  # the steps the models are fitted on
             all_steps = (log[-1]["all_true_steps"] if log else steps_before) + evaluation.n_steps + new.n_steps
-            summary = evaluation.summary()
             log.append({
-                "iteration": it, "true_return": summary["return"], "final_distance": summary["final_distance"],
-                "final_speed": summary["final_speed"], "success_rate": summary["success_rate"],
+                "iteration": it, **scores, "deployed_iteration": it if kept_from is None else kept_from,
+                **{f"candidate_{key}": value for key, value in candidate.items()},
+                "verdict": _deployment_verdict(it, candidate, kept_from, scores, config.eval_goals),
                 "real_steps": int(real_steps), "eval_steps": evaluation.n_steps, "all_true_steps": int(all_steps),
                 "model_error_new_episodes": model_error,
                 "filter_reconstruction_error": float(np.nanmean(evaluation.reconstruction_error)),
@@ -271,10 +287,31 @@ def run_mbrl(config: MBRLConfig, out_dir: str | Path, resume: bool = False,
             })
             _save_state(out, config, log, data, model, policy if agent is policy else None)
             previous_model = model
-            bar.set_postfix(success=f"{summary['success_rate']:.2f}", steps=real_steps)
+            bar.set_postfix(success=f"{scores['success_rate']:.2f}", steps=real_steps)
         return log
     finally:
         env.close()
+
+
+def _scores(summary: dict[str, float]) -> dict[str, float]:
+    """The log's evaluation columns of an :meth:`EpisodeBatch.summary`."""
+    return {"true_return": summary["return"], "final_distance": summary["final_distance"],
+            "final_speed": summary["final_speed"], "success_rate": summary["success_rate"]}
+
+
+def _rank(scores: dict[str, Any]) -> tuple[float, float]:
+    """Keep-best order on the evaluation goals: success rate, then the smaller final distance."""
+    return float(scores["success_rate"]), -float(scores["final_distance"])
+
+
+def _deployment_verdict(it: int, candidate: dict[str, float], kept_from: int | None, scores: dict[str, Any],
+                        n_goals: int) -> str:
+    """The log's plain-words line on which policy this iteration deploys, and why."""
+    new = f"success {candidate['success_rate']:.2f} on the {n_goals} evaluation goals"
+    if kept_from is None:
+        return f"deployed iteration {it}'s policy ({new})"
+    return (f"kept iteration {kept_from}'s policy (success {scores['success_rate']:.2f}): iteration {it}'s scored "
+            f"lower ({new})")
 
 
 CHECKPOINT = "checkpoint.npz"
