@@ -1,6 +1,6 @@
 """Agents trained on a learned CGPDM surrogate and evaluated on the true cloth simulator.
 
-This package may use ``cloth_gym`` and ``cgpdm`` (never the other way round). Five subpackages,
+This package may use ``cloth_gym`` and ``cgpdm`` (never the other way round). Six subpackages,
 each importing only those before it (``tests/test_architecture.py`` checks it):
 
 - :mod:`agents.common`: facts all the others share; :mod:`agents.common.seeding` names every
@@ -22,6 +22,8 @@ each importing only those before it (``tests/test_architecture.py`` checks it):
   parallel sweep: :func:`sim_jobs`, :func:`loo_jobs`, :func:`run_fits`), its tables and figures
   (:mod:`agents.paper.experiment_report`) and t-test stars (:mod:`agents.paper.stats`);
   ``scripts/reproduce_paper.py`` runs it all.
+- :mod:`agents.studies`: experiments as package code (a frozen config, ``run``, ``report``), e.g.
+  :mod:`agents.studies.every_seed` (the checked recipe :func:`run_recipe` on every training seed).
 
 ``import agents`` (or a subpackage) loads no module: each public name below is imported on first use.
 """

@@ -115,6 +115,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="the true cloth of the main stage and --curve (data, evaluation, MPC): ClothConfig "
                              "fields, e.g. --cloth drag_nodes=alternating damping_stiffness=0 (not with --adapt, "
                              "--sb3 or --sac-true)")
+    parser.add_argument("--checked", action="store_true",
+                        help="the checked recipe (agents.run_recipe: self-checks, repair) on every seed instead of the "
+                             "comparison: one row per seed with its verdict and real steps (agents.studies.every_seed; "
+                             "--docs: docs/<docs-name>.md/.csv/.png); only with --seeds/--goals/--episodes/"
+                             "--policy-iterations/--cloth/--workers/--out-dir")
     parser.add_argument("--workers", type=cli_int(1), default=1, help="processes (one seed each)")
     parser.add_argument("--out-dir", type=Path, default=REPO_ROOT / "outputs" / "policy_study")
     parser.add_argument("--docs", action="store_true", help="also write docs/<docs-name>.md/.csv and the curve figure")
@@ -125,6 +130,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args.cloth = field_overrides(ClothConfig, args.cloth, "--cloth")
     ClothConfig(**args.cloth)  # refuse an invalid cloth before any work
     clashing = [flag for flag, on in (("--adapt", args.adapt), ("--sb3", args.sb3), ("--sac-true", args.sac_true)) if on]
+    if args.checked and clashing:
+        parser.error(f"--checked runs the checked recipe only; drop {', '.join(clashing)}")
     if args.cloth and clashing:
         raise ValueError(f"--cloth applies to the main stage and --curve only; drop {', '.join(clashing)}")
     return args
@@ -571,8 +578,27 @@ def adapt_table(adapts: list[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def checked_study(args: argparse.Namespace) -> None:
+    """``--checked``: :mod:`agents.studies.every_seed` with the flags' settings; prints and writes its report."""
+    from agents.studies.every_seed import EverySeedConfig, report_every_seed, run_every_seed, write_every_seed
+
+    recipe: dict[str, Any] = {"episodes": args.episodes, "cloth": args.cloth}
+    if args.policy_iterations is not None:
+        recipe["policy"] = {"iterations": args.policy_iterations}
+    config = EverySeedConfig(seeds=tuple(args.seeds), goals=args.goals, eval_seed=EVAL_SEED, recipe=recipe,
+                             workers=args.workers, out_dir=args.out_dir)
+    result = run_every_seed(config)
+    print(report_every_seed(result))
+    for folder in [args.out_dir] + ([REPO_ROOT / "docs"] if args.docs else []):
+        write_every_seed(result, folder / args.docs_name)
+
+
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
+    if args.checked:
+        args.out_dir.mkdir(parents=True, exist_ok=True)
+        check_out_dir_cloth(args.out_dir, args.cloth)
+        return checked_study(args)
     args.out_dir.mkdir(parents=True, exist_ok=True)
     check_out_dir_cloth(args.out_dir, args.cloth)
     stages = ["main"] + [stage for stage in ("curve", "adapt", "sb3", "sac_true") if getattr(args, stage)]

@@ -5,10 +5,11 @@
   imports), and ``cgpdm`` imports neither ``cloth_gym`` nor ``agents``;
 * ``cloth_gym/sim`` imports no ``gymnasium`` (directly, or through another ``cloth_gym`` module
   than ``cloth_gym.sim`` and ``cloth_gym.utils``);
-* ``agents`` is five subpackages (:data:`AGENTS_ALLOWED`): ``common`` (shared facts such as the
+* ``agents`` is six subpackages (:data:`AGENTS_ALLOWED`): ``common`` (shared facts such as the
   seeding scheme) imports no other one and every other may import it; ``model`` imports no other
   one but ``common``, ``control`` may import ``model``, ``loop`` ``control`` and ``model``, ``paper``
-  all of them; so nothing in ``agents`` outside ``paper`` imports ``paper``. Function-level imports count too. From
+  all of them but ``studies``, ``studies`` all of them; so nothing in ``agents`` outside ``paper`` and
+  ``studies`` imports ``paper``, and nothing imports ``studies``. Function-level imports count too. From
   the package root a subpackage imports only its lazy-export helper, and the name maps
   (``_EXPORTS``) of the root and the subpackages point at modules that exist (a subpackage's into
   itself), agreeing with each other;
@@ -46,6 +47,7 @@ AGENTS_ALLOWED: dict[str, frozenset[str]] = {
     "control": frozenset({"common", "model"}),
     "loop": frozenset({"common", "control", "model"}),
     "paper": frozenset({"common", "model", "control", "loop"}),
+    "studies": frozenset({"common", "model", "control", "loop", "paper"}),
 }
 #: What a module of agents may import from the package root ``agents`` itself.
 AGENTS_ROOT_NAMES = frozenset({"_lazy_exports"})

@@ -1,0 +1,52 @@
+"""The studies' stage cache and executor: one JSON file per (stage, seed), computed at most once.
+
+``cached(folder, stage, seed, compute)`` returns ``compute()`` and writes it to
+``folder/<stage>_seed<seed>.json`` atomically, or reads that file when it exists (a rerun or a resumed
+study redoes nothing). :func:`map_seeds` runs a picklable per-seed function serially or in worker
+processes (one seed each, one torch thread per process), in the order of the seeds.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+from cloth_gym.utils import atomic_open, check_int
+
+
+def cache_path(folder: str | Path, stage: str, seed: int) -> Path:
+    """``folder/<stage>_seed<seed>.json``."""
+    return Path(folder) / f"{stage}_seed{int(seed)}.json"
+
+
+def cached(folder: str | Path, stage: str, seed: int, compute: Callable[[], dict[str, Any]]) -> dict[str, Any]:
+    """The cached result of ``stage`` for ``seed``, computing and writing it (atomically) when absent."""
+    path = cache_path(folder, stage, seed)
+    if path.exists():
+        try:
+            return dict(json.loads(path.read_text()))
+        except (ValueError, TypeError) as error:
+            raise ValueError(f"{path}: not a readable stage result ({error}); delete it to recompute") from None
+    result = compute()
+    with atomic_open(path, "w") as handle:
+        json.dump(result, handle, indent=1)
+    return result
+
+
+def map_seeds(fn: Callable[[int, Any], dict[str, Any]], seeds: Sequence[int], config: Any,
+              workers: int = 1) -> list[dict[str, Any]]:
+    """``[fn(seed, config) for seed in seeds]``, in ``workers`` processes when > 1 (``fn`` picklable)."""
+    workers = check_int(workers, "workers", minimum=1)
+    if workers == 1 or len(seeds) < 2:
+        return [fn(seed, config) for seed in seeds]
+    with ProcessPoolExecutor(min(workers, len(seeds)), initializer=_one_thread) as pool:
+        return list(pool.map(fn, seeds, [config] * len(seeds)))
+
+
+def _one_thread() -> None:
+    import torch
+
+    torch.set_num_threads(1)

@@ -1,0 +1,46 @@
+"""Studies as package code: the every-seed study of the checked recipe, its cache and its report."""
+
+from __future__ import annotations
+
+import csv
+
+import pytest
+
+from agents.studies import every_seed
+from agents.studies.every_seed import EverySeedConfig, report_every_seed, run_every_seed, write_every_seed
+
+TINY_RECIPE = {"episodes": 1, "latent_dims": (3,), "check_episodes": 1, "max_iter": 10,
+               "policy": {"iterations": 2, "batch_size": 8, "eval_goals": 4, "eval_every": 1}}
+
+
+def test_every_seed_reports_each_seed_with_its_verdict_and_real_steps_and_reads_its_cache(tmp_path, monkeypatch):
+    config = EverySeedConfig(seeds=(0, 3), goals=2, recipe=TINY_RECIPE, out_dir=tmp_path)
+    result = run_every_seed(config)
+    assert [row["seed"] for row in result.rows] == [0, 3]
+    for row in result.rows:
+        # 1 + 1 fitted episodes of 20 steps and one 20-step check episode (d = 3 is the only candidate)
+        assert row["real_steps"] == row["data_real_steps"] + sum(a["real_steps"] for a in row["attempts"])
+        assert row["data_real_steps"] == 40 and row["status"] in ("passed", "failed")
+    text = report_every_seed(result)
+    assert "| 0 |" in text and "| 3 |" in text and "Real steps per seed" in text
+    # a tiny policy never succeeds: both seeds fail, and the report says they were flagged
+    if all(row["final_success"] < every_seed.UNTRUSTED for row in result.rows):
+        assert "every one of them was flagged" in text and "**FAILED**" in text
+
+    def no_run(*args, **kwargs):
+        raise AssertionError("the cached study must not run the recipe again")
+
+    monkeypatch.setattr(every_seed, "run_recipe", no_run)
+    assert report_every_seed(run_every_seed(config)) == text
+    md, csv_path, png = write_every_seed(result, tmp_path / "table")
+    with open(csv_path) as handle:
+        assert [int(r["seed"]) for r in csv.DictReader(handle)] == [0, 3]
+    assert png.stat().st_size > 0 and md.read_text() == text
+
+
+def test_every_seed_config_refuses_bad_settings_naming_them(tmp_path):
+    for kwargs, field in (({"seeds": ()}, "seeds"), ({"seeds": (1, 1)}, "seeds"), ({"goals": 0}, "goals"),
+                          ({"recipe": {"seed": 2}}, "recipe"), ({"recipe": {"check_episodes": 0}}, "check_episodes"),
+                          ({"workers": 0}, "workers")):
+        with pytest.raises(ValueError, match=field):
+            EverySeedConfig(out_dir=tmp_path, **kwargs)
