@@ -7,12 +7,15 @@ It
 3. fits an advanced CGPDM (d = 3) on 6 trajectories of the R = 30° range, predicts the
    2 held-out trajectories open loop from their control sequences alone, prints the
    paper's error (mean node distance, m) and saves the model and a true-vs-predicted strip;
-4. the agent: collects 16 true episodes of the deadline-transport task (320 real steps), fits the
-   cloth model (``agents.ClothModel``, CGPDM in the held-edge frame), trains a policy inside it
-   (``agents.train_latent_policy``: back-propagation through the model's latent rollouts), evaluates
-   it on the TRUE simulator beside the scripted min-jerk move and a random policy on seeded goals the
-   training never saw — and, on the same goals, inside the model (the reality gap) — prints the
-   table (also .md/.csv) and saves the policy and a GIF of it on the true cloth.
+4. the agent: collects 16 true episodes of the deadline-transport task (320 real steps) and runs the
+   checked recipe (``agents.run_recipe``): fits the cloth model (``agents.ClothModel``, CGPDM in the
+   held-edge frame), trains a policy inside it (back-propagation through the model's latent rollouts),
+   checks model and policy (in the model and on 10 true episodes, counted as real steps) and repairs a
+   failed check by refitting in another latent dimension; prints the verdict; evaluates the policy on
+   the TRUE simulator beside the scripted min-jerk move and a random policy on seeded goals the
+   training and checks never saw — and, on the same goals, inside the model (the reality gap) — prints
+   the table (also .md/.csv) and saves the policy and a GIF of it on the true cloth. A failed
+   self-check makes the script exit with status 1 (after writing everything).
 
     python scripts/quickstart.py                  # writes under outputs/quickstart/
     python scripts/quickstart.py --agent ppo      # PPO in the batched surrogate instead (--agent-steps)
@@ -26,6 +29,7 @@ docs/quickstart_output.md, which the README includes; tests/test_docs.py checks 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -114,12 +118,14 @@ def fit_and_predict(dataset: ClothDataset, out_dir: Path, seed: int) -> list[Pat
     return [model_path, frames_path]
 
 
-def train_and_evaluate_agent(out_dir: Path, seed: int, agent: str, steps: int, n_goals: int) -> list[Path]:
-    """Fit the cloth model on true deadline-transport episodes, train a policy in it, judge it on the true sim."""
-    from agents import (POLICY_LATENT_DIM, SB3Policy, evaluate_on_true_sim, fit_cloth_model, initial_episodes,
-                        train_in_surrogate)
+def train_and_evaluate_agent(out_dir: Path, seed: int, agent: str, steps: int, n_goals: int) -> tuple[list[Path], str]:
+    """Fit the cloth model on true deadline-transport episodes, train a policy in it, judge it on the true sim.
+
+    ``agent="latent"`` runs the checked recipe (:func:`agents.run_recipe`: self-checks and repair);
+    returns the written files and the recipe's status (``"unchecked"`` for PPO)."""
+    from agents import SB3Policy, evaluate_on_true_sim, fit_cloth_model, initial_episodes, train_in_surrogate
     from agents.loop.evaluation import HELD_OUT_SEED_OFFSET, save_policy_gif, write_tables
-    from agents.control.latent_policy import LatentPolicyConfig, train_latent_policy
+    from agents.loop.recipe import RecipeConfig, run_recipe
     from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask
 
     task = DeadlineTransportTask()
@@ -128,28 +134,33 @@ def train_and_evaluate_agent(out_dir: Path, seed: int, agent: str, steps: int, n
         data = initial_episodes(env, 8, seed=seed)  # 8 oscillation + 8 noisy min-jerk episodes
     finally:
         env.close()
-    latent_dim = POLICY_LATENT_DIM if agent == "latent" else 3
-    model = fit_cloth_model(data.Ys, data.Us, latent_dim=latent_dim, seed=seed)
-    model_path = model.save(out_dir / "cloth_model_deadline.pt")
-    report(f"\nClothModel (CGPDM d = {latent_dim}, held-edge frame) fitted on {len(data.Ys)} true episodes "
-           f"({data.n_steps} real steps: all the true-sim data the agent gets)")
+    status = "unchecked"
     if agent == "latent":
-        policy, history = train_latent_policy(model, task, LatentPolicyConfig(seed=seed), progress=True)
+        result = run_recipe(RecipeConfig(seed=seed), data=data, task=task, progress=True)
+        model, policy, status = result.model, result.policy, result.status
+        chosen = result.attempts[result.chosen]
         name = "LatentPolicy trained in the CGPDM"
-        report(f"LatentPolicy: {len(history.loss)} training iterations in the model; best validation success "
-               f"in the model {max(history.eval_success):.2f} (iteration {history.best_iteration})")
+        report(f"\nClothModel (CGPDM d = {chosen.latent_dim}, held-edge frame) fitted on {len(data.Ys)} true episodes "
+               f"({data.n_steps} real steps), a LatentPolicy trained inside it, checked on "
+               f"{result.real_steps - data.n_steps} more real steps: {result.real_steps} real steps in all "
+               "(the true-sim data the agent gets)")
+        report(f"Self-check: {result.verdict()}")
         policy_path = policy.save(out_dir / "latent_policy.pt")
     else:
+        model = fit_cloth_model(data.Ys, data.Us, latent_dim=3, seed=seed)
+        report(f"\nClothModel (CGPDM d = 3, held-edge frame) fitted on {len(data.Ys)} true episodes "
+               f"({data.n_steps} real steps: all the true-sim data the agent gets)")
         trained = train_in_surrogate(model, task, "ppo", steps, n_envs=512, seed=seed, progress=True)
         policy, name = SB3Policy(trained), "PPO trained in the CGPDM surrogate"
         policy_path = out_dir / "ppo_surrogate.zip"
         trained.save(policy_path)
+    model_path = model.save(out_dir / "cloth_model_deadline.pt")
     rows = evaluate_on_true_sim({name: policy, "scripted min-jerk": "scripted", "random": "random"}, model, task,
                                 n_goals=n_goals, seed=seed + HELD_OUT_SEED_OFFSET, in_surrogate=True)
     md_path, csv_path = write_tables(rows, task, out_dir / "agent_vs_baselines")
     report("\n" + md_path.read_text())
     gif = save_policy_gif(policy, model, task, name, out_dir / "agent_true_cloth.gif", seed + HELD_OUT_SEED_OFFSET)
-    return [model_path, policy_path, md_path, csv_path, gif]
+    return [model_path, policy_path, md_path, csv_path, gif], status
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -162,12 +173,17 @@ def main(argv: list[str] | None = None) -> None:
     if args.docs:
         written.append(save_cloth_frames(showcase, REPO_ROOT / "docs" / "cloth_frames.png"))
     written += fit_and_predict(datasets[min(datasets)], args.out_dir, args.seed)
+    status = "unchecked"
     if args.agent_steps > 0:
-        written += train_and_evaluate_agent(args.out_dir, args.seed, args.agent, args.agent_steps, args.goals)
+        files, status = train_and_evaluate_agent(args.out_dir, args.seed, args.agent, args.agent_steps, args.goals)
+        written += files
     written.append(write_summary(args.out_dir / "summary.md"))
     if args.docs:
         written.append(write_summary(REPO_ROOT / "docs" / "quickstart_output.md"))
     print("\nWrote:\n" + "\n".join(f"  {path}" for path in written))
+    if status == "failed":
+        sys.exit("quickstart: the agent's self-check FAILED (see 'Self-check:' above): this run's policy is not to "
+                 "be trusted; try another --seed")
 
 
 def write_summary(path: Path) -> Path:

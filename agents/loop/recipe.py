@@ -39,6 +39,11 @@ from cloth_gym.sim import ClothConfig
 from cloth_gym.tasks import DeadlineTransportTask
 from cloth_gym.utils import check_int
 
+RECIPE_POLICY = {"iterations": 400}
+"""The recipe's :class:`LatentPolicyConfig` fields: twice the default training iterations. On the
+weakest training seeds of the 200-iteration recipe (0.78–0.82 success on 50 true goals), 400
+iterations gave 0.86–1.00: the in-model success saturates early, and the training goes on lowering
+the terminal distance and speed, which buys margin on the true cloth (docs/agents.md, "Every seed")."""
 LOGGER = logging.getLogger("agents.recipe")
 STATUSES = ("passed", "repaired", "failed")
 
@@ -50,14 +55,15 @@ class RecipeConfig:
     ``episodes``: true episodes of each kind to fit on (oscillation law and noisy min-jerk);
     ``latent_dims``: the candidate models' latent dimensions, the recipe's first, then the repairs
     in order (one entry: checked, never repaired); ``check_episodes``: true episodes per check of a
-    policy on the cloth; ``policy``: :class:`LatentPolicyConfig` fields (not ``seed``);
+    policy on the cloth; ``policy``: :class:`LatentPolicyConfig` fields (not ``seed``; default
+    :data:`RECIPE_POLICY`);
     ``cloth``: :class:`cloth_gym.sim.ClothConfig` fields of the true cloth."""
 
     episodes: int = 8
     latent_dims: tuple[int, ...] = (POLICY_LATENT_DIM, 4, 5)
     check_episodes: int = 10
     max_iter: int = 150
-    policy: dict[str, Any] = field(default_factory=dict)
+    policy: dict[str, Any] = field(default_factory=lambda: dict(RECIPE_POLICY))
     thresholds: CheckThresholds = field(default_factory=CheckThresholds)
     seed: int = 0
     cloth: dict[str, Any] = field(default_factory=dict)
@@ -112,8 +118,15 @@ class Attempt:
         values = [c.value for c in self.checks if c.name == "policy succeeds on cloth"]
         return values[0] if values else -1.0
 
+    @property
+    def fit_iterations(self) -> int:
+        """L-BFGS iterations the model's fit ran before it stopped (−1 for a model without a loss history)."""
+        history = getattr(getattr(self.model, "model", None), "loss_history", None)
+        return len(history) - 1 if history else -1
+
     def summary(self) -> dict[str, Any]:
         return {"latent_dim": self.latent_dim, "passed": self.passed, "verdict": verdict(self.checks),
+                "fit_iterations": self.fit_iterations,
                 "real_steps": self.real_steps, "cpu_s": self.cpu_s, "checks": [c.as_dict() for c in self.checks]}
 
 

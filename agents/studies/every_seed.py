@@ -140,7 +140,7 @@ def report_every_seed(result: EverySeedResult) -> str:
     """The Markdown report: caption, one row per seed, the summary in words."""
     config, rows, s = result.config, result.rows, summary(result)
     recipe = config.recipe_config(0)
-    lines = [f"Checked recipe (`agents.run_recipe`) on `ClothDeadlineTransport-v1`, training seeds "
+    lines = ["## Every seed", "", f"Checked recipe (`agents.run_recipe`) on `ClothDeadlineTransport-v1`, training seeds "
              f"{_seed_list(config.seeds)}: {recipe.episodes} oscillation + {recipe.episodes} noisy min-jerk true "
              f"episodes, candidate latent dimensions {', '.join(map(str, recipe.latent_dims))} (the first is the "
              f"recipe, the others its repairs), {recipe.check_episodes} true check episodes per candidate that "
@@ -168,7 +168,45 @@ def report_every_seed(result: EverySeedResult) -> str:
               f"as failed). Final policies below {UNTRUSTED}: {_seed_list(s['untrusted']) or 'none'}"
               + (f" — {flagged_words}" if s["untrusted"] else "") + f". Real steps per seed: mean "
               f"{s['mean_real_steps']:.0f}, most {s['max_real_steps']}.", ""]
-    return "\n".join(lines)
+    return "\n".join(lines + candidate_table(rows))
+
+
+CHECK_COLUMNS = ("model fits its data", "policy succeeds in model", "policy succeeds on cloth",
+                 "filter follows the cloth", "model predicts new data")
+
+
+def candidate_table(rows: list[dict[str, Any]]) -> list[str]:
+    """The diagnosis: every candidate of every seed with the L-BFGS iterations of its fit and each check's
+    value (failed ones in bold; – where the recipe stopped before that check)."""
+    lines = ["## Every candidate's checks", "",
+             "Each candidate model the recipe fitted, in order, with the L-BFGS iterations its fit ran before "
+             "stopping and the value of each self-check (bold: failed; –: not reached, the recipe moved on at the "
+             "first failed check). Thresholds: " + "; ".join(_thresholds(rows)) + ".", "",
+             "| seed | d | fit iterations | " + " | ".join(CHECK_COLUMNS) + " | verdict |",
+             "|---|---|---|" + "---|" * len(CHECK_COLUMNS) + "---|"]
+    for row in rows:
+        for attempt in row["attempts"]:
+            values = {c["name"]: c for c in attempt["checks"]}
+            cells = [_cell(values.get(name)) for name in CHECK_COLUMNS]
+            lines.append(f"| {row['seed']} | {attempt['latent_dim']} | {attempt['fit_iterations']} | "
+                         + " | ".join(cells) + f" | {'passed' if attempt['passed'] else 'failed'} |")
+    return lines + [""]
+
+
+def _cell(check: dict[str, Any] | None) -> str:
+    if check is None:
+        return "–"
+    text = f"{check['value']:.3f}" if check["unit"] else f"{check['value']:.2f}"
+    return text if check["passed"] else f"**{text}**"
+
+
+def _thresholds(rows: list[dict[str, Any]]) -> list[str]:
+    seen: dict[str, str] = {}
+    for attempt in (a for row in rows for a in row["attempts"]):
+        for c in attempt["checks"]:
+            side = ">=" if c["higher_is_better"] else "<="
+            seen[c["name"]] = f"{c['name']} {side} {c['threshold']:g}{' ' + c['unit'] if c['unit'] else ''}"
+    return [seen[name] for name in CHECK_COLUMNS if name in seen]
 
 
 def _short_verdict(row: dict[str, Any]) -> str:
