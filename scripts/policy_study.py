@@ -45,20 +45,12 @@ import numpy as np
 
 from agents.loop.evaluation import HELD_OUT_SEED_OFFSET
 from agents.loop.mbrl import POLICY_LATENT_DIM, MBRLConfig
+from agents.studies.adaptation import ADAPT_SEED_OFFSET, CLOTH_VARIANTS
 from cloth_gym.utils import atomic_open, cli_int, field_overrides
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 EVAL_SEED = HELD_OUT_SEED_OFFSET  # the goals of seed 0 + offset: every training seed here is evaluated on them
-VARIANTS = {"heavier": ("heavier (mass 0.45 kg, +50 %)", {"mass": 0.45}),
-            "stiffer": ("stiffer (bending 300 N/m, ×1.5)", {"bending_stiffness": 300.0}),
-            "less-drag": ("less air drag (5 s⁻¹, −33 %)", {"air_drag": 5.0}),
-            "more-drag-12": ("more air drag (12 s⁻¹, ×1.6)", {"air_drag": 12.0}),
-            "more-drag-15": ("more air drag (15 s⁻¹, ×2)", {"air_drag": 15.0}),
-            "half-drag": ("half the air drag (3.75 s⁻¹, ×0.5)", {"air_drag": 3.75}),
-            "smaller": ("smaller (side 0.8 m, −20 %)", {"side_length": 0.8})}
-"""The cloths of ``--adapt``: key -> (name in the tables, :class:`cloth_gym.sim.ClothConfig` fields)."""
-ADAPT_SEED_OFFSET = 500
-"""The new cloth's episodes (and its loop, ``--adapt-loop``) use seed + this: apart from the nominal ones."""
+VARIANTS = CLOTH_VARIANTS  # the cloths of --adapt: key -> (name in the tables, ClothConfig fields)
 RECIPE = f"LatentPolicy (d = {POLICY_LATENT_DIM}, per-step latent noise)"
 
 
@@ -130,8 +122,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args.cloth = field_overrides(ClothConfig, args.cloth, "--cloth")
     ClothConfig(**args.cloth)  # refuse an invalid cloth before any work
     clashing = [flag for flag, on in (("--adapt", args.adapt), ("--sb3", args.sb3), ("--sac-true", args.sac_true)) if on]
-    if args.checked and clashing:
-        parser.error(f"--checked runs the checked recipe only; drop {', '.join(clashing)}")
+    if args.checked and (set(clashing) - {"--adapt"} or args.curve):
+        parser.error("--checked runs the checked recipe (with --adapt: on the --adapt-variants cloths beside its "
+                     "from-scratch ceiling) only; drop --curve, --sb3 and --sac-true")
     if args.cloth and clashing:
         raise ValueError(f"--cloth applies to the main stage and --curve only; drop {', '.join(clashing)}")
     return args
@@ -585,12 +578,27 @@ def checked_study(args: argparse.Namespace) -> None:
     recipe: dict[str, Any] = {"episodes": args.episodes, "cloth": args.cloth}
     if args.policy_iterations is not None:
         recipe["policy"] = {"iterations": args.policy_iterations}
+    if args.adapt:
+        return checked_adaptation(args)
     config = EverySeedConfig(seeds=tuple(args.seeds), goals=args.goals, eval_seed=EVAL_SEED, recipe=recipe,
                              workers=args.workers, out_dir=args.out_dir)
     result = run_every_seed(config)
     print(report_every_seed(result))
     for folder in [args.out_dir] + ([REPO_ROOT / "docs"] if args.docs else []):
         write_every_seed(result, folder / args.docs_name)
+
+
+def checked_adaptation(args: argparse.Namespace) -> None:
+    """``--checked --adapt``: :mod:`agents.studies.adaptation` on ``--adapt-variants``; prints and writes its table."""
+    from agents.studies.adaptation import AdaptationConfig, report_adaptation, run_adaptation
+
+    config = AdaptationConfig(seeds=tuple(args.seeds), variants=tuple(args.adapt_variants), goals=args.goals,
+                              eval_seed=EVAL_SEED, workers=args.workers, out_dir=args.out_dir)
+    text = report_adaptation(run_adaptation(config))
+    print(text)
+    for folder in [args.out_dir] + ([REPO_ROOT / "docs"] if args.docs else []):
+        with atomic_open(folder / f"{args.docs_name}.md", "w") as handle:
+            handle.write(text)
 
 
 def main(argv: list[str] | None = None) -> None:

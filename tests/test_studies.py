@@ -44,3 +44,20 @@ def test_every_seed_config_refuses_bad_settings_naming_them(tmp_path):
                           ({"workers": 0}, "workers")):
         with pytest.raises(ValueError, match=field):
             EverySeedConfig(out_dir=tmp_path, **kwargs)
+
+
+def test_adaptation_puts_each_cloth_beside_its_from_scratch_ceiling(tmp_path):
+    from agents.studies.adaptation import ADAPT_SEED_OFFSET, AdaptationConfig, report_adaptation, run_adaptation
+
+    tiny = {key: value for key, value in TINY_RECIPE.items() if key != "episodes"}
+    config = AdaptationConfig(seeds=(0,), variants=("smaller",), goals=1, out_dir=tmp_path,
+                              adapted={**tiny, "episodes": 1}, ceiling={**tiny, "episodes": 2})
+    result = run_adaptation(config)
+    adapted, ceiling = result.studies["smaller"]["adapted"], result.studies["smaller"]["ceiling"]
+    assert adapted.rows[0]["seed"] == ceiling.rows[0]["seed"] == ADAPT_SEED_OFFSET
+    assert (adapted.rows[0]["data_real_steps"], ceiling.rows[0]["data_real_steps"]) == (40, 80)
+    assert adapted.config.recipe_config(0).cloth == {"side_length": 0.8}
+    text = report_adaptation(result)
+    assert "smaller (side 0.8 m, −20 %)" in text and "| cloth | ceiling" in text
+    with pytest.raises(ValueError, match="variants"):
+        AdaptationConfig(variants=("nosuch",), out_dir=tmp_path)

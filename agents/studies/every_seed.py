@@ -102,7 +102,7 @@ def seed_row(seed: int, config: EverySeedConfig) -> dict[str, Any]:
 
 def _evaluate(policy: Any, model: Any, task: Any, config: EverySeedConfig) -> dict[str, float]:
     row = evaluate_on_true_sim({"policy": policy}, model, task, n_goals=config.goals, seed=config.eval_seed,
-                               progress=False, in_surrogate=True)[0]
+                               progress=False, in_surrogate=True, cloth=config.recipe_config(0).cloth or None)[0]
     return {"success": row["success"], "distance_m": row["final_distance_m"], "speed_mps": row["final_speed_mps"],
             "in_model_success": row["surrogate_success"], "filter_error_m": row["filter_recon_error_m"]}
 
