@@ -61,3 +61,21 @@ def test_adaptation_puts_each_cloth_beside_its_from_scratch_ceiling(tmp_path):
     assert "smaller (side 0.8 m, −20 %)" in text and "| cloth | ceiling" in text
     with pytest.raises(ValueError, match="variants"):
         AdaptationConfig(variants=("nosuch",), out_dir=tmp_path)
+
+
+def test_loop_study_reports_the_deployed_success_per_iteration_and_the_largest_drop(tmp_path, monkeypatch):
+    from agents.studies import loop as loop_study
+
+    def fake_log(config, folder, resume, progress):
+        rows = [(0, 0.5, 0.5, 0), (1, 0.9, 0.9, 1), (2, 0.9, 0.2, 1)]
+        return [{"iteration": it, "success_rate": s, "candidate_success_rate": c, "deployed_iteration": d,
+                 "all_true_steps": 100 * (it + 1)} for it, s, c, d in rows]
+
+    monkeypatch.setattr(loop_study, "run_mbrl", fake_log)
+    result = loop_study.run_loop_study(loop_study.LoopStudyConfig(seeds=(4,), out_dir=tmp_path))
+    assert loop_study.largest_drop(result.logs[0]["log"]) == 0.0
+    assert loop_study.largest_drop([{"success_rate": 0.9}, {"success_rate": 0.6}]) == pytest.approx(0.3)
+    text = loop_study.report_loop_study(result)
+    assert "| 4 | 0.50 (0.50) | 0.90 (0.90) | 0.90 (0.20) ← 1 | 0.00 | 300 |" in text
+    with pytest.raises(ValueError, match="loop"):
+        loop_study.LoopStudyConfig(loop={"seed": 1}, out_dir=tmp_path)

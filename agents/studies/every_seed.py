@@ -140,7 +140,7 @@ def report_every_seed(result: EverySeedResult) -> str:
     """The Markdown report: caption, one row per seed, the summary in words."""
     config, rows, s = result.config, result.rows, summary(result)
     recipe = config.recipe_config(0)
-    lines = ["## Every seed", "", f"Checked recipe (`agents.run_recipe`) on `ClothDeadlineTransport-v1`, training seeds "
+    lines = headline(result) + ["## Every seed", "", f"Checked recipe (`agents.run_recipe`) on `ClothDeadlineTransport-v1`, training seeds "
              f"{_seed_list(config.seeds)}: {recipe.episodes} oscillation + {recipe.episodes} noisy min-jerk true "
              f"episodes, candidate latent dimensions {', '.join(map(str, recipe.latent_dims))} (the first is the "
              f"recipe, the others its repairs), {recipe.check_episodes} true check episodes per candidate that "
@@ -169,6 +169,21 @@ def report_every_seed(result: EverySeedResult) -> str:
               + (f" — {flagged_words}" if s["untrusted"] else "") + f". Real steps per seed: mean "
               f"{s['mean_real_steps']:.0f}, most {s['max_real_steps']}.", ""]
     return "\n".join(lines + candidate_table(rows))
+
+
+def headline(result: EverySeedResult) -> list[str]:
+    """The one-row summary table (mean, worst seed, verdict counts, real steps) under ``## Headline``."""
+    config, s = result.config, summary(result)
+    return ["## Headline", "",
+            f"The checked recipe (`agents.run_recipe`) on `ClothDeadlineTransport-v1`, training seeds "
+            f"{_seed_list(config.seeds)}, each judged on {config.goals} seeded goals never used in training or "
+            f"checking (true sim). Every seed's row: the sections below.", "",
+            "| training seeds | true-sim success: mean ± 95 % CI | worst seed | seeds below "
+            f"{WORST_TARGET} | self-check: flagged / repaired / failed | real steps per seed: mean / most |",
+            "|---|---|---|---|---|---|",
+            f"| {s['seeds']} ({_seed_list(config.seeds)}) | **{s['mean']:.2f}** ± {s['ci95']:.2f} | "
+            f"**{s['worst']:.2f}** (seed {s['worst_seed']}) | {len(s['below_target'])} | {s['flagged']} / "
+            f"{s['repaired']} / {s['failed']} | {s['mean_real_steps']:.0f} / {s['max_real_steps']} |", ""]
 
 
 CHECK_COLUMNS = ("model fits its data", "policy succeeds in model", "policy succeeds on cloth",
