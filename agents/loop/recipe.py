@@ -40,10 +40,10 @@ from cloth_gym.tasks import DeadlineTransportTask
 from cloth_gym.utils import check_int
 
 RECIPE_POLICY = {"iterations": 400}
-"""The recipe's :class:`LatentPolicyConfig` fields: twice the default training iterations. On the
-weakest training seeds of the 200-iteration recipe (0.78–0.82 success on 50 true goals), 400
-iterations gave 0.86–1.00: the in-model success saturates early, and the training goes on lowering
-the terminal distance and speed, which buys margin on the true cloth (docs/agents.md, "Every seed")."""
+"""The recipe's :class:`LatentPolicyConfig` fields: twice the default training iterations. The
+in-model success saturates early; the training goes on lowering the terminal distance and speed,
+which buys margin on the true cloth, where the weakest seeds of the 200-iteration recipe failed
+(docs/agents.md, "Every seed")."""
 LOGGER = logging.getLogger("agents.recipe")
 STATUSES = ("passed", "repaired", "failed")
 
