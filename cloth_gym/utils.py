@@ -95,11 +95,12 @@ def as_real_array(value: Any, name: str, expected: str, *, finite: bool = True) 
 
 def check_real(
     value: Any, name: str, expected: str = "a finite number", *, minimum: float | None = None,
-    strict: bool = False,
+    strict: bool = False, maximum: float | None = None,
 ) -> float:
     """A finite real scalar as float (no bool, str, complex, NaN); ValueError naming ``name``.
 
-    ``minimum``: lower bound (exclusive if ``strict``); ``expected`` describes the form (and unit).
+    ``minimum``: lower bound (exclusive if ``strict``); ``maximum``: inclusive upper bound;
+    ``expected`` describes the form (and unit).
     """
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Real, np.integer, np.floating)):
         raise ValueError(f"{name} must be {expected}, got {_shown(value)}")
@@ -109,19 +110,44 @@ def check_real(
         raise ValueError(f"{name} must be {expected}, got {_shown(value)}") from None
     if not math.isfinite(number) or (
         minimum is not None and (number <= minimum if strict else number < minimum)
-    ):
+    ) or (maximum is not None and number > maximum):
         raise ValueError(f"{name} must be {expected}, got {_shown(value)}")
     return number
 
 
-def check_int(value: Any, name: str, minimum: int | None = None, expected: str | None = None) -> int:
-    """An integer (Python or numpy, not bool, not a float) >= ``minimum`` as int; ValueError naming ``name``."""
-    form = expected or ("an integer" if minimum is None else f"an integer >= {minimum}")
+def check_int(value: Any, name: str, minimum: int | None = None, expected: str | None = None,
+              maximum: int | None = None) -> int:
+    """An integer (Python or numpy, not bool, not a float) in [``minimum``, ``maximum``] as int;
+    ValueError naming ``name``."""
+    form = expected or _int_form(minimum, maximum)
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Integral, np.integer)):
         raise ValueError(f"{name} must be {form}, got {_shown(value)}")
-    if minimum is not None and value < minimum:
+    if (minimum is not None and value < minimum) or (maximum is not None and value > maximum):
         raise ValueError(f"{name} must be {form}, got {_shown(value)}")
     return int(value)
+
+
+def _int_form(minimum: int | None, maximum: int | None) -> str:
+    if maximum is None:
+        return "an integer" if minimum is None else f"an integer >= {minimum}"
+    return f"an integer <= {maximum}" if minimum is None else f"an integer in [{minimum}, {maximum}]"
+
+
+MAX_SEED = 2**63 - 1
+"""Largest seed any entry point takes (every seed is an integer in [0, 2⁶³ − 1], the range of
+``cgpdm``'s seeds and of a torch generator's; beyond it torch and the models refuse it)."""
+
+
+def check_seed(value: Any, name: str = "seed") -> int:
+    """A seed: an integer (not bool) in [0, :data:`MAX_SEED`]; ValueError naming ``name``."""
+    return check_int(value, name, minimum=0, maximum=MAX_SEED, expected="an integer in [0, 2**63 - 1]")
+
+
+def check_bool(value: Any, name: str) -> bool:
+    """A Python or numpy bool as bool (not 0/1, not a string); ValueError naming ``name``."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{name} must be a bool (True or False), got {_shown(value)}")
+    return bool(value)
 
 
 def check_action(value: Any, shape: tuple[int, ...], name: str = "action") -> np.ndarray:
@@ -135,9 +161,16 @@ def check_action(value: Any, shape: tuple[int, ...], name: str = "action") -> np
 
 
 def cli_int(minimum: int, expected: str | None = None) -> Callable[[str], int]:
-    """An argparse ``type=`` for integer flags >= ``minimum``: a zero or negative count is refused when
-    the flag is parsed (argparse names the flag), never replaced by a default or found after a run."""
+    """An argparse ``type=`` for integer flags >= ``minimum`` (:func:`cloth_gym.cli.integer`): a zero or
+    negative count is refused when the flag is parsed (argparse names the flag), never replaced by a
+    default or found after a run. ``expected`` replaces the message for a value below ``minimum``."""
     import argparse
+
+    from cloth_gym.cli import integer
+
+    checked = integer(minimum)
+    if expected is None:
+        return checked
 
     def parse(text: str) -> int:
         try:
@@ -145,7 +178,7 @@ def cli_int(minimum: int, expected: str | None = None) -> Callable[[str], int]:
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
         if value < minimum:
-            raise argparse.ArgumentTypeError(expected or f"must be an integer >= {minimum}, got {value}")
+            raise argparse.ArgumentTypeError(expected)
         return value
 
     parse.__name__ = f"int>={minimum}"
@@ -228,10 +261,16 @@ def _shown(value: Any, limit: int = 80) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
+BOOL_WORDS = {"1": True, "true": True, "yes": True, "0": False, "false": False, "no": False}
+"""The spellings a boolean ``name=value`` override takes (any case); anything else is refused."""
+
+
 def field_overrides(cls: type, pairs: list[str], option: str) -> dict[str, object]:
     """Command-line ``["name=value", ...]`` -> keyword arguments of the dataclass ``cls``, each value
-    typed like the field's default (bool: 1/true/yes; tuple: comma-separated floats). ``option``
-    (e.g. ``"--set"``) names the flag in the ValueError for an unknown or malformed pair."""
+    typed like the field's default (bool: one of :data:`BOOL_WORDS`; tuple: comma-separated numbers;
+    int, float, str). ``option`` (e.g. ``"--set"``) names the flag in the ValueError for an unknown
+    field, a pair without ``=``, or a value of the wrong type (which also names the field); the
+    values' ranges are the dataclass's own checks."""
     defaults = cls()
     names = sorted(f.name for f in dataclasses.fields(cls))
     overrides: dict[str, object] = {}
@@ -239,14 +278,26 @@ def field_overrides(cls: type, pairs: list[str], option: str) -> dict[str, objec
         name, sep, text = pair.partition("=")
         if not sep or name not in names:
             raise ValueError(f"{option} expects name=value with a {cls.__name__} field name {names}, got {pair!r}")
-        default = getattr(defaults, name)
-        if isinstance(default, bool):
-            overrides[name] = text.lower() in ("1", "true", "yes")
-        elif isinstance(default, tuple):
-            overrides[name] = tuple(float(v) for v in text.split(","))
-        else:
-            overrides[name] = type(default)(text)
+        try:
+            overrides[name] = _typed_like(getattr(defaults, name), text.strip())
+        except ValueError as error:
+            raise ValueError(f"{option} {name}: {error}") from None
     return overrides
+
+
+def _typed_like(default: Any, text: str) -> Any:
+    """``text`` as a value of ``default``'s type; ValueError saying what was expected."""
+    if isinstance(default, bool):
+        if text.lower() not in BOOL_WORDS:
+            raise ValueError(f"expected a bool ({'/'.join(BOOL_WORDS)}), got {text!r}")
+        return BOOL_WORDS[text.lower()]
+    forms = {tuple: "comma-separated numbers", int: "an integer", float: "a number"}
+    try:
+        if isinstance(default, tuple):
+            return tuple(float(v) for v in text.split(","))
+        return type(default)(text)
+    except ValueError:
+        raise ValueError(f"expected {forms.get(type(default), type(default).__name__)}, got {text!r}") from None
 
 
 def show_progress(progress: bool) -> bool:
