@@ -41,7 +41,15 @@ from agents.loop.evaluation import (
     markdown_table,
     write_tables,
 )
-from agents.loop.mbrl import POLICY_LATENT_DIM, MBRLConfig, fit_cloth_model, load_checkpoint, mpc_agent, run_mbrl
+from agents.loop.mbrl import (
+    CHECKPOINT,
+    POLICY_LATENT_DIM,
+    MBRLConfig,
+    fit_cloth_model,
+    load_checkpoint,
+    mpc_agent,
+    run_mbrl,
+)
 from agents.loop.rollouts import EpisodeBatch, run_episodes
 from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask
 from cloth_gym.utils import atomic_open
@@ -128,7 +136,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     if args.stage in ("all", "mbrl"):
         config = MBRLConfig(iterations=args.iterations, initial_episodes=args.initial_episodes,
                             eval_goals=args.curve_goals, n_samples=args.n_samples, seed=args.seed)
-        run_mbrl(config, out / "mbrl", resume=True)
+        run_mbrl(config, out / "mbrl", resume=(out / "mbrl" / CHECKPOINT).exists())
         print(f"model-based loop: {time.perf_counter() - start:.0f} s", flush=True)
     if args.stage in ("all", "sac"):
         sac_points, _ = sac_curve(task, args)

@@ -58,12 +58,22 @@ from agents.control.latent_policy import LatentPolicy, LatentPolicyConfig, train
 from agents.control.mpc import CEMPlanner, MPCPolicy
 from agents.control.wrappers import LatentObservationWrapper
 from agents.loop.rollouts import EpisodeBatch, OpenLoop, collect_oscillation_episodes, run_episodes
+from agents.model.presets import KINDS as MODEL_KINDS
 from agents.model.presets import fit_cloth_model as fit_cloth_model  # re-exported: scripts import it from here
 from agents.model.presets import make_inner_model as make_inner_model
 from cloth_gym.envs import ClothDeadlineTransportEnv
 from cloth_gym.sim import ClothConfig
 from cloth_gym.tasks import DeadlineTransportTask, mean_node_distance
-from cloth_gym.utils import as_real_array, atomic_open, show_progress
+from cloth_gym.utils import (
+    as_real_array,
+    atomic_open,
+    check_bool,
+    check_int,
+    check_path,
+    check_real,
+    check_seed,
+    show_progress,
+)
 
 POLICY_LATENT_DIM = 6
 """Latent dimension of the cloth models that latent policies are trained in (the paper's d = 3 is
@@ -161,26 +171,48 @@ class MBRLConfig:
     cloth: dict[str, Any] = dataclasses.field(default_factory=dict)  # ClothConfig fields of the true env (default cloth)
 
     def __post_init__(self) -> None:
-        if self.agent not in AGENTS:
+        """Every field checked before any real step or file (ValueError naming the field); the
+        values are kept as given (a numpy integer stays one: the checkpoint's config is compared as JSON)."""
+        if not isinstance(self.agent, str) or self.agent not in AGENTS:
             raise ValueError(f"agent must be one of {AGENTS}, got {self.agent!r}")
+        if not isinstance(self.model_kind, str) or self.model_kind not in MODEL_KINDS:
+            raise ValueError(f"model_kind must be one of {MODEL_KINDS}, got {self.model_kind!r}")
+        for name, (low, high) in _COUNT_RANGES.items():
+            check_int(getattr(self, name), name, minimum=low, maximum=high)
+        check_seed(self.seed, "seed")
+        check_real(self.action_noise, "action_noise", f"a finite std in [0, {MAX_ACTION_NOISE}] m",
+                   minimum=0.0, maximum=MAX_ACTION_NOISE)
+        check_real(self.variance_penalty, "variance_penalty", "a finite number >= 0", minimum=0.0)
         for name in ("policy_warm_start", "fit_on_evaluation"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
-        if "seed" in self.policy:
-            raise ValueError("policy must not set 'seed': the policy's seeds derive from MBRLConfig.seed")
-        LatentPolicyConfig(**self.policy)  # refuse bad policy settings before any real step
-        if not isinstance(self.cloth, dict):
-            raise ValueError(f"cloth must be a dict of ClothConfig fields, got {self.cloth!r}")
-        try:
-            ClothConfig(**self.cloth)  # and a cloth that cannot be simulated
-        except TypeError as error:  # an unknown field
-            raise ValueError(f"cloth: {error}; its keys must be ClothConfig fields") from None
-        if isinstance(self.policy_refine_iterations, bool) or not isinstance(self.policy_refine_iterations, int) \
-                or self.policy_refine_iterations < 0:
-            raise ValueError(f"policy_refine_iterations must be an integer >= 0, got {self.policy_refine_iterations!r}")
+        for name, cls in (("task", DeadlineTransportTask), ("policy", LatentPolicyConfig), ("cloth", ClothConfig)):
+            _check_settings(getattr(self, name), name, cls)
 
 
 AGENTS = ("mpc", "policy")
+MAX_ACTION_NOISE = 1.0  # m per control step: ten times the action bound, far beyond any exploration
+MAX_COUNT = 1_000_000  # episodes, goals, iterations, samples: beyond, a run does not end (or fit in memory)
+# (minimum, maximum) of each count field of MBRLConfig.
+_COUNT_RANGES = {"iterations": (1, MAX_COUNT), "initial_episodes": (1, MAX_COUNT), "episodes_per_iter": (0, MAX_COUNT),
+                 "eval_goals": (1, MAX_COUNT), "latent_dim": (1, 64), "max_iter": (0, MAX_COUNT),
+                 "n_samples": (1, MAX_COUNT), "n_iters": (1, MAX_COUNT), "policy_refine_iterations": (0, MAX_COUNT)}
+
+
+def _check_settings(settings: Any, name: str, cls: type) -> None:
+    """``settings``: a dict of ``cls``'s keyword arguments that ``cls`` accepts (ValueError naming ``name``)."""
+    if not isinstance(settings, dict) or not all(isinstance(key, str) for key in settings):
+        raise ValueError(f"{name} must be a dict of {cls.__name__} fields, got {settings!r}")
+    if cls is LatentPolicyConfig and "seed" in settings:
+        raise ValueError("policy must not set 'seed': the policy's seeds derive from MBRLConfig.seed")
+    known = {f.name for f in dataclasses.fields(cls)} - ({"seed"} if cls is LatentPolicyConfig else set())
+    unknown = sorted(set(settings) - known)
+    if unknown:
+        raise ValueError(f"{name}: {unknown} are not {cls.__name__} fields (known: {sorted(known)})")
+    try:
+        cls(**settings)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{name}: {error}") from None
 
 
 def policy_config(config: MBRLConfig, iteration: int) -> LatentPolicyConfig:
@@ -212,6 +244,7 @@ def run_mbrl(config: MBRLConfig, out_dir: str | Path, resume: bool = False,
     ``agent_factory(model, task) -> policy`` replaces the agent of ``config.agent`` (e.g. an SB3
     agent trained in the surrogate, see :mod:`agents.control.sb3`).
     """
+    _check_run(config, out_dir, resume, progress)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     task = DeadlineTransportTask(**config.task)
@@ -279,6 +312,46 @@ def run_mbrl(config: MBRLConfig, out_dir: str | Path, resume: bool = False,
 
 CHECKPOINT = "checkpoint.npz"
 _LOG_KEYS = ("iteration", "real_steps", "n_fit_episodes")
+
+
+def _check_run(config: Any, out_dir: Any, resume: Any, progress: Any) -> None:
+    """:func:`run_mbrl`'s arguments, before any real step or file: ValueError/TypeError naming the
+    argument. ``resume=True`` needs a checkpoint in ``out_dir`` (an empty or mistyped folder is not
+    started fresh); without ``resume``, a checkpoint of another config in ``out_dir`` is refused
+    (never overwritten); one of the same config is run again from scratch."""
+    if not isinstance(config, MBRLConfig):
+        raise TypeError(f"config must be an MBRLConfig, got {type(config).__name__}")
+    check_bool(resume, "resume")
+    check_bool(progress, "progress")
+    out = check_path(out_dir, "out_dir")
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"out_dir {str(out)!r} exists and is not a folder")
+    path = out / CHECKPOINT
+    if resume:
+        if not path.is_file():
+            raise ValueError(f"resume: {str(out)!r} holds no {CHECKPOINT} (nothing to resume: a new or mistyped "
+                             "out_dir?); run without resume to start there")
+        return
+    if path.exists():
+        stored = _stored_config(path)
+        wanted = json.loads(json.dumps(dataclasses.asdict(config)))
+        if stored != wanted:
+            differing = sorted(k for k in set(stored) | set(wanted) if stored.get(k) != wanted.get(k))
+            raise ValueError(f"out_dir {str(out)!r} holds the checkpoint of another run (config differs in "
+                             f"{differing}); resume=True continues it (only iterations may grow), or use a new out_dir")
+
+
+def _stored_config(path: Path) -> dict[str, Any]:
+    """The config dict of the checkpoint at ``path`` (its state part only); ValueError naming it."""
+    try:
+        with np.load(path, allow_pickle=False) as raw:
+            state = json.loads(_bytes_part({"state": raw["state"]}, "state").decode("utf-8"))
+        config = state["config"]
+        if not isinstance(config, dict):
+            raise TypeError("the config is not a dict")
+    except Exception as exc:  # zipfile, zlib, numpy and json raise several types for damaged files
+        raise ValueError(f"MBRL checkpoint {str(path)!r} is unreadable: {type(exc).__name__}: {exc}") from None
+    return config
 
 
 def _save_state(out: Path, config: MBRLConfig, log: list[dict[str, Any]], data: EpisodeBatch, model: Any,
