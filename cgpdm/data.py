@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from cgpdm.validation import ArrayLike, check_magnitude, is_complex, output_scales
+from cgpdm.validation import ArrayLike, check_magnitude, is_boolean, is_complex, output_scales
 
 __all__ = ["ModelInputs", "Sequences", "TrainingData", "ValidationData"]
 
@@ -236,6 +236,8 @@ class ModelInputs:
         if is_complex(value):
             raise TypeError(f"{name} must be real-valued, got a complex array (its imaginary part "
                             f"would be lost)")
+        if is_boolean(value):
+            raise TypeError(f"{name} must be a numeric array, got booleans (True is not a number here)")
         try:
             tensor = torch.as_tensor(value, dtype=self.dtype, device=self.device)
         except (TypeError, ValueError, RuntimeError, OverflowError) as exc:

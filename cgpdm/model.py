@@ -212,10 +212,22 @@ class CGPDM(RolloutMixin, nn.Module):
 
         Returns:
             ``self``; :attr:`loss_history` then has :attr:`n_iterations` + 1 entries.
+
+        A fit that raises (bad input, a ``callback`` that raises, an interrupt) leaves the model
+        as it was before the call: its previous fit (or none) with its parameters and history.
         """
         opts = FitOptions.from_kwargs(options)
         data = self.prepare_training_data(Ys, Us)
         val = self._prepare_validation(opts.validation, data)
+        before = self._snapshot()
+        try:
+            self._fit_prepared(data, val, opts)
+        except BaseException:
+            self._restore(before)
+            raise
+        return self
+
+    def _fit_prepared(self, data: TrainingData, val: ValidationData, opts: FitOptions) -> None:
         self._data = data
         self._adopt(GPDMParameters(data, self.latent_dim, self.structure, self.noise_floor))
         self.history = FitHistory()
@@ -227,7 +239,23 @@ class CGPDM(RolloutMixin, nn.Module):
             finally:
                 self.X.requires_grad_(True)
         self._refresh_cache()
-        return self
+
+    def _snapshot(self) -> dict[str, Any]:
+        """The attributes a fit replaces (a fit registers new parameter objects and never changes
+        the previous ones in place, so shallow copies of the registries suffice)."""
+        state = dict(self.__dict__)
+        for registry in ("_parameters", "_buffers", "_modules"):
+            state[registry] = dict(state[registry])
+        return state
+
+    def _restore(self, state: dict[str, Any]) -> None:
+        for registry in ("_parameters", "_buffers", "_modules"):
+            current = self.__dict__[registry]
+            current.clear()
+            current.update(state[registry])
+        self.__dict__.update({k: v for k, v in state.items() if k not in ("_parameters", "_buffers", "_modules")})
+        for name in set(self.__dict__) - set(state):
+            del self.__dict__[name]
 
     def _problem(self, opts: FitOptions, val: ValidationData) -> Problem:
         """The fit as :func:`cgpdm.fitting.optimise` sees it."""

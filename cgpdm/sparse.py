@@ -242,6 +242,7 @@ class SparseCGPDM(CGPDM):
             if index.dtype != torch.int64 or index.ndim != 1 or not 1 <= index.numel() <= limits[key] or \
                     int(index.min()) < 0 or int(index.max()) >= limits[key] or index.unique().numel() != index.numel():
                 raise ValueError(f"{key} must be distinct int64 row indices below {limits[key]}")
+            _check_inducing_count(index, model.inducing, limits[key], key)
         model._set_inducing(state["inducing_index_y"], state["inducing_index_x"])
         for key, value in state.items():
             if key not in _INDEX_KEYS:
@@ -255,6 +256,16 @@ class SparseCGPDM(CGPDM):
         model._sparse = SparsePosterior(**stored)
         model.history = stored_history(history)
         return model
+
+
+def _check_inducing_count(index: torch.Tensor, inducing: int, rows: int, key: str) -> None:
+    """The stored rows are what a fit with the file's ``inducing`` selects (:func:`select_inducing`):
+    sorted, at most ``min(inducing, rows)``, and all ``rows`` when ``inducing >= rows``."""
+    if index.numel() > 1 and not bool((index[1:] > index[:-1]).all()):
+        raise ValueError(f"{key} must be sorted (as select_inducing returns them)")
+    if index.numel() > min(inducing, rows) or (inducing >= rows and index.numel() != rows):
+        raise ValueError(f"{key} holds {index.numel()} rows, but the file's settings (inducing = {inducing}, "
+                         f"{rows} training rows) select {min(inducing, rows)}")
 
 
 class _SparseEncodeObjective(EncodeObjective):

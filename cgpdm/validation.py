@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 __all__ = ["VALIDATION_METRICS", "ArrayLike", "check_bool", "check_device", "check_dtype", "check_encode_options",
-           "check_int", "check_latent_dim", "check_magnitude", "check_seed", "is_complex",
+           "check_int", "check_latent_dim", "check_magnitude", "check_seed", "is_boolean", "is_complex",
            "output_scales"]
 
 ArrayLike = np.ndarray | torch.Tensor
@@ -106,6 +106,20 @@ def is_complex(value: Any) -> bool:
         return bool(np.iscomplexobj(value))
     except (TypeError, ValueError):
         return False
+
+
+def is_boolean(value: Any, depth: int = 0) -> bool:
+    """Whether ``value`` is or holds booleans: a bool, a bool array or tensor, or a (nested) list or
+    tuple with one (torch and numpy would silently read True as 1.0)."""
+    if isinstance(value, (bool, np.bool_)):
+        return True
+    if isinstance(value, torch.Tensor):
+        return value.dtype == torch.bool
+    if isinstance(value, np.ndarray):
+        return value.dtype == np.bool_
+    if isinstance(value, (list, tuple)) and depth < 32:
+        return any(is_boolean(item, depth + 1) for item in value)
+    return False
 
 
 def check_encode_options(use_variance: object, n_starts: object, max_iter: object) -> None:

@@ -18,7 +18,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from cloth_gym.utils import as_real_array, check_real
+from cloth_gym.utils import as_real_array, check_int, check_real
 
 try:  # torch is a project dependency, but the tasks work on numpy alone
     import torch
@@ -239,22 +239,11 @@ class DeadlineTransportTask:
     def __post_init__(self) -> None:
         object.__setattr__(self, "goal_range", _check_goal_range(self.goal_range))
         for name in ("success_threshold", "speed_threshold", "dt"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) or not (
-                np.isfinite(value) and value > 0
-            ):
-                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
-        if not (isinstance(self.speed_weight, (int, float, np.number)) and np.isfinite(self.speed_weight)
-                and self.speed_weight >= 0):
-            raise ValueError(f"speed_weight must be a finite number >= 0 s, got {self.speed_weight!r}")
-        if isinstance(self.min_offset_y, bool) or not isinstance(self.min_offset_y, (int, float, np.number)) or not (
-            0 <= self.min_offset_y <= self.goal_range[0]
-        ):
-            raise ValueError(f"min_offset_y must be a number in [0, goal_range[0] = {self.goal_range[0]}] m, "
-                             f"got {self.min_offset_y!r}")
-        if isinstance(self.deadline_steps, bool) or not isinstance(self.deadline_steps, (int, np.integer)) \
-                or self.deadline_steps < 1:
-            raise ValueError(f"deadline_steps must be an integer >= 1 (control steps), got {self.deadline_steps!r}")
+            check_real(getattr(self, name), name, "a finite number > 0", minimum=0.0, strict=True)
+        check_real(self.speed_weight, "speed_weight", "a finite number >= 0 s", minimum=0.0)
+        check_real(self.min_offset_y, "min_offset_y", f"a number in [0, goal_range[0] = {self.goal_range[0]}] m",
+                   minimum=0.0, maximum=self.goal_range[0])
+        check_int(self.deadline_steps, "deadline_steps", minimum=1, expected="an integer >= 1 (control steps)")
 
     @property
     def episode_steps(self) -> int:
@@ -310,9 +299,10 @@ class DeadlineTransportTask:
 
 
 def _check_goal_range(goal_range: Any) -> tuple[float, float]:
-    values = tuple(float(r) for r in np.atleast_1d(np.asarray(goal_range, dtype=np.float64)))
-    if len(values) != 2 or not all(np.isfinite(r) and r >= 0 for r in values):
-        raise ValueError(f"goal_range must be two finite half-widths >= 0 m for (ΔY, ΔZ), got {goal_range!r}")
+    form = "two finite half-widths >= 0 m for (ΔY, ΔZ)"
+    values = tuple(float(r) for r in np.atleast_1d(as_real_array(goal_range, "goal_range", form)))
+    if len(values) != 2 or not all(r >= 0 for r in values):
+        raise ValueError(f"goal_range must be {form}, got {goal_range!r}")
     return values  # type: ignore[return-value]
 
 

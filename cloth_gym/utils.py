@@ -30,11 +30,13 @@ def atomic_open(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO]:
 
     ``mode`` is ``"wb"`` (binary) or ``"w"`` (UTF-8 text, ``\\n`` line endings). Parent
     folders are created. On any exception the temporary file is removed and ``path`` is
-    left untouched.
+    left untouched. A ``path`` that is a folder is a ValueError (before anything is written).
     """
     if mode not in ("wb", "w"):
         raise ValueError(f"mode must be 'wb' or 'w', got {mode!r}")
     target = check_path(path, "path")
+    if target.is_dir():
+        raise ValueError(f"path {str(target)!r} is a folder, not a file")
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
     try:

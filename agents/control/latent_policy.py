@@ -51,9 +51,26 @@ from agents.control.differentiable import ModelSteps
 from agents.control.surrogate import LatentLayout, check_task, latent_observation, load_model, pad_actions
 from cloth_gym.envs import DEFAULT_MAX_DELTA
 from cloth_gym.tasks import DeadlineTransportTask
-from cloth_gym.utils import atomic_open, check_int, check_real, show_progress
+from cloth_gym.utils import as_real_array, atomic_open, check_int, check_path, check_real, check_seed, show_progress
 
 FORMAT = "cloth-cgpdm latent policy v1"
+MAX_WIDTH = 4096
+"""Largest input, output or hidden layer width of a :class:`LatentPolicy`."""
+MAX_PARAMETERS = 10_000_000
+"""Most weights a :class:`LatentPolicy` may have (80 MB of float64), checked before any is allocated."""
+MAX_DELTA = 1.0
+"""Largest action bound ``max_delta`` (m per control step; ten times the env's default)."""
+
+
+def check_hidden(hidden: Any, name: str = "hidden") -> tuple[int, ...]:
+    """Layer widths: a list or tuple of integers in [1, :data:`MAX_WIDTH`] (ValueError naming ``name``)."""
+    if not isinstance(hidden, (list, tuple)):
+        raise ValueError(f"{name} must be a sequence of layer widths in [1, {MAX_WIDTH}], got {hidden!r}")
+    return tuple(check_int(h, name, minimum=1, maximum=MAX_WIDTH) for h in hidden)
+
+
+def _n_parameters(widths: list[int]) -> int:
+    return sum((w_in + 1) * w_out for w_in, w_out in zip(widths[:-1], widths[1:]))
 
 
 @dataclass(frozen=True)
@@ -96,7 +113,7 @@ class LatentPolicyConfig:
         hidden = tuple(self.hidden) if isinstance(self.hidden, (list, tuple)) else ()
         if not hidden:
             raise ValueError(f"hidden must be a non-empty sequence of layer widths >= 1, got {self.hidden!r}")
-        object.__setattr__(self, "hidden", tuple(check_int(h, "hidden", minimum=1) for h in hidden))
+        object.__setattr__(self, "hidden", check_hidden(hidden))
 
 
 class LatentPolicy:
@@ -111,8 +128,19 @@ class LatentPolicy:
     def __init__(self, obs_dim: int, action_dim: int, hidden: tuple[int, ...] = (64, 64),
                  max_delta: float = DEFAULT_MAX_DELTA, obs_mean: Any = None, obs_std: Any = None,
                  seed: int = 0) -> None:
-        self.obs_dim, self.action_dim, self.max_delta = int(obs_dim), int(action_dim), float(max_delta)
-        self.hidden = tuple(int(h) for h in hidden)
+        self.obs_dim = check_int(obs_dim, "obs_dim", minimum=1, maximum=MAX_WIDTH)
+        self.action_dim = check_int(action_dim, "action_dim", minimum=1, maximum=MAX_WIDTH)
+        self.max_delta = check_real(max_delta, "max_delta", f"a finite distance in (0, {MAX_DELTA}] m per step",
+                                    minimum=0.0, strict=True, maximum=MAX_DELTA)
+        self.hidden = check_hidden(hidden)
+        n_weights = _n_parameters([self.obs_dim, *self.hidden, self.action_dim])
+        if n_weights > MAX_PARAMETERS:
+            raise ValueError(f"hidden {list(self.hidden)} gives {n_weights} weights; at most {MAX_PARAMETERS}")
+        mean = np.zeros(self.obs_dim) if obs_mean is None else _as_vector(obs_mean, "obs_mean", self.obs_dim)
+        std = np.ones(self.obs_dim) if obs_std is None else _as_vector(obs_std, "obs_std", self.obs_dim)
+        if not bool((std > 0).all()):
+            raise ValueError(f"obs_std must be > 0 everywhere, got {std.tolist()}")
+        seed = check_seed(seed, "seed")
         generator_state = torch.random.get_rng_state()
         torch.manual_seed(int(seed))
         layers: list[nn.Module] = []
@@ -126,21 +154,16 @@ class LatentPolicy:
             last.bias.zero_()
         self.net = nn.Sequential(*layers, last).double()
         torch.random.set_rng_state(generator_state)
-        self.obs_mean = torch.zeros(self.obs_dim, dtype=torch.float64) if obs_mean is None \
-            else torch.as_tensor(obs_mean, dtype=torch.float64).clone()
-        self.obs_std = torch.ones(self.obs_dim, dtype=torch.float64) if obs_std is None \
-            else torch.as_tensor(obs_std, dtype=torch.float64).clone()
-        if self.obs_mean.shape != (self.obs_dim,) or self.obs_std.shape != (self.obs_dim,) \
-                or not bool((self.obs_std > 0).all()):
-            raise ValueError(f"obs_mean/obs_std must be [{self.obs_dim}] with obs_std > 0")
+        self.obs_mean = torch.from_numpy(mean)
+        self.obs_std = torch.from_numpy(std)
 
     def actions(self, obs: torch.Tensor) -> torch.Tensor:
         """Observations [n, d + 3 + k] (float64 tensor) -> actions [n, E] in m (differentiable)."""
         return torch.tanh(self.net((obs - self.obs_mean) / self.obs_std)) * self.max_delta
 
     def __call__(self, obs: Any) -> np.ndarray:
-        arr = np.asarray(obs, dtype=np.float64)
-        if arr.shape[-1:] != (self.obs_dim,) or arr.ndim > 2 or not np.isfinite(arr).all():
+        arr = as_real_array(obs, "obs", f"a finite real array of shape [{self.obs_dim}] or [n, {self.obs_dim}]")
+        if arr.shape[-1:] != (self.obs_dim,) or arr.ndim > 2:
             raise ValueError(f"obs must be finite with shape [{self.obs_dim}] or [n, {self.obs_dim}], "
                              f"got {arr.shape}")
         with torch.no_grad():
@@ -159,8 +182,11 @@ class LatentPolicy:
                 "hidden": list(self.hidden), "max_delta": self.max_delta}
 
     def save(self, path: str | os.PathLike) -> Path:
-        """Weights, input normalisation and settings to one file, atomically. Returns the path."""
-        path = Path(path)
+        """Weights, input normalisation and settings to one file, atomically. Returns the path.
+        ValueError for a folder (nothing is written)."""
+        path = check_path(path, "path")
+        if path.is_dir():
+            raise ValueError(f"path {str(path)!r} is a folder; give the policy file's name")
         payload = {"settings": json.dumps(self.settings()), "obs_mean": self.obs_mean, "obs_std": self.obs_std,
                    **{f"net.{k}": v for k, v in self.state().items()}}
         with atomic_open(path, "wb") as handle:
@@ -169,21 +195,61 @@ class LatentPolicy:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> LatentPolicy:
-        """Read a file written by :meth:`save` (``weights_only``: tensors and strings only)."""
+        """Read a file written by :meth:`save` (``weights_only``: tensors and strings only).
+
+        ValueError naming the file for anything else: unreadable, a pickle of other objects (never
+        unpickled), settings that are not this format's (every setting checked as the constructor
+        checks it, before any weight is allocated), and weights or normalisers that are missing,
+        of another shape or dtype, or not finite."""
+        path = check_path(path, "path")
         try:
-            payload = torch.load(Path(path), map_location="cpu", weights_only=True)
+            payload = torch.load(path, map_location="cpu", weights_only=True)
             settings = json.loads(payload["settings"])
-        except (OSError, RuntimeError, KeyError, TypeError, ValueError, EOFError) as error:
-            raise ValueError(f"{path}: not a readable latent-policy file ({error})") from error
+        except Exception as error:  # torch raises several types (UnpicklingError for foreign globals)
+            raise ValueError(f"{path}: not a readable latent-policy file ({type(error).__name__}: {error})") from None
         if not isinstance(settings, dict) or settings.get("format") != FORMAT:
-            raise ValueError(f"{path}: not a latent-policy file (format {settings.get('format')!r})")
+            found = settings.get("format") if isinstance(settings, dict) else type(settings).__name__
+            raise ValueError(f"{path}: not a latent-policy file (format {found!r})")
         try:
-            policy = cls(settings["obs_dim"], settings["action_dim"], tuple(settings["hidden"]),
-                         settings["max_delta"], payload["obs_mean"], payload["obs_std"])
-            policy.load_state({k[4:]: v for k, v in payload.items() if k.startswith("net.")})
+            tensors = _checked_tensors(payload)
+            policy = cls(settings["obs_dim"], settings["action_dim"], settings["hidden"],
+                         settings["max_delta"], tensors["obs_mean"].numpy(), tensors["obs_std"].numpy())
+            policy._load_checked_state({k[4:]: v for k, v in tensors.items() if k.startswith("net.")})
         except (KeyError, RuntimeError, TypeError, ValueError) as error:
-            raise ValueError(f"{path}: corrupt latent-policy file ({error})") from error
+            raise ValueError(f"{path}: corrupt latent-policy file ({error})") from None
         return policy
+
+    def _load_checked_state(self, state: dict[str, torch.Tensor]) -> None:
+        """Load ``state``: exactly the net's keys, each of its shape (dtype float64, finite: checked before)."""
+        own = self.net.state_dict()
+        if set(state) != set(own):
+            raise ValueError(f"the weights must be {sorted(own)}, got {sorted(state)}")
+        for key, value in state.items():
+            if value.shape != own[key].shape:
+                raise ValueError(f"weight {key} must have shape {list(own[key].shape)}, got {list(value.shape)}")
+        self.load_state(state)
+
+
+def _as_vector(value: Any, name: str, size: int) -> np.ndarray:
+    """``value`` as a finite float64 vector [size] (a fresh copy); ValueError naming ``name``."""
+    vector = np.array(as_real_array(value, name, f"a finite real vector [{size}]"), dtype=np.float64)
+    if vector.shape != (size,):
+        raise ValueError(f"{name} must have shape [{size}], got {list(vector.shape)}")
+    return vector
+
+
+def _checked_tensors(payload: Any) -> dict[str, torch.Tensor]:
+    """The tensors of a policy file: a dict of finite float64 tensors besides ``settings``."""
+    if not isinstance(payload, dict):
+        raise ValueError(f"the file must hold a dict, got {type(payload).__name__}")
+    tensors = {key: value for key, value in payload.items() if key != "settings"}
+    for key, value in tensors.items():
+        if not isinstance(value, torch.Tensor) or value.dtype != torch.float64:
+            raise ValueError(f"{key} must be a float64 tensor, got {type(value).__name__} "
+                             f"{getattr(value, 'dtype', '')}")
+        if not bool(torch.isfinite(value).all()):
+            raise ValueError(f"{key} holds NaN or inf")
+    return tensors
 
 
 @dataclass

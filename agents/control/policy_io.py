@@ -136,7 +136,18 @@ def _check_settings(settings: Any) -> dict[str, Any]:
             if not (isinstance(values, list) and len(values) == size
                     and all(type(v) in (int, float) for v in values)):
                 raise ValueError(f"settings {name} {bound} must be {size} numbers")
+        _check_bounds(np.array(box["low"], dtype=np.float64), np.array(box["high"], dtype=np.float64), name)
     return settings
+
+
+def _check_bounds(low: np.ndarray, high: np.ndarray, name: str) -> None:
+    """No NaN, low <= high; the action space's bounds finite with low < high (the policy's actions are
+    scaled into them: an infinite bound gives infinite actions)."""
+    if np.isnan(low).any() or np.isnan(high).any() or not (low <= high).all():
+        raise ValueError(f"settings {name} low and high must be numbers with low <= high")
+    if name == "action_space" and not (np.isfinite(low).all() and np.isfinite(high).all() and (low < high).all()):
+        raise ValueError("settings action_space low and high must be finite with low < high, got "
+                         f"low {low.tolist()[:4]}, high {high.tolist()[:4]}")
 
 
 def _valid_net_arch(net_arch: Any) -> bool:

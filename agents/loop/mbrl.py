@@ -57,7 +57,7 @@ from agents.control.branching import BranchStarts, branch_starts
 from agents.control.latent_policy import LatentPolicy, LatentPolicyConfig, train_latent_policy
 from agents.control.mpc import CEMPlanner, MPCPolicy
 from agents.control.wrappers import LatentObservationWrapper
-from agents.loop.rollouts import EpisodeBatch, OpenLoop, collect_oscillation_episodes, run_episodes
+from agents.loop.rollouts import MAX_ACTION_NOISE, EpisodeBatch, OpenLoop, collect_oscillation_episodes, run_episodes
 from agents.model.presets import KINDS as MODEL_KINDS
 from agents.model.presets import fit_cloth_model as fit_cloth_model  # re-exported: scripts import it from here
 from agents.model.presets import make_inner_model as make_inner_model
@@ -191,7 +191,6 @@ class MBRLConfig:
 
 
 AGENTS = ("mpc", "policy")
-MAX_ACTION_NOISE = 1.0  # m per control step: ten times the action bound, far beyond any exploration
 MAX_COUNT = 1_000_000  # episodes, goals, iterations, samples: beyond, a run does not end (or fit in memory)
 # (minimum, maximum) of each count field of MBRLConfig.
 _COUNT_RANGES = {"iterations": (1, MAX_COUNT), "initial_episodes": (1, MAX_COUNT), "episodes_per_iter": (0, MAX_COUNT),

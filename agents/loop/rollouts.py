@@ -18,9 +18,11 @@ from tqdm.auto import tqdm
 from agents.common import seeding
 from agents.control.wrappers import NormalizeAction, mesh_of
 from cloth_gym.controls import OscillationPolicy, sample_oscillation_params
-from cloth_gym.utils import show_progress
+from cloth_gym.utils import as_real_array, check_real, show_progress
 
 Policy = Callable[[Any], Any]
+MAX_ACTION_NOISE = 1.0
+"""Largest exploration noise std (m per control step): ten times the env's default action bound."""
 
 
 @runtime_checkable
@@ -69,7 +71,12 @@ def run_episodes(env: Any, policy: Policy, seeds: Sequence[int], action_noise: f
                  progress: bool | str = False) -> EpisodeBatch:
     """One episode per seed (``env.reset(seed=s)``) with ``policy``; Gaussian ``action_noise`` (m, std)
     is added to its actions (then clipped by the env). The mesh comes from ``info["mesh"]`` when a
-    wrapper provides it, else from the observation. ``goal_offsets`` overrides the seeded goals."""
+    wrapper provides it, else from the observation. ``goal_offsets`` overrides the seeded goals.
+
+    ``action_noise`` must be a finite std in [0, 1] m; the policy's actions must be real and finite
+    (a complex, string or NaN action is a ValueError naming the policy's action, never converted)."""
+    check_real(action_noise, "action_noise", f"a finite std in [0, {MAX_ACTION_NOISE:g}] m", minimum=0.0,
+               maximum=MAX_ACTION_NOISE)
     rng = np.random.default_rng(noise_seed)
     out = EpisodeBatch()
     high = np.asarray(env.action_space.high, dtype=np.float64)
@@ -82,7 +89,7 @@ def run_episodes(env: Any, policy: Policy, seeds: Sequence[int], action_noise: f
             policy.reset()
         meshes, controls, total, recon = [_mesh_from(obs, info, D)], [], 0.0, []
         while True:
-            action = np.asarray(policy(obs), dtype=np.float64)
+            action = as_real_array(policy(obs), "the policy's action", "a finite real action array (m)")
             if action_noise > 0:
                 action = action + rng.normal(0.0, action_noise, size=action.shape)
             action = np.clip(action, -high, high)

@@ -7,6 +7,7 @@ import numbers
 from dataclasses import dataclass, fields
 
 from cloth_gym.sim.mesh import held_nodes
+from cloth_gym.utils import as_real_array
 
 _SUBSTEP_TOLERANCE = 1e-9
 DRAG_NODE_CHOICES = ("checkerboard", "all", "alternating")
@@ -152,11 +153,11 @@ class ClothConfig:
 
     def __post_init__(self) -> None:
         if isinstance(self.initial_ee_position, (list, tuple)):
-            # A list would make the frozen config unhashable; store floats in a tuple.
-            try:
-                coerced = tuple(float(v) for v in self.initial_ee_position)
-            except (TypeError, ValueError, OverflowError):
-                coerced = self.initial_ee_position
+            # A list would make the frozen config unhashable; store floats in a tuple. Strings,
+            # booleans and complex values are refused (as_real_array), never converted.
+            position = as_real_array(self.initial_ee_position, "initial_ee_position",
+                                     f"3 finite coordinates within ±{MAX_COORDINATE:g} m")
+            coerced = tuple(float(v) for v in position) if position.ndim == 1 else self.initial_ee_position
             object.__setattr__(self, "initial_ee_position", coerced)
         self.validate()
 
