@@ -26,7 +26,7 @@ from agents.loop.rollouts import EpisodeBatch, OpenLoop, run_episodes
 from agents.loop.stats import mean_ci
 from cloth_gym.envs import ClothDeadlineTransportEnv
 from cloth_gym.sim import ClothConfig
-from cloth_gym.utils import atomic_open
+from cloth_gym.utils import atomic_open, check_bool, check_int, check_seed
 
 SCRIPTED = "scripted"  # marker: run open loop on the raw env (policy needs no latent)
 
@@ -86,7 +86,10 @@ def evaluate_on_true_sim(policies: dict[str, Any], model: Any, task: Any, n_goal
     mean dynamics), giving ``surrogate_success``, ``surrogate_final_distance_m`` and
     ``surrogate_final_speed_mps`` (NaN for :class:`OnRawEnv` policies, which need the true observation).
     ``cloth``: a :class:`cloth_gym.sim.ClothConfig` or a dict of its fields for the true env (default cloth).
+
+    Every argument is checked before any episode runs (ValueError naming it).
     """
+    _check_evaluation(policies, model, n_goals, seed, progress, in_surrogate, cloth)
     seeds, goals = eval_goals(task, seed, n_goals)
     if in_surrogate and model is None:
         raise ValueError("in_surrogate=True needs the model the surrogate runs")
@@ -111,6 +114,36 @@ def evaluate_on_true_sim(policies: dict[str, Any], model: Any, task: Any, n_goal
     finally:
         env.close()
     return rows
+
+
+def _check_evaluation(policies: Any, model: Any, n_goals: Any, seed: Any, progress: Any, in_surrogate: Any,
+                      cloth: Any) -> None:
+    """:func:`evaluate_on_true_sim`'s arguments (ValueError naming the first bad one)."""
+    check_int(n_goals, "n_goals", minimum=1)
+    check_seed(seed, "seed")
+    check_bool(progress, "progress")
+    check_bool(in_surrogate, "in_surrogate")
+    if not isinstance(policies, dict) or not policies:
+        raise ValueError(f"policies must be a non-empty dict of name -> policy, got {policies!r}")
+    for name, policy in policies.items():
+        if not isinstance(name, str):
+            raise ValueError(f"policies' names must be strings, got {name!r}")
+        if isinstance(policy, str):
+            if policy not in (SCRIPTED, "random"):
+                raise ValueError(f"policy {name!r}: unknown policy name {policy!r}; use {SCRIPTED!r}, 'random' "
+                                 "or a callable")
+        elif not callable(policy.policy if isinstance(policy, OnRawEnv) else policy):
+            raise ValueError(f"policy {name!r} must be a callable obs -> action, {SCRIPTED!r}, 'random' or an "
+                             f"OnRawEnv, got {type(policy).__name__}")
+        elif model is None and not isinstance(policy, OnRawEnv):
+            raise ValueError(f"policy {name!r} needs a model for the latent observations")
+    if cloth is not None and not isinstance(cloth, (dict, ClothConfig)):
+        raise ValueError(f"cloth must be None, a ClothConfig or a dict of its fields, got {cloth!r}")
+    if isinstance(cloth, dict):
+        try:
+            ClothConfig(**cloth)
+        except TypeError as error:  # an unknown field
+            raise ValueError(f"cloth: {error}") from None
 
 
 def _runnable(policy: Any, goals: list[np.ndarray], task: Any, seed: int) -> Any:
