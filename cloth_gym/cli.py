@@ -31,7 +31,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from cloth_gym.utils import MAX_SEED, check_int, check_real
+from cloth_gym.utils import check_int, check_real, check_seed
 
 #: What :func:`parse` and :func:`about` turn into a flag error (anything else is a bug, not bad input).
 INPUT_ERRORS = (ValueError, TypeError, OSError)
@@ -42,7 +42,10 @@ class FlagError(ValueError):
 
     def __init__(self, flag: str, message: str) -> None:
         self.flag = flag
-        super().__init__(f"argument {flag}: {one_line(message)}")
+        text = one_line(message)
+        if text.startswith((f"{flag} ", f"{flag}:")):  # already names it (e.g. field_overrides' errors)
+            text = text[len(flag):].lstrip(": ")
+        super().__init__(f"argument {flag}: {text}")
 
 
 def one_line(message: str) -> str:
@@ -82,10 +85,13 @@ def _typed(name: str, convert: Callable[[str], Any]) -> Callable[[str], Any]:
         try:
             return convert(text)
         except INPUT_ERRORS as error:
-            raise argparse.ArgumentTypeError(one_line(str(error))) from None
+            raise argparse.ArgumentTypeError(one_line(str(error)).removeprefix(f"{_VALUE} ")) from None
 
     parse_one.__name__ = name  # argparse shows it for values it cannot convert
     return parse_one
+
+
+_VALUE = "value"  # the name the checks give a flag's value; argparse's message names the flag instead
 
 
 def _int_of(text: str) -> int:
@@ -104,12 +110,12 @@ def _float_of(text: str) -> float:
 
 def integer(minimum: int | None = None, maximum: int | None = None) -> Callable[[str], int]:
     """Type of an integer flag in [``minimum``, ``maximum``] (``cloth_gym.utils.check_int``)."""
-    return _typed("integer", lambda text: check_int(_int_of(text), "the value", minimum, maximum=maximum))
+    return _typed("integer", lambda text: check_int(_int_of(text), _VALUE, minimum, maximum=maximum))
 
 
 def seed() -> Callable[[str], int]:
-    """Type of a seed flag: an integer in [0, 2⁶³ − 1] (``cloth_gym.utils.MAX_SEED``)."""
-    return integer(0, MAX_SEED)
+    """Type of a seed flag: an integer in [0, 2⁶³ − 1] (``cloth_gym.utils.check_seed``)."""
+    return _typed("seed", lambda text: check_seed(_int_of(text), _VALUE))
 
 
 def real(minimum: float | None = None, maximum: float | None = None, strict: bool = False,
@@ -120,7 +126,7 @@ def real(minimum: float | None = None, maximum: float | None = None, strict: boo
     high = "" if maximum is None else f"<= {maximum:g}"
     bounds = " and ".join(b for b in (low, high) if b)
     expected = "a finite number" + (f" {bounds}" if bounds else "") + (f" {unit}" if unit else "")
-    return _typed("real", lambda text: check_real(_float_of(text), "the value", expected, minimum=minimum,
+    return _typed("real", lambda text: check_real(_float_of(text), _VALUE, expected, minimum=minimum,
                                                    strict=strict, maximum=maximum))
 
 
@@ -167,3 +173,21 @@ def output_dir() -> Callable[[str], Path]:
 def output_file() -> Callable[[str], Path]:
     """Type of a file that is written: not a folder, under no file."""
     return _typed("file", lambda text: _output(text, folder=False))
+
+
+@contextmanager
+def about_fields(flags: dict[str, str]) -> Iterator[None]:
+    """Like :func:`about` for a config built from several flags: an error whose message starts with a
+    field name of ``flags`` (``{"iterations": "--iterations", ...}``), possibly after a ``"section: "``
+    prefix such as ``"policy: "``, is about that field's flag; any other is re-raised unchanged."""
+    try:
+        yield
+    except FlagError:
+        raise
+    except INPUT_ERRORS as error:
+        message = str(error)
+        for text in (message.split(": ", 1)[-1], message):  # the field after a section prefix first
+            for field, flag in flags.items():
+                if text.startswith(f"{field} ") or text.startswith(f"{field}:"):
+                    raise FlagError(flag, message) from None
+        raise

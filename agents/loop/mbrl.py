@@ -243,7 +243,7 @@ def run_mbrl(config: MBRLConfig, out_dir: str | Path, resume: bool = False,
     ``agent_factory(model, task) -> policy`` replaces the agent of ``config.agent`` (e.g. an SB3
     agent trained in the surrogate, see :mod:`agents.control.sb3`).
     """
-    _check_run(config, out_dir, resume, progress)
+    check_run_arguments(config, out_dir, resume, progress)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     task = DeadlineTransportTask(**config.task)
@@ -313,7 +313,7 @@ CHECKPOINT = "checkpoint.npz"
 _LOG_KEYS = ("iteration", "real_steps", "n_fit_episodes")
 
 
-def _check_run(config: Any, out_dir: Any, resume: Any, progress: Any) -> None:
+def check_run_arguments(config: Any, out_dir: Any, resume: Any, progress: Any) -> None:
     """:func:`run_mbrl`'s arguments, before any real step or file: ValueError/TypeError naming the
     argument. ``resume=True`` needs a checkpoint in ``out_dir`` (an empty or mistyped folder is not
     started fresh); without ``resume``, a checkpoint of another config in ``out_dir`` is refused
