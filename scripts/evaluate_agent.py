@@ -14,36 +14,59 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
 import torch
 
 from agents import ClothModel, evaluate_on_true_sim
+from agents.control.latent_policy import LatentPolicy
 from agents.control.policy_io import load_agent
+from agents.control.surrogate import LatentLayout
 from agents.loop.evaluation import HELD_OUT_SEED_OFFSET, SCRIPTED, save_policy_gif, write_tables
-from cloth_gym import DeadlineTransportTask
-from cloth_gym.utils import cli_int
+from cloth_gym import DeadlineTransportTask, cli
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
+MAX_GOALS = 100_000
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--model", type=Path, required=True, help="the ClothModel file the agent acts on")
-    parser.add_argument("--agent", type=Path, required=True, help="a LatentPolicy or agents.control.policy_io file")
-    parser.add_argument("--goals", type=cli_int(1), default=50, help="seeded true-sim goals")
-    parser.add_argument("--seed", type=int, default=HELD_OUT_SEED_OFFSET,
+    parser.add_argument("--model", type=cli.input_file(), required=True, help="the ClothModel file the agent acts on")
+    parser.add_argument("--agent", type=cli.input_file(), required=True, help="a LatentPolicy or agents.control.policy_io file")
+    parser.add_argument("--goals", type=cli.integer(1, MAX_GOALS), default=50, help="seeded true-sim goals")
+    parser.add_argument("--seed", type=cli.seed(), default=HELD_OUT_SEED_OFFSET,
                         help="evaluation-goal seed (agents.loop.evaluation.eval_goals; default: held out from seed-0 training)")
     parser.add_argument("--name", default=None, help="the agent's row name (default: the file name)")
-    parser.add_argument("--out-dir", type=Path, default=REPO_ROOT / "outputs" / "evaluate_agent")
-    return parser.parse_args(argv)
+    parser.add_argument("--out-dir", type=cli.output_dir(), default=REPO_ROOT / "outputs" / "evaluate_agent")
+    return cli.parse(parser, argv, _load)
+
+
+def _load(args: argparse.Namespace) -> None:
+    """Read the model and the agent (``args.loaded_model``, ``args.policy``) and check that the agent acts
+    on the model's latent observations, before any episode runs."""
+    with cli.about("--model"):
+        args.loaded_model = ClothModel.load(args.model)
+    with cli.about("--agent"):
+        args.policy = load_agent(args.agent)
+        needed = LatentLayout.of(args.loaded_model.latent_dim, DeadlineTransportTask()).size
+        shape = _observation_shape(args.policy)
+        if shape is not None and shape != (needed,):
+            raise ValueError(f"{str(args.agent)!r} acts on observations of shape {list(shape)}, but --model "
+                             f"{str(args.model)!r} gives latent observations of size {needed}")
+
+
+def _observation_shape(policy: Any) -> tuple[int, ...] | None:
+    if isinstance(policy, LatentPolicy):
+        return (policy.obs_dim,)
+    space = getattr(getattr(policy, "agent", None), "observation_space", None)
+    return None if space is None else tuple(space.shape)
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
     args = parse_args(argv)
     torch.set_num_threads(1)
     task = DeadlineTransportTask()
-    model = ClothModel.load(args.model)
-    policy = load_agent(args.agent)
+    model, policy = args.loaded_model, args.policy
     name = args.name or args.agent.stem
     rows = evaluate_on_true_sim({name: policy, "scripted min-jerk": SCRIPTED, "random": "random"}, model, task,
                                 n_goals=args.goals, seed=args.seed, in_surrogate=True)
