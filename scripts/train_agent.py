@@ -31,41 +31,70 @@ from agents.control.sb3 import SB3Policy, train_in_surrogate
 from agents.control.surrogate import NOISE_MODES
 from agents.loop.evaluation import HELD_OUT_SEED_OFFSET, SCRIPTED, evaluate_on_true_sim, markdown_table, write_tables
 from agents.loop.mbrl import POLICY_LATENT_DIM, fit_cloth_model, initial_episodes
-from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask
-from cloth_gym.utils import cli_int
+from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask, cli
+from cloth_gym.utils import MAX_SEED
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
+MAX_COUNT = 1_000_000
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--algo", choices=["latent", "ppo", "sac"], default="latent",
                         help="latent: LatentPolicy trained through the model (default); ppo/sac: SB3 in the surrogate")
-    parser.add_argument("--iterations", type=int, default=LatentPolicyConfig.iterations,
+    parser.add_argument("--iterations", type=cli.integer(0, MAX_COUNT), default=LatentPolicyConfig.iterations,
                         help="LatentPolicy training iterations (--algo latent)")
-    parser.add_argument("--steps", type=int, default=300_000, help="surrogate steps of training (ppo/sac)")
+    parser.add_argument("--steps", type=cli.integer(1, 10**9), default=None,
+                        help="surrogate steps of training (ppo/sac; default 300000)")
     parser.add_argument("--noise", choices=list(NOISE_MODES), default=None,
                         help="latent noise of the SB3 training envs (default: step, or mean with "
                              "--deterministic-surrogate)")
     parser.add_argument("--no-bootstrap-deadline", action="store_true",
                         help="SB3: the deadline terminates the episode (no value bootstrapped past it)")
-    parser.add_argument("--success-bonus", type=float, default=0.0, help="SB3: reward bonus on a successful final step")
-    parser.add_argument("--tensorboard-log", type=Path, default=None, help="SB3 TensorBoard log folder (needs tensorboard)")
-    parser.add_argument("--csv-log", type=Path, default=None, help="SB3 CSV log folder (progress.csv)")
-    parser.add_argument("--n-envs", type=int, default=512, help="batched surrogate envs")
-    parser.add_argument("--goals", type=cli_int(1), default=50,
+    parser.add_argument("--success-bonus", type=cli.real(), default=0.0, help="SB3: reward bonus on a successful final step")
+    parser.add_argument("--tensorboard-log", type=cli.output_dir(), default=None, help="SB3 TensorBoard log folder (needs tensorboard)")
+    parser.add_argument("--csv-log", type=cli.output_dir(), default=None, help="SB3 CSV log folder (progress.csv)")
+    parser.add_argument("--n-envs", type=cli.integer(1, 65_536), default=512, help="batched surrogate envs")
+    parser.add_argument("--goals", type=cli.integer(1, MAX_COUNT), default=50,
                         help="seeded true-sim evaluation goals (>= 1; checked before training)")
-    parser.add_argument("--train-episodes", type=int, default=8, help="true episodes of each kind to fit on")
+    parser.add_argument("--train-episodes", type=cli.integer(1, MAX_COUNT), default=None,
+                        help="true episodes of each kind to fit on (default 8)")
     parser.add_argument("--inner", choices=["cgpdm", "pca"], default="cgpdm", help="inner latent model")
-    parser.add_argument("--latent-dim", type=cli_int(1), default=None,
+    parser.add_argument("--latent-dim", type=cli.integer(1, 64), default=None,
                         help=f"latent dimension d of the fitted model (default {POLICY_LATENT_DIM} with --algo latent, "
                              "else the paper's 3)")
-    parser.add_argument("--model", type=Path, default=None, help="load this ClothModel instead of fitting")
+    parser.add_argument("--model", type=cli.input_file(), default=None, help="load this ClothModel instead of fitting")
     parser.add_argument("--deterministic-surrogate", action="store_true",
                         help="train on the mean dynamics (default: sample the predictive)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out-dir", type=Path, default=REPO_ROOT / "outputs" / "train_agent")
-    return parser.parse_args(argv)
+    parser.add_argument("--seed", type=cli.integer(0, MAX_SEED - HELD_OUT_SEED_OFFSET), default=0,
+                        help="seed of every random choice (the evaluation goals use seed + HELD_OUT_SEED_OFFSET)")
+    parser.add_argument("--out-dir", type=cli.output_dir(), default=REPO_ROOT / "outputs" / "train_agent")
+    return cli.parse(parser, argv, _check)
+
+
+def _check(args: argparse.Namespace) -> None:
+    """Flags that do not go together, the model file and the log's needs, before any work (``args.loaded_model``)."""
+    args.loaded_model = None
+    if args.model is not None:
+        for flag, value in (("--latent-dim", args.latent_dim), ("--train-episodes", args.train_episodes)):
+            if value is not None:
+                raise cli.FlagError(flag, "applies only when a model is fitted; --model gives the model")
+        from agents import ClothModel
+
+        with cli.about("--model"):
+            args.loaded_model = ClothModel.load(args.model)
+    if args.algo == "latent":
+        for flag, given in (("--steps", args.steps is not None), ("--noise", args.noise is not None),
+                            ("--tensorboard-log", args.tensorboard_log is not None), ("--csv-log", args.csv_log is not None)):
+            if given:
+                raise cli.FlagError(flag, "applies only to --algo ppo/sac")
+    elif args.tensorboard_log is not None:
+        try:
+            import tensorboard  # noqa: F401
+        except ImportError:
+            raise cli.FlagError("--tensorboard-log", "needs the tensorboard package: pip install tensorboard") from None
+    args.steps = 300_000 if args.steps is None else args.steps
+    args.train_episodes = 8 if args.train_episodes is None else args.train_episodes
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
@@ -73,10 +102,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     torch.set_num_threads(1)
     task = DeadlineTransportTask()
     start = time.perf_counter()
-    if args.model is not None:
-        from agents import ClothModel
-
-        model = ClothModel.load(args.model)
+    if args.loaded_model is not None:
+        model = args.loaded_model
     else:
         env = ClothDeadlineTransportEnv(task=task)
         data = initial_episodes(env, args.train_episodes, args.seed)
@@ -115,10 +142,6 @@ def sb3_logging(args: argparse.Namespace) -> dict:
     """SB3 keyword arguments for the requested logs (``tensorboard_log``; CSV through SB3's logger)."""
     kwargs: dict = {}
     if args.tensorboard_log is not None:
-        try:
-            import tensorboard  # noqa: F401
-        except ImportError:
-            raise SystemExit("--tensorboard-log needs the tensorboard package: pip install tensorboard") from None
         kwargs["tensorboard_log"] = str(args.tensorboard_log)
     if args.csv_log is not None:
         kwargs["csv_log"] = args.csv_log
