@@ -31,7 +31,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from cloth_gym.utils import check_int, check_real, check_seed
+from cloth_gym.utils import MAX_SEED, check_int, check_real, check_seed
 
 #: What :func:`parse` and :func:`about` turn into a flag error (anything else is a bug, not bad input).
 INPUT_ERRORS = (ValueError, TypeError, OSError)
@@ -113,8 +113,11 @@ def integer(minimum: int | None = None, maximum: int | None = None) -> Callable[
     return _typed("integer", lambda text: check_int(_int_of(text), _VALUE, minimum, maximum=maximum))
 
 
-def seed() -> Callable[[str], int]:
-    """Type of a seed flag: an integer in [0, 2⁶³ − 1] (``cloth_gym.utils.check_seed``)."""
+def seed(offset: int = 0) -> Callable[[str], int]:
+    """Type of a seed flag: an integer in [0, 2⁶³ − 1] (``cloth_gym.utils.check_seed``); with ``offset``,
+    in [0, 2⁶³ − 1 − offset], for a script that also seeds with ``seed + offset``."""
+    if offset:
+        return integer(0, MAX_SEED - offset)
     return _typed("seed", lambda text: check_seed(_int_of(text), _VALUE))
 
 

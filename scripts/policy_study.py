@@ -45,6 +45,7 @@ import numpy as np
 
 from agents.loop.evaluation import HELD_OUT_SEED_OFFSET
 from agents.loop.mbrl import POLICY_LATENT_DIM, MBRLConfig
+from cloth_gym import cli
 from cloth_gym.utils import atomic_open, cli_int, field_overrides
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -64,13 +65,13 @@ RECIPE = f"LatentPolicy (d = {POLICY_LATENT_DIM}, per-step latent noise)"
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="training seeds")
+    parser.add_argument("--seeds", type=cli.seed(SEED_OFFSETS), nargs="+", default=[0, 1, 2], help="training seeds")
     parser.add_argument("--goals", type=cli_int(1), default=50, help="seeded true-sim evaluation goals")
     parser.add_argument("--episodes", type=cli_int(1), default=8, help="true episodes of each kind to fit on")
     parser.add_argument("--ppo-steps", type=cli_int(0), default=300_000, help="PPO surrogate steps (0: no PPO rows)")
     parser.add_argument("--policy-iterations", type=cli_int(1), default=None,
                         help="LatentPolicy training iterations (default: LatentPolicyConfig's)")
-    parser.add_argument("--select-dims", type=cli_int(1), nargs="+", default=[4, 5, POLICY_LATENT_DIM],
+    parser.add_argument("--select-dims", type=cli.integer(1, 64), nargs="+", default=[4, 5, POLICY_LATENT_DIM],
                         help="latent dimensions whose policies are chosen among on true episodes")
     parser.add_argument("--select-episodes", type=cli_int(1), default=10,
                         help="true episodes per candidate of that choice (real steps, counted)")
@@ -79,7 +80,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                              "d = 3, the MPC and the baselines only)")
     parser.add_argument("--balanced-sides", action="store_true",
                         help="the min-jerk training goals alternate between the two sides (initial_episodes(balanced_sides=True))")
-    parser.add_argument("--branch-fraction", type=float, default=0.25,
+    parser.add_argument("--branch-fraction", type=cli.fraction(), default=0.25,
                         help="the branched row: this share of every training batch starts at the real latent states "
                              "of the min-jerk training episodes (0: no such row)")
     parser.add_argument("--curve", action="store_true", help="success vs real steps (1, 2, 4 and --episodes of each kind)")
@@ -101,7 +102,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--adapt-source", choices=["explore", "policy"], default="explore",
                         help="the K episodes on the new cloth: explore = the oscillation law and noisy min-jerk "
                              "moves (as the nominal data); policy = the nominal policy with exploration noise")
-    parser.add_argument("--adapt-branch", type=float, default=0.0,
+    parser.add_argument("--adapt-branch", type=cli.fraction(), default=0.0,
                         help="share of each training batch of the adapted policy started at the real states of the "
                              "goal-directed new episodes (0: none)")
     parser.add_argument("--adapt-loop", type=cli_int(0), default=0,
@@ -116,18 +117,30 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                              "fields, e.g. --cloth drag_nodes=alternating damping_stiffness=0 (not with --adapt, "
                              "--sb3 or --sac-true)")
     parser.add_argument("--workers", type=cli_int(1), default=1, help="processes (one seed each)")
-    parser.add_argument("--out-dir", type=Path, default=REPO_ROOT / "outputs" / "policy_study")
+    parser.add_argument("--out-dir", type=cli.output_dir(), default=REPO_ROOT / "outputs" / "policy_study")
     parser.add_argument("--docs", action="store_true", help="also write docs/<docs-name>.md/.csv and the curve figure")
     parser.add_argument("--docs-name", default="policy_study", help="file stem of the tables (default policy_study)")
-    args = parser.parse_args(argv)
+    return cli.parse(parser, argv, _check)
+
+
+SEED_OFFSETS = 1_000_000
+"""Room above every ``--seeds`` value for the offsets the study adds to it (``ADAPT_SEED_OFFSET``, ...)."""
+
+
+def _check(args: argparse.Namespace) -> None:
+    """Cross-flag rules and the cloth, before any work (``args.cloth`` becomes the ClothConfig fields)."""
     from cloth_gym.sim import ClothConfig
 
-    args.cloth = field_overrides(ClothConfig, args.cloth, "--cloth")
-    ClothConfig(**args.cloth)  # refuse an invalid cloth before any work
+    if len(set(args.seeds)) != len(args.seeds):
+        raise cli.FlagError("--seeds", f"each seed at most once, got {args.seeds}")
+    if len(set(args.select_dims)) != len(args.select_dims):
+        raise cli.FlagError("--select-dims", f"each dimension at most once, got {args.select_dims}")
+    with cli.about("--cloth"):
+        args.cloth = field_overrides(ClothConfig, args.cloth, "--cloth")
+        ClothConfig(**args.cloth)  # refuse an invalid cloth before any work
     clashing = [flag for flag, on in (("--adapt", args.adapt), ("--sb3", args.sb3), ("--sac-true", args.sac_true)) if on]
     if args.cloth and clashing:
-        raise ValueError(f"--cloth applies to the main stage and --curve only; drop {', '.join(clashing)}")
-    return args
+        raise cli.FlagError("--cloth", f"applies to the main stage and --curve only; drop {', '.join(clashing)}")
 
 
 CLOTH_RECORD = "cloth.json"

@@ -32,7 +32,6 @@ from agents.control.surrogate import NOISE_MODES
 from agents.loop.evaluation import HELD_OUT_SEED_OFFSET, SCRIPTED, evaluate_on_true_sim, markdown_table, write_tables
 from agents.loop.mbrl import POLICY_LATENT_DIM, fit_cloth_model, initial_episodes
 from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask, cli
-from cloth_gym.utils import MAX_SEED
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 MAX_COUNT = 1_000_000
@@ -66,7 +65,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--model", type=cli.input_file(), default=None, help="load this ClothModel instead of fitting")
     parser.add_argument("--deterministic-surrogate", action="store_true",
                         help="train on the mean dynamics (default: sample the predictive)")
-    parser.add_argument("--seed", type=cli.integer(0, MAX_SEED - HELD_OUT_SEED_OFFSET), default=0,
+    parser.add_argument("--seed", type=cli.seed(HELD_OUT_SEED_OFFSET), default=0,
                         help="seed of every random choice (the evaluation goals use seed + HELD_OUT_SEED_OFFSET)")
     parser.add_argument("--out-dir", type=cli.output_dir(), default=REPO_ROOT / "outputs" / "train_agent")
     return cli.parse(parser, argv, _check)

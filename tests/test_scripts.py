@@ -161,8 +161,11 @@ def test_policy_study_on_another_cloth_uses_it_everywhere_and_guards_its_cache(t
     (tmp_path / "default" / "main_seed0.json").write_text("{}")
     with pytest.raises(ValueError, match="holds results for the cloth default"):
         study.main(argv[:-1] + [str(tmp_path / "default"), "--cloth", "side_length=0.8"])
-    with pytest.raises(ValueError, match="--cloth applies to the main stage and --curve only; drop --sac-true"):
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_info:
         study.parse_args(["--cloth", "side_length=0.8", "--sac-true"])
+    assert exit_info.value.code == 2
+    assert "argument --cloth: applies to the main stage and --curve only; drop --sac-true" in capsys.readouterr().err
 
 def test_a_script_writing_to_a_log_draws_no_progress_bar():
     """Bars are for terminals: with stderr redirected (a pipe here, a log file in CI) the log stays readable."""
