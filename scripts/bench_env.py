@@ -45,9 +45,10 @@ import numpy as np
 import pybullet
 from tqdm import tqdm
 
+from cloth_gym import cli
 from cloth_gym.controls import oscillation_controls, sample_oscillation_params
 from cloth_gym.sim import ClothConfig, ClothSim
-from cloth_gym.utils import atomic_open, cli_int, field_overrides, show_progress
+from cloth_gym.utils import atomic_open, field_overrides, show_progress
 
 EPISODE_STEPS = 100
 ENV_ID = "cloth_gym/ClothDynamics-v0"
@@ -243,35 +244,44 @@ def markdown_row(name: str, n_envs: int, result: tuple[float, float, int], raw: 
     return f"| {name} | {n_envs} | {rate:.0f} | {rate / n_envs:.0f} | {wall_ratio:.2f}× | {cpu_cells} |"
 
 
-def main() -> None:
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--steps", type=cli_int(1), default=400,
+    parser.add_argument("--steps", type=cli.integer(EPISODE_STEPS, 10**7), default=400,
                         help="control steps per row and round of the speed table (default 400)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the oscillation parameters and env resets")
+    parser.add_argument("--seed", type=cli.seed(), default=0, help="seed of the oscillation parameters and env resets")
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                         help="a candidate cloth: override a ClothConfig field (repeatable; one candidate)")
     parser.add_argument("--candidate", action="append", default=[], metavar="'NAME=VALUE ...'",
                         help="another candidate cloth, its overrides separated by spaces (repeatable)")
-    parser.add_argument("--repeats", type=cli_int(1), default=3,
+    parser.add_argument("--repeats", type=cli.integer(1, 1000), default=3,
                         help="interleaved rounds of each table after a warm-up round (default 3)")
-    parser.add_argument("--ratio-steps", type=cli_int(1), default=None,
+    parser.add_argument("--ratio-steps", type=cli.integer(CHUNK_STEPS, 10**7), default=None,
                         help="control steps per cloth and round of the ratio table (default: --steps)")
     parser.add_argument("--ratios-only", action="store_true", help="print only the cloth ratio table")
-    parser.add_argument("--out", default=None, metavar="PATH",
+    parser.add_argument("--out", type=cli.output_file(), default=None, metavar="PATH",
                         help="also write the printed Markdown to PATH (atomically)")
-    args = parser.parse_args()
-    if args.steps < EPISODE_STEPS:
-        raise ValueError(f"--steps must be >= {EPISODE_STEPS}, got {args.steps}")
-    ratio_steps = args.steps if args.ratio_steps is None else args.ratio_steps
-    for flag, value in (("--steps", args.steps), ("--ratio-steps", ratio_steps)):
+    return cli.parse(parser, argv, _check)
+
+
+def _check(args: argparse.Namespace) -> None:
+    """Step counts the turn-taking needs, and the candidate cloths (``args.cloths``), before any work."""
+    args.ratio_steps = args.steps if args.ratio_steps is None else args.ratio_steps
+    for flag, value in (("--steps", args.steps), ("--ratio-steps", args.ratio_steps)):
         if value % CHUNK_STEPS:
-            raise ValueError(f"{flag} must be a multiple of {CHUNK_STEPS} (the rows take turns every "
-                             f"{CHUNK_STEPS} steps), got {value}")
-    cloths = {"raw cloth": ClothConfig(**RAW_CLOTH), "no drag (undamped)": ClothConfig(**UNDAMPED_CLOTH),
-              "drag (default)": ClothConfig()}
-    specs = ([args.set] if args.set else []) + [spec.split() for spec in args.candidate]
-    for i, pairs in enumerate(specs, 1):
-        cloths[f"candidate {i}"] = ClothConfig(**field_overrides(ClothConfig, pairs, "--set/--candidate"))
+            raise cli.FlagError(flag, f"must be a multiple of {CHUNK_STEPS} (the rows take turns every "
+                                      f"{CHUNK_STEPS} steps), got {value}")
+    args.cloths = {"raw cloth": ClothConfig(**RAW_CLOTH), "no drag (undamped)": ClothConfig(**UNDAMPED_CLOTH),
+                   "drag (default)": ClothConfig()}
+    specs = [("--set", args.set)] if args.set else []
+    specs += [("--candidate", spec.split()) for spec in args.candidate]
+    for i, (flag, pairs) in enumerate(specs, 1):
+        with cli.about(flag):
+            args.cloths[f"candidate {i}"] = ClothConfig(**field_overrides(ClothConfig, pairs, flag))
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(argv)
+    cloths, ratio_steps = args.cloths, args.ratio_steps
     controls = episode_controls(args.seed, cloths["drag (default)"])
     output = []
     if not args.ratios_only:

@@ -38,7 +38,9 @@ from cloth_gym.data import (
     save_dataset,
     summary_markdown,
 )
+from cloth_gym import cli
 from cloth_gym.plotting import plot_mesh_frames
+from agents.common.seeding import HELD_OUT_SEED_OFFSET
 from cgpdm import CGPDM, mean_node_distance
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -57,17 +59,17 @@ def report(text: str = "") -> None:
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out-dir", type=Path, default=REPO_ROOT / "outputs" / "quickstart", help="output folder")
-    parser.add_argument("--seed", type=int, default=0, help="base seed of every random choice")
-    parser.add_argument("--workers", type=int, default=None, help="processes for data collection (default: all CPUs)")
+    parser.add_argument("--out-dir", type=cli.output_dir(), default=REPO_ROOT / "outputs" / "quickstart", help="output folder")
+    parser.add_argument("--seed", type=cli.seed(HELD_OUT_SEED_OFFSET), default=0, help="base seed of every random choice")
+    parser.add_argument("--workers", type=cli.integer(1, 1024), default=None, help="processes for data collection (default: all CPUs)")
     parser.add_argument("--docs", action="store_true",
                         help="also write docs/cloth_frames.png and docs/quickstart_output.md (the README's block)")
     parser.add_argument("--agent", choices=("latent", "ppo"), default="latent",
                         help="latent: a LatentPolicy trained through the model (default); ppo: PPO in the surrogate")
-    parser.add_argument("--agent-steps", type=int, default=300_000,
+    parser.add_argument("--agent-steps", type=cli.integer(0, 10**9), default=300_000,
                         help="PPO steps in the surrogate with --agent ppo (0 skips the agent part; default 300000)")
-    parser.add_argument("--goals", type=int, default=20, help="seeded true-sim evaluation goals (default 20)")
-    return parser.parse_args(argv)
+    parser.add_argument("--goals", type=cli.integer(1, 100_000), default=20, help="seeded true-sim evaluation goals (default 20)")
+    return cli.parse(parser, argv)
 
 
 def collect_small_dataset(out_dir: Path, seed: int, workers: int | None) -> tuple[dict[float, ClothDataset], list[Path]]:
