@@ -30,6 +30,8 @@ from typing import Any
 
 import numpy as np
 
+from cloth_gym import cli
+
 REPO = Path(__file__).resolve().parents[1]
 
 TARGET_FIT_10_S = 30.0
@@ -38,23 +40,26 @@ TARGET_ROLLOUT_DECODE_S = 3.0
 ROLLOUT_MODEL_P = 10
 
 
+MAX_COUNT = 10**9  # largest count a flag takes (cloth_gym.cli.integer)
+
+
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--cloth", action="store_true", help="PyBullet cloth data (R = 90°) instead of the lifted pendulum")
-    parser.add_argument("--threads", type=int, default=1, help="torch / OpenMP threads per case (default 1 core)")
-    parser.add_argument("--sizes", type=int, nargs="+", default=[5, 10, 20], help="numbers of training sequences P")
+    parser.add_argument("--threads", type=cli.integer(1, MAX_COUNT), default=1, help="torch / OpenMP threads per case (default 1 core)")
+    parser.add_argument("--sizes", type=cli.integer(1, MAX_COUNT), nargs="+", default=[5, 10, 20], help="numbers of training sequences P")
     parser.add_argument("--structure", default="advanced", choices=["advanced", "naive"])
     parser.add_argument("--balance", default=None, help="λ (float or 'auto'); default: the model's default")
-    parser.add_argument("--max-iter", type=int, default=None, help="L-BFGS iterations; default: fit's default")
-    parser.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 1024])
-    parser.add_argument("--horizon", type=int, default=100, help="rollout steps T")
-    parser.add_argument("--n-test", type=int, default=5, help="held-out sequences (prediction / encode accuracy)")
-    parser.add_argument("--repeats", type=int, default=3, help="timed repeats of rollouts and encoding (best kept)")
+    parser.add_argument("--max-iter", type=cli.integer(0, MAX_COUNT), default=None, help="L-BFGS iterations; default: fit's default")
+    parser.add_argument("--batch-sizes", type=cli.integer(1, MAX_COUNT), nargs="+", default=[1, 1024])
+    parser.add_argument("--horizon", type=cli.integer(1, MAX_COUNT), default=100, help="rollout steps T")
+    parser.add_argument("--n-test", type=cli.integer(1, MAX_COUNT), default=5, help="held-out sequences (prediction / encode accuracy)")
+    parser.add_argument("--repeats", type=cli.integer(1, MAX_COUNT), default=3, help="timed repeats of rollouts and encoding (best kept)")
     parser.add_argument("--device", default="cpu")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=cli.seed(1000), default=0)
     parser.add_argument("--case", help=argparse.SUPPRESS)  # internal: run one case in this process
-    parser.add_argument("--workdir", type=Path, help=argparse.SUPPRESS)
-    return parser.parse_args(argv)
+    parser.add_argument("--workdir", type=cli.output_dir(), help=argparse.SUPPRESS)
+    return cli.parse(parser, argv)
 
 
 # ---------------------------------------------------------------------------- cases (subprocess side)
@@ -277,8 +282,8 @@ def report(args: argparse.Namespace, source: str, fits: list[dict], rollouts: li
     return "\n".join(lines)
 
 
-def main() -> None:
-    args = parse_args()
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(argv)
     if args.case:
         run_case(args)
         return

@@ -41,6 +41,8 @@ from typing import Any
 
 import numpy as np
 
+from cloth_gym import cli
+
 PAPER_TABLE1_M = {30.0: 0.06, 60.0: 0.09, 90.0: 0.11, 120.0: 0.16}  # advanced CGPDM, Sim [10], Table 1
 HORIZONS_S = (0.5, 1.0, 2.5, 5.0)
 TARGET_ERROR_M = 0.04
@@ -59,28 +61,31 @@ SELECTION_GRID: list[tuple[dict[str, Any], dict[str, Any]]] = [
 ]
 
 
+MAX_COUNT = 10**9  # largest count a flag takes (cloth_gym.cli.integer)
+
+
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--ranges", type=float, nargs="+", default=[30.0, 60.0, 90.0, 120.0], help="R, degrees")
-    parser.add_argument("--train", type=int, default=10, help="training trajectories P per range")
-    parser.add_argument("--val", type=int, default=5, help="validation trajectories per range (model selection)")
-    parser.add_argument("--test", type=int, default=10, help="test trajectories per range")
-    parser.add_argument("--seed", type=int, default=0, help="data, model and sampling seed")
-    parser.add_argument("--out", type=Path, default=Path("outputs/bench_models"), help="output folder")
+    parser.add_argument("--ranges", type=cli.real(0.0, 360.0, strict=True, unit="degrees"), nargs="+", default=[30.0, 60.0, 90.0, 120.0], help="R, degrees")
+    parser.add_argument("--train", type=cli.integer(1, MAX_COUNT), default=10, help="training trajectories P per range")
+    parser.add_argument("--val", type=cli.integer(1, MAX_COUNT), default=5, help="validation trajectories per range (model selection)")
+    parser.add_argument("--test", type=cli.integer(1, MAX_COUNT), default=10, help="test trajectories per range")
+    parser.add_argument("--seed", type=cli.seed(), default=0, help="data, model and sampling seed")
+    parser.add_argument("--out", type=cli.output_dir(), default=Path("outputs/bench_models"), help="output folder")
     parser.add_argument("--quick", action="store_true", help="smoke run: one range, tiny data, few iterations")
-    parser.add_argument("--dims", type=int, nargs="+", default=[2, 3, 4, 6], help="latent dims for select_model")
+    parser.add_argument("--dims", type=cli.integer(1, MAX_COUNT), nargs="+", default=[2, 3, 4, 6], help="latent dims for select_model")
     parser.add_argument("--structures", nargs="+", default=["advanced", "naive"], choices=["advanced", "naive"])
     parser.add_argument("--select-frames", nargs="+", default=["held_edge"], choices=["held_edge", "world"])
-    parser.add_argument("--max-iter", type=int, default=None, help="L-BFGS iterations (default: fit's default)")
-    parser.add_argument("--samples", type=int, default=16, help="sampled rollouts per test trajectory (calibration)")
-    parser.add_argument("--scaling", type=int, nargs="*", default=[20, 40], help="P values for the fit-cost scaling")
-    parser.add_argument("--scaling-iters", type=int, default=15, help="L-BFGS iterations of each scaling fit")
+    parser.add_argument("--max-iter", type=cli.integer(0, MAX_COUNT), default=None, help="L-BFGS iterations (default: fit's default)")
+    parser.add_argument("--samples", type=cli.integer(1, MAX_COUNT), default=16, help="sampled rollouts per test trajectory (calibration)")
+    parser.add_argument("--scaling", type=cli.integer(1, MAX_COUNT), nargs="*", default=[20, 40], help="P values for the fit-cost scaling")
+    parser.add_argument("--scaling-iters", type=cli.integer(0, MAX_COUNT), default=15, help="L-BFGS iterations of each scaling fit")
     parser.add_argument("--scaling-only", action="store_true",
                         help="only the fit-cost rows (R = 90° or the first range; a full P = train reference fit first)")
-    parser.add_argument("--n-steps", type=int, default=100, help="control steps per trajectory (20 Hz)")
-    parser.add_argument("--workers", type=int, default=1, help="simulation processes for data collection")
+    parser.add_argument("--n-steps", type=cli.integer(1, MAX_COUNT), default=100, help="control steps per trajectory (20 Hz)")
+    parser.add_argument("--workers", type=cli.integer(1, MAX_COUNT), default=1, help="simulation processes for data collection")
     parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
-    args = parser.parse_args(argv)
+    args = cli.parse(parser, argv)
     if args.quick:
         args.ranges, args.train, args.val, args.test, args.n_steps = [90.0], 3, 2, 2, 30
         args.dims, args.structures, args.max_iter, args.samples = [2, 3], ["advanced"], 10, 4

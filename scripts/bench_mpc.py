@@ -53,7 +53,7 @@ from agents.loop.evaluation import eval_goals
 from agents.loop.mbrl import mpc_agent
 from agents.loop.rollouts import OpenLoop, Resettable, run_episodes
 from agents.loop.stats import mean_ci
-from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask
+from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask, cli
 from cloth_gym.utils import atomic_open
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
@@ -114,6 +114,9 @@ class _TimedPolicy:
 
 
 POLICY_FILE: list[Path] = []  # --policy, set by main()
+
+
+MAX_COUNT = 10**9  # largest count a flag takes (cloth_gym.cli.integer)
 
 
 def make_policy(model: Any, task: Any, name: str, seed: int = 0) -> tuple[Any, dict[str, Any]]:
@@ -268,22 +271,22 @@ def _num(value: Any) -> str:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--model", required=True, help="a ClothModel file (model.pt of scripts/mbrl.py)")
-    parser.add_argument("--goals", type=int, default=50, help="seeded goals per row for the success rate")
-    parser.add_argument("--reference-goals", type=int, default=10,
+    parser.add_argument("--model", type=cli.input_file(), required=True, help="a ClothModel file (model.pt of scripts/mbrl.py)")
+    parser.add_argument("--goals", type=cli.integer(1, MAX_COUNT), default=50, help="seeded goals per row for the success rate")
+    parser.add_argument("--reference-goals", type=cli.integer(1, MAX_COUNT), default=10,
                         help=f"goals of the slow reference rows {list(REFERENCES)}")
-    parser.add_argument("--timing-episodes", type=int, default=2, help="episodes per timing round")
-    parser.add_argument("--rounds", type=int, default=3, help="interleaved timing rounds (best kept)")
-    parser.add_argument("--filter-episodes", type=int, default=5, help="episodes of the filter table (0: skip)")
+    parser.add_argument("--timing-episodes", type=cli.integer(1, MAX_COUNT), default=2, help="episodes per timing round")
+    parser.add_argument("--rounds", type=cli.integer(1, MAX_COUNT), default=3, help="interleaved timing rounds (best kept)")
+    parser.add_argument("--filter-episodes", type=cli.integer(0, MAX_COUNT), default=5, help="episodes of the filter table (0: skip)")
     parser.add_argument("--settings", default=None,
                         help=f"semicolon-separated subset of: {'; '.join(SETTINGS)} (default: all)")
     parser.add_argument("--model-note", default="the last fit of `python scripts/mbrl.py --iterations 5 --n-samples 96`",
                         help="how the model was made (printed with the table)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=cli.seed(), default=0)
     parser.add_argument("--docs", action="store_true", help="write docs/bench_mpc.md and docs/bench_mpc.csv")
-    parser.add_argument("--out-stem", type=Path, default=None, help="write STEM.md / STEM.csv (instead of docs/)")
-    parser.add_argument("--policy", type=Path, default=None, help="a LatentPolicy file acting on --model: one more row")
-    args = parser.parse_args(argv)
+    parser.add_argument("--out-stem", type=cli.output_file(), default=None, help="write STEM.md / STEM.csv (instead of docs/)")
+    parser.add_argument("--policy", type=cli.input_file(), default=None, help="a LatentPolicy file acting on --model: one more row")
+    args = cli.parse(parser, argv)
     torch.set_num_threads(1)
     torch.manual_seed(args.seed)
     names = list(SETTINGS) if args.settings is None else [n.strip() for n in args.settings.split(";")]

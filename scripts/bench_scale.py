@@ -33,27 +33,32 @@ import time
 from pathlib import Path
 from typing import Any
 
+from cloth_gym import cli
+
 REPO = Path(__file__).resolve().parents[1]
 TARGET_FIT_50_S = 120.0
 TARGET_ERROR_RATIO_20 = 1.1
 
 
+MAX_COUNT = 10**9  # largest count a flag takes (cloth_gym.cli.integer)
+
+
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--trajectories", type=int, nargs="+", default=[5, 10, 20, 50],
+    parser.add_argument("--trajectories", type=cli.integer(1, MAX_COUNT), nargs="+", default=[5, 10, 20, 50],
                         help="numbers of training trajectories P")
-    parser.add_argument("--max-exact", type=int, default=20, help="fit the exact model only up to this P")
-    parser.add_argument("--inducing", type=int, default=200, help="M, inducing inputs per GP of SparseCGPDM")
+    parser.add_argument("--max-exact", type=cli.integer(1, MAX_COUNT), default=20, help="fit the exact model only up to this P")
+    parser.add_argument("--inducing", type=cli.integer(1, MAX_COUNT), default=200, help="M, inducing inputs per GP of SparseCGPDM")
     parser.add_argument("--learn-inducing", action="store_true", help="optimise the inducing inputs too")
-    parser.add_argument("--max-iter", type=int, default=200, help="L-BFGS iterations (fit's default: 200)")
-    parser.add_argument("--latent-dim", type=int, default=3)
+    parser.add_argument("--max-iter", type=cli.integer(0, MAX_COUNT), default=200, help="L-BFGS iterations (fit's default: 200)")
+    parser.add_argument("--latent-dim", type=cli.integer(1, MAX_COUNT), default=3)
     parser.add_argument("--structure", default="advanced", choices=["advanced", "naive"])
-    parser.add_argument("--n-test", type=int, default=5, help="held-out trajectories")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--threads", type=int, default=1, help="torch / OpenMP threads per fit")
-    parser.add_argument("--out", type=Path, default=None, help="write the Markdown table here (atomically)")
+    parser.add_argument("--n-test", type=cli.integer(1, MAX_COUNT), default=5, help="held-out trajectories")
+    parser.add_argument("--seed", type=cli.seed(10_000), default=0)
+    parser.add_argument("--threads", type=cli.integer(1, MAX_COUNT), default=1, help="torch / OpenMP threads per fit")
+    parser.add_argument("--out", type=cli.output_file(), default=None, help="write the Markdown table here (atomically)")
     parser.add_argument("--case", help=argparse.SUPPRESS)  # internal: "exact:P" or "sparse:P", one fit
-    return parser.parse_args(argv)
+    return cli.parse(parser, argv)
 
 
 def _rss_mb() -> float:

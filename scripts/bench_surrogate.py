@@ -24,18 +24,20 @@ import torch
 import cloth_gym  # noqa: F401  (registers the ids)
 from agents.control.vec_surrogate import VecCGPDMSurrogate
 from agents.loop.mbrl import fit_cloth_model, initial_episodes
-from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask
+from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask, cli
+
+MAX_COUNT = 10**9  # largest count a flag takes (cloth_gym.cli.integer)
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--n-envs", type=int, default=1024, help="envs of the batched surrogate")
-    parser.add_argument("--seconds", type=float, default=5.0, help="time budget per measurement, s")
-    parser.add_argument("--train-episodes", type=int, default=8, help="true episodes of each kind for the model")
-    parser.add_argument("--model", default=None, help="a saved ClothModel instead of fitting one")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--threads", type=int, default=1, help="torch threads")
-    return parser.parse_args(argv)
+    parser.add_argument("--n-envs", type=cli.integer(1, MAX_COUNT), default=1024, help="envs of the batched surrogate")
+    parser.add_argument("--seconds", type=cli.real(0.0, 3600.0, strict=True, unit="s"), default=5.0, help="time budget per measurement, s")
+    parser.add_argument("--train-episodes", type=cli.integer(1, MAX_COUNT), default=8, help="true episodes of each kind for the model")
+    parser.add_argument("--model", type=cli.input_file(), default=None, help="a saved ClothModel instead of fitting one")
+    parser.add_argument("--seed", type=cli.seed(), default=0)
+    parser.add_argument("--threads", type=cli.integer(1, MAX_COUNT), default=1, help="torch threads")
+    return cli.parse(parser, argv)
 
 
 def time_env(env: gym.Env, seconds: float, seed: int) -> float:

@@ -23,6 +23,7 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 from tqdm import tqdm
 
+from cloth_gym import cli
 from cloth_gym.controls import oscillation_controls, sample_oscillation_params
 from cloth_gym.data import AUTHORS_RESPONSE, response_statistics
 from cloth_gym.sim import ClothConfig, ClothSim, edge_strain
@@ -31,6 +32,9 @@ from cloth_gym.utils import atomic_open, field_overrides, show_progress
 N_STEPS = 100
 REST_CHECK_SECONDS = 3.0
 TARGET = 0.15  # ± relative deviation from the authors' response (air-drag issue)
+
+
+MAX_COUNT = 10**9  # largest count a flag takes (cloth_gym.cli.integer)
 
 
 def bottom_edge_response(meshes: np.ndarray) -> tuple[float, float, float]:
@@ -119,21 +123,22 @@ def markdown_table(rows: list[dict[str, float]]) -> str:
     return "\n".join(lines)
 
 
-def main() -> None:
+def _check(args: argparse.Namespace) -> None:
+    with cli.about("--set"):
+        args.config = ClothConfig(**field_overrides(ClothConfig, args.set, "--set"))
+
+
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--trajectories", type=int, default=30, help="trajectories per range (default 30)")
-    parser.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the oscillation parameters")
+    parser.add_argument("--trajectories", type=cli.integer(1, MAX_COUNT), default=30, help="trajectories per range (default 30)")
+    parser.add_argument("--workers", type=cli.integer(1, MAX_COUNT), default=2, help="worker processes (default 2)")
+    parser.add_argument("--seed", type=cli.seed(), default=0, help="seed of the oscillation parameters")
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                         help="override a ClothConfig field (repeatable)")
-    parser.add_argument("--out", default=None, metavar="PATH",
+    parser.add_argument("--out", type=cli.output_file(), default=None, metavar="PATH",
                         help="also write the printed Markdown (config line and table) to PATH (atomically)")
-    args = parser.parse_args()
-    if args.trajectories < 1:
-        raise ValueError(f"--trajectories must be >= 1, got {args.trajectories}")
-    config = ClothConfig(**field_overrides(ClothConfig, args.set, "--set"))
-    if args.workers < 1:
-        raise ValueError(f"--workers must be >= 1, got {args.workers}")
+    args = cli.parse(parser, argv, _check)
+    config = args.config
     rows = calibrate(config, args.trajectories, args.seed, args.workers)
     changed = {f.name: getattr(config, f.name) for f in dataclasses.fields(config)}
     text = (f"ClothConfig: {changed}\n\n{args.trajectories} trajectories per range, seed {args.seed}.\n\n"

@@ -29,6 +29,7 @@ import torch
 
 from cgpdm import CGPDM, LatentDynamicsModel, PCALinear, load_model
 from cgpdm.serialization import read_payload
+from cloth_gym import cli
 
 Arrays = dict[str, np.ndarray]
 
@@ -187,9 +188,9 @@ def compare(stored: Arrays, results: dict[str, Arrays]) -> bool:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     mode = parser.add_mutually_exclusive_group(required=True)
-    mode.add_argument("--record", type=Path, help="write the results of this code to this .npz")
-    mode.add_argument("--compare", type=Path, help="check this code's results against this .npz")
-    args = parser.parse_args(argv)
+    mode.add_argument("--record", type=cli.output_file(), help="write the results of this code to this .npz")
+    mode.add_argument("--compare", type=cli.input_file(), help="check this code's results against this .npz")
+    args = cli.parse(parser, argv)
     results = run_all()
     if args.record is not None:
         args.record.parent.mkdir(parents=True, exist_ok=True)

@@ -26,19 +26,23 @@ from cloth_gym.data import (
     save_dataset,
     summary_markdown,
 )
-from cloth_gym.utils import atomic_open, cli_int
+from cloth_gym.utils import atomic_open
+from cloth_gym import cli
+
+MAX_COUNT = 10**9  # largest count a flag takes (cloth_gym.cli.integer)
+
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--ranges", type=float, nargs="+", default=list(PAPER_RANGES_DEG), help="oscillation ranges R, degrees")
-    parser.add_argument("--n-traj", type=cli_int(1), default=PAPER_N_TRAJECTORIES, help="trajectories per range")
-    parser.add_argument("--n-steps", type=cli_int(1), default=PAPER_N_STEPS, help="control steps per trajectory (20 Hz)")
-    parser.add_argument("--seed", type=cli_int(0), default=0, help="base seed")
-    parser.add_argument("--out-dir", type=Path, default=Path("data"), help="output folder")
-    parser.add_argument("--workers", type=cli_int(1), default=None, help="processes (default: all CPUs)")
+    parser.add_argument("--ranges", type=cli.real(0.0, 360.0, strict=True, unit="degrees"), nargs="+", default=list(PAPER_RANGES_DEG), help="oscillation ranges R, degrees")
+    parser.add_argument("--n-traj", type=cli.integer(1, MAX_COUNT), default=PAPER_N_TRAJECTORIES, help="trajectories per range")
+    parser.add_argument("--n-steps", type=cli.integer(1, MAX_COUNT), default=PAPER_N_STEPS, help="control steps per trajectory (20 Hz)")
+    parser.add_argument("--seed", type=cli.seed(), default=0, help="base seed")
+    parser.add_argument("--out-dir", type=cli.output_dir(), default=Path("data"), help="output folder")
+    parser.add_argument("--workers", type=cli.integer(1, MAX_COUNT), default=None, help="processes (default: all CPUs)")
     parser.add_argument("--csv", action="store_true", help="also export the authors' CSV layout")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    return parser.parse_args(argv)
+    return cli.parse(parser, argv)
 
 
 def collect_and_save(args: argparse.Namespace) -> tuple[dict, dict[float, float], list[Path]]:

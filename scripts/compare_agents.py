@@ -51,35 +51,38 @@ from agents.loop.mbrl import (
     run_mbrl,
 )
 from agents.loop.rollouts import EpisodeBatch, run_episodes
-from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask
+from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask, cli
 from cloth_gym.utils import atomic_open
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 SAC_POLICY = "sac_true_sim.pt"  # agents.control.policy_io format (never an SB3 .zip: that unpickles on load)
 
 
+MAX_COUNT = 10**9  # largest count a flag takes (cloth_gym.cli.integer)
+
+
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--goals", type=int, default=50, help="seeded goals of the final table")
-    parser.add_argument("--curve-goals", type=int, default=10, help="goals per learning-curve point")
-    parser.add_argument("--iterations", type=int, default=2, help="model-based loop iterations")
-    parser.add_argument("--initial-episodes", type=int, default=6)
-    parser.add_argument("--sac-steps", type=int, default=2_000, help="true-sim steps of model-free SAC")
-    parser.add_argument("--sac-eval-every", type=int, default=500)
-    parser.add_argument("--sac-batch-size", type=int, default=None, help="SAC minibatch (default: agents.control.sb3's 512)")
-    parser.add_argument("--sac-train-freq", type=int, default=1,
+    parser.add_argument("--goals", type=cli.integer(1, MAX_COUNT), default=50, help="seeded goals of the final table")
+    parser.add_argument("--curve-goals", type=cli.integer(1, MAX_COUNT), default=10, help="goals per learning-curve point")
+    parser.add_argument("--iterations", type=cli.integer(1, MAX_COUNT), default=2, help="model-based loop iterations")
+    parser.add_argument("--initial-episodes", type=cli.integer(1, MAX_COUNT), default=6)
+    parser.add_argument("--sac-steps", type=cli.integer(1, MAX_COUNT), default=2_000, help="true-sim steps of model-free SAC")
+    parser.add_argument("--sac-eval-every", type=cli.integer(1, MAX_COUNT), default=500)
+    parser.add_argument("--sac-batch-size", type=cli.integer(1, MAX_COUNT), default=None, help="SAC minibatch (default: agents.control.sb3's 512)")
+    parser.add_argument("--sac-train-freq", type=cli.integer(1, MAX_COUNT), default=1,
                         help="true-sim steps per SAC gradient step (1: one update per step)")
-    parser.add_argument("--ppo-steps", type=int, default=200_000, help="surrogate steps of PPO")
-    parser.add_argument("--n-samples", type=int, default=64, help="CEM samples of the MPC agent")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--ppo-steps", type=cli.integer(1, MAX_COUNT), default=200_000, help="surrogate steps of PPO")
+    parser.add_argument("--n-samples", type=cli.integer(1, MAX_COUNT), default=64, help="CEM samples of the MPC agent")
+    parser.add_argument("--seed", type=cli.seed(HELD_OUT_SEED_OFFSET), default=0)
     parser.add_argument("--stage", choices=("all", "mbrl", "sac", "table"), default="all",
                         help="run one stage (each is saved under --out-dir; 'mbrl' and 'sac' can run in parallel "
                              "processes, 'table' then reuses both)")
-    parser.add_argument("--out-dir", type=Path, default=REPO_ROOT / "outputs" / "compare_agents")
+    parser.add_argument("--out-dir", type=cli.output_dir(), default=REPO_ROOT / "outputs" / "compare_agents")
     parser.add_argument("--docs", action="store_true",
                         help="the table stage also writes docs/compare_agents.md/.csv, docs/curves.json and "
                              "docs/mbrl_log.json (the loop's log)")
-    return parser.parse_args(argv)
+    return cli.parse(parser, argv)
 
 
 def sac_curve(task, args) -> tuple[list[dict], object]:

@@ -15,7 +15,6 @@ Prints a Markdown table; ``--out`` also writes it.
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 import numpy as np
 
@@ -25,17 +24,19 @@ from agents.control.wrappers import LatentObservationWrapper
 from agents.loop.evaluation import HELD_OUT_SEED_OFFSET, evaluate_on_true_sim
 from agents.loop.mbrl import POLICY_LATENT_DIM, MBRLConfig, eval_seeds, fit_cloth_model, initial_episodes, policy_config
 from agents.loop.rollouts import EpisodeBatch, run_episodes
-from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask
-from cloth_gym.utils import atomic_open, cli_int
+from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask, cli
+from cloth_gym.utils import atomic_open
+
+MAX_COUNT = 10**9  # largest count a flag takes (cloth_gym.cli.integer)
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--seed", type=int, default=0, help="the loop's seed")
-    parser.add_argument("--goals", type=cli_int(1), default=50, help="held-out evaluation goals")
-    parser.add_argument("--policy-iterations", type=cli_int(1), default=200, help="recipe training iterations")
-    parser.add_argument("--out", type=Path, default=None, help="also write the Markdown table here")
-    return parser.parse_args(argv)
+    parser.add_argument("--seed", type=cli.seed(), default=0, help="the loop's seed")
+    parser.add_argument("--goals", type=cli.integer(1, MAX_COUNT), default=50, help="held-out evaluation goals")
+    parser.add_argument("--policy-iterations", type=cli.integer(1, MAX_COUNT), default=200, help="recipe training iterations")
+    parser.add_argument("--out", type=cli.output_file(), default=None, help="also write the Markdown table here")
+    return cli.parse(parser, argv)
 
 
 def main(argv: list[str] | None = None) -> str:

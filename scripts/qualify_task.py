@@ -37,13 +37,16 @@ from agents.control.wrappers import LatentObservationWrapper
 from agents.loop.evaluation import ScriptedMinJerk, markdown_table, summarize, write_tables
 from agents.loop.mbrl import eval_seeds, fit_cloth_model, initial_episodes, mpc_agent
 from agents.loop.rollouts import EpisodeBatch, run_episodes
-from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask
+from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask, cli
 from cloth_gym.utils import atomic_open, field_overrides
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 SWEEP_DISTANCES = (0.03, 0.04, 0.05, 0.06)  # m
 SWEEP_SPEEDS = (0.04, 0.06, 0.08, 0.10, 0.12)  # m/s
 TRUE_SIM_PLANNER = "CEM MPC on the true sim"
+
+
+MAX_COUNT = 10**9  # largest count a flag takes (cloth_gym.cli.integer)
 
 
 def parse_task(pairs: list[str]) -> DeadlineTransportTask:
@@ -53,20 +56,25 @@ def parse_task(pairs: list[str]) -> DeadlineTransportTask:
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--goals", type=int, default=50, help="seeded goals per controller")
-    parser.add_argument("--seed", type=int, default=0, help="base seed of every random choice")
-    parser.add_argument("--fractions", type=float, nargs="+", default=[0.3, 0.5, 0.7],
+    parser.add_argument("--goals", type=cli.integer(1, MAX_COUNT), default=50, help="seeded goals per controller")
+    parser.add_argument("--seed", type=cli.seed(), default=0, help="base seed of every random choice")
+    parser.add_argument("--fractions", type=cli.real(0.0, 1.0, strict=True), nargs="+", default=[0.3, 0.5, 0.7],
                         help="min-jerk move durations as fractions of the deadline")
-    parser.add_argument("--train-episodes", type=int, default=8,
+    parser.add_argument("--train-episodes", type=cli.integer(1, MAX_COUNT), default=8,
                         help="true episodes of each kind (oscillation, noisy min-jerk) to fit the model on")
-    parser.add_argument("--n-samples", type=int, default=384, help="CEM samples per iteration")
-    parser.add_argument("--n-iters", type=int, default=3, help="CEM iterations per plan")
-    parser.add_argument("--terminal-steps", type=int, default=3, help="steps the planner's terminal cost averages")
+    parser.add_argument("--n-samples", type=cli.integer(1, MAX_COUNT), default=384, help="CEM samples per iteration")
+    parser.add_argument("--n-iters", type=cli.integer(1, MAX_COUNT), default=3, help="CEM iterations per plan")
+    parser.add_argument("--terminal-steps", type=cli.integer(1, MAX_COUNT), default=3, help="steps the planner's terminal cost averages")
     parser.add_argument("--task", action="append", default=[], metavar="NAME=VALUE",
                         help="DeadlineTransportTask field override (repeatable), e.g. speed_threshold=0.06")
     parser.add_argument("--skip-planner", action="store_true", help="only the scripted and random controllers")
-    parser.add_argument("--out-dir", type=Path, default=REPO_ROOT / "outputs" / "qualify_task")
-    return parser.parse_args(argv)
+    parser.add_argument("--out-dir", type=cli.output_dir(), default=REPO_ROOT / "outputs" / "qualify_task")
+    return cli.parse(parser, argv, _check)
+
+
+def _check(args: argparse.Namespace) -> None:
+    with cli.about("--task"):
+        args.parsed_task = parse_task(args.task)
 
 
 def threshold_sweep(batches: dict[str, EpisodeBatch], scripted: list[str]) -> str:
@@ -104,7 +112,7 @@ def write_goal_csv(batches: dict[str, EpisodeBatch], path: Path) -> None:
 
 def main(argv: list[str] | None = None) -> list[dict]:
     args = parse_args(argv)
-    task = parse_task(args.task)
+    task = args.parsed_task
     env = ClothDeadlineTransportEnv(task=task)
     seeds = eval_seeds(args.seed, args.goals)
     goals = [task.sample_goal_offset(np.random.default_rng(s)) for s in seeds]

@@ -41,6 +41,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from cloth_gym import cli
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 FULL = {"sizes": (5, 10, 15, 20), "draws": 5, "max_iter": 200, "n_trajectories": 50, "mocap_sequences": 10}
@@ -50,43 +51,45 @@ MOCAP_RANGES = (30.0, 60.0, 90.0)
 N_TRAJECTORIES, N_TEST, N_MOCAP = FULL["n_trajectories"], 10, FULL["mocap_sequences"]
 
 
+MAX_COUNT = 10**9  # largest count a flag takes (cloth_gym.cli.integer)
+
+
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     """The command line; every count is checked as it is parsed (``cloth_gym.utils.cli_int``: 0 is refused,
     never replaced by the grid's default), and the grid's consistency before anything runs."""
-    from cloth_gym.utils import cli_int
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--data-dir", type=Path, default=None,
                         help="folder in the authors' CSV layout (8x8_rng_swing_{R}_deg/...); default: our own datasets")
-    parser.add_argument("--out", type=Path, default=REPO_ROOT / "outputs" / "paper", help="results folder")
+    parser.add_argument("--out", type=cli.output_dir(), default=REPO_ROOT / "outputs" / "paper", help="results folder")
     parser.add_argument("--quick", action="store_true", help="the reduced grid (see the module docstring)")
     parser.add_argument("--backend", choices=("local", "ray"), default="local", help="where fits run")
-    parser.add_argument("--workers", type=cli_int(1), default=None, help="parallel fits (default: all CPUs)")
-    parser.add_argument("--threads", type=cli_int(1), default=None, help="torch threads per fit (default: CPUs / workers)")
-    parser.add_argument("--seed", type=cli_int(0), default=0, help="seeds splits, draws, models and data")
+    parser.add_argument("--workers", type=cli.integer(1, MAX_COUNT), default=None, help="parallel fits (default: all CPUs)")
+    parser.add_argument("--threads", type=cli.integer(1, MAX_COUNT), default=None, help="torch threads per fit (default: CPUs / workers)")
+    parser.add_argument("--seed", type=cli.seed(), default=0, help="seeds splits, draws, models and data")
     parser.add_argument("--models", nargs="+", default=["advanced", "naive", "best", "pca_linear"],
                         choices=["advanced", "naive", "best", "pca_linear"], help="sweep columns")
-    parser.add_argument("--ranges", nargs="+", type=float, default=list(SIM_RANGES), help="R values, degrees")
-    parser.add_argument("--sizes", nargs="+", type=cli_int(1), default=None, help="training sizes (overrides the grid)")
-    parser.add_argument("--draws", type=cli_int(1), default=None, help="draws per size (overrides the grid)")
-    parser.add_argument("--max-iter", type=cli_int(0), default=None, help="L-BFGS iterations (overrides the grid)")
-    parser.add_argument("--n-trajectories", type=cli_int(2), default=None,
+    parser.add_argument("--ranges", nargs="+", type=cli.real(0.0, 360.0, strict=True, unit="degrees"), default=list(SIM_RANGES), help="R values, degrees")
+    parser.add_argument("--sizes", nargs="+", type=cli.integer(1, MAX_COUNT), default=None, help="training sizes (overrides the grid)")
+    parser.add_argument("--draws", type=cli.integer(1, MAX_COUNT), default=None, help="draws per size (overrides the grid)")
+    parser.add_argument("--max-iter", type=cli.integer(0, MAX_COUNT), default=None, help="L-BFGS iterations (overrides the grid)")
+    parser.add_argument("--n-trajectories", type=cli.integer(2, MAX_COUNT), default=None,
                         help=f"trajectories per range (ours; default {N_TRAJECTORIES}, --quick 25)")
-    parser.add_argument("--n-test", type=cli_int(1), default=N_TEST, help="held-out test trajectories per range")
-    parser.add_argument("--mocap-sequences", type=cli_int(2), default=None,
+    parser.add_argument("--n-test", type=cli.integer(1, MAX_COUNT), default=N_TEST, help="held-out test trajectories per range")
+    parser.add_argument("--mocap-sequences", type=cli.integer(2, MAX_COUNT), default=None,
                         help=f"noisy mocap sequences per range (default {N_MOCAP}, --quick 5)")
     parser.add_argument("--no-mocap", action="store_true", help="skip the real-data (noisy mocap) protocol")
     parser.add_argument("--paper-objective", action="store_true",
                         help="fit CGPDMs with the paper's exact objective (balance 1, no noise floor, joint latents)")
-    parser.add_argument("--datasets", type=Path, default=None, help="where our datasets live (default OUT/data)")
+    parser.add_argument("--datasets", type=cli.output_dir(), default=None, help="where our datasets live (default OUT/data)")
     parser.add_argument("--docs", action="store_true", help="also copy the table and figures to docs/paper_*")
     parser.add_argument("--report-only", action="store_true",
                         help="fit nothing: tables and figures from the cached fits (e.g. of a sweep still running); "
                              "cells with uncached fits are left out")
-    parser.add_argument("--minari-dir", type=Path, default=None,
+    parser.add_argument("--minari-dir", type=cli.output_dir(), default=None,
                         help="also export the simulated datasets to Minari under this folder (extra 'minari')")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
-    args = parser.parse_args(argv)
+    args = cli.parse(parser, argv)
     grid = QUICK if args.quick else FULL
     for name in ("sizes", "draws", "max_iter", "n_trajectories", "mocap_sequences"):  # None: the grid's value
         if getattr(args, name) is None:

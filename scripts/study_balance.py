@@ -46,6 +46,7 @@ from tqdm.auto import tqdm
 
 from cgpdm import CGPDM, PCALinear, mean_node_distance
 from cgpdm.benchmarks import benchmark_sequences, open_loop_error
+from cloth_gym import cli
 from cloth_gym.data import collect_dataset
 from cloth_gym.utils import atomic_open, show_progress
 
@@ -91,17 +92,20 @@ class Run:
         return self.test_errors[i], self.iterations[i]
 
 
-def parse_args() -> argparse.Namespace:
+MAX_COUNT = 10**9  # largest count a flag takes (cloth_gym.cli.integer)
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--cloth", action="store_true", help="use PyBullet cloth data (R = 90°) instead of the lifted pendulum")
-    parser.add_argument("--seeds", type=int, default=3, help="training sets (seeds 0..n-1)")
-    parser.add_argument("--n-train", type=int, default=10)
-    parser.add_argument("--n-val", type=int, default=2)
-    parser.add_argument("--n-test", type=int, default=10)
-    parser.add_argument("--pool", type=int, default=30, help="sequences the training/validation sets are drawn from")
-    parser.add_argument("--max-iter", type=int, default=300)
-    parser.add_argument("--eval-every", type=int, default=10)
-    parser.add_argument("--val-every", type=int, default=10)
+    parser.add_argument("--seeds", type=cli.integer(1, MAX_COUNT), default=3, help="training sets (seeds 0..n-1)")
+    parser.add_argument("--n-train", type=cli.integer(1, MAX_COUNT), default=10)
+    parser.add_argument("--n-val", type=cli.integer(1, MAX_COUNT), default=2)
+    parser.add_argument("--n-test", type=cli.integer(1, MAX_COUNT), default=10)
+    parser.add_argument("--pool", type=cli.integer(1, MAX_COUNT), default=30, help="sequences the training/validation sets are drawn from")
+    parser.add_argument("--max-iter", type=cli.integer(0, MAX_COUNT), default=300)
+    parser.add_argument("--eval-every", type=cli.integer(1, MAX_COUNT), default=10)
+    parser.add_argument("--val-every", type=cli.integer(1, MAX_COUNT), default=10)
     parser.add_argument("--balances", nargs="+", default=["1", "sqrt", "auto"],
                         help="λ values: numbers, 'sqrt' (√(D/d)) or 'auto' (D/d)")
     parser.add_argument("--floors", nargs="+", default=["auto"], type=floor_label,
@@ -109,12 +113,12 @@ def parse_args() -> argparse.Namespace:
     parser.add_argument("--latents", nargs="+", default=["auto"], choices=list(LATENTS),
                         help="fit(optimise_latents=...): joint (True), fixed (False) or auto")
     parser.add_argument("--structures", nargs="+", default=list(STRUCTURES), choices=STRUCTURES)
-    parser.add_argument("--latent-dim", type=int, default=3)
-    parser.add_argument("--threads", type=int, default=1, help="torch threads")
-    parser.add_argument("--out-dir", type=Path, default=Path(__file__).resolve().parents[1] / "docs")
+    parser.add_argument("--latent-dim", type=cli.integer(1, MAX_COUNT), default=3)
+    parser.add_argument("--threads", type=cli.integer(1, MAX_COUNT), default=1, help="torch threads")
+    parser.add_argument("--out-dir", type=cli.output_dir(), default=Path(__file__).resolve().parents[1] / "docs")
     parser.add_argument("--stem", default="balance_study", help="output file stem in --out-dir")
-    parser.add_argument("--data-cache", type=Path, help="reuse (or create) this .npz of pool and test sequences")
-    return parser.parse_args()
+    parser.add_argument("--data-cache", type=cli.output_file(), help="reuse (or create) this .npz of pool and test sequences")
+    return cli.parse(parser, argv)
 
 
 def floor_label(text: str) -> str:
@@ -288,8 +292,8 @@ def load_sequences(args: argparse.Namespace):
     return parts
 
 
-def main() -> None:
-    args = parse_args()
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(argv)
     torch.set_num_threads(args.threads)
     source = "PyBullet cloth, R = 90°" if args.cloth else "lifted pendulum (D = 192)"
     pool, (_, U_test_list, Y_test_list) = load_sequences(args)

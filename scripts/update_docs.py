@@ -27,6 +27,8 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from cloth_gym import cli
+
 REPO_ROOT = Path(__file__).resolve().parent.parent
 START = re.compile(r"^<!-- generated: (?P<spec>.+?) -->$")
 END = "<!-- end generated -->"
@@ -173,7 +175,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--root", type=Path, default=REPO_ROOT, help="repository root (default: this checkout)")
     parser.add_argument("--commands", action="store_true",
                         help="print each command that writes a block's source, once, with the blocks it fills")
-    args = parser.parse_args(argv)
+    args = cli.parse(parser, argv)
     if args.commands:
         for command, labels in block_commands(args.root).items():
             print(f"{command}\n    fills: {'; '.join(labels)}")
