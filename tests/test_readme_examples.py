@@ -54,10 +54,15 @@ def _env() -> dict[str, str]:
 
 
 @pytest.mark.parametrize("line", BASH_LINES)
-def test_readme_command_lines_parse(line):
+def test_readme_command_lines_parse(line, capsys):
     words = shlex.split(line)
     script = ROOT / words[1]
     assert script.is_file(), words[1]
     module = load_script(script.stem)
     if hasattr(module, "parse_args"):
-        module.parse_args(words[2:])  # SystemExit (argparse error) fails the test
+        try:
+            module.parse_args(words[2:])  # SystemExit (argparse error) fails the test ...
+        except SystemExit:
+            error = capsys.readouterr().err
+            # ... unless it only says that a file the command reads (an earlier command's output) is not there yet
+            assert "error: argument" in error and "no file at 'outputs/" in error, error
