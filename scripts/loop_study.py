@@ -11,23 +11,26 @@ import argparse
 from pathlib import Path
 
 from agents.studies.loop import LoopStudyConfig, report_loop_study, run_loop_study
-from cloth_gym.utils import atomic_open, cli_int
+from cloth_gym import cli
+from cloth_gym.utils import atomic_open
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--seeds", type=cli_int(0), nargs="+", default=[0, 1, 2], help="loop seeds")
-    parser.add_argument("--iterations", type=cli_int(1), default=3, help="loop iterations per seed")
-    parser.add_argument("--eval-goals", type=cli_int(1), default=20, help="the loop's evaluation goals")
-    parser.add_argument("--workers", type=cli_int(1), default=1, help="processes (one seed each)")
-    parser.add_argument("--out-dir", type=Path, default=REPO_ROOT / "outputs" / "loop_study")
+    parser.add_argument("--seeds", type=cli.seed(), nargs="+", default=[0, 1, 2], help="loop seeds")
+    parser.add_argument("--iterations", type=cli.integer(1, 100), default=3, help="loop iterations per seed")
+    parser.add_argument("--eval-goals", type=cli.integer(1, 10_000), default=20, help="the loop's evaluation goals")
+    parser.add_argument("--workers", type=cli.integer(1, 64), default=1, help="processes (one seed each)")
+    parser.add_argument("--out-dir", type=cli.output_dir(), default=REPO_ROOT / "outputs" / "loop_study")
     parser.add_argument("--docs", action="store_true", help="also write docs/loop_study.md")
-    args = parser.parse_args(argv)
+    return cli.parse(parser, argv, _check)
+
+
+def _check(args: argparse.Namespace) -> None:
     if len(set(args.seeds)) != len(args.seeds):
-        parser.error(f"--seeds must not repeat a seed, got {args.seeds}")
-    return args
+        raise cli.FlagError("--seeds", f"each seed at most once, got {args.seeds}")
 
 
 def main(argv: list[str] | None = None) -> None:
