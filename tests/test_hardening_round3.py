@@ -311,3 +311,34 @@ def test_seeds_beyond_the_documented_range_are_refused():
         with pytest.raises(ValueError, match=r"seed must be an integer in \[0, 2\*\*63 - 1\]"):
             check_seed(seed)
 
+
+
+def test_a_policy_training_that_fails_part_way_leaves_the_given_policy_as_it_was(monkeypatch):
+    """Class G: ``train_latent_policy(policy=p)`` raising in its 3rd rollout (after two optimiser steps)
+    restores ``p``'s weights before the error propagates."""
+    from agents.control import latent_policy as module
+    from tests.agents_models import TASK, tiny_model
+
+    config = module.LatentPolicyConfig(iterations=4, batch_size=4, eval_goals=4, eval_every=2)
+    policy, _ = module.train_latent_policy(tiny_model(), TASK, config)
+    before = policy.state()
+    run, calls = module.LatentRollout.run, []
+
+    def failing(self, *args, **kwargs):
+        calls.append(1)
+        if len(calls) == 4:  # validate(0), two training steps, then this one
+            raise RuntimeError("interrupted")
+        return run(self, *args, **kwargs)
+
+    monkeypatch.setattr(module.LatentRollout, "run", failing)
+    with pytest.raises(RuntimeError, match="interrupted"):
+        module.train_latent_policy(tiny_model(), TASK, config, policy=policy)
+    for key, value in policy.state().items():
+        assert torch.equal(value, before[key]), key
+
+
+def test_markdown_table_of_no_rows_is_a_value_error():
+    from agents.loop.evaluation import markdown_table
+
+    with pytest.raises(ValueError, match="at least one row"):
+        markdown_table([], DeadlineTransportTask())

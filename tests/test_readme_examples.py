@@ -25,7 +25,7 @@ BASH_LINES = [line.split("#")[0].strip() for block in re.findall(r"```bash\n(.*?
 TINY = [
     ("SAC(", {"total_timesteps=100_000": "total_timesteps=64"}),
     ("collect_datasets", {"n_train, max_iter = 10, 200": "n_train, max_iter = 2, 3"}),
-    ("train_latent_policy", {"episodes, iterations, goals = 8, 200, 20": "episodes, iterations, goals = 1, 2, 1"}),
+    ("run_recipe", {"episodes, iterations, goals = 8, 400, 20": "episodes, iterations, goals = 1, 2, 1"}),
 ]
 
 

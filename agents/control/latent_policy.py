@@ -423,25 +423,30 @@ def train_latent_policy(model: Any, task: Any = None, config: LatentPolicyConfig
         if (success, -cost) > (best[0], -best[1]):
             best, best_state, history.best_iteration = (success, cost), policy.state(), iteration
 
-    validate(0)
-    for iteration in tqdm(range(1, config.iterations + 1), desc="latent policy", disable=not show_progress(progress)):
-        offsets = torch.as_tensor(np.stack([task.sample_goal_offset(goal_rng) for _ in range(config.batch_size)]))
-        start = None if branch is None else branch(offsets)
-        if start is not None:
-            offsets = start.offsets
-        shape = (config.batch_size, rollout.d) if config.noise_mode == "episode" else \
-            (rollout.T, config.batch_size, rollout.d)
-        eps = torch.as_tensor(noise_rng.standard_normal(shape)) if config.latent_noise > 0 else None
-        obs_eps = torch.as_tensor(noise_rng.standard_normal((rollout.T, config.batch_size, rollout.d))) \
-            if config.obs_noise > 0 else None
-        loss = rollout.run(policy, offsets, eps, config, obs_eps, start)["cost"].mean()
-        optimiser.zero_grad()
-        loss.backward()
-        nn.utils.clip_grad_norm_(policy.net.parameters(), config.grad_clip)
-        optimiser.step()
-        history.loss.append(float(loss.detach()))
-        if iteration % config.eval_every == 0 or iteration == config.iterations:
-            validate(iteration)
+    entry_state = policy.state()
+    try:
+        validate(0)
+        for iteration in tqdm(range(1, config.iterations + 1), desc="latent policy", disable=not show_progress(progress)):
+            offsets = torch.as_tensor(np.stack([task.sample_goal_offset(goal_rng) for _ in range(config.batch_size)]))
+            start = None if branch is None else branch(offsets)
+            if start is not None:
+                offsets = start.offsets
+            shape = (config.batch_size, rollout.d) if config.noise_mode == "episode" else \
+                (rollout.T, config.batch_size, rollout.d)
+            eps = torch.as_tensor(noise_rng.standard_normal(shape)) if config.latent_noise > 0 else None
+            obs_eps = torch.as_tensor(noise_rng.standard_normal((rollout.T, config.batch_size, rollout.d))) \
+                if config.obs_noise > 0 else None
+            loss = rollout.run(policy, offsets, eps, config, obs_eps, start)["cost"].mean()
+            optimiser.zero_grad()
+            loss.backward()
+            nn.utils.clip_grad_norm_(policy.net.parameters(), config.grad_clip)
+            optimiser.step()
+            history.loss.append(float(loss.detach()))
+            if iteration % config.eval_every == 0 or iteration == config.iterations:
+                validate(iteration)
+    except BaseException:  # an interrupted or failing run leaves the given policy as it was
+        policy.load_state(entry_state)
+        raise
     policy.load_state(best_state)
     return policy, history
 

@@ -168,7 +168,9 @@ def _surrogate_columns(surrogate: Any, policy: Any, goals: list[np.ndarray], tas
 
 
 def markdown_table(rows: list[dict[str, Any]], task: Any) -> str:
-    """The rows as a Markdown table with the task's success criterion in its caption."""
+    """The rows as a Markdown table with the task's success criterion in its caption (ValueError for no rows)."""
+    if not rows:
+        raise ValueError("markdown_table needs at least one row (evaluate_on_true_sim returns one per policy)")
     min_y = getattr(task, "min_offset_y", 0.0)
     y_range = f"|ΔY| in [{min_y:g}, {task.goal_range[0]:g}] m" if min_y > 0 else f"±{task.goal_range[0]} m"
     caption = (f"Deadline transport on the true sim ({task.deadline_steps} steps, goals {y_range} × "
