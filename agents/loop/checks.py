@@ -77,7 +77,7 @@ class CheckThresholds:
     """Limits of the self-checks (m, success rates in [0, 1])."""
 
     max_fit_error_m: float = 0.04
-    min_model_success: float = 0.5
+    min_model_success: float = 0.9
     min_true_success: float = 0.7
     max_filter_error_m: float = 0.008
     max_new_data_error_m: float = 0.04

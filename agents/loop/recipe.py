@@ -11,7 +11,8 @@ self-checks of :mod:`agents.loop.checks` after every step, and a repair when one
 
 The first candidate that passes all five is returned. When a check fails, the next candidate of
 ``latent_dims`` is fitted on the same data and checked the same way (the repair); when none passes,
-the candidate with the highest true-check success is returned (keep-best) and the result says
+the candidate with the highest true-check success is returned (keep-best; when no candidate got as far
+as the cloth, the one with the highest in-model success is checked there first) and the result says
 ``failed`` in words. Why a new latent dimension and not more data or a policy restart: on training
 seeds 0–19 every failure was a bad optimum of the model's hyperparameter fit (the decoder ignoring
 the latent, or interpolating only the training meshes), fixed by refitting in another latent
@@ -211,6 +212,8 @@ def run_recipe(config: RecipeConfig | None = None, data: EpisodeBatch | None = N
             break
         LOGGER.warning("seed %d, d = %d: %s%s", config.seed, d, verdict(attempt.checks),
                        "" if last else f"; repairing: refit with d = {config.latent_dims[i + 1]}")
+    if not any(a.true_success >= 0 for a in attempts) and any(a.policy is not None for a in attempts):
+        _true_check(config, task, attempts[_best(attempts)])  # nothing reached the cloth: check the best in the model
     chosen = _best(attempts)
     status = "failed" if not attempts[chosen].passed else ("passed" if chosen == 0 else "repaired")
     policy = attempts[chosen].policy
@@ -233,9 +236,16 @@ def _attempt(config: RecipeConfig, data: EpisodeBatch, task: Any, d: int, train_
     cpu = time.process_time() - start
     if not passed(checks) and not train_anyway:
         return Attempt(d, model, policy, checks, cpu)
-    on_cloth, _ = true_checks(policy, model, task, config.check_episodes, config.seed + SELECTION_SEED_OFFSET,
-                              config.thresholds, config.cloth)
-    return Attempt(d, model, policy, checks + on_cloth, cpu)
+    attempt = Attempt(d, model, policy, checks, cpu)
+    _true_check(config, task, attempt)
+    return attempt
+
+
+def _true_check(config: RecipeConfig, task: Any, attempt: Attempt) -> None:
+    """Run the three checks on the cloth for ``attempt`` (its policy on ``check_episodes`` true episodes)."""
+    on_cloth, _ = true_checks(attempt.policy, attempt.model, task, config.check_episodes,
+                              config.seed + SELECTION_SEED_OFFSET, config.thresholds, config.cloth)
+    attempt.checks.extend(on_cloth)
 
 
 def _best(attempts: list[Attempt]) -> int:
