@@ -79,3 +79,12 @@ def test_loop_study_reports_the_deployed_success_per_iteration_and_the_largest_d
     assert "| 4 | 0.50 (0.50) | 0.90 (0.90) | 0.90 (0.20) ← 1 | 0.00 | 300 |" in text
     with pytest.raises(ValueError, match="loop"):
         loop_study.LoopStudyConfig(loop={"seed": 1}, out_dir=tmp_path)
+
+
+def test_a_cached_result_of_other_settings_is_refused_naming_the_file(tmp_path):
+    from agents.studies.cache import cached
+
+    assert cached(tmp_path, "stage", 1, lambda: {"value": 1}, {"goals": 50})["value"] == 1
+    assert cached(tmp_path, "stage", 1, lambda: {"value": 2}, {"goals": 50})["value"] == 1  # read, not recomputed
+    with pytest.raises(ValueError, match="stage_seed1.json was computed with other settings"):
+        cached(tmp_path, "stage", 1, lambda: {"value": 3}, {"goals": 20})

@@ -22,15 +22,26 @@ def cache_path(folder: str | Path, stage: str, seed: int) -> Path:
     return Path(folder) / f"{stage}_seed{int(seed)}.json"
 
 
-def cached(folder: str | Path, stage: str, seed: int, compute: Callable[[], dict[str, Any]]) -> dict[str, Any]:
-    """The cached result of ``stage`` for ``seed``, computing and writing it (atomically) when absent."""
+def cached(folder: str | Path, stage: str, seed: int, compute: Callable[[], dict[str, Any]],
+           settings: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The cached result of ``stage`` for ``seed``, computing and writing it (atomically) when absent.
+
+    ``settings`` (JSON-ready) are stored with the result under ``"settings"``; a cached result
+    computed with other settings is a ValueError naming the file (never reported as this run's)."""
     path = cache_path(folder, stage, seed)
+    wanted = json.loads(json.dumps(settings)) if settings is not None else None
     if path.exists():
         try:
-            return dict(json.loads(path.read_text()))
+            stored = dict(json.loads(path.read_text()))
         except (ValueError, TypeError) as error:
             raise ValueError(f"{path}: not a readable stage result ({error}); delete it to recompute") from None
+        if wanted is not None and stored.get("settings") != wanted:
+            raise ValueError(f"{path} was computed with other settings than this run's; use another out_dir "
+                             "(or delete it to recompute)")
+        return stored
     result = compute()
+    if wanted is not None:
+        result = {**result, "settings": wanted}
     with atomic_open(path, "w") as handle:
         json.dump(result, handle, indent=1)
     return result

@@ -97,7 +97,9 @@ def seed_row(seed: int, config: EverySeedConfig) -> dict[str, Any]:
             row.update({f"first_{key}": value for key, value in final.items()})
         return row
 
-    return cached(config.out_dir, STAGE, seed, compute)
+    settings = {"recipe": dataclasses.asdict(config.recipe_config(seed)), "goals": config.goals,
+                "eval_seed": config.eval_seed}
+    return cached(config.out_dir, STAGE, seed, compute, settings)
 
 
 def _evaluate(policy: Any, model: Any, task: Any, config: EverySeedConfig) -> dict[str, float]:

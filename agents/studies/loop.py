@@ -10,6 +10,7 @@ target: none larger than :data:`MAX_DROP`). Cached per seed (:mod:`agents.studie
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -60,7 +61,7 @@ def seed_loop(seed: int, config: LoopStudyConfig) -> dict[str, Any]:
         log = run_mbrl(config.mbrl_config(seed), folder, resume=(folder / CHECKPOINT).exists(), progress=False)
         return {"seed": seed, "log": log}
 
-    return cached(config.out_dir, "loop", seed, compute)
+    return cached(config.out_dir, "loop", seed, compute, dataclasses.asdict(config.mbrl_config(seed)))
 
 
 def run_loop_study(config: LoopStudyConfig) -> LoopStudyResult:
