@@ -146,7 +146,7 @@ def train_and_evaluate_agent(out_dir: Path, seed: int, agent: str, steps: int, n
                f"({data.n_steps} real steps), a LatentPolicy trained inside it, checked on "
                f"{result.real_steps - data.n_steps} more real steps: {result.real_steps} real steps in all "
                "(the true-sim data the agent gets)")
-        report(f"Self-check: {result.verdict()}")
+        report(result.verdict())
         policy_path = policy.save(out_dir / "latent_policy.pt")
     else:
         model = fit_cloth_model(data.Ys, data.Us, latent_dim=3, seed=seed)

@@ -159,10 +159,10 @@ class RecipeResult:
         """The run's verdict in plain words (one line)."""
         chosen = self.attempts[self.chosen]
         if self.status == "passed":
-            return f"self-check passed: d = {chosen.latent_dim}, {verdict(chosen.checks)}"
+            return f"Self-check passed: d = {chosen.latent_dim}, {verdict(chosen.checks)}"
         first = f"d = {self.attempts[0].latent_dim} {verdict(self.attempts[0].checks)}"
         if self.status == "repaired":
-            return (f"self-check failed and repaired: {first}; refitted with d = {chosen.latent_dim}, which passed "
+            return (f"Self-check failed and repaired: {first}; refitted with d = {chosen.latent_dim}, which passed "
                     f"({len(self.attempts)} candidates)")
         return (f"SELF-CHECK FAILED — do not trust this policy: no candidate passed ({first}); kept the best on its "
                 f"true checks, d = {chosen.latent_dim}: {verdict(chosen.checks)}")
