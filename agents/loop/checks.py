@@ -87,10 +87,8 @@ class CheckThresholds:
             object.__setattr__(self, name, check_real(getattr(self, name), name, "a finite length > 0 (m)",
                                                       minimum=0.0, strict=True))
         for name in ("min_model_success", "min_true_success"):
-            value = check_real(getattr(self, name), name, "a success rate in [0, 1]", minimum=0.0)
-            if value > 1.0:
-                raise ValueError(f"{name} must be a success rate in [0, 1], got {value!r}")
-            object.__setattr__(self, name, value)
+            object.__setattr__(self, name, check_real(getattr(self, name), name, "a success rate in [0, 1]",
+                                                      minimum=0.0, maximum=1.0))
 
 
 def fit_check(model: Any, Ys: Sequence[np.ndarray], Us: Sequence[np.ndarray],
