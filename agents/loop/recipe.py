@@ -14,9 +14,10 @@ The first candidate that passes all five is returned. When a check fails, the ne
 the candidate with the highest true-check success is returned (keep-best; when no candidate got as far
 as the cloth, the one with the highest in-model success is checked there first) and the result says
 ``failed`` in words. Why a new latent dimension and not more data or a policy restart: on training
-seeds 0–19 every failure was a bad optimum of the model's hyperparameter fit (the decoder ignoring
-the latent, or interpolating only the training meshes), fixed by refitting in another latent
-dimension, while the policy's training never failed in a good model (docs/agents.md, "Every seed").
+seeds 0–19 the policies that never succeed fail inside their own model too, and their models are
+bad optima of the hyperparameter fit (a fit that stops early with a decoder that ignores the latent,
+or a model in which no policy reaches the goals); the fit is deterministic per seed, and refitting
+in another latent dimension on the same data repaired every one (docs/agents.md, "Every seed").
 
 Every true step counts in :attr:`RecipeResult.real_steps`: the fitted episodes and every check episode.
 """
