@@ -265,23 +265,24 @@ def plot_every_seed(result: EverySeedResult, path: Path) -> Path:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
 
     rows = result.rows
     colours = {"passed": "tab:green", "repaired": "tab:orange", "failed": "tab:red"}
     x = np.arange(len(rows))
-    fig, ax = plt.subplots(figsize=(max(6.0, 0.45 * len(rows) + 2), 3.6))
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.45 * len(rows) + 2), 4.0))
     ax.bar(x, [row["final_success"] for row in rows], color=[colours[row["status"]] for row in rows])
     first = [row.get("first_success", np.nan) for row in rows]
     ax.plot(x, first, "kx", label="first candidate (no checks)")
     ax.axhline(WORST_TARGET, color="grey", lw=0.8, ls="--", label=f"{WORST_TARGET} (worst-seed target)")
-    for status, colour in colours.items():
-        ax.bar([], [], color=colour, label=f"{status}")
+    handles = ax.get_legend_handles_labels()[0] + [Patch(color=colour, label=f"self-check {status}")
+                                                   for status, colour in colours.items()]
     ax.set_xticks(x, [str(row["seed"]) for row in rows])
     ax.set_xlabel("training seed")
     ax.set_ylabel(f"true-sim success ({result.config.goals} goals)")
-    ax.set_ylim(0, 1.05)
+    ax.set_ylim(-0.03, 1.05)  # a first candidate at 0 stays visible
     ax.set_title("Checked recipe: every seed's policy on the true cloth (bar colour: self-check verdict)")
-    ax.legend(loc="lower left", fontsize=7, ncol=5)
+    ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.2), fontsize=8, ncol=5, frameon=False)
     fig.tight_layout()
     with atomic_open(path, "wb") as handle:
         fig.savefig(handle, format="png", dpi=120)
