@@ -59,6 +59,9 @@ def test_adaptation_puts_each_cloth_beside_its_from_scratch_ceiling(tmp_path):
     assert adapted.config.recipe_config(0).cloth == {"side_length": 0.8}
     text = report_adaptation(result)
     assert "smaller (side 0.8 m, −20 %)" in text and "| cloth | ceiling" in text
+    row = next(line for line in text.splitlines() if line.startswith("| smaller"))
+    cells = [cell.strip() for cell in row.strip("|").split("|")]
+    assert cells[2] == str(ceiling.rows[0]["real_steps"]) and cells[4].startswith(str(adapted.rows[0]["real_steps"]))
     with pytest.raises(ValueError, match="variants"):
         AdaptationConfig(variants=("nosuch",), out_dir=tmp_path)
 

@@ -107,7 +107,7 @@ def report_adaptation(result: AdaptationResult) -> str:
              "| cloth | ceiling: success (per seed) | ceiling real steps | adapted: success (per seed) | adapted real "
              "steps: mean / most | adapted / ceiling | adapted verdicts |", "|---|---|---|---|---|---|---|"]
     for variant in config.variants:
-        ceiling, adapted = (result.studies[variant][b] for b in BUDGETS)
+        adapted, ceiling = (result.studies[variant][b] for b in BUDGETS)
         c, a = summary(ceiling), summary(adapted)
         ratio = a["mean"] / c["mean"] if c["mean"] > 0 else float("nan")
         verdicts = " / ".join(row["status"] for row in adapted.rows)

@@ -177,10 +177,7 @@ def headline(result: EverySeedResult) -> list[str]:
     """The one-row summary table (mean, worst seed, verdict counts, real steps) under ``## Headline``."""
     config, s = result.config, summary(result)
     return ["## Headline", "",
-            f"The checked recipe (`agents.run_recipe`) on `ClothDeadlineTransport-v1`, training seeds "
-            f"{_seed_list(config.seeds)}, each judged on {config.goals} seeded goals never used in training or "
-            f"checking (true sim). Every seed's row: the sections below.", "",
-            "| training seeds | true-sim success: mean ± 95 % CI | worst seed | seeds below "
+            f"| training seeds | true-sim success on {config.goals} unseen goals: mean ± 95 % CI | worst seed | seeds below "
             f"{WORST_TARGET} | self-check: flagged / repaired / failed | real steps per seed: mean / most |",
             "|---|---|---|---|---|---|",
             f"| {s['seeds']} ({_seed_list(config.seeds)}) | **{s['mean']:.2f}** ± {s['ci95']:.2f} | "
