@@ -588,11 +588,11 @@ def checked_study(args: argparse.Namespace) -> None:
     """``--checked``: :mod:`agents.studies.every_seed` with the flags' settings; prints and writes its report."""
     from agents.studies.every_seed import EverySeedConfig, report_every_seed, run_every_seed, write_every_seed
 
+    if args.adapt:
+        return checked_adaptation(args)
     recipe: dict[str, Any] = {"episodes": args.episodes, "cloth": args.cloth}
     if args.policy_iterations is not None:
         recipe["policy"] = {"iterations": args.policy_iterations}
-    if args.adapt:
-        return checked_adaptation(args)
     config = EverySeedConfig(seeds=tuple(args.seeds), goals=args.goals, eval_seed=EVAL_SEED, recipe=recipe,
                              workers=args.workers, out_dir=args.out_dir)
     result = run_every_seed(config)

@@ -40,6 +40,10 @@ from cloth_gym.envs import ClothDeadlineTransportEnv
 from cloth_gym.sim import ClothConfig
 from cloth_gym.utils import check_int, check_real
 
+CHECK_NAMES = ("model fits its data", "policy succeeds in model", "policy succeeds on cloth",
+               "filter follows the cloth", "model predicts new data")
+"""Every self-check's name, in the order the recipe runs them."""
+
 
 @dataclass(frozen=True)
 class Check:

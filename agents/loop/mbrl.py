@@ -195,7 +195,7 @@ class MBRLConfig:
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
         for name, cls in (("task", DeadlineTransportTask), ("policy", LatentPolicyConfig), ("cloth", ClothConfig)):
-            _check_settings(getattr(self, name), name, cls)
+            check_settings(getattr(self, name), name, cls)
 
 
 AGENTS = ("mpc", "policy")
@@ -206,12 +206,13 @@ _COUNT_RANGES = {"iterations": (1, MAX_COUNT), "initial_episodes": (1, MAX_COUNT
                  "n_samples": (1, MAX_COUNT), "n_iters": (1, MAX_COUNT), "policy_refine_iterations": (0, MAX_COUNT)}
 
 
-def _check_settings(settings: Any, name: str, cls: type) -> None:
-    """``settings``: a dict of ``cls``'s keyword arguments that ``cls`` accepts (ValueError naming ``name``)."""
+def check_settings(settings: Any, name: str, cls: type, owner: str = "MBRLConfig") -> None:
+    """``settings``: a dict of ``cls``'s keyword arguments that ``cls`` accepts (ValueError naming ``name``);
+    a :class:`LatentPolicyConfig` dict may not set ``seed`` (it derives from ``owner``'s seed)."""
     if not isinstance(settings, dict) or not all(isinstance(key, str) for key in settings):
         raise ValueError(f"{name} must be a dict of {cls.__name__} fields, got {settings!r}")
     if cls is LatentPolicyConfig and "seed" in settings:
-        raise ValueError("policy must not set 'seed': the policy's seeds derive from MBRLConfig.seed")
+        raise ValueError(f"{name} must not set 'seed': the policy's seeds derive from {owner}.seed")
     known = {f.name for f in dataclasses.fields(cls)} - ({"seed"} if cls is LatentPolicyConfig else set())
     unknown = sorted(set(settings) - known)
     if unknown:

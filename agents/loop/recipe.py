@@ -24,7 +24,6 @@ Every true step counts in :attr:`RecipeResult.real_steps`: the fitted episodes a
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import time
 from dataclasses import dataclass, field
@@ -32,8 +31,17 @@ from typing import Any
 
 from agents.common.seeding import SELECTION_SEED_OFFSET
 from agents.control.latent_policy import LatentPolicy, LatentPolicyConfig, train_latent_policy
-from agents.loop.checks import Check, CheckThresholds, fit_check, in_model_check, passed, true_checks, verdict
-from agents.loop.mbrl import POLICY_LATENT_DIM, initial_episodes
+from agents.loop.checks import (
+    CHECK_NAMES,
+    Check,
+    CheckThresholds,
+    fit_check,
+    in_model_check,
+    passed,
+    true_checks,
+    verdict,
+)
+from agents.loop.mbrl import POLICY_LATENT_DIM, check_settings, initial_episodes
 from agents.loop.rollouts import EpisodeBatch
 from agents.model.presets import fit_cloth_model
 from cloth_gym.envs import ClothDeadlineTransportEnv
@@ -47,7 +55,6 @@ in-model success saturates early; the training goes on lowering the terminal dis
 which buys margin on the true cloth, where the weakest seeds of the 200-iteration recipe failed
 (docs/agents.md, "Every seed")."""
 LOGGER = logging.getLogger("agents.recipe")
-STATUSES = ("passed", "repaired", "failed")
 
 
 @dataclass(frozen=True)
@@ -80,18 +87,10 @@ class RecipeConfig:
         if len(set(dims)) != len(dims):
             raise ValueError(f"latent_dims must not repeat a dimension (the fit is deterministic), got {dims}")
         object.__setattr__(self, "latent_dims", dims)
-        if not isinstance(self.policy, dict) or "seed" in self.policy:
-            raise ValueError("policy must be a dict of LatentPolicyConfig fields without 'seed' "
-                             f"(the policy's seed is RecipeConfig.seed), got {self.policy!r}")
-        LatentPolicyConfig(**self.policy)
+        check_settings(self.policy, "policy", LatentPolicyConfig, owner="RecipeConfig")
+        check_settings(self.cloth, "cloth", ClothConfig, owner="RecipeConfig")
         if not isinstance(self.thresholds, CheckThresholds):
             raise ValueError(f"thresholds must be a CheckThresholds, got {self.thresholds!r}")
-        if not isinstance(self.cloth, dict):
-            raise ValueError(f"cloth must be a dict of ClothConfig fields, got {self.cloth!r}")
-        try:
-            ClothConfig(**self.cloth)
-        except TypeError as error:
-            raise ValueError(f"cloth: {error}; its keys must be ClothConfig fields") from None
 
 
 @dataclass
@@ -108,17 +107,21 @@ class Attempt:
 
     @property
     def passed(self) -> bool:
-        return passed(self.checks) and len(self.checks) == 5
+        """Every check of :data:`CHECK_NAMES` ran and passed."""
+        return passed(self.checks) and [c.name for c in self.checks] == list(CHECK_NAMES)
 
     @property
     def real_steps(self) -> int:
         return sum(check.real_steps for check in self.checks)
 
+    def value(self, name: str) -> float:
+        """The value of its check ``name`` (−1 when that check was not reached)."""
+        return next((c.value for c in self.checks if c.name == name), -1.0)
+
     @property
     def true_success(self) -> float:
         """Success on its true check episodes (−1 when it never reached them)."""
-        values = [c.value for c in self.checks if c.name == "policy succeeds on cloth"]
-        return values[0] if values else -1.0
+        return self.value("policy succeeds on cloth")
 
     @property
     def fit_iterations(self) -> int:
@@ -234,11 +237,9 @@ def _attempt(config: RecipeConfig, data: EpisodeBatch, task: Any, d: int, train_
     policy, history = train_latent_policy(model, task, LatentPolicyConfig(**config.policy, seed=config.seed),
                                           progress=progress)
     checks.append(in_model_check(history.eval_success, config.thresholds))
-    cpu = time.process_time() - start
-    if not passed(checks) and not train_anyway:
-        return Attempt(d, model, policy, checks, cpu)
-    attempt = Attempt(d, model, policy, checks, cpu)
-    _true_check(config, task, attempt)
+    attempt = Attempt(d, model, policy, checks, time.process_time() - start)
+    if passed(checks) or train_anyway:
+        _true_check(config, task, attempt)
     return attempt
 
 
@@ -256,13 +257,4 @@ def _best(attempts: list[Attempt]) -> int:
         if attempt.passed:
             return i
     with_policy = [i for i, a in enumerate(attempts) if a.policy is not None]
-
-    def in_model(a: Attempt) -> float:
-        return next((c.value for c in a.checks if c.name == "policy succeeds in model"), -1.0)
-
-    return max(with_policy, key=lambda i: (attempts[i].true_success, in_model(attempts[i]), -i))
-
-
-def config_dict(config: RecipeConfig) -> dict[str, Any]:
-    """``config`` as JSON-ready fields (for caches and logs)."""
-    return dataclasses.asdict(config)
+    return max(with_policy, key=lambda i: (attempts[i].true_success, attempts[i].value("policy succeeds in model"), -i))

@@ -22,8 +22,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from agents.common.seeding import HELD_OUT_SEED_OFFSET
 from agents.loop.recipe import RecipeConfig
 from agents.studies.every_seed import EverySeedConfig, EverySeedResult, run_every_seed, summary
@@ -129,11 +127,3 @@ def _budget(settings: dict[str, Any]) -> str:
     return (f"{episodes} + {episodes} true episodes ({2 * episodes * steps} real steps) and {checks} check episodes "
             f"per candidate that reaches them ({checks * steps} steps each)")
 
-
-def success_ratios(result: AdaptationResult) -> dict[str, float]:
-    """variant -> adapted mean / ceiling mean."""
-    out = {}
-    for variant, studies in result.studies.items():
-        c, a = (float(np.mean([r["final_success"] for r in studies[b].rows])) for b in ("ceiling", "adapted"))
-        out[variant] = a / c if c > 0 else float("nan")
-    return out

@@ -17,6 +17,14 @@ from typing import Any
 from cloth_gym.utils import atomic_open, check_int
 
 
+def distinct_seeds(seeds: Any) -> tuple[int, ...]:
+    """``seeds`` (a non-empty list or tuple of distinct integers >= 0) as a tuple; ValueError naming ``seeds``."""
+    checked = tuple(check_int(s, "seeds", minimum=0) for s in seeds) if isinstance(seeds, (tuple, list)) else ()
+    if not checked or len(set(checked)) != len(checked):
+        raise ValueError(f"seeds must be distinct integers >= 0 (at least one), got {seeds!r}")
+    return checked
+
+
 def cache_path(folder: str | Path, stage: str, seed: int) -> Path:
     """``folder/<stage>_seed<seed>.json``."""
     return Path(folder) / f"{stage}_seed{int(seed)}.json"

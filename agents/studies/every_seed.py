@@ -25,10 +25,11 @@ from typing import Any
 import numpy as np
 
 from agents.common.seeding import HELD_OUT_SEED_OFFSET
+from agents.loop.checks import CHECK_NAMES
 from agents.loop.evaluation import evaluate_on_true_sim
 from agents.loop.recipe import RecipeConfig, run_recipe
 from agents.loop.stats import mean_ci
-from agents.studies.cache import cached, map_seeds
+from agents.studies.cache import cached, distinct_seeds, map_seeds
 from cloth_gym.tasks import DeadlineTransportTask
 from cloth_gym.utils import atomic_open, check_int
 
@@ -53,11 +54,7 @@ class EverySeedConfig:
     out_dir: Path = Path("outputs") / "every_seed"
 
     def __post_init__(self) -> None:
-        seeds = tuple(check_int(s, "seeds", minimum=0) for s in self.seeds) if isinstance(self.seeds, (tuple, list)) \
-            else ()
-        if not seeds or len(set(seeds)) != len(seeds):
-            raise ValueError(f"seeds must be distinct integers >= 0 (at least one), got {self.seeds!r}")
-        object.__setattr__(self, "seeds", seeds)
+        object.__setattr__(self, "seeds", distinct_seeds(self.seeds))
         object.__setattr__(self, "goals", check_int(self.goals, "goals", minimum=1))
         object.__setattr__(self, "eval_seed", check_int(self.eval_seed, "eval_seed", minimum=0))
         object.__setattr__(self, "workers", check_int(self.workers, "workers", minimum=1))
@@ -185,8 +182,6 @@ def headline(result: EverySeedResult) -> list[str]:
             f"{s['repaired']} / {s['failed']} | {s['mean_real_steps']:.0f} / {s['max_real_steps']} |", ""]
 
 
-CHECK_COLUMNS = ("model fits its data", "policy succeeds in model", "policy succeeds on cloth",
-                 "filter follows the cloth", "model predicts new data")
 
 
 def candidate_table(rows: list[dict[str, Any]]) -> list[str]:
@@ -196,12 +191,12 @@ def candidate_table(rows: list[dict[str, Any]]) -> list[str]:
              "Each candidate model the recipe fitted, in order, with the L-BFGS iterations its fit ran before "
              "stopping and the value of each self-check (bold: failed; –: not reached, the recipe moved on at the "
              "first failed check). Thresholds: " + "; ".join(_thresholds(rows)) + ".", "",
-             "| seed | d | fit iterations | " + " | ".join(CHECK_COLUMNS) + " | verdict |",
-             "|---|---|---|" + "---|" * len(CHECK_COLUMNS) + "---|"]
+             "| seed | d | fit iterations | " + " | ".join(CHECK_NAMES) + " | verdict |",
+             "|---|---|---|" + "---|" * len(CHECK_NAMES) + "---|"]
     for row in rows:
         for attempt in row["attempts"]:
             values = {c["name"]: c for c in attempt["checks"]}
-            cells = [_cell(values.get(name)) for name in CHECK_COLUMNS]
+            cells = [_cell(values.get(name)) for name in CHECK_NAMES]
             lines.append(f"| {row['seed']} | {attempt['latent_dim']} | {attempt['fit_iterations']} | "
                          + " | ".join(cells) + f" | {'passed' if attempt['passed'] else 'failed'} |")
     return lines + [""]
@@ -220,7 +215,7 @@ def _thresholds(rows: list[dict[str, Any]]) -> list[str]:
         for c in attempt["checks"]:
             side = ">=" if c["higher_is_better"] else "<="
             seen[c["name"]] = f"{c['name']} {side} {c['threshold']:g}{' ' + c['unit'] if c['unit'] else ''}"
-    return [seen[name] for name in CHECK_COLUMNS if name in seen]
+    return [seen[name] for name in CHECK_NAMES if name in seen]
 
 
 def _short_verdict(row: dict[str, Any]) -> str:
@@ -286,6 +281,3 @@ def plot_every_seed(result: EverySeedResult, path: Path) -> Path:
     plt.close(fig)
     return path
 
-
-def config_dict(config: EverySeedConfig) -> dict[str, Any]:
-    return {**dataclasses.asdict(config), "out_dir": str(config.out_dir)}

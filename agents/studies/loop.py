@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.loop.mbrl import CHECKPOINT, POLICY_LATENT_DIM, MBRLConfig, run_mbrl
-from agents.studies.cache import cached, map_seeds
+from agents.studies.cache import cached, distinct_seeds, map_seeds
 from cloth_gym.utils import check_int
 
 MAX_DROP = 0.1
@@ -33,9 +33,7 @@ class LoopStudyConfig:
     out_dir: Path = Path("outputs") / "loop_study"
 
     def __post_init__(self) -> None:
-        if not self.seeds or len(set(self.seeds)) != len(self.seeds):
-            raise ValueError(f"seeds must be distinct integers >= 0 (at least one), got {self.seeds!r}")
-        object.__setattr__(self, "seeds", tuple(check_int(s, "seeds", minimum=0) for s in self.seeds))
+        object.__setattr__(self, "seeds", distinct_seeds(self.seeds))
         object.__setattr__(self, "workers", check_int(self.workers, "workers", minimum=1))
         if not isinstance(self.loop, dict) or "seed" in self.loop:
             raise ValueError(f"loop must be a dict of MBRLConfig fields without 'seed', got {self.loop!r}")
