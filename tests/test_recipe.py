@@ -97,15 +97,42 @@ def test_a_forced_failure_is_repaired_and_every_real_step_is_counted(data, monke
 
 
 def test_when_nothing_passes_the_best_on_its_true_checks_is_kept_and_the_run_says_failed(data, monkeypatch):
+    """Every candidate reaches the cloth and fails there (every check episode must succeed; a 6-iteration
+    policy does not): the first candidate, then two refits on the check episodes so far, each checked on
+    fresh goals; the latent dimensions after the first are for failed free checks and are not tried."""
     counter = StepCounter(monkeypatch)
-    config = RecipeConfig(latent_dims=(3, 2, 4), check_episodes=3, max_iter=25, policy=TINY_POLICY,
+    config = RecipeConfig(latent_dims=(3, 2, 4), check_episodes=3, refits=2, max_iter=25,
+                          policy=TINY_POLICY,
                           thresholds=CheckThresholds(**{**LOOSE, "max_fit_error_m": 1.0, "min_true_success": 1.0}))
     result = run_recipe(config, data=data, task=TASK)
     assert result.status == "failed" and len(result.attempts) == 3
+    assert [(a.latent_dim, a.refit, a.fit_episodes) for a in result.attempts] == [(3, 0, 4), (3, 1, 7),
+                                                                                  (3, 2, 10)]
     scores = [attempt.true_success for attempt in result.attempts]
     assert result.attempts[result.chosen].true_success == max(scores)
     assert result.verdict().startswith("SELF-CHECK FAILED")
     assert counter.steps == sum(attempt.real_steps for attempt in result.attempts) == 3 * 3 * TASK.episode_steps
+    assert result.real_steps == data.n_steps + counter.steps
+    goals = [tuple(np.round(g, 12)) for a in result.attempts for g in a.check_data.goals]
+    assert len(set(goals)) == len(goals) == 9  # every check on goals no earlier check used
+
+
+def test_a_model_that_mispredicts_where_the_policy_goes_is_repaired_by_a_refit_on_its_check_episodes(data,
+                                                                                                      monkeypatch):
+    """Fitted on the two oscillation-law episodes alone, the model mispredicts the policy's own true
+    episodes (0.064 m open loop, limit 0.04 m); refitted with those 4 check episodes added it predicts
+    the next 4 (on fresh goals) within the limit, and the recipe says it repaired by a refit."""
+    counter = StepCounter(monkeypatch)
+    oscillation = type(data)(Ys=data.Ys[:2], Us=data.Us[:2])
+    config = RecipeConfig(latent_dims=(3,), check_episodes=4, refits=2, max_iter=25,
+                          policy=TINY_POLICY, thresholds=CheckThresholds(**{**LOOSE, "max_new_data_error_m": 0.04}))
+    result = run_recipe(config, data=oscillation, task=TASK)
+    first, refit = result.attempts
+    assert not first.passed and first.checks[-1].name == "model predicts new data" and first.checks[-1].value > 0.04
+    assert refit.refit == 1 and refit.passed and refit.fit_episodes == 2 + 4
+    assert result.status == "repaired" and result.chosen == 1 and result.model is refit.model
+    assert "refitted on 6 true episodes" in result.verdict()
+    assert counter.steps == result.real_steps - oscillation.n_steps == 2 * 4 * TASK.episode_steps
 
 
 @pytest.mark.parametrize("order", [0, 1, 2, 3])
@@ -141,6 +168,8 @@ def test_recipe_config_refuses_bad_settings_before_any_real_step(monkeypatch):
     counter = StepCounter(monkeypatch)
     for kwargs, field in (({"latent_dims": ()}, "latent_dims"), ({"latent_dims": (6, 6)}, "latent_dims"),
                           ({"check_episodes": 0}, "check_episodes"), ({"policy": {"seed": 1}}, "policy"),
+                          ({"refits": -1}, "refits"),
+                          ({"check_episodes": 20}, "check goals"),
                           ({"policy": {"iterations": -1}}, "iterations"), ({"cloth": {"nosuch": 1}}, "cloth"),
                           ({"seed": True}, "seed")):
         with pytest.raises(ValueError, match=field):

@@ -9,7 +9,7 @@ import pytest
 from agents.studies import every_seed
 from agents.studies.every_seed import EverySeedConfig, report_every_seed, run_every_seed, write_every_seed
 
-TINY_RECIPE = {"episodes": 1, "latent_dims": (3,), "check_episodes": 1, "max_iter": 10,
+TINY_RECIPE = {"episodes": 1, "latent_dims": (3,), "check_episodes": 1, "refits": 1, "max_iter": 10,
                "policy": {"iterations": 2, "batch_size": 8, "eval_goals": 4, "eval_every": 1}}
 
 
@@ -18,7 +18,7 @@ def test_every_seed_reports_each_seed_with_its_verdict_and_real_steps_and_reads_
     result = run_every_seed(config)
     assert [row["seed"] for row in result.rows] == [0, 3]
     for row in result.rows:
-        # 1 + 1 fitted episodes of 20 steps and one 20-step check episode (d = 3 is the only candidate)
+        # 1 + 1 fitted episodes of 20 steps, then one 20-step check episode per candidate (d = 3, one refit)
         assert row["real_steps"] == row["data_real_steps"] + sum(a["real_steps"] for a in row["attempts"])
         assert row["data_real_steps"] == 40 and row["status"] in ("passed", "failed")
     text = report_every_seed(result)

@@ -13,7 +13,7 @@ check                         evidence                                          
 ``policy succeeds in model``  the policy's best validation success inside the      0
                               model (mean dynamics, :class:`TrainingHistory`)
 ``policy succeeds on cloth``  success on ``n`` true episodes to goals no training  ``n · T``
-                              or final evaluation uses
+                              or final evaluation uses (the recipe: every one)
 ``filter follows the cloth``  the latent filter's mean reconstruction error (m)    (same episodes)
                               on those episodes
 ``model predicts new data``   the model's open-loop error (m) on those episodes,   (same episodes)
@@ -82,7 +82,7 @@ class CheckThresholds:
 
     max_fit_error_m: float = 0.04
     min_model_success: float = 0.9
-    min_true_success: float = 0.7
+    min_true_success: float = 1.0
     max_filter_error_m: float = 0.008
     max_new_data_error_m: float = 0.04
 
@@ -108,13 +108,16 @@ def in_model_check(eval_success: Sequence[float], thresholds: CheckThresholds) -
 
 
 def true_checks(policy: Any, model: Any, task: Any, n_episodes: int, seed: int, thresholds: CheckThresholds,
-                cloth: Any = None) -> tuple[list[Check], EpisodeBatch]:
+                cloth: Any = None, first: int = 0) -> tuple[list[Check], EpisodeBatch]:
     """The three checks on ``n_episodes`` true episodes of ``policy`` (through ``model``'s filter) to the
-    evaluation goals of ``seed`` (:func:`agents.loop.evaluation.eval_goals`); returns them and the episodes.
+    evaluation goals ``first, …, first + n_episodes − 1`` of ``seed`` (:func:`agents.loop.evaluation.eval_goals`;
+    a later check takes the goals after an earlier one's); returns them and the episodes.
 
     Every step is a real step; the first check carries them all (``n_episodes · task.episode_steps``)."""
     n_episodes = check_int(n_episodes, "n_episodes", minimum=1)
-    seeds, goals = eval_goals(task, seed, n_episodes)
+    first = check_int(first, "first", minimum=0)
+    seeds, goals = eval_goals(task, seed, first + n_episodes)
+    seeds, goals = seeds[first:], goals[first:]
     config = ClothConfig(**cloth) if isinstance(cloth, dict) else cloth
     env = LatentObservationWrapper(ClothDeadlineTransportEnv(task=task, config=config), model)
     try:

@@ -6,20 +6,30 @@ self-checks of :mod:`agents.loop.checks` after every step, and a repair when one
 
 1. fit the candidate model; ``model fits its data`` (free);
 2. train the policy inside it; ``policy succeeds in model`` (free);
-3. run it on ``check_episodes`` true episodes (real steps, counted): ``policy succeeds on cloth``,
-   ``filter follows the cloth``, ``model predicts new data``.
+3. run it on ``check_episodes`` true episodes (real steps, counted): ``policy succeeds on cloth``
+   (every check episode must succeed), ``filter follows the cloth``, ``model predicts new data``.
 
-The first candidate that passes all five is returned. When a check fails, the next candidate of
-``latent_dims`` is fitted on the same data and checked the same way (the repair); when none passes,
-the candidate with the highest true-check success is returned (keep-best; when no candidate got as far
-as the cloth, the one with the highest in-model success is checked there first) and the result says
-``failed`` in words. Why a new latent dimension and not more data or a policy restart: on training
-seeds 0–19 the policies that never succeed fail inside their own model too, and their models are
-bad optima of the hyperparameter fit (a fit that stops early with a decoder that ignores the latent,
-or a model in which no policy reaches the goals); the fit is deterministic per seed, and refitting
-in another latent dimension on the same data repaired every one (docs/agents.md, "Every seed").
+The first candidate that passes all five is returned. Two repairs, chosen by which check failed:
 
-Every true step counts in :attr:`RecipeResult.real_steps`: the fitted episodes and every check episode.
+- **a free check failed** (the model or the policy inside it): the next latent dimension of
+  ``latent_dims`` is fitted on the same data. On training seeds 0–19 the policies that never
+  succeed fail inside their own model too, and their models are bad optima of the hyperparameter
+  fit (a fit that stops early with a decoder that ignores the latent, or a model in which no policy
+  reaches the goals); the fit is deterministic per seed, so refitting the same model cannot help,
+  and another latent dimension on the same data repaired every one (docs/agents.md, "Every seed").
+- **a check on the cloth failed** (the policy exploits what the model gets wrong where it goes):
+  the check episodes, the policy's own true episodes, are added to the data, the model is refitted
+  (same latent dimension; a failed free check there moves on through ``latent_dims`` as above), a
+  policy is trained in it and checked on ``check_episodes`` fresh goals; at most ``refits`` times. The policy is trained afresh (its own seed), not from the previous one:
+  a refitted model's latent coordinates are new (its PCA start moves with the data), and the old
+  policy trained on in it for 100 iterations succeeded in only 27 % of its goals on seed 19.
+  Real steps go only where the model was wrong.
+
+When none passes, the candidate with the highest true-check success is returned (keep-best; when no
+candidate got as far as the cloth, the one with the highest in-model success is checked there first)
+and the result says ``failed`` in words.
+
+Every true step counts in :attr:`RecipeResult.real_steps`: the first fitted episodes and every check episode.
 """
 
 from __future__ import annotations
@@ -29,7 +39,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-from agents.common.seeding import SELECTION_SEED_OFFSET
+from agents.common.seeding import SELECTION_SEED_OFFSET, policy_seed
 from agents.control.latent_policy import LatentPolicy, LatentPolicyConfig, train_latent_policy
 from agents.loop.checks import (
     CHECK_NAMES,
@@ -55,6 +65,8 @@ in-model success saturates early; the training goes on lowering the terminal dis
 which buys margin on the true cloth, where the weakest seeds of the 200-iteration recipe failed
 (docs/agents.md, "Every seed")."""
 LOGGER = logging.getLogger("agents.recipe")
+CHECK_GOALS_PER_SEED = 97
+"""Check goals a seed may use: :func:`agents.common.seeding.evaluation_env_seeds` of seeds 97 apart overlap."""
 
 
 @dataclass(frozen=True)
@@ -66,11 +78,13 @@ class RecipeConfig:
     in order (one entry: checked, never repaired); ``check_episodes``: true episodes per check of a
     policy on the cloth; ``policy``: :class:`LatentPolicyConfig` fields (not ``seed``; default
     :data:`RECIPE_POLICY`);
+    ``refits``: at most this many on-policy refits after a failed check on the cloth;
     ``cloth``: :class:`cloth_gym.sim.ClothConfig` fields of the true cloth."""
 
     episodes: int = 8
     latent_dims: tuple[int, ...] = (POLICY_LATENT_DIM, 4, 5)
     check_episodes: int = 10
+    refits: int = 3
     max_iter: int = 150
     policy: dict[str, Any] = field(default_factory=lambda: dict(RECIPE_POLICY))
     thresholds: CheckThresholds = field(default_factory=CheckThresholds)
@@ -78,7 +92,8 @@ class RecipeConfig:
     cloth: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        for name, low in (("episodes", 1), ("check_episodes", 1), ("max_iter", 1), ("seed", 0)):
+        for name, low in (("episodes", 1), ("check_episodes", 1), ("refits", 0),
+                          ("max_iter", 1), ("seed", 0)):
             object.__setattr__(self, name, check_int(getattr(self, name), name, minimum=low))
         dims = self.latent_dims
         if not isinstance(dims, (tuple, list)) or not dims:
@@ -87,23 +102,36 @@ class RecipeConfig:
         if len(set(dims)) != len(dims):
             raise ValueError(f"latent_dims must not repeat a dimension (the fit is deterministic), got {dims}")
         object.__setattr__(self, "latent_dims", dims)
+        most = self.check_episodes * self.max_true_checks
+        if most > CHECK_GOALS_PER_SEED:
+            raise ValueError(f"check_episodes · (len(latent_dims) + refits) = {most} check goals; at most "
+                             f"{CHECK_GOALS_PER_SEED} (the goal streams of neighbouring seeds start there)")
         check_settings(self.policy, "policy", LatentPolicyConfig, owner="RecipeConfig")
         check_settings(self.cloth, "cloth", ClothConfig, owner="RecipeConfig")
         if not isinstance(self.thresholds, CheckThresholds):
             raise ValueError(f"thresholds must be a CheckThresholds, got {self.thresholds!r}")
 
+    @property
+    def max_true_checks(self) -> int:
+        """The most check runs on the cloth: one per latent dimension and per refit."""
+        return len(self.latent_dims) + self.refits
+
 
 @dataclass
 class Attempt:
-    """One candidate: its model (latent dimension ``latent_dim``), policy (None when the model failed
-    its free check and no policy was trained), the checks run on it, and the CPU seconds of its
-    fit and training."""
+    """One candidate: its model (latent dimension ``latent_dim``, fitted on ``fit_episodes`` true
+    episodes), policy (None when the model failed its free check and no policy was trained), the
+    checks run on it, the CPU seconds of its fit and training, ``refit``: how many on-policy refits
+    its episodes include (0: the first data), and ``check_data``: its true check episodes (None before they ran)."""
 
     latent_dim: int
     model: Any
     policy: LatentPolicy | None
     checks: list[Check]
     cpu_s: float
+    fit_episodes: int = 0
+    refit: int = 0
+    check_data: EpisodeBatch | None = None
 
     @property
     def passed(self) -> bool:
@@ -131,16 +159,17 @@ class Attempt:
 
     def summary(self) -> dict[str, Any]:
         return {"latent_dim": self.latent_dim, "passed": self.passed, "verdict": verdict(self.checks),
-                "fit_iterations": self.fit_iterations,
+                "fit_iterations": self.fit_iterations, "fit_episodes": self.fit_episodes, "refit": self.refit,
                 "real_steps": self.real_steps, "cpu_s": self.cpu_s, "checks": [c.as_dict() for c in self.checks]}
 
 
 @dataclass
 class RecipeResult:
-    """What :func:`run_recipe` returns: the chosen ``policy`` and its ``model``, the fitted ``data``,
-    every :class:`Attempt` in order, the index ``chosen``, and ``status``: ``"passed"`` (the first
-    candidate passed), ``"repaired"`` (a later one did) or ``"failed"`` (none did: the policy is the
-    best one on its true checks, and it is not to be trusted)."""
+    """What :func:`run_recipe` returns: the chosen ``policy`` and its ``model``, the first fitted ``data``
+    (the refits add their check episodes: :attr:`Attempt.check_data`), every :class:`Attempt` in order,
+    the index ``chosen``, and ``status``: ``"passed"`` (the first candidate passed), ``"repaired"`` (a
+    later one did) or ``"failed"`` (none did: the policy is the best one on its true checks, and it is
+    not to be trusted)."""
 
     policy: LatentPolicy
     model: Any
@@ -166,8 +195,9 @@ class RecipeResult:
             return f"Self-check passed: d = {chosen.latent_dim}, {verdict(chosen.checks)}"
         first = f"d = {self.attempts[0].latent_dim} {verdict(self.attempts[0].checks)}"
         if self.status == "repaired":
-            return (f"Self-check failed and repaired: {first}; refitted with d = {chosen.latent_dim}, which passed "
-                    f"({len(self.attempts)} candidates)")
+            how = (f"refitted on {chosen.fit_episodes} true episodes (check episodes added), d = {chosen.latent_dim}"
+                   if chosen.refit else f"refitted with d = {chosen.latent_dim}")
+            return f"Self-check failed and repaired: {first}; {how}, which passed ({len(self.attempts)} candidates)"
         return (f"SELF-CHECK FAILED — do not trust this policy: no candidate passed ({first}); kept the best on its "
                 f"true checks, d = {chosen.latent_dim}: {verdict(chosen.checks)}")
 
@@ -206,48 +236,78 @@ def run_recipe(config: RecipeConfig | None = None, data: EpisodeBatch | None = N
     config = config or RecipeConfig()
     task = task or DeadlineTransportTask()
     data = data if data is not None else collect_recipe_data(config, task)
+    episodes = EpisodeBatch(Ys=list(data.Ys), Us=list(data.Us))  # grows by the check episodes of each refit
     attempts: list[Attempt] = []
-    for i, d in enumerate(config.latent_dims):
-        last = i == len(config.latent_dims) - 1
-        attempt = _attempt(config, data, task, d, train_anyway=last and not any(a.policy for a in attempts),
-                           progress=progress)
+    tried: list[int] = []  # latent dimensions fitted on the current episodes
+    d, refit = config.latent_dims[0], 0
+    while True:
+        last = len(tried) == len(config.latent_dims) - 1
+        attempt = _attempt(config, episodes, task, d, refit, _checks_done(attempts), progress,
+                           train_anyway=last and refit == 0 and not any(a.policy for a in attempts))
         attempts.append(attempt)
+        tried.append(d)
         if attempt.passed:
             break
-        LOGGER.warning("seed %d, d = %d: %s%s", config.seed, d, verdict(attempt.checks),
-                       "" if last else f"; repairing: refit with d = {config.latent_dims[i + 1]}")
-    if not any(a.true_success >= 0 for a in attempts) and any(a.policy is not None for a in attempts):
-        _true_check(config, task, attempts[_best(attempts)])  # nothing reached the cloth: check the best in the model
+        if attempt.check_data is not None:  # failed on the cloth: learn from the policy's own episodes
+            if refit == config.refits:
+                break
+            refit, tried = refit + 1, []
+            episodes.extend(EpisodeBatch(Ys=attempt.check_data.Ys, Us=attempt.check_data.Us))
+            repair = f"refit {refit} with its {len(attempt.check_data.Us)} check episodes added"
+        else:  # failed a free check: another latent dimension on the same episodes
+            untried = [k for k in config.latent_dims if k not in tried]
+            if not untried:
+                break
+            d = untried[0]
+            repair = f"refit with d = {d}"
+        LOGGER.warning("seed %d, d = %d: %s; repairing: %s", config.seed, attempt.latent_dim,
+                       verdict(attempt.checks), repair)
+    if not any(a.check_data is not None for a in attempts) and any(a.policy is not None for a in attempts):
+        _true_check(config, task, attempts[_best(attempts)], 0)  # nothing reached the cloth: check the best in the model
     chosen = _best(attempts)
     status = "failed" if not attempts[chosen].passed else ("passed" if chosen == 0 else "repaired")
+    if status == "failed":
+        LOGGER.warning("seed %d: no candidate passed its self-checks; kept d = %d: %s", config.seed,
+                       attempts[chosen].latent_dim, verdict(attempts[chosen].checks))
     policy = attempts[chosen].policy
     assert policy is not None  # _best only picks attempts with a policy
     return RecipeResult(policy, attempts[chosen].model, data, attempts, chosen, status)
 
 
-def _attempt(config: RecipeConfig, data: EpisodeBatch, task: Any, d: int, train_anyway: bool,
-             progress: bool) -> Attempt:
-    """Fit, train and check one candidate of latent dimension ``d``; stops at the first failed free check
-    (a model that fails ``model fits its data`` gets no policy unless ``train_anyway``)."""
+def _attempt(config: RecipeConfig, episodes: EpisodeBatch, task: Any, d: int, refit: int, checks_done: int,
+             progress: bool, train_anyway: bool) -> Attempt:
+    """Fit, train and check one candidate of latent dimension ``d`` on ``episodes`` (the policy's seed:
+    ``config.seed`` on the first episodes, ``policy_seed(seed, refit)`` after refit ``refit``); stops at
+    the first failed free check (a model that fails ``model fits its data`` gets no policy unless
+    ``train_anyway``). Its check on the cloth takes the goals after those of ``checks_done`` earlier checks."""
     start = time.process_time()
-    model = fit_cloth_model(data.Ys, data.Us, latent_dim=d, max_iter=config.max_iter, seed=config.seed)
-    checks = [fit_check(model, data.Ys, data.Us, config.thresholds)]
+    model = fit_cloth_model(episodes.Ys, episodes.Us, latent_dim=d, max_iter=config.max_iter, seed=config.seed)
+    checks = [fit_check(model, episodes.Ys, episodes.Us, config.thresholds)]
+    n = len(episodes.Us)
     if not checks[0].passed and not train_anyway:
-        return Attempt(d, model, None, checks, time.process_time() - start)
-    policy, history = train_latent_policy(model, task, LatentPolicyConfig(**config.policy, seed=config.seed),
+        return Attempt(d, model, None, checks, time.process_time() - start, n, refit)
+    seed = config.seed if refit == 0 else policy_seed(config.seed, refit)
+    policy, history = train_latent_policy(model, task, LatentPolicyConfig(**config.policy, seed=seed),
                                           progress=progress)
     checks.append(in_model_check(history.eval_success, config.thresholds))
-    attempt = Attempt(d, model, policy, checks, time.process_time() - start)
+    attempt = Attempt(d, model, policy, checks, time.process_time() - start, n, refit)
     if passed(checks) or train_anyway:
-        _true_check(config, task, attempt)
+        _true_check(config, task, attempt, checks_done)
     return attempt
 
 
-def _true_check(config: RecipeConfig, task: Any, attempt: Attempt) -> None:
-    """Run the three checks on the cloth for ``attempt`` (its policy on ``check_episodes`` true episodes)."""
-    on_cloth, _ = true_checks(attempt.policy, attempt.model, task, config.check_episodes,
-                              config.seed + SELECTION_SEED_OFFSET, config.thresholds, config.cloth)
+def _true_check(config: RecipeConfig, task: Any, attempt: Attempt, checks_done: int) -> None:
+    """Run the three checks on the cloth for ``attempt``: its policy on ``check_episodes`` true episodes to
+    the check goals after those of the ``checks_done`` earlier checks."""
+    on_cloth, batch = true_checks(attempt.policy, attempt.model, task, config.check_episodes,
+                                  config.seed + SELECTION_SEED_OFFSET, config.thresholds, config.cloth,
+                                  first=checks_done * config.check_episodes)
     attempt.checks.extend(on_cloth)
+    attempt.check_data = batch
+
+
+def _checks_done(attempts: list[Attempt]) -> int:
+    return sum(a.check_data is not None for a in attempts)
 
 
 def _best(attempts: list[Attempt]) -> int:

@@ -4,10 +4,10 @@ For each cloth variant (:data:`CLOTH_VARIANTS`) and each training seed, the chec
 (:func:`agents.run_recipe`) runs twice on that cloth, judged on the same ``goals`` seeded goals of
 that cloth:
 
-* **adapted**: the budget of an adaptation, ``adapted`` recipe settings (default 8 + 8 true episodes
-  and 4 check episodes per candidate: 400 real steps, 480 with one repair);
+* **adapted**: the budget of an adaptation, ``adapted`` recipe settings (default 8 + 8 true episodes,
+  4 check episodes per candidate and at most one refit on them: 400 real steps, 480 with the refit);
 * **ceiling**: the recipe from scratch with a generous budget, ``ceiling`` settings (default
-  16 + 16 episodes and 10 check episodes: 840 real steps without repair).
+  16 + 16 episodes, 10 check episodes and the recipe's refits: 840 real steps without a refit).
 
 The report puts them side by side with their ratio: a variant whose ceiling is low is a harder task
 on that cloth; a ratio well below 1 is a failed adaptation. The nominal policy is not reused: on a
@@ -54,7 +54,7 @@ class AdaptationConfig:
     variants: tuple[str, ...] = ("half-drag", "smaller", "less-drag")
     goals: int = 50
     eval_seed: int = HELD_OUT_SEED_OFFSET
-    adapted: dict[str, Any] = field(default_factory=lambda: {"episodes": 8, "check_episodes": 4})
+    adapted: dict[str, Any] = field(default_factory=lambda: {"episodes": 8, "check_episodes": 4, "refits": 1})
     ceiling: dict[str, Any] = field(default_factory=lambda: {"episodes": 16, "check_episodes": 10})
     workers: int = 1
     out_dir: Path = Path("outputs") / "adaptation"

@@ -142,8 +142,9 @@ def report_every_seed(result: EverySeedResult) -> str:
     lines = headline(result) + ["## Every seed", "", f"Checked recipe (`agents.run_recipe`) on `ClothDeadlineTransport-v1`, training seeds "
              f"{_seed_list(config.seeds)}: {recipe.episodes} oscillation + {recipe.episodes} noisy min-jerk true "
              f"episodes, candidate latent dimensions {', '.join(map(str, recipe.latent_dims))} (the first is the "
-             f"recipe, the others its repairs), {recipe.check_episodes} true check episodes per candidate that "
-             f"reaches them. Success on {config.goals} seeded goals never used in training or checking (evaluation "
+             f"recipe, the others its repairs after a failed free check), {recipe.check_episodes} true check "
+             f"episodes to fresh goals per candidate that reaches them, and after a failed check on the cloth up to "
+             f"{recipe.refits} refits on the check episodes so far. Success on {config.goals} seeded goals never used in training or checking (evaluation "
              f"seed {config.eval_seed}), true sim; \"first candidate\": the policy the recipe would have shipped "
              "without its checks (– where its model failed the free fit check and no policy was trained). Real "
              "steps: every true step the seed used (fitting, checking, repairs).", "",
@@ -191,14 +192,15 @@ def candidate_table(rows: list[dict[str, Any]]) -> list[str]:
              "Each candidate model the recipe fitted, in order, with the L-BFGS iterations its fit ran before "
              "stopping and the value of each self-check (bold: failed; –: not reached, the recipe moved on at the "
              "first failed check). Thresholds: " + "; ".join(_thresholds(rows)) + ".", "",
-             "| seed | d | fit iterations | " + " | ".join(CHECK_NAMES) + " | verdict |",
-             "|---|---|---|" + "---|" * len(CHECK_NAMES) + "---|"]
+             "| seed | candidate | fitted on (episodes) | fit iterations | " + " | ".join(CHECK_NAMES) + " | verdict |",
+             "|---|---|---|---|" + "---|" * len(CHECK_NAMES) + "---|"]
     for row in rows:
-        for attempt in row["attempts"]:
+        for i, attempt in enumerate(row["attempts"]):
             values = {c["name"]: c for c in attempt["checks"]}
             cells = [_cell(values.get(name)) for name in CHECK_NAMES]
-            lines.append(f"| {row['seed']} | {attempt['latent_dim']} | {attempt['fit_iterations']} | "
-                         + " | ".join(cells) + f" | {'passed' if attempt['passed'] else 'failed'} |")
+            lines.append(f"| {row['seed']} | {_candidate(row['attempts'], i)} | {attempt.get('fit_episodes', '–')} | "
+                         f"{attempt['fit_iterations']} | " + " | ".join(cells)
+                         + f" | {'passed' if attempt['passed'] else 'failed'} |")
     return lines + [""]
 
 
@@ -218,14 +220,23 @@ def _thresholds(rows: list[dict[str, Any]]) -> list[str]:
     return [seen[name] for name in CHECK_NAMES if name in seen]
 
 
+def _candidate(attempts: list[dict[str, Any]], i: int) -> str:
+    """``"d = 6"`` for a candidate of a new latent dimension, ``"refit 2, d = 6"`` for an on-policy refit."""
+    refit, d = attempts[i].get("refit", 0), attempts[i]["latent_dim"]
+    return f"refit {refit}, d = {d}" if refit else f"d = {d}"
+
+
 def _short_verdict(row: dict[str, Any]) -> str:
+    """``"passed"``, or the chain of candidates with each failed one's failed checks."""
     attempts = row["attempts"]
     if row["status"] == "passed":
         return "passed"
-    failed_first = "; ".join(c["name"] for c in attempts[0]["checks"] if not c["passed"])
+    chain = [f"{_candidate(attempts, i)} failed ({'; '.join(c['name'] for c in a['checks'] if not c['passed'])})"
+             for i, a in enumerate(attempts) if not a["passed"]]
     if row["status"] == "repaired":
-        return f"repaired: d = {attempts[0]['latent_dim']} failed ({failed_first}) → d = {row['latent_dim']} passed"
-    return f"**FAILED** ({len(attempts)} candidates; first: {failed_first})"
+        chosen = row["chosen"]
+        return "repaired: " + " → ".join(chain[:chosen] + [f"{_candidate(attempts, chosen)} passed"])
+    return f"**FAILED**: {' → '.join(chain)}; kept {_candidate(attempts, row['chosen'])}"
 
 
 def _seed_list(seeds: Any) -> str:
