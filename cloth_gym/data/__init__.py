@@ -10,16 +10,8 @@ from cloth_gym.data.collection import (
     trajectory_seed,
 )
 from cloth_gym.data.csv_io import csv_folder_name, export_csv, load_csv, load_csv_ranges, parse_csv_folder_name
-from cloth_gym.data.mocap import (
-    MocapNoise,
-    MocapRecording,
-    MocapSequence,
-    moving_average,
-    preprocess_mocap,
-    synthesise_mocap,
-    synthesise_mocap_dataset,
-)
 from cloth_gym.data.dataset import (
+    AUTHORS_RESPONSE,
     DX_ABS_TOL_M,
     DX_REL_TOL,
     FORMAT_VERSION,
@@ -28,11 +20,19 @@ from cloth_gym.data.dataset import (
     load_dataset,
     load_dataset_dir,
     npz_filename,
-    AUTHORS_RESPONSE,
     response_statistics,
     save_dataset,
     select_yz,
     summary_markdown,
+)
+from cloth_gym.data.mocap import (
+    MocapNoise,
+    MocapRecording,
+    MocapSequence,
+    moving_average,
+    preprocess_mocap,
+    synthesise_mocap,
+    synthesise_mocap_dataset,
 )
 
 __all__ = [
