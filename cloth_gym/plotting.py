@@ -13,8 +13,10 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
@@ -31,6 +33,8 @@ GOAL_COLOR = "tab:green"
 SUCCESS_COLOR = "tab:green"
 FAILURE_COLOR = "tab:red"
 GRID_SPACING = 0.5  # m, between the grid lines of every panel
+# The 3D panels' axes are typed Any: matplotlib types add_subplot(projection="3d") as a 2D Axes and
+# mpl_toolkits.mplot3d (Axes3D) has no annotations.
 
 
 def plot_mesh_frames(
@@ -91,6 +95,7 @@ def plot_mesh_frames(
             if row == 0:
                 axes.set_title(f"t = {step * dt:.2f} s", fontsize=9)
             else:
+                assert errors is not None  # a second row is drawn only with predicted
                 axes.set_title(f"error {errors[step]:.3f} m", fontsize=8, color=PREDICTED_COLOR)
             if column == 0 and len(rows) > 1:
                 axes.text2D(-0.05, 0.5, labels[row], transform=axes.transAxes, rotation=90, va="center", fontsize=10)
@@ -163,7 +168,7 @@ def _cube_limits(points: np.ndarray) -> np.ndarray:
     return np.stack([center - half, center + half], axis=1)
 
 
-def _draw_mesh(axes, nodes: np.ndarray, n_side: int, color: str, highlight: bool) -> None:
+def _draw_mesh(axes: Any, nodes: np.ndarray, n_side: int, color: str, highlight: bool) -> None:
     """Grid lines of one mesh [n², 3]; node k is row k // n_side (0 = free edge), column k % n_side."""
     grid = nodes.reshape(n_side, n_side, 3)
     width = 0.9 if highlight else 0.7
@@ -175,7 +180,7 @@ def _draw_mesh(axes, nodes: np.ndarray, n_side: int, color: str, highlight: bool
         axes.scatter(top[[0, -1], 0], top[[0, -1], 1], top[[0, -1], 2], color=HELD_EDGE_COLOR, s=12, depthshade=False)
 
 
-def _style_axes(axes, limits: np.ndarray, view: tuple[float, float]) -> None:
+def _style_axes(axes: Any, limits: np.ndarray, view: tuple[float, float]) -> None:
     """Shared cube limits, orthographic camera, grid lines every GRID_SPACING m, no tick labels, X/Y/Z (m) labels."""
     axes.set_xlim(*limits[0])
     axes.set_ylim(*limits[1])
@@ -319,7 +324,7 @@ def save_episode_gif(
     return path
 
 
-def _grid_lines(axes, nodes: np.ndarray, n_side: int, horizontal: int, **style) -> list:
+def _grid_lines(axes: Axes, nodes: np.ndarray, n_side: int, horizontal: int, **style: Any) -> list[Line2D]:
     """Draw the mesh [n², 3] as its 2·n grid lines projected on (axis ``horizontal``, Z); returns the lines."""
     grid = nodes.reshape(n_side, n_side, 3)
     return [axes.plot(line[:, horizontal], line[:, 2], **style)[0] for line in list(grid) + list(grid.transpose(1, 0, 2))]

@@ -14,11 +14,14 @@ imports neither gymnasium nor pybullet.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
 from cloth_gym.utils import as_real_array, check_int, check_real
+
+if TYPE_CHECKING:
+    from typing_extensions import TypeIs
 
 try:  # torch is a project dependency, but the tasks work on numpy alone
     import torch
@@ -33,7 +36,7 @@ DEFAULT_TRANSPORT_STEPS = 100  # control steps of a transport episode (5 s at 20
 DEFAULT_CONTROL_DT = 0.05  # s, one control step at 20 Hz
 
 
-def _is_torch(x: Any) -> bool:
+def _is_torch(x: Any) -> TypeIs[torch.Tensor]:
     return torch is not None and isinstance(x, torch.Tensor)
 
 
@@ -87,11 +90,11 @@ def translate_mesh(mesh: ArrayT, offset_yz: ArrayT) -> ArrayT:
     ``mesh``: [..., 3 * n_nodes] or [..., n_nodes, 3]; ``offset_yz``: [..., 2] meters, broadcast
     against the mesh's leading axes.
     """
-    use_torch = _check_same_kind(mesh, offset_yz, ("mesh", "offset"))
+    _check_same_kind(mesh, offset_yz, ("mesh", "offset"))
     if offset_yz.ndim == 0 or offset_yz.shape[-1] != 2:
         raise ValueError(f"offset must have shape [..., 2] = (ΔY, ΔZ), got {tuple(offset_yz.shape)}")
     nodes = as_nodes(mesh, "mesh")
-    if use_torch:
+    if _is_torch(offset_yz):  # then both are tensors (checked above)
         shift = torch.cat([torch.zeros_like(offset_yz[..., :1]), offset_yz], dim=-1)
     else:
         offset_yz = np.asarray(offset_yz, dtype=np.float64)
@@ -100,8 +103,44 @@ def translate_mesh(mesh: ArrayT, offset_yz: ArrayT) -> ArrayT:
     return moved if nodes is mesh else moved.reshape(*moved.shape[:-2], -1)
 
 
+class _GoalOffsets:
+    """Goal offsets (ΔY, ΔZ) in the box ±``goal_range`` and their goal meshes, shared by
+    :class:`TransportTask` and :class:`DeadlineTransportTask` (both frozen dataclasses with a
+    ``goal_range`` field)."""
+
+    goal_range: tuple[float, float]
+
+    def _box_goal_offset(self, rng: np.random.Generator) -> np.ndarray:
+        """A goal offset (ΔY, ΔZ) [2] float64, meters, uniformly in ±goal_range."""
+        if not isinstance(rng, np.random.Generator):
+            raise TypeError(f"rng must be a np.random.Generator, got {type(rng).__name__}")
+        half = np.asarray(self.goal_range)
+        return rng.uniform(-half, half)
+
+    def check_goal_offset(self, offset: Any) -> np.ndarray:
+        """Validate a user goal offset; returns it as [2] float64 or raises ValueError naming it."""
+        form = "two finite numbers (ΔY, ΔZ) in meters"
+        arr = as_real_array(offset, "goal_offset", form)
+        if arr.shape != (2,):
+            raise ValueError(f"goal_offset must be {form}, got shape {arr.shape}")
+        if np.any(np.abs(arr) > np.asarray(self.goal_range) + 1e-12):
+            raise ValueError(
+                f"goal_offset {arr.tolist()} lies outside ±goal_range {list(self.goal_range)} m; "
+                "widen TransportTask.goal_range to use it"
+            )
+        return arr
+
+    def goal_mesh(self, rest_mesh: ArrayT, offset: ArrayT) -> ArrayT:
+        """Goal mesh: ``rest_mesh`` [..., N, 3] or [..., 3N] shifted by ``offset`` [..., 2] (ΔY, ΔZ)."""
+        return translate_mesh(rest_mesh, offset)
+
+    def distance(self, achieved: ArrayT, desired: ArrayT) -> ArrayT:
+        """Mean node distance [...] in meters (see :func:`mean_node_distance`)."""
+        return mean_node_distance(achieved, desired)
+
+
 @dataclass(frozen=True)
-class TransportTask:
+class TransportTask(_GoalOffsets):
     """Anti-sway transport: bring the cloth to rest hanging from a displaced held edge.
 
     A goal is an offset (ΔY, ΔZ) of the held edge from its initial position, drawn uniformly
@@ -129,31 +168,7 @@ class TransportTask:
 
     def sample_goal_offset(self, rng: np.random.Generator) -> np.ndarray:
         """Draw a goal offset (ΔY, ΔZ) [2] float64, meters, uniformly in ±goal_range."""
-        if not isinstance(rng, np.random.Generator):
-            raise TypeError(f"rng must be a np.random.Generator, got {type(rng).__name__}")
-        half = np.asarray(self.goal_range)
-        return rng.uniform(-half, half)
-
-    def check_goal_offset(self, offset: Any) -> np.ndarray:
-        """Validate a user goal offset; returns it as [2] float64 or raises ValueError naming it."""
-        form = "two finite numbers (ΔY, ΔZ) in meters"
-        arr = as_real_array(offset, "goal_offset", form)
-        if arr.shape != (2,):
-            raise ValueError(f"goal_offset must be {form}, got shape {arr.shape}")
-        if np.any(np.abs(arr) > np.asarray(self.goal_range) + 1e-12):
-            raise ValueError(
-                f"goal_offset {arr.tolist()} lies outside ±goal_range {list(self.goal_range)} m; "
-                "widen TransportTask.goal_range to use it"
-            )
-        return arr
-
-    def goal_mesh(self, rest_mesh: ArrayT, offset: ArrayT) -> ArrayT:
-        """Goal mesh: ``rest_mesh`` [..., N, 3] or [..., 3N] shifted by ``offset`` [..., 2] (ΔY, ΔZ)."""
-        return translate_mesh(rest_mesh, offset)
-
-    def distance(self, achieved: ArrayT, desired: ArrayT) -> ArrayT:
-        """Mean node distance [...] in meters (see :func:`mean_node_distance`)."""
-        return mean_node_distance(achieved, desired)
+        return self._box_goal_offset(rng)
 
     def reward(self, achieved: ArrayT, desired: ArrayT) -> ArrayT:
         """Reward [...] = − mean node distance (m) between the meshes; differentiable in torch."""
@@ -174,7 +189,7 @@ class TransportTask:
         """k, the length of :meth:`goal_features`: (ΔY, ΔZ) goal offset, m."""
         return 2
 
-    def goal_features(self, offset: ArrayT, steps_left: ArrayT | None = None) -> ArrayT:
+    def goal_features(self, offset: ArrayT, steps_left: ArrayT | int | None = None) -> ArrayT:
         """Goal part [..., k = 2] of a latent observation: the goal offset (ΔY, ΔZ), m (``steps_left`` unused)."""
         return offset
 
@@ -207,7 +222,7 @@ def mean_node_speed(mesh: ArrayT, previous: ArrayT, dt: float) -> ArrayT:
 
 
 @dataclass(frozen=True)
-class DeadlineTransportTask:
+class DeadlineTransportTask(_GoalOffsets):
     """Deadline transport: move the cloth by a large offset and have it *settled there* at the deadline.
 
     The goal is the same as :class:`TransportTask`'s (the rest mesh translated by an offset
@@ -260,17 +275,13 @@ class DeadlineTransportTask:
         with a random sign, ΔZ uniform in ±goal_range[1] (``min_offset_y = 0``: uniform in the box
         ±goal_range, the same draws as :meth:`TransportTask.sample_goal_offset`)."""
         if self.min_offset_y == 0:  # the box of TransportTask (the same goals for the same rng)
-            return TransportTask.sample_goal_offset(self, rng)
+            return self._box_goal_offset(rng)
         if not isinstance(rng, np.random.Generator):
             raise TypeError(f"rng must be a np.random.Generator, got {type(rng).__name__}")
         dy = rng.uniform(self.min_offset_y, self.goal_range[0]) * rng.choice((-1.0, 1.0))
         return np.array([dy, rng.uniform(-self.goal_range[1], self.goal_range[1])])
 
-    check_goal_offset = TransportTask.check_goal_offset
-    goal_mesh = TransportTask.goal_mesh
-    distance = TransportTask.distance
-
-    def goal_features(self, offset: ArrayT, steps_left: ArrayT) -> ArrayT:
+    def goal_features(self, offset: ArrayT, steps_left: ArrayT | int) -> ArrayT:
         """[..., 3] = (ΔY, ΔZ, steps_left / deadline_steps) for offsets [..., 2] and step counts [...]."""
         frac = steps_left / float(self.deadline_steps)
         if _is_torch(offset):
@@ -303,7 +314,7 @@ def _check_goal_range(goal_range: Any) -> tuple[float, float]:
     values = tuple(float(r) for r in np.atleast_1d(as_real_array(goal_range, "goal_range", form)))
     if len(values) != 2 or not all(r >= 0 for r in values):
         raise ValueError(f"goal_range must be {form}, got {goal_range!r}")
-    return values  # type: ignore[return-value]
+    return values
 
 
 Task = TransportTask | DeadlineTransportTask

@@ -40,7 +40,7 @@ def atomic_open(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO]:
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
     try:
-        text_kwargs = {"encoding": "utf-8", "newline": "\n"} if mode == "w" else {}
+        text_kwargs: dict[str, Any] = {"encoding": "utf-8", "newline": "\n"} if mode == "w" else {}
         with os.fdopen(fd, mode, **text_kwargs) as handle:
             yield handle
             handle.flush()
@@ -124,9 +124,10 @@ def check_int(value: Any, name: str, minimum: int | None = None, expected: str |
     form = expected or _int_form(minimum, maximum)
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Integral, np.integer)):
         raise ValueError(f"{name} must be {form}, got {_shown(value)}")
-    if (minimum is not None and value < minimum) or (maximum is not None and value > maximum):
+    number = int(value)  # exact for every Integral, so the bounds compare as before
+    if (minimum is not None and number < minimum) or (maximum is not None and number > maximum):
         raise ValueError(f"{name} must be {form}, got {_shown(value)}")
-    return int(value)
+    return number
 
 
 def _int_form(minimum: int | None, maximum: int | None) -> str:

@@ -13,7 +13,7 @@ import dataclasses
 import json
 import multiprocessing
 import os
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any
 
@@ -141,7 +141,7 @@ def collect_datasets(
     return {r: _assemble(r, n_trajectories, seed, results, metadata) for r in ranges}
 
 
-def _run_tasks(tasks: list[_Task], config: ClothConfig, workers: int):
+def _run_tasks(tasks: list[_Task], config: ClothConfig, workers: int) -> Iterator[tuple[_Task, _Result]]:
     """Yield (task, result) as trajectories finish."""
     if workers == 1:
         sim = ClothSim(config)
@@ -161,6 +161,9 @@ def _run_tasks(tasks: list[_Task], config: ClothConfig, workers: int):
         pool.shutdown(wait=True, cancel_futures=True)  # on an error, do not run the remaining trajectories
 
 
+_Result = tuple[np.ndarray, np.ndarray, np.ndarray, bool]
+"""One trajectory: (meshes Y, controls U, oscillation parameters [3] = (γ, f_Y, f_Z), unstable)."""
+
 _WORKER_SIM: ClothSim | None = None
 
 
@@ -169,11 +172,12 @@ def _init_worker(config: ClothConfig) -> None:
     _WORKER_SIM = ClothSim(config)
 
 
-def _run_in_worker(task: _Task) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+def _run_in_worker(task: _Task) -> _Result:
+    assert _WORKER_SIM is not None  # built by _init_worker when this worker process started
     return _run_task(_WORKER_SIM, task)
 
 
-def _run_task(sim: ClothSim, task: _Task) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+def _run_task(sim: ClothSim, task: _Task) -> _Result:
     rng = np.random.default_rng(trajectory_seed(task.seed, task.range_deg, task.index))
     params = sample_oscillation_params(rng, task.range_deg, task.frequency_range)
     Y, U, unstable = rollout_oscillation(sim, params, task.n_steps, task.amplitude)
@@ -181,15 +185,16 @@ def _run_task(sim: ClothSim, task: _Task) -> tuple[np.ndarray, np.ndarray, np.nd
 
 
 def _assemble(range_deg: float, n_trajectories: int, seed: int, results: dict, metadata: dict) -> ClothDataset:
-    Y, U, params, unstable = zip(*(results[range_deg, i] for i in range(n_trajectories)))
-    params = np.stack(params)
+    Y, U, param_rows, unstable = zip(*(results[range_deg, i] for i in range(n_trajectories)))
+    params = np.stack(param_rows)
     return ClothDataset(
         Y=np.stack(Y), U=np.stack(U), gamma=params[:, 0], f_y=params[:, 1], f_z=params[:, 2],
         unstable=np.array(unstable, dtype=bool), range_deg=range_deg, seed=seed, config=metadata,
     )
 
 
-def _metadata(config: ClothConfig, seed: int, n_steps: int, amplitude: float, frequency_range) -> dict[str, Any]:
+def _metadata(config: ClothConfig, seed: int, n_steps: int, amplitude: float,
+              frequency_range: tuple[float, float]) -> dict[str, Any]:
     """JSON-ready description of how the data was made (stored in the .npz as config_json)."""
     collection = {
         "n_steps": n_steps,

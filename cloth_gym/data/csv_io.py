@@ -217,15 +217,22 @@ def _sample_files(folder: Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.is_file() and _SAMPLE_PATTERN.match(p.name))
 
 
+def _sample_match(path: Path) -> re.Match[str]:
+    """The sample-name match of a file :func:`_sample_files` kept (so it matches)."""
+    match = _SAMPLE_PATTERN.match(path.name)
+    assert match is not None, path.name
+    return match
+
+
 def _sample_index(path: Path) -> int:
-    return int(_SAMPLE_PATTERN.match(path.name).group(2))
+    return int(_sample_match(path).group(2))
 
 
 def _paired_sample_files(folder: Path) -> list[tuple[Path, Path]]:
     """[(state file, input file)] for indices 0 … P-1; ValueError on gaps, orphans or duplicates."""
     by_kind: dict[str, dict[int, Path]] = {STATE_PREFIX: {}, INPUT_PREFIX: {}}
     for path in _sample_files(folder):
-        kind, index = _SAMPLE_PATTERN.match(path.name).groups()
+        kind, index = _sample_match(path).groups()
         if int(index) in by_kind[kind]:
             raise ValueError(f"{folder}: {path.name} and {by_kind[kind][int(index)].name} have the same index")
         by_kind[kind][int(index)] = path

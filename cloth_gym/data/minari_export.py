@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import os
 import warnings
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -36,7 +37,7 @@ def minari_dataset_id(range_deg: float, version: int = 0) -> str:
 
 
 @contextmanager
-def _datasets_path(root: str | os.PathLike | None):
+def _datasets_path(root: str | os.PathLike | None) -> Iterator[None]:
     if root is None:
         yield
         return
@@ -51,7 +52,8 @@ def _datasets_path(root: str | os.PathLike | None):
             os.environ["MINARI_DATASETS_PATH"] = previous
 
 
-def _import_minari():
+def _import_minari() -> tuple[Any, Any]:
+    """(the minari module, minari.data_collector.EpisodeBuffer); both untyped (optional extra)."""
     try:
         import minari
         from minari.data_collector import EpisodeBuffer
@@ -60,7 +62,7 @@ def _import_minari():
     return minari, EpisodeBuffer
 
 
-def _episodes(dataset: ClothDataset, EpisodeBuffer) -> list[Any]:
+def _episodes(dataset: ClothDataset, EpisodeBuffer: Any) -> list[Any]:
     U = select_yz(dataset.U, dataset.source_files())
     buffers = []
     for i in range(dataset.n_trajectories):
@@ -75,7 +77,7 @@ def _episodes(dataset: ClothDataset, EpisodeBuffer) -> list[Any]:
 
 
 def to_minari(dataset: ClothDataset, dataset_id: str | None = None, root: str | os.PathLike | None = None,
-              author: str = "cloth-cgpdm", description: str | None = None):
+              author: str = "cloth-cgpdm", description: str | None = None) -> Any:
     """Write ``dataset`` as a Minari dataset; returns the ``minari.MinariDataset``.
 
     Args:

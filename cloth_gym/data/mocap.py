@@ -27,11 +27,16 @@ the mesh (an RGB-D camera's depth noise) and 1 mm on the end-effector.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from cloth_gym.sim.mesh import held_nodes
 from cloth_gym.utils import as_real_array, check_real
+
+if TYPE_CHECKING:  # imported where used at run time (collection imports the simulator)
+    from cloth_gym.data.dataset import ClothDataset
+    from cloth_gym.sim import ClothConfig
 
 __all__ = [
     "PREPROCESSING_VERSION",
@@ -306,10 +311,10 @@ def synthesise_mocap_dataset(
     frequency_range: tuple[float, float] = (0.2, 0.5),
     rate_hz: float = 20.0,
     window_s: float = 0.1,
-    config=None,
+    config: ClothConfig | None = None,
     workers: int | None = None,
     progress: bool = True,
-):
+) -> ClothDataset:
     """The paper's real experiment, re-enacted on our simulator: ``n_sequences`` recordings of
     ``duration_s`` at range R, commanded at ``sim_hz`` with the real experiment's amplitude
     (0.004 m per 100 Hz step) and frequencies ([0.2, 0.5] Hz), recorded as noisy mocap

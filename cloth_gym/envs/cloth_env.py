@@ -39,6 +39,7 @@ import numpy as np
 from gymnasium import spaces
 
 from cloth_gym.sim import ClothConfig, ClothSim
+from cloth_gym.tasks import DeadlineTransportTask, TransportTask
 from cloth_gym.utils import as_real_array, check_int, check_real
 
 DEFAULT_EPISODE_STEPS = 100  # control steps: 5 s at 20 Hz, the paper's trajectory length
@@ -66,6 +67,7 @@ class ClothEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
     supported_options: frozenset[str] = frozenset()
+    _init_args: tuple[tuple[Any, ...], dict[str, Any]]  # set by __new__
 
     def __new__(cls, *args: Any, **kwargs: Any) -> ClothEnv:
         # Record the constructor arguments (of any subclass): copies and unpickled envs are
@@ -298,6 +300,13 @@ MAX_EPISODE_STEPS = 10**7  # control steps (about 6 days at 20 Hz)
 class GoalOffsetMixin:
     """Shared by the goal-offset tasks: the goal is the rest mesh translated by ``goal_offset``
     (ΔY, ΔZ), drawn by ``task.sample_goal_offset`` or given as ``reset(options={"goal_offset": …})``."""
+
+    # Provided by the ClothEnv subclass that mixes this in (task, goal_offset and goal by its __init__).
+    task: TransportTask | DeadlineTransportTask
+    sim: ClothSim
+    np_random: np.random.Generator
+    goal_offset: np.ndarray
+    goal: np.ndarray
 
     def _extra_travel(self) -> np.ndarray:
         return np.array([0.0, *self.task.goal_range])

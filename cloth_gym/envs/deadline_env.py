@@ -38,6 +38,7 @@ class ClothDeadlineTransportEnv(GoalOffsetMixin, ClothEnv):
     """
 
     supported_options = frozenset({"goal_offset"})
+    task: DeadlineTransportTask
 
     def __init__(self, task: DeadlineTransportTask | None = None, **kwargs: Any) -> None:
         if task is not None and not isinstance(task, DeadlineTransportTask):
@@ -52,7 +53,7 @@ class ClothDeadlineTransportEnv(GoalOffsetMixin, ClothEnv):
         goal_half = np.array([*self.task.goal_range, 1.0])
         low = np.concatenate([self._mesh_low, -span, -goal_half]).astype(np.float32)
         high = np.concatenate([self._mesh_high, span, goal_half]).astype(np.float32)
-        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self.observation_space: spaces.Box = spaces.Box(low, high, dtype=np.float32)
         self.goal_offset = np.zeros(2)
         self.goal = self._goal_for(self.goal_offset)
         self._previous = self.goal.copy()

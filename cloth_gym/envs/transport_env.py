@@ -42,6 +42,7 @@ class ClothTransportEnv(GoalOffsetMixin, ClothEnv):
     """
 
     supported_options = frozenset({"goal_offset"})
+    task: TransportTask
 
     def __init__(self, task: TransportTask | None = None, **kwargs: Any) -> None:
         if task is not None and not isinstance(task, TransportTask):

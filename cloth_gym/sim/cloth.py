@@ -6,7 +6,8 @@ import os
 import shutil
 import tempfile
 import weakref
-from typing import ClassVar, NamedTuple
+from collections.abc import Sequence
+from typing import Any, ClassVar, NamedTuple, NoReturn, SupportsIndex
 
 import numpy as np
 
@@ -69,7 +70,9 @@ class ClothSim:
         write_obj(self._obj_path, grid_positions(config.n_side, config.side_length),
                   grid_triangles(config.n_side))
         with quiet_native_output():  # PyBullet prints 'argv[0]=' on every connect
-            self._client: bullet_client.BulletClient | None = bullet_client.BulletClient(p.DIRECT)
+            # A pybullet_utils BulletClient, None once closed. Typed Any: pybullet has no stubs, so
+            # the client's methods are Any anyway; the public methods call _require_open first.
+            self._client: Any = bullet_client.BulletClient(p.DIRECT)
         self._client_id: int = self._client._client
         self._finalizer = weakref.finalize(self, shutil.rmtree, self._workdir, ignore_errors=True)
 
@@ -210,7 +213,7 @@ class ClothSim:
         raise TypeError("a ClothSim owns a PyBullet client and cannot be copied: build another with "
                         "ClothSim(sim.config), or copy the Gymnasium env (ClothEnv supports deepcopy and pickle)")
 
-    def __reduce_ex__(self, protocol: int):
+    def __reduce_ex__(self, protocol: SupportsIndex) -> NoReturn:
         raise TypeError("a ClothSim owns a PyBullet client and cannot be pickled or copied: build another with "
                         "ClothSim(sim.config), or pickle the Gymnasium env (ClothEnv supports deepcopy and pickle)")
 
@@ -336,7 +339,7 @@ class ClothSim:
             self._drag_proxies[-1].append(client.createSoftBodyAnchor(self._cloth, engine_node,
                                                                       self._drag_proxies[-1][0], -1))
 
-    def _new_drag_proxy(self, mass: float, position) -> list[int]:
+    def _new_drag_proxy(self, mass: float, position: Sequence[float]) -> list[int]:
         client = self._client
         proxy = client.createMultiBody(
             baseMass=mass, baseCollisionShapeIndex=-1, basePosition=position, useMaximalCoordinates=1)

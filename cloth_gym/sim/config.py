@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import numbers
 from dataclasses import dataclass, fields
+from typing import Any
 
 from cloth_gym.sim.mesh import held_nodes
 from cloth_gym.utils import as_real_array
@@ -349,7 +350,7 @@ def _finite(value: numbers.Real) -> bool:
         return False
 
 
-def _check_range(name: str, value: float, low: float, high: float, low_open: bool) -> None:
+def _check_range(name: str, value: Any, low: float, high: float, low_open: bool) -> None:
     below = value <= low if low_open else value < low
     if below or value > high:
         bracket = "(" if low_open else "["
