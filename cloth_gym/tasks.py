@@ -189,7 +189,7 @@ class TransportTask(_GoalOffsets):
         """k, the length of :meth:`goal_features`: (ΔY, ΔZ) goal offset, m."""
         return 2
 
-    def goal_features(self, offset: ArrayT, steps_left: ArrayT | int | None = None) -> ArrayT:
+    def goal_features(self, offset: ArrayT, steps_left: ArrayT | float | None = None) -> ArrayT:
         """Goal part [..., k = 2] of a latent observation: the goal offset (ΔY, ΔZ), m (``steps_left`` unused)."""
         return offset
 
@@ -281,7 +281,7 @@ class DeadlineTransportTask(_GoalOffsets):
         dy = rng.uniform(self.min_offset_y, self.goal_range[0]) * rng.choice((-1.0, 1.0))
         return np.array([dy, rng.uniform(-self.goal_range[1], self.goal_range[1])])
 
-    def goal_features(self, offset: ArrayT, steps_left: ArrayT | int) -> ArrayT:
+    def goal_features(self, offset: ArrayT, steps_left: ArrayT | float) -> ArrayT:
         """[..., 3] = (ΔY, ΔZ, steps_left / deadline_steps) for offsets [..., 2] and step counts [...]."""
         frac = steps_left / float(self.deadline_steps)
         if _is_torch(offset):

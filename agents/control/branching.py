@@ -17,13 +17,16 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
+from agents.common.contracts import ClothModelLike
 from agents.control.surrogate import check_task, load_model
 from agents.control.wrappers import filter_latents
+from cloth_gym.tasks import Task
 from cloth_gym.utils import check_int
 
 
@@ -62,7 +65,7 @@ class BranchStarts:
         return BranchStarts(self.X[index], self.ee[index], self.offsets[index], self.steps_done[index])
 
 
-def branch_starts(model: Any, Ys: Sequence[Any], Us: Sequence[Any], goals: Sequence[Any], task: Any = None,
+def branch_starts(model: ClothModelLike | str | Path, Ys: Sequence[Any], Us: Sequence[Any], goals: Sequence[Any], task: Task | None = None,
                   last_start: int | None = None) -> BranchStarts:
     """Every step ``t <= last_start`` of each recorded episode as a :class:`BranchStarts` row.
 

@@ -21,6 +21,8 @@ from typing import Any
 
 import torch
 
+from agents.common.contracts import ClothModelLike
+
 DEFAULT_STEP = 1e-4
 
 Map = Callable[..., Sequence[torch.Tensor]]
@@ -28,13 +30,13 @@ Map = Callable[..., Sequence[torch.Tensor]]
 
 class _FiniteDifference(torch.autograd.Function):
     @staticmethod
-    def forward(ctx: Any, fn: Map, step: float, *inputs: torch.Tensor) -> tuple[torch.Tensor, ...]:  # type: ignore[override]
+    def forward(ctx: Any, fn: Map, step: float, *inputs: torch.Tensor) -> tuple[torch.Tensor, ...]:
         values, jacobians = values_and_jacobians(fn, inputs, step)
         ctx.jacobians = jacobians  # jacobians[j][i]: [B, m_j, n_i]
         return tuple(values)
 
     @staticmethod
-    def backward(ctx: Any, *grads: torch.Tensor) -> tuple[Any, ...]:  # type: ignore[override]
+    def backward(ctx: Any, *grads: torch.Tensor) -> tuple[Any, ...]:
         jacobians = ctx.jacobians
         n_inputs = len(jacobians[0])
         out: list[torch.Tensor | None] = []
@@ -107,7 +109,7 @@ class ModelSteps:
     var [B, D])``, float64, any model of the contract (:class:`agents.ClothModel` with any inner model).
     """
 
-    def __init__(self, model: Any, step: float = DEFAULT_STEP) -> None:
+    def __init__(self, model: ClothModelLike, step: float = DEFAULT_STEP) -> None:
         self.model = model
         self.dynamics = differentiable(lambda x, u: model.dynamics(x, u), step)
         self.decode = differentiable(lambda X, ee: model.decode(X, ee), step)

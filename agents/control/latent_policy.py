@@ -46,11 +46,12 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
+from agents.common.contracts import ClothModelLike
 from agents.control.branching import BranchStarts
 from agents.control.differentiable import ModelSteps
 from agents.control.surrogate import LatentLayout, check_task, latent_observation, load_model, pad_actions
 from cloth_gym.envs import DEFAULT_MAX_DELTA
-from cloth_gym.tasks import DeadlineTransportTask
+from cloth_gym.tasks import DeadlineTransportTask, Task
 from cloth_gym.utils import as_real_array, atomic_open, check_int, check_path, check_real, check_seed, show_progress
 
 FORMAT = "cloth-cgpdm latent policy v1"
@@ -276,7 +277,7 @@ class TrainingHistory:
 class LatentRollout:
     """Batched differentiable surrogate episodes of a policy (see the module docstring)."""
 
-    def __init__(self, model: Any, task: Any, max_delta: float = DEFAULT_MAX_DELTA) -> None:
+    def __init__(self, model: ClothModelLike | str | Path, task: Task | None, max_delta: float = DEFAULT_MAX_DELTA) -> None:
         self.model, self.task = load_model(model), check_task(task)
         self.steps = ModelSteps(self.model)
         self.T = int(self.task.episode_steps)
@@ -314,7 +315,7 @@ class LatentRollout:
         goals = task.goal_mesh(self.rest_mesh, offsets)
         previous = self.rest_mesh.expand(B, -1)
         cost = torch.zeros(B, dtype=torch.float64)
-        deadline = isinstance(task, DeadlineTransportTask)
+        deadline = task if isinstance(task, DeadlineTransportTask) else None  # the speed terms
         u_previous = None
         for t in range(T):
             steps_left = torch.full((B,), T - t, dtype=torch.int64)
@@ -343,13 +344,13 @@ class LatentRollout:
                 mesh = self.steps.decode(X, ee)[0]
                 if t >= T - K:
                     term = task.distance(mesh, goals) / task.success_threshold
-                    if deadline:
-                        term = term + config.speed_weight * task.speed(mesh, previous) / task.speed_threshold
+                    if deadline is not None:
+                        term = term + config.speed_weight * deadline.speed(mesh, previous) / deadline.speed_threshold
                     cost = cost + config.terminal_weight * term / K
                 previous_final, previous = previous, mesh
         final = previous
         distance = task.distance(final, goals)
-        speed = task.speed(final, previous_final) if deadline else torch.zeros_like(distance)
+        speed = deadline.speed(final, previous_final) if deadline is not None else torch.zeros_like(distance)
         success = task.step_success(final, goals, previous_final)
         return {"cost": cost, "distance": distance, "speed": speed, "success": success}
 
@@ -375,7 +376,7 @@ def initial_policy(rollout: LatentRollout, config: LatentPolicyConfig, rng: np.r
                         seed=config.seed)
 
 
-def train_latent_policy(model: Any, task: Any = None, config: LatentPolicyConfig | None = None,
+def train_latent_policy(model: ClothModelLike | str | Path, task: Task | None = None, config: LatentPolicyConfig | None = None,
                         policy: LatentPolicy | None = None, progress: bool = False,
                         starts: BranchStarts | None = None) -> tuple[LatentPolicy, TrainingHistory]:
     """Train (or, given ``policy``, continue training) a :class:`LatentPolicy` inside ``model``.

@@ -39,15 +39,17 @@ warm-starts from the previous one shifted by a step (:func:`shift_plan`), with t
 
 from __future__ import annotations
 
-from typing import Any
+from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 import torch
 
+from agents.common.contracts import ClothModelLike
 from agents.control.baselines import MinJerkController
 from agents.control.surrogate import LatentLayout, check_task, load_model, pad_actions
 from cloth_gym.envs import DEFAULT_MAX_DELTA
-from cloth_gym.tasks import DeadlineTransportTask, mean_node_distance
+from cloth_gym.tasks import DeadlineTransportTask, Task, mean_node_distance
 from cloth_gym.utils import as_real_array, check_real
 
 RUNNING_COSTS = ("mesh", "held_edge")
@@ -108,7 +110,7 @@ class CEMPlanner:
     single sample.
     """
 
-    def __init__(self, model: Any, task: Any = None, horizon: int = 30, n_samples: int = 256,
+    def __init__(self, model: ClothModelLike | str | Path, task: Task | None = None, horizon: int = 30, n_samples: int = 256,
                  n_elites: int | None = None, n_iters: int = 4, init_std: float = 0.01, momentum: float = 0.1,
                  terminal_weight: float = 1.0, variance_penalty: float = 0.0,
                  max_delta: float = DEFAULT_MAX_DELTA, terminal_steps: int = 1, knot_steps: int = 3,
@@ -180,8 +182,9 @@ class CEMPlanner:
         ee_goal = torch.as_tensor(self.model.ee0, dtype=path.dtype) + pad_actions(self._goal_offset(goal))
         total = -(path - ee_goal).norm(dim=-1).sum(dim=1)
         speed_weight = float(getattr(self.task, "speed_weight", 0.0))
-        if speed_weight > 0:
-            total = total - speed_weight * (pad_actions(U).norm(dim=-1) / self.task.dt).sum(dim=1)
+        if speed_weight > 0:  # only a DeadlineTransportTask has a speed weight (and a dt)
+            dt = cast(DeadlineTransportTask, self.task).dt
+            total = total - speed_weight * (pad_actions(U).norm(dim=-1) / dt).sum(dim=1)
         if deadline_in_horizon and self.terminal_weight > 0:
             k = min(self.terminal_steps, H)
             X = self._latent_after(x, U[:, :H - k])  # [N, d] latent at step H − k
@@ -371,7 +374,7 @@ class MPPIPlanner(CEMPlanner):
             :class:`CEMPlanner`.
     """
 
-    def __init__(self, model: Any, task: Any = None, temperature: float = 0.05, **kwargs: Any) -> None:
+    def __init__(self, model: ClothModelLike | str | Path, task: Task | None = None, temperature: float = 0.05, **kwargs: Any) -> None:
         super().__init__(model, task, **kwargs)
         self.temperature = check_real(temperature, "temperature", "a finite temperature > 0 (score units)",
                                       minimum=0, strict=True)
@@ -416,7 +419,7 @@ class MPCPolicy:
         if isinstance(self.planner.task, DeadlineTransportTask):
             steps_left = max(1, int(round(obs[layout.time_left] * self.episode_steps)))
         warm = self._previous is not None
-        if warm:
+        if self._previous is not None:  # warm
             init = shift_plan(self._previous)
         elif self.init_move_fraction is not None:  # first plan: start CEM from the scripted min-jerk move
             steps = steps_left or self.planner.horizon

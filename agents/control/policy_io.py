@@ -172,10 +172,15 @@ def _build_policy(settings: dict[str, Any]) -> Any:
     kwargs: dict[str, Any] = {"use_sde": settings["use_sde"]}
     if settings["net_arch"] is not None:
         kwargs["net_arch"] = settings["net_arch"]
+    policy_class: type[Any]  # SACPolicy or ActorCriticPolicy: both take (spaces, lr schedule, **kwargs)
     if settings["algo"] == "sac":
-        from stable_baselines3.sac.policies import SACPolicy as policy_class
+        from stable_baselines3.sac.policies import SACPolicy
+
+        policy_class = SACPolicy
     else:
-        from stable_baselines3.common.policies import ActorCriticPolicy as policy_class
+        from stable_baselines3.common.policies import ActorCriticPolicy
+
+        policy_class = ActorCriticPolicy
     return policy_class(boxes["observation_space"], boxes["action_space"], lambda _: 0.0, **kwargs)
 
 

@@ -17,9 +17,11 @@ from typing import Any
 
 import numpy as np
 
+from agents.common.contracts import ClothModelLike
 from agents.control.vec_surrogate import VecCGPDMSurrogate
 from agents.control.wrappers import NormalizeAction
 from cloth_gym.envs import DEFAULT_MAX_DELTA
+from cloth_gym.tasks import DeadlineTransportTask, Task
 from cloth_gym.utils import show_progress
 
 ALGOS = ("ppo", "sac")
@@ -45,7 +47,7 @@ def default_hyperparameters(algo: str, n_envs: int, episode_steps: int) -> dict[
             "policy_kwargs": {"net_arch": [128, 128]}}
 
 
-def train_in_surrogate(model: Any, task: Any = None, algo: str = "ppo", total_steps: int = 200_000,
+def train_in_surrogate(model: ClothModelLike | str | Path, task: Task | None = None, algo: str = "ppo", total_steps: int = 200_000,
                        n_envs: int = 256, stochastic: bool = True, seed: int = 0, progress: bool = False,
                        noise: str | None = None, bootstrap_deadline: bool = True, success_bonus: float = 0.0,
                        csv_log: str | Path | None = None, **hyperparameters: Any) -> Any:
@@ -101,7 +103,7 @@ def _progress(enabled: bool, total: int, desc: str) -> Any:
     return _Bar()
 
 
-def train_on_true_sim(task: Any = None, algo: str = "sac", total_steps: int = 2_000, seed: int = 0,
+def train_on_true_sim(task: DeadlineTransportTask | None = None, algo: str = "sac", total_steps: int = 2_000, seed: int = 0,
                       progress: bool = False, eval_every: int | None = None,
                       eval_fn: Callable[[Any, int], None] | None = None, **hyperparameters: Any) -> Any:
     """Model-free baseline: SB3 ``algo`` on the true ``ClothDeadlineTransportEnv`` for ``total_steps`` steps.
@@ -110,8 +112,9 @@ def train_on_true_sim(task: Any = None, algo: str = "sac", total_steps: int = 2_
     from cloth_gym.envs import ClothDeadlineTransportEnv
 
     cls = _algo_class(algo)
-    env = NormalizeAction(ClothDeadlineTransportEnv(task=task))
-    kwargs = {**default_hyperparameters(algo, 1, env.unwrapped.episode_steps), **hyperparameters}
+    base = ClothDeadlineTransportEnv(task=task)
+    env = NormalizeAction(base)
+    kwargs = {**default_hyperparameters(algo, 1, base.episode_steps), **hyperparameters}
     if algo == "sac":
         kwargs.update(gradient_steps=hyperparameters.get("gradient_steps", 1),
                       learning_starts=hyperparameters.get("learning_starts", min(500, total_steps // 4)))
@@ -120,10 +123,12 @@ def train_on_true_sim(task: Any = None, algo: str = "sac", total_steps: int = 2_
     if eval_every is not None and eval_fn is not None:
         from stable_baselines3.common.callbacks import BaseCallback
 
+        every, evaluate = eval_every, eval_fn  # bound here: narrowed to not None for the callback
+
         class _Every(BaseCallback):
             def _on_step(self) -> bool:
-                if self.num_timesteps % int(eval_every) == 0:
-                    eval_fn(self.model, self.num_timesteps)
+                if self.num_timesteps % int(every) == 0:
+                    evaluate(self.model, self.num_timesteps)
                 return True
 
         callback = _Every()

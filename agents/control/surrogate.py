@@ -43,8 +43,9 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
+from agents.common.contracts import ClothModelLike, TaskLike
 from cloth_gym.envs import DEFAULT_MAX_DELTA
-from cloth_gym.tasks import DEFAULT_CONTROL_DT, DeadlineTransportTask, TransportTask, mean_node_speed
+from cloth_gym.tasks import DEFAULT_CONTROL_DT, DeadlineTransportTask, Task, TransportTask, mean_node_speed
 from cloth_gym.utils import check_action
 
 TASK_TYPES = (TransportTask, DeadlineTransportTask)
@@ -72,7 +73,7 @@ def check_task(task: Any) -> TransportTask | DeadlineTransportTask:
     return task
 
 
-def load_model(model: Any) -> Any:
+def load_model(model: ClothModelLike | str | Path) -> ClothModelLike:
     """A fitted :class:`agents.ClothModel`, or one loaded from a path (str / Path)."""
     if isinstance(model, (str, Path)):
         from agents.model.cloth_model import ClothModel
@@ -105,7 +106,7 @@ class LatentLayout:
     k: int
 
     @classmethod
-    def of(cls, latent_dim: int, task: Any) -> LatentLayout:
+    def of(cls, latent_dim: int, task: TaskLike) -> LatentLayout:
         """The layout of a ``latent_dim`` model's observations on ``task``."""
         return cls(int(latent_dim), int(task.goal_dim))
 
@@ -149,7 +150,7 @@ class LatentLayout:
         return obs[..., self.x], obs[..., self.ee], obs[..., self.goal]
 
 
-def latent_observation(task: Any, X: torch.Tensor, ee: torch.Tensor, offsets: torch.Tensor,
+def latent_observation(task: TaskLike, X: torch.Tensor, ee: torch.Tensor, offsets: torch.Tensor,
                        steps_left: torch.Tensor) -> torch.Tensor:
     """The latent observation layout ``[x (d) | ee (3, m) | task.goal_features (k)]`` [n, d + 3 + k]
     for latents ``X`` [n, d], held edges ``ee`` [n, 3], goal ``offsets`` [n, 2] (m) and the control
@@ -158,7 +159,7 @@ def latent_observation(task: Any, X: torch.Tensor, ee: torch.Tensor, offsets: to
     return torch.cat([X, ee, goal], dim=1)
 
 
-def latent_observation_space(latent_dim: int, task: Any, ee0: np.ndarray, action_dim: int,
+def latent_observation_space(latent_dim: int, task: TaskLike, ee0: np.ndarray, action_dim: int,
                              max_delta: float, episode_steps: int) -> spaces.Box:
     """The latent observation box [d + 3 + k] float32: x unbounded; ee within the hands' reach
     (``ee0 ± episode_steps · max_delta`` on the moved axes); goal features within the task's box."""
@@ -188,7 +189,7 @@ class SurrogateBatch:
     ``offsets`` [n, 2], ``goals`` [n, D], ``steps`` [n] (int64).
     """
 
-    def __init__(self, model: Any, task: Any = None, n: int = 1, stochastic: bool = False,
+    def __init__(self, model: ClothModelLike | str | Path, task: Task | None = None, n: int = 1, stochastic: bool = False,
                  max_delta: float = DEFAULT_MAX_DELTA, episode_steps: int | None = None,
                  rest_mesh: Any = None, seed: int | None = None, noise: str | None = None) -> None:
         self.noise = check_noise(noise, stochastic)
@@ -301,7 +302,7 @@ class CGPDMSurrogateEnv(gym.Env):
 
     metadata = {"render_modes": [], "render_fps": 20}
 
-    def __init__(self, model: Any = None, task: Any = None, stochastic: bool = False,
+    def __init__(self, model: ClothModelLike | str | Path | None = None, task: Task | None = None, stochastic: bool = False,
                  max_delta: float = DEFAULT_MAX_DELTA, episode_steps: int | None = None,
                  rest_mesh: Any = None, render_mode: str | None = None, noise: str | None = None) -> None:
         if model is None:
@@ -313,7 +314,8 @@ class CGPDMSurrogateEnv(gym.Env):
         self.model, self.task = self.core.model, self.core.task
         self.episode_steps = self.core.episode_steps
         self.max_delta = self.core.max_delta
-        self.action_space = spaces.Box(-self.max_delta, self.max_delta, shape=(self.core.E,), dtype=np.float32)
+        self.action_space: spaces.Box = spaces.Box(-self.max_delta, self.max_delta, shape=(self.core.E,),
+                                                   dtype=np.float32)
         self.observation_space = latent_observation_space(
             self.core.d, self.task, self.core.ee0.numpy(), self.core.E, self.max_delta, self.episode_steps)
         self._over = True

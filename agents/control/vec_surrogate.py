@@ -19,6 +19,7 @@ draws) and the latent noise generator with ``s``. ``normalize_actions=True`` tak
 from __future__ import annotations
 
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -27,9 +28,10 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
 
 from agents.common import seeding
+from agents.common.contracts import ClothModelLike
 from agents.control.surrogate import SurrogateBatch, latent_observation_space
 from cloth_gym.envs import DEFAULT_MAX_DELTA
-from cloth_gym.tasks import DeadlineTransportTask
+from cloth_gym.tasks import DeadlineTransportTask, Task
 from cloth_gym.utils import check_action, check_real
 
 
@@ -53,7 +55,7 @@ class VecCGPDMSurrogate(VecEnv):
             task's own ``step_success``), so the training objective contains the success the task measures.
     """
 
-    def __init__(self, model: Any, n_envs: int = 1024, task: Any = None, stochastic: bool = False,
+    def __init__(self, model: ClothModelLike | str | Path, n_envs: int = 1024, task: Task | None = None, stochastic: bool = False,
                  normalize_actions: bool = False, max_delta: float = DEFAULT_MAX_DELTA,
                  episode_steps: int | None = None, rest_mesh: Any = None, seed: int | None = 0,
                  noise: str | None = None, bootstrap_deadline: bool = True, success_bonus: float = 0.0) -> None:

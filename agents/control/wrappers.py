@@ -30,13 +30,15 @@
 
 from __future__ import annotations
 
-from typing import Any
+from pathlib import Path
+from typing import Any, SupportsFloat, cast
 
 import gymnasium as gym
 import numpy as np
 import torch
 from gymnasium import spaces
 
+from agents.common.contracts import ClothModelLike
 from agents.control.surrogate import check_task, latent_observation_space, load_model
 from cloth_gym.tasks import mean_node_distance
 from cloth_gym.utils import as_real_array
@@ -74,18 +76,19 @@ class LatentObservationWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             env's, or a bad argument.
     """
 
-    def __init__(self, env: gym.Env, model: Any, min_prior_var: float = 1e-4,
+    def __init__(self, env: gym.Env, model: ClothModelLike | str | Path, min_prior_var: float = 1e-4,
                  encode_kwargs: dict[str, Any] | None = None, filter: str = "gauss_newton",
                  gn_steps: int = 1) -> None:
         gym.utils.RecordConstructorArgs.__init__(self, model=model, min_prior_var=min_prior_var,
                                                  encode_kwargs=encode_kwargs, filter=filter, gn_steps=gn_steps)
         gym.Wrapper.__init__(self, env)
         self.model = load_model(model)
-        base = env.unwrapped
-        if getattr(base, "task", None) is None:
+        base: Any = env.unwrapped  # a true cloth task env, read duck-typed (task, mesh_space, episode_steps)
+        task = getattr(base, "task", None)
+        if task is None:
             raise TypeError(f"LatentObservationWrapper needs a task env (ClothTransport-v0 or "
                             f"ClothDeadlineTransport-v1); {type(base).__name__} has no task")
-        self.task = check_task(base.task)
+        self.task = check_task(task)
         E = int(self.model.control_dim)
         if env.action_space.shape != (E,):
             raise ValueError(f"env actions {env.action_space.shape} do not match the model's control dimension {E}")
@@ -103,7 +106,7 @@ class LatentObservationWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.min_prior_var = float(min_prior_var)
         self.filter, self.gn_steps = filter, int(gn_steps)
         self.encode_kwargs = {"max_iter": 10, **(encode_kwargs or {})}
-        self.max_delta = float(env.action_space.high[0])
+        self.max_delta = float(cast(spaces.Box, env.action_space).high[0])  # the true envs' actions are a Box
         self.episode_steps = int(base.episode_steps)
         self.observation_space = latent_observation_space(
             self.model.latent_dim, self.task, np.asarray(self.model.ee0), E, self.max_delta, self.episode_steps)
@@ -117,7 +120,7 @@ class LatentObservationWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         x0 = np.asarray(self.model.x0, dtype=np.float64)[None]
         return self._filter(obs, info, x0, np.full_like(x0, self.min_prior_var))
 
-    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+    def step(self, action: Any) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
         u = np.clip(np.asarray(action, dtype=np.float64), -self.max_delta, self.max_delta)
         obs, reward, terminated, truncated, info = self.env.step(action)
         mean, prior_var = dynamics_prior(self.model, self.x, u, self.min_prior_var)
@@ -129,6 +132,7 @@ class LatentObservationWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         mesh = mesh_of(obs, self.D)
         self.ee = np.asarray(info["ee_position"], dtype=np.float64)
         if self.filter == "gauss_newton":
+            assert self.weights is not None  # computed in __init__ for this filter
             self.x, decoded = gauss_newton_encode(self.model, mesh, self.ee, x_prior[0], prior_var[0],
                                                   self.weights, self.gn_steps)
         else:
@@ -143,7 +147,7 @@ class LatentObservationWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def observation(self) -> np.ndarray:
         """The current latent observation [d + 3 + k] float32."""
-        base = self.env.unwrapped
+        base: Any = self.env.unwrapped  # the true cloth task env (elapsed_steps, goal_offset)
         steps_left = self.episode_steps - base.elapsed_steps
         goal = self.task.goal_features(np.asarray(base.goal_offset, dtype=np.float64), float(steps_left))
         obs = np.concatenate([self.x, self.ee, goal]).astype(np.float32)
@@ -177,14 +181,14 @@ class NormalizeAction(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
         return (np.asarray(action, dtype=np.float64) / self.scale).astype(np.float32)
 
 
-def dynamics_prior(model: Any, x: np.ndarray, u: np.ndarray, min_prior_var: float) -> tuple[np.ndarray, np.ndarray]:
+def dynamics_prior(model: ClothModelLike, x: np.ndarray, u: np.ndarray, min_prior_var: float) -> tuple[np.ndarray, np.ndarray]:
     """The filter's prior after control ``u`` [E] (m) from latent ``x`` [d]: the dynamics' mean [1, d]
     and its variance floored at ``min_prior_var`` [1, d] (latent units²)."""
     mean, var = model.dynamics(torch.as_tensor(x[None]), torch.as_tensor(u.reshape(1, -1)))
     return mean.double().numpy(), np.maximum(var.double().numpy(), min_prior_var)
 
 
-def filter_latents(model: Any, Y: Any, U: Any, min_prior_var: float = 1e-4, gn_steps: int = 1) -> np.ndarray:
+def filter_latents(model: ClothModelLike | str | Path, Y: Any, U: Any, min_prior_var: float = 1e-4, gn_steps: int = 1) -> np.ndarray:
     """The latents [T+1, d] that :class:`LatentObservationWrapper` (``filter="gauss_newton"``) would have
     shown along a recorded episode: world-frame meshes ``Y`` [T+1, D] (m) and the applied controls
     ``U`` [T, E] (m), the layout of :class:`agents.loop.rollouts.EpisodeBatch`. The held edge of each
@@ -208,7 +212,7 @@ def filter_latents(model: Any, Y: Any, U: Any, min_prior_var: float = 1e-4, gn_s
     return X
 
 
-def decode_means(model: Any, X: np.ndarray, ee: np.ndarray) -> np.ndarray:
+def decode_means(model: ClothModelLike, X: np.ndarray, ee: np.ndarray) -> np.ndarray:
     """Decoder means [B, D] (world frame, m) of latents ``X`` [B, d] with held edges ``ee`` [B, 3]:
     ``model.rollout`` of zero steps from ``X``, which decodes the mean only (``model.decode`` also
     computes the predictive variance, an O(N²) solve per row)."""
@@ -216,7 +220,7 @@ def decode_means(model: Any, X: np.ndarray, ee: np.ndarray) -> np.ndarray:
     return model.rollout(np.zeros((X.shape[0], 0, E)), x0=X, ee0=ee).Y[:, 0]
 
 
-def observation_weights(model: Any) -> np.ndarray:
+def observation_weights(model: ClothModelLike) -> np.ndarray:
     """[D] inverse observation variances 1/s (1/m²) of the Gauss-Newton filter: the decoder's
     predictive variance at the model's initial latent ``x0`` (a training latent, so about the
     latent map's noise variance, per coordinate); coordinates the decoder pins (variance 0, e.g.
@@ -230,7 +234,7 @@ def observation_weights(model: Any) -> np.ndarray:
     return weights
 
 
-def gauss_newton_encode(model: Any, mesh: np.ndarray, ee: np.ndarray, x_prior: np.ndarray, prior_var: np.ndarray,
+def gauss_newton_encode(model: ClothModelLike, mesh: np.ndarray, ee: np.ndarray, x_prior: np.ndarray, prior_var: np.ndarray,
                         weights: np.ndarray, steps: int = 2) -> tuple[np.ndarray, np.ndarray]:
     """MAP latent of one observed world-frame mesh by Gauss–Newton from the prior mean on
 
@@ -268,6 +272,8 @@ def gauss_newton_encode(model: Any, mesh: np.ndarray, ee: np.ndarray, x_prior: n
     mu, J = evaluate(x, True)
     f = objective(x, mu)
     for k in range(steps):
+        if J is None:  # only the last step's decode has no Jacobian
+            break
         JW = J.T * weights  # [d, D]
         try:
             dx = np.linalg.solve(JW @ J + np.diag(1.0 / v), JW @ (mesh - mu) - (x - x_prior) / v)
@@ -282,7 +288,5 @@ def gauss_newton_encode(model: Any, mesh: np.ndarray, ee: np.ndarray, x_prior: n
                 break
             dx = dx * 0.5
         else:
-            break
-        if J is None:
             break
     return x, mu

@@ -32,7 +32,7 @@ import tempfile
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, Literal, NamedTuple, TypeVar, overload
 
 import numpy as np
 import torch
@@ -53,9 +53,10 @@ _FILE_VERSION = 2  # 2: per-sequence starts, the mean held edge and a digest ove
 _CONFIG_TYPES = {"kind": str, "kind_version": int, "frame": str, "held_nodes": list, "inner_class": str,
                  "observation_dim": int, "control_dim": int, "side": float, "ee0_spread": float, "digest": str}
 _REQUIRED_METHODS = ("fit", "predict", "rollout", "decode", "encode", "dynamics", "save", "load")
-_INNER_REGISTRY: dict[str, type] = {}
+_INNER_REGISTRY: dict[str, type[Any]] = {}
 
 ArrayLike = np.ndarray | torch.Tensor | Sequence[float]
+_ArrayT = TypeVar("_ArrayT", np.ndarray, torch.Tensor)
 
 
 class ClothRollout(NamedTuple):
@@ -68,7 +69,7 @@ class ClothRollout(NamedTuple):
     ee: np.ndarray
 
 
-def register_inner_model(cls: type, name: str | None = None) -> type:
+def register_inner_model(cls: type[Any], name: str | None = None) -> type[Any]:
     """Make ``cls`` (a class with the CGPDM API and ``save``/classmethod ``load``) loadable as the
     inner model of a saved :class:`ClothModel`, under ``name`` (default ``cls.__name__``).
     Returns ``cls`` (usable as a decorator)."""
@@ -81,7 +82,7 @@ def register_inner_model(cls: type, name: str | None = None) -> type:
     return cls
 
 
-def _registry() -> dict[str, type]:
+def _registry() -> dict[str, type[Any]]:
     """Known inner classes: ``CGPDM``, ``PCALinear`` (when :mod:`cgpdm.baselines` provides it) and
     any registered with :func:`register_inner_model`."""
     from cgpdm import CGPDM
@@ -318,6 +319,24 @@ class ClothModel:
 
     # ------------------------------------------------------------------ prediction
 
+    @overload
+    def predict(self, U: ArrayLike, ee0: ArrayLike | None = None, return_var: Literal[False] = False) -> np.ndarray:
+        ...
+
+    @overload
+    def predict(self, U: ArrayLike, ee0: ArrayLike | None, return_var: Literal[True]) -> tuple[np.ndarray, np.ndarray]:
+        ...
+
+    @overload
+    def predict(self, U: ArrayLike, ee0: ArrayLike | None = None, *,
+                return_var: Literal[True]) -> tuple[np.ndarray, np.ndarray]:
+        ...
+
+    @overload
+    def predict(self, U: ArrayLike, ee0: ArrayLike | None = None,
+                return_var: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+        ...
+
     def predict(self, U: ArrayLike, ee0: ArrayLike | None = None,
                 return_var: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
         """Open-loop world-frame prediction from the inner model's ``x0`` under controls ``U``.
@@ -543,22 +562,22 @@ class ClothModel:
             return Y.copy()
         return (_nodes(Y) - ee[..., None, :]).reshape(Y.shape)
 
-    def _place(self, Y_inner: np.ndarray | torch.Tensor, ee: np.ndarray | torch.Tensor) -> np.ndarray | torch.Tensor:
-        """Inner-frame meshes [..., D] + held edge [..., 3] -> world meshes, held nodes on ``ee + offsets``."""
-        is_torch = isinstance(Y_inner, torch.Tensor)
-        offsets = torch.as_tensor(self._offsets, dtype=Y_inner.dtype, device=Y_inner.device) if is_torch \
-            else self._offsets
+    def _place(self, Y_inner: _ArrayT, ee: _ArrayT) -> _ArrayT:
+        """Inner-frame meshes [..., D] + held edge [..., 3] -> world meshes, held nodes on ``ee + offsets``
+        (numpy or torch, both the same kind)."""
         nodes = _nodes(Y_inner)
-        if self._frame == "held_edge":
-            nodes = nodes + ee[..., None, :]
+        if isinstance(nodes, torch.Tensor):
+            offsets = torch.as_tensor(self._offsets, dtype=nodes.dtype, device=nodes.device)
+            nodes = nodes + ee[..., None, :] if self._frame == "held_edge" else nodes.clone()
         else:
-            nodes = nodes.clone() if is_torch else nodes.copy()
+            offsets = self._offsets
+            nodes = nodes + ee[..., None, :] if self._frame == "held_edge" else nodes.copy()
         nodes[..., list(self._held), :] = ee[..., None, :] + offsets
         return nodes.reshape(Y_inner.shape)
 
-    def _zero_held(self, var: np.ndarray | torch.Tensor) -> np.ndarray | torch.Tensor:
+    def _zero_held(self, var: _ArrayT) -> _ArrayT:
         nodes = _nodes(var)
-        nodes = nodes.clone() if isinstance(var, torch.Tensor) else nodes.copy()
+        nodes = nodes.clone() if isinstance(nodes, torch.Tensor) else nodes.copy()
         nodes[..., list(self._held), :] = 0.0
         return nodes.reshape(var.shape)
 
@@ -704,7 +723,7 @@ def _held_mean(Y: np.ndarray, held: tuple[int, ...]) -> np.ndarray:
     return _nodes(Y)[..., list(held), :].mean(-2)
 
 
-def _nodes(Y: np.ndarray | torch.Tensor) -> np.ndarray | torch.Tensor:
+def _nodes(Y: _ArrayT) -> _ArrayT:
     """[..., D] -> [..., D/3, 3] (a view; explicit node count, so empty batches reshape too)."""
     return Y.reshape(*Y.shape[:-1], Y.shape[-1] // 3, 3)
 

@@ -104,6 +104,10 @@ class SelectionResult:
         return buffer.getvalue()
 
 
+_Options = Mapping[str, Any] | Sequence[Mapping[str, Any]] | None
+"""``fit_options`` / ``model_options`` of :func:`select_model`: one mapping, a sequence of them, or None."""
+
+
 def validation_error(model: ClothModel, Ys: Sequence[np.ndarray], Us: Sequence[np.ndarray]) -> float:
     """Mean over sequences of the mean node distance (m) between ``Y`` [N_p, D] and the open-loop
     prediction from ``U[:N_p − 1]``, started at the sequence's own initial held edge.
@@ -187,13 +191,15 @@ def select_model(
             best = (row.val_error, model, row)
         bar.set_postfix_str(f"best {best[0]:.4f} m")
     bar.close()
-    if best[1] is None:
+    _, best_model, best_row = best
+    if best_model is None or best_row is None:  # both are set together, by the first candidate that fits
         raise ValueError("every candidate failed to fit: " + "; ".join(r.status for r in rows))
-    return SelectionResult(best=best[1], best_row=best[2], rows=rows, models=models)
+    return SelectionResult(best=best_model, best_row=best_row, rows=rows, models=models)
 
 
-def _evaluate(cand: Candidate, model_class: type, seed: int, held_nodes: Sequence[int], Ys, Us, val_Ys,
-              val_Us) -> tuple[ClothModel | None, SelectionRow]:
+def _evaluate(cand: Candidate, model_class: type, seed: int, held_nodes: Sequence[int], Ys: list[np.ndarray],
+              Us: list[np.ndarray], val_Ys: list[np.ndarray],
+              val_Us: list[np.ndarray]) -> tuple[ClothModel | None, SelectionRow]:
     """Fit one candidate and score it; failures of the fit become a row with error ``inf``."""
     inner = model_class(latent_dim=cand.latent_dim, structure=cand.structure, seed=seed, **cand.model_options)
     model = ClothModel(inner, frame=cand.frame, held_nodes=held_nodes)
@@ -209,7 +215,8 @@ def _evaluate(cand: Candidate, model_class: type, seed: int, held_nodes: Sequenc
                                "ok" if math.isfinite(error) else "non-finite prediction", cpu)
 
 
-def _candidates(latent_dims, structures, frames, fit_options, model_options) -> list[Candidate]:
+def _candidates(latent_dims: Sequence[int], structures: Sequence[str], frames: Sequence[str],
+                fit_options: _Options, model_options: _Options) -> list[Candidate]:
     fit_axis, model_axis = _option_axis(fit_options, "fit_options"), _option_axis(model_options, "model_options")
     for name, axis in (("latent_dims", latent_dims), ("structures", structures), ("frames", frames)):
         if isinstance(axis, (str, bytes)) or len(axis) == 0:
@@ -224,7 +231,7 @@ def _candidates(latent_dims, structures, frames, fit_options, model_options) -> 
             for f, s, d, m, o in itertools.product(frames, structures, latent_dims, model_axis, fit_axis)]
 
 
-def _option_axis(options, name: str) -> list[Mapping[str, Any]]:
+def _option_axis(options: _Options, name: str) -> list[Mapping[str, Any]]:
     if options is None:
         return [{}]
     if isinstance(options, Mapping):
