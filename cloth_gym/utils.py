@@ -303,9 +303,9 @@ def _typed_like(default: Any, text: str) -> Any:
         raise ValueError(f"expected {forms.get(type(default), type(default).__name__)}, got {text!r}") from None
 
 
-def show_progress(progress: bool) -> bool:
-    """Whether to draw a progress bar: asked for AND stderr is a terminal (a log file gets no bar
-    updates, so logs stay readable)."""
+def show_progress(progress: bool | str) -> bool:
+    """Whether to draw a progress bar: asked for (True, or a non-empty bar label) AND stderr is a
+    terminal (a log file gets no bar updates, so logs stay readable)."""
     import sys
 
     stream = sys.stderr

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from agents.common import seeding
+from agents.common.contracts import ClothModelLike, TaskLike
 from agents.common.seeding import HELD_OUT_SEED_OFFSET as HELD_OUT_SEED_OFFSET
 from agents.control.baselines import MinJerkController, RandomPolicy
 from agents.control.surrogate import CGPDMSurrogateEnv
@@ -26,6 +27,7 @@ from agents.loop.rollouts import EpisodeBatch, OpenLoop, run_episodes
 from agents.loop.stats import mean_ci
 from cloth_gym.envs import ClothDeadlineTransportEnv
 from cloth_gym.sim import ClothConfig
+from cloth_gym.tasks import DeadlineTransportTask
 from cloth_gym.utils import atomic_open, check_bool, check_int, check_seed
 
 SCRIPTED = "scripted"  # marker: run open loop on the raw env (policy needs no latent)
@@ -33,7 +35,7 @@ SCRIPTED = "scripted"  # marker: run open loop on the raw env (policy needs no l
 
 
 
-def eval_goals(task: Any, seed: int, n: int) -> tuple[list[int], list[np.ndarray]]:
+def eval_goals(task: TaskLike, seed: int, n: int) -> tuple[list[int], list[np.ndarray]]:
     """The env seeds and goal offsets [2] (m) of ``n`` evaluation episodes (fixed by ``seed``:
     :func:`agents.common.seeding.evaluation_env_seeds`, :func:`~agents.common.seeding.evaluation_goal_rng`)."""
     seeds = seeding.evaluation_env_seeds(seed, n)
@@ -72,7 +74,7 @@ def summarize(name: str, batch: EpisodeBatch, wall_s: float) -> dict[str, Any]:
             "episodes": len(batch.success), "wall_s": wall_s}
 
 
-def evaluate_on_true_sim(policies: dict[str, Any], model: Any, task: Any, n_goals: int = 50, seed: int = 0,
+def evaluate_on_true_sim(policies: dict[str, Any], model: ClothModelLike | str | Path | None, task: DeadlineTransportTask, n_goals: int = 50, seed: int = 0,
                          progress: bool = True, in_surrogate: bool = False, cloth: Any = None) -> list[dict[str, Any]]:
     """Each policy on the same ``n_goals`` seeded goals of the true deadline-transport env.
 
@@ -146,7 +148,7 @@ def _check_evaluation(policies: Any, model: Any, n_goals: Any, seed: Any, progre
             raise ValueError(f"cloth: {error}") from None
 
 
-def _runnable(policy: Any, goals: list[np.ndarray], task: Any, seed: int) -> Any:
+def _runnable(policy: Any, goals: list[np.ndarray], task: TaskLike, seed: int) -> Any:
     """The callable behind a policy entry of :func:`evaluate_on_true_sim` (fresh state per call)."""
     if isinstance(policy, str) and policy == SCRIPTED:
         return ScriptedMinJerk(goals, task.episode_steps)
@@ -157,7 +159,7 @@ def _runnable(policy: Any, goals: list[np.ndarray], task: Any, seed: int) -> Any
     return policy.policy if isinstance(policy, OnRawEnv) else policy
 
 
-def _surrogate_columns(surrogate: Any, policy: Any, goals: list[np.ndarray], task: Any, seed: int,
+def _surrogate_columns(surrogate: CGPDMSurrogateEnv, policy: Any, goals: list[np.ndarray], task: TaskLike, seed: int,
                        seeds: list[int]) -> dict[str, float]:
     names = ("surrogate_success", "surrogate_final_distance_m", "surrogate_final_speed_mps")
     if isinstance(policy, OnRawEnv):
@@ -167,7 +169,7 @@ def _surrogate_columns(surrogate: Any, policy: Any, goals: list[np.ndarray], tas
                             float(np.mean(batch.final_speed)))))
 
 
-def markdown_table(rows: list[dict[str, Any]], task: Any) -> str:
+def markdown_table(rows: list[dict[str, Any]], task: DeadlineTransportTask) -> str:
     """The rows as a Markdown table with the task's success criterion in its caption (ValueError for no rows)."""
     if not rows:
         raise ValueError("markdown_table needs at least one row (evaluate_on_true_sim returns one per policy)")
@@ -196,7 +198,7 @@ def markdown_table(rows: list[dict[str, Any]], task: Any) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_tables(rows: list[dict[str, Any]], task: Any, stem: str | Path) -> tuple[Path, Path]:
+def write_tables(rows: list[dict[str, Any]], task: DeadlineTransportTask, stem: str | Path) -> tuple[Path, Path]:
     """``stem``.md and ``stem``.csv, atomically."""
     stem = Path(stem)
     md, csv_path = stem.with_suffix(".md"), stem.with_suffix(".csv")
@@ -209,17 +211,18 @@ def write_tables(rows: list[dict[str, Any]], task: Any, stem: str | Path) -> tup
     return md, csv_path
 
 
-def save_policy_gif(policy: Any, model: Any, task: Any, name: str, path: str | Path, seed: int = 0) -> Path:
+def save_policy_gif(policy: Any, model: ClothModelLike | str | Path, task: DeadlineTransportTask, name: str, path: str | Path, seed: int = 0) -> Path:
     """A real-time GIF of ``policy`` on the first evaluation goal of ``seed`` (:func:`eval_goals`) on the
     true cloth, through the latent filter: the goal mesh, time, distance, speed and the verdict
     (:func:`cloth_gym.plotting.save_episode_gif`). ``name`` titles it. Returns the path."""
     from cloth_gym.plotting import save_episode_gif
 
     seeds, goals = eval_goals(task, seed, 1)
-    env = LatentObservationWrapper(ClothDeadlineTransportEnv(task=task), model)
+    true_env = ClothDeadlineTransportEnv(task=task)
+    env = LatentObservationWrapper(true_env, model)
     try:
         batch = run_episodes(env, policy, seeds, goal_offsets=goals)
-        goal_mesh = np.asarray(env.unwrapped.goal, dtype=np.float64)  # the true env's goal of that episode
+        goal_mesh = np.asarray(true_env.goal, dtype=np.float64)  # the true env's goal of that episode
     finally:
         env.close()
     dy, dz = goals[0]

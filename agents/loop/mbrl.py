@@ -59,18 +59,20 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from agents.common import seeding
+from agents.common.contracts import ClothModelLike
 from agents.control.baselines import MinJerkController
 from agents.control.branching import BranchStarts, branch_starts
 from agents.control.latent_policy import LatentPolicy, LatentPolicyConfig, train_latent_policy
 from agents.control.mpc import CEMPlanner, MPCPolicy
 from agents.control.wrappers import LatentObservationWrapper
 from agents.loop.rollouts import MAX_ACTION_NOISE, EpisodeBatch, OpenLoop, collect_oscillation_episodes, run_episodes
+from agents.model.cloth_model import ClothModel
 from agents.model.presets import KINDS as MODEL_KINDS
 from agents.model.presets import fit_cloth_model as fit_cloth_model  # re-exported: scripts import it from here
 from agents.model.presets import make_inner_model as make_inner_model
 from cloth_gym.envs import ClothDeadlineTransportEnv
 from cloth_gym.sim import ClothConfig
-from cloth_gym.tasks import DeadlineTransportTask, mean_node_distance
+from cloth_gym.tasks import DeadlineTransportTask, Task, mean_node_distance
 from cloth_gym.utils import (
     as_real_array,
     atomic_open,
@@ -88,7 +90,7 @@ POLICY_LATENT_DIM = 6
 policies trained in d = 3 models fail the far goals on one side that the d = 4-6 models get right."""
 
 
-def open_loop_error(model: Any, batch: EpisodeBatch) -> float:
+def open_loop_error(model: ClothModelLike, batch: EpisodeBatch) -> float:
     """Mean node distance (m) between the episodes' meshes and the model's open-loop prediction from their controls.
 
     The loop's "model error on the new episodes". One of three open-loop errors of the code base,
@@ -134,7 +136,7 @@ def initial_episodes(env: Any, n: int, seed: int, action_noise: float = 0.02,
     return data
 
 
-def mpc_agent(model: Any, task: Any, n_samples: int = 64, n_iters: int = 3, variance_penalty: float = 0.0,
+def mpc_agent(model: ClothModelLike | str | Path, task: Task, n_samples: int = 64, n_iters: int = 3, variance_penalty: float = 0.0,
               seed: int = 0, terminal_steps: int = 3, warm_iters: int = 1, warm_std: float = 0.003,
               knot_steps: int = 5, rollout: str | None = None) -> MPCPolicy:
     """The model-based agent: CEM MPC over ``model`` re-planning every step, horizon = the deadline.
@@ -232,7 +234,8 @@ def policy_config(config: MBRLConfig, iteration: int) -> LatentPolicyConfig:
     return LatentPolicyConfig(**settings, seed=seed)
 
 
-def goal_directed_starts(model: Any, data: EpisodeBatch, n_oscillation: int, task: Any) -> BranchStarts:
+def goal_directed_starts(model: ClothModelLike | str | Path, data: EpisodeBatch, n_oscillation: int,
+                         task: Task | None) -> BranchStarts:
     """Branch starts (:func:`agents.control.branching.branch_starts`) from every goal-directed episode
     of the loop's ``data``: all but the first ``n_oscillation`` (the oscillation-law episodes of
     :func:`initial_episodes`, whose goals they do not pursue), filtered under ``model``."""
@@ -259,7 +262,7 @@ def run_mbrl(config: MBRLConfig, out_dir: str | Path, resume: bool = False,
     env = ClothDeadlineTransportEnv(task=task, config=ClothConfig(**config.cloth))
     policy: LatentPolicy | None = None
 
-    def build_agent(model: Any, iteration: int, data: EpisodeBatch) -> Any:
+    def build_agent(model: ClothModel, iteration: int, data: EpisodeBatch) -> Any:
         nonlocal policy
         if agent_factory is not None:
             return agent_factory(model, task)
@@ -280,7 +283,9 @@ def run_mbrl(config: MBRLConfig, out_dir: str | Path, resume: bool = False,
         keeps_best = config.keep_best and config.agent == "policy" and agent_factory is None
         bar = tqdm(range(len(log), config.iterations), desc="MBRL iterations", disable=not show_progress(progress))
         for it in bar:
-            deployed = (policy.copy(), previous_model) if keeps_best and policy is not None else None
+            # (a policy exists only once a model was fitted or loaded, so previous_model is then set)
+            deployed = (policy.copy(), previous_model) if keeps_best and policy is not None \
+                and previous_model is not None else None
             start = time.perf_counter()
             steps_before = data.n_steps
             model_error = float("nan")
@@ -391,7 +396,7 @@ def _stored_config(path: Path) -> dict[str, Any]:
     return config
 
 
-def _save_state(out: Path, config: MBRLConfig, log: list[dict[str, Any]], data: EpisodeBatch, model: Any,
+def _save_state(out: Path, config: MBRLConfig, log: list[dict[str, Any]], data: EpisodeBatch, model: ClothModelLike,
                 policy: LatentPolicy | None = None) -> None:
     """Write the checkpoint (config, log, episodes, model, policy) as one atomic file, then the readable exports."""
     state = json.dumps({"config": dataclasses.asdict(config), "log": log}, indent=1)
@@ -399,8 +404,9 @@ def _save_state(out: Path, config: MBRLConfig, log: list[dict[str, Any]], data: 
         model_bytes = model.save(Path(tmp) / "model.pt").read_bytes()
         policy_bytes = b"" if policy is None else policy.save(Path(tmp) / "policy.pt").read_bytes()
     goals = np.stack(data.goals) if len(data.goals) == len(data.Us) > 0 else np.zeros((0, 2))
-    episodes = {**{f"Y{i}": Y for i, Y in enumerate(data.Ys)}, **{f"U{i}": U for i, U in enumerate(data.Us)},
-                "n": np.array(len(data.Us)), "goals": goals}
+    # The arrays by name (typed Any: numpy's stubs match a ** of ndarray values against allow_pickle: bool).
+    episodes: dict[str, Any] = {**{f"Y{i}": Y for i, Y in enumerate(data.Ys)}, **{f"U{i}": U for i, U in enumerate(data.Us)},
+                                "n": np.array(len(data.Us)), "goals": goals}
     buffer = io.BytesIO()
     np.savez_compressed(buffer, **episodes, state=np.frombuffer(state.encode("utf-8"), dtype=np.uint8),
                         model=np.frombuffer(model_bytes, dtype=np.uint8),
@@ -420,7 +426,7 @@ def _save_state(out: Path, config: MBRLConfig, log: list[dict[str, Any]], data: 
             fh.write(policy_bytes)
 
 
-def _load_state(out: Path, config: MBRLConfig) -> tuple[list[dict[str, Any]], EpisodeBatch | None, Any]:
+def _load_state(out: Path, config: MBRLConfig) -> tuple[list[dict[str, Any]], EpisodeBatch | None, ClothModel | None]:
     """``(log, data, model)`` of the checkpoint in ``out`` written with ``config`` (``iterations`` may
     differ); ``([], None, None)`` when ``out`` holds no run yet. ValueError for anything else."""
     path = out / CHECKPOINT
@@ -437,7 +443,7 @@ def _load_state(out: Path, config: MBRLConfig) -> tuple[list[dict[str, Any]], Ep
     return log, data, model
 
 
-def load_checkpoint(out_dir: str | Path) -> tuple[dict[str, Any], list[dict[str, Any]], EpisodeBatch, Any]:
+def load_checkpoint(out_dir: str | Path) -> tuple[dict[str, Any], list[dict[str, Any]], EpisodeBatch, ClothModel]:
     """``(config dict, log, episodes, model)`` of the checkpoint :func:`run_mbrl` wrote in ``out_dir``.
 
     Nothing is unpickled. Raises ValueError naming the checkpoint when it is missing, unreadable
@@ -511,7 +517,7 @@ def _episodes_part(parts: dict[str, np.ndarray]) -> EpisodeBatch:
     return EpisodeBatch(Ys=Ys, Us=Us, goals=list(goals))
 
 
-def _model_part(model_bytes: bytes) -> Any:
+def _model_part(model_bytes: bytes) -> ClothModel:
     from agents.model.cloth_model import ClothModel
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -520,7 +526,7 @@ def _model_part(model_bytes: bytes) -> Any:
         return ClothModel.load(model_path)
 
 
-def _check_consistent(config: Any, log: Any, data: EpisodeBatch, model: Any) -> None:
+def _check_consistent(config: Any, log: Any, data: EpisodeBatch, model: ClothModelLike) -> None:
     """The log's last row counts exactly the stored episodes and steps; the model fits their shapes."""
     if not isinstance(config, dict) or not isinstance(log, list) or not log:
         raise ValueError("the state must hold a config dict and a non-empty log list")

@@ -13,12 +13,14 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
+from agents.common.contracts import TaskLike
 from agents.common.seeding import SELECTION_SEED_OFFSET
 from agents.loop.evaluation import evaluate_on_true_sim
+from cloth_gym.tasks import DeadlineTransportTask
 from cloth_gym.utils import check_int
 
 
-def selection_margin(row: dict[str, Any], task: Any) -> float:
+def selection_margin(row: dict[str, Any], task: TaskLike) -> float:
     """Tie-break score of a candidate (lower is better): final distance / success threshold, plus final
     speed / speed threshold on deadline tasks (the terms of the training objective), means over episodes."""
     margin = float(row["final_distance_m"]) / float(task.success_threshold)
@@ -27,7 +29,7 @@ def selection_margin(row: dict[str, Any], task: Any) -> float:
     return margin
 
 
-def choose_on_true_episodes(candidates: Mapping[str, tuple[Any, Any]], task: Any, n_episodes: int = 10,
+def choose_on_true_episodes(candidates: Mapping[str, tuple[Any, Any]], task: DeadlineTransportTask, n_episodes: int = 10,
                             seed: int = 0, cloth: Any = None, progress: bool = False
                             ) -> tuple[str, list[dict[str, Any]]]:
     """The best of ``candidates`` on ``n_episodes`` true episodes.

@@ -128,7 +128,7 @@ def _mesh_from(obs: Any, info: dict[str, Any], D: int | None) -> np.ndarray:
 
 def _meters(env: Any, action: np.ndarray) -> np.ndarray:
     """The action in meters as the base env applies it (undoing a NormalizeAction wrapper)."""
-    scale = 1.0
+    scale: float | np.ndarray = 1.0  # NormalizeAction.scale: [E] m
     current = env
     while isinstance(current, gym.Wrapper):
         if isinstance(current, NormalizeAction):

@@ -68,7 +68,7 @@ def cloth_model(kind: str = "cgpdm", latent_dim: int = 3, seed: int = 0) -> Clot
 
 
 def fit_cloth_model(Ys: Sequence[np.ndarray], Us: Sequence[np.ndarray], kind: str = "cgpdm", latent_dim: int = 3,
-                    max_iter: int = 150, seed: int = 0) -> Any:
+                    max_iter: int = 150, seed: int = 0) -> ClothModel:
     """A :class:`agents.ClothModel` (held-edge frame) fitted on world-frame episodes ``Ys`` [T+1, D], ``Us`` [T, E]
     (:func:`cloth_model` fitted with :func:`fit_options`)."""
     return cloth_model(kind, latent_dim, seed).fit(Ys, Us, **fit_options(kind, max_iter))

@@ -17,6 +17,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+from matplotlib.artist import Artist
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
@@ -39,7 +40,7 @@ __all__ = [
 
 RANGES_DEG = (30.0, 60.0, 90.0, 120.0)
 # The paper's Table 1 (mean error, m, ± 95 % CI), typed from the paper for comparison; None = ND.
-_PAPER_ROWS = {
+_PAPER_ROWS: dict[str, list[tuple[float, float] | None]] = {
     "Sim [5]": [(0.15, 0.02), (0.33, 0.06), (0.17, 0.02), (0.27, 0.05), (0.21, 0.02), (0.29, 0.06), (0.24, 0.03), (0.41, 0.07)],
     "Sim [10]": [(0.06, 0.01), (0.13, 0.04), (0.09, 0.02), (0.13, 0.03), (0.11, 0.02), (0.14, 0.03), (0.16, 0.02), (0.32, 0.06)],
     "Sim [15]": [(0.05, 0.01), (0.07, 0.03), (0.06, 0.01), (0.10, 0.03), (0.10, 0.02), (0.15, 0.04), (0.18, 0.02), (0.25, 0.06)],
@@ -225,10 +226,11 @@ def plot_boxplots(grouped: dict[tuple[str, int, float, str], np.ndarray], experi
                 box["boxes"][0].set_alpha(0.6)
                 axes.plot([x], [errors.mean()], marker="^", color="red", markersize=5, zorder=5)
                 top = max(top, float(errors.max()))
-            pair = [grouped.get((experiment, size, r, m)) for m in ("advanced", "naive")]
-            if all(p is not None and p.size > 1 for p in pair) and {"advanced", "naive"} <= set(models):
-                stars = ttest(pair[0], pair[1]).stars
-                height = max(float(pair[0].max()), float(pair[1].max()))
+            first, second = (grouped.get((experiment, size, r, m)) for m in ("advanced", "naive"))
+            if first is not None and second is not None and first.size > 1 and second.size > 1 \
+                    and {"advanced", "naive"} <= set(models):
+                stars = ttest(first, second).stars
+                height = max(float(first.max()), float(second.max()))
                 axes.text(i, height * 1.04, stars, ha="center", va="bottom", fontsize=8)
         axes.set_xticks(range(len(sizes)), [str(s) for s in sizes])
         axes.set_xlim(-0.6, len(sizes) - 0.4)
@@ -310,7 +312,7 @@ def save_prediction_gif(Y_true: np.ndarray, Y_pred: np.ndarray, path: str | os.P
     panels = [figure.add_subplot(1, 2, k + 1, projection="3d") for k in range(2)]
     frames = list(range(0, len(true_nodes), every))
 
-    def draw(frame: int):
+    def draw(frame: int) -> list[Artist]:
         for axes, nodes, color, name in zip(panels, (true_nodes, pred_nodes), ("tab:blue", "tab:orange"),
                                             ("true", "predicted")):
             axes.cla()

@@ -50,7 +50,7 @@ from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from tqdm.auto import tqdm
@@ -152,13 +152,13 @@ def sim_split(n_trajectories: int, range_deg: float, seed: int = 0, n_test: int 
 def draw_training_set(pool: Sequence[int], size: int, draw: int, range_deg: float, seed: int = 0) -> tuple[int, ...]:
     """``size`` indices drawn without replacement from ``pool`` (sorted), seeded by
     ``SeedSequence(seed, spawn_key=(round(1000·R), size, draw))``."""
-    pool = np.asarray(pool, dtype=int)
+    pool_array = np.asarray(pool, dtype=int)
     size = _check_count("size", size, 1)
     draw = _check_count("draw", draw, 0)
-    if size > pool.size:
-        raise ValueError(f"size {size} exceeds the training pool of {pool.size} trajectories")
+    if size > pool_array.size:
+        raise ValueError(f"size {size} exceeds the training pool of {pool_array.size} trajectories")
     rng = seeding.training_draw_rng(seed, _range_key(range_deg), size, draw)
-    return tuple(sorted(map(int, rng.choice(pool, size=size, replace=False))))
+    return tuple(sorted(map(int, rng.choice(pool_array, size=size, replace=False))))
 
 
 def data_digest(Y: np.ndarray, U: np.ndarray) -> str:
@@ -326,6 +326,8 @@ def _inner(model: Any) -> Any:
 
 def _training_latents(model: Any, n_train: int, n_states: int) -> np.ndarray:
     latents = getattr(_inner(model), "latent_trajectories", None)
+    if latents is None:  # not available
+        return np.full((n_train, n_states, 3), np.nan)
     try:
         stacked = np.stack([np.asarray(x, dtype=np.float64) for x in latents])
     except (TypeError, ValueError):  # not available or unequal lengths
@@ -649,7 +651,8 @@ def run_fits(
                 if on_result is not None:
                     on_result(jobs[index].spec, result)
                 bar.update()
-    return SweepRun([job.spec for job in jobs], list(results), n_cached, len(todo),
+    # every job now has its result (cached, or fitted above)
+    return SweepRun([job.spec for job in jobs], cast(list[FitResult], list(results)), n_cached, len(todo),
                     time.perf_counter() - start, fit_seconds)
 
 
@@ -660,7 +663,8 @@ def cell_key(spec: FitSpec) -> tuple[str, int, float, str]:
 
 def _cached_cells(jobs: Sequence[FitJob], results: list[FitResult | None], n_missing: int, wall_s: float) -> SweepRun:
     incomplete = {cell_key(job.spec) for job, result in zip(jobs, results) if result is None}
-    kept = [(job.spec, result) for job, result in zip(jobs, results) if cell_key(job.spec) not in incomplete]
+    kept = [(job.spec, result) for job, result in zip(jobs, results)
+            if result is not None and cell_key(job.spec) not in incomplete]  # (a missing result's cell is incomplete)
     return SweepRun([spec for spec, _ in kept], [result for _, result in kept], len(kept), 0, wall_s, 0.0, n_missing)
 
 
