@@ -40,7 +40,7 @@ def atomic_open(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO]:
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
     try:
-        text_kwargs = {"encoding": "utf-8", "newline": "\n"} if mode == "w" else {}
+        text_kwargs: dict[str, Any] = {"encoding": "utf-8", "newline": "\n"} if mode == "w" else {}
         with os.fdopen(fd, mode, **text_kwargs) as handle:
             yield handle
             handle.flush()
@@ -124,9 +124,10 @@ def check_int(value: Any, name: str, minimum: int | None = None, expected: str |
     form = expected or _int_form(minimum, maximum)
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Integral, np.integer)):
         raise ValueError(f"{name} must be {form}, got {_shown(value)}")
-    if (minimum is not None and value < minimum) or (maximum is not None and value > maximum):
+    number = int(value)  # exact for every Integral, so the bounds compare as before
+    if (minimum is not None and number < minimum) or (maximum is not None and number > maximum):
         raise ValueError(f"{name} must be {form}, got {_shown(value)}")
-    return int(value)
+    return number
 
 
 def _int_form(minimum: int | None, maximum: int | None) -> str:
@@ -302,9 +303,9 @@ def _typed_like(default: Any, text: str) -> Any:
         raise ValueError(f"expected {forms.get(type(default), type(default).__name__)}, got {text!r}") from None
 
 
-def show_progress(progress: bool) -> bool:
-    """Whether to draw a progress bar: asked for AND stderr is a terminal (a log file gets no bar
-    updates, so logs stay readable)."""
+def show_progress(progress: bool | str) -> bool:
+    """Whether to draw a progress bar: asked for (True, or a non-empty bar label) AND stderr is a
+    terminal (a log file gets no bar updates, so logs stay readable)."""
     import sys
 
     stream = sys.stderr
