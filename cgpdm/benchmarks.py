@@ -25,7 +25,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from cgpdm.metrics import rmse
+from cgpdm.metrics import open_loop_error  # open_loop_error: re-exported, its home is metrics
 
 __all__ = ["SAMPLE_DT", "Pendulum", "SheetEmbedding", "SimulatedDataset", "TanhEmbedding", "benchmark_sequences",
            "lifted_cloth_sequences", "open_loop_error", "pendulum_sequences"]
@@ -202,11 +202,3 @@ def benchmark_sequences(
     return Ys, list(dataset.U), Ys
 
 
-def open_loop_error(
-    predict: Callable[[np.ndarray], np.ndarray],
-    Ys: Sequence[np.ndarray],
-    Us: Sequence[np.ndarray],
-    metric: Callable[[np.ndarray, np.ndarray], float] = rmse,
-) -> float:
-    """Mean over sequences of ``metric(Y, predict(U))`` with U trimmed to len(Y) − 1 steps."""
-    return float(np.mean([metric(Y, predict(U[: len(Y) - 1])) for Y, U in zip(Ys, Us)]))

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
+from typing import Any
+
 import numpy as np
 
-__all__ = ["mean_node_distance", "prediction_error", "rmse"]
+__all__ = ["mean_node_distance", "node_coverage", "open_loop_error", "prediction_error", "rmse"]
 
 
 def rmse(Y_true: np.ndarray, Y_pred: np.ndarray) -> float:
@@ -44,3 +47,52 @@ def _check_pair(Y_true: np.ndarray, Y_pred: np.ndarray) -> tuple[np.ndarray, np.
     if Y_true.shape != Y_pred.shape:
         raise ValueError(f"Y_true and Y_pred shapes differ: {Y_true.shape} vs {Y_pred.shape}")
     return Y_true, Y_pred
+
+
+def open_loop_error(
+    predict: Callable[..., np.ndarray],
+    Ys: Sequence[np.ndarray] | np.ndarray,
+    Us: Sequence[np.ndarray] | np.ndarray,
+    metric: Callable[[np.ndarray, np.ndarray], float] = rmse,
+    *,
+    with_start: bool = False,
+    batched: bool = False,
+) -> float:
+    """The open-loop error of a model: the mean over sequences of ``metric(Y, predict(U[:len(Y) − 1]))``.
+
+    The one open-loop error of the code base; callers choose how the model predicts (``predict``)
+    and how one prediction is scored (``metric``, default :func:`rmse`; the cloth's is
+    :func:`mean_node_distance`):
+
+    * ``with_start``: ``predict(U, Y[0])`` gets each sequence's first observation too (a model
+      started where the sequence starts, e.g. ``ClothModel.predict(U, ee0=held_edge_of(Y0))``);
+    * ``batched``: ``Ys`` [B, N, D] and ``Us`` [B, ≥ N − 1, E] are arrays of equal-length
+      sequences, predicted in one call on ``Us[:, :N − 1]`` (``Ys[:, 0]`` with ``with_start``) and
+      scored by one ``metric`` call over the whole batch (a vectorised rollout; equal to the
+      per-sequence mean only in exact arithmetic).
+
+    Checks nothing itself (``metric`` checks shapes); no sequences give NaN (``numpy``'s empty mean).
+    """
+    if batched:
+        Y, U = np.asarray(Ys), np.asarray(Us)
+        U = U[:, : Y.shape[1] - 1]
+        return float(metric(Y, predict(U, Y[:, 0]) if with_start else predict(U)))
+    errors: list[Any] = [metric(Y, predict(U[: len(Y) - 1], Y[0]) if with_start else predict(U[: len(Y) - 1]))
+                         for Y, U in zip(Ys, Us)]
+    return float(np.mean(errors))
+
+
+def node_coverage(Y_true: np.ndarray, mean: np.ndarray, var: np.ndarray, nodes: Sequence[int] | np.ndarray,
+                  k: float = 2.0) -> float:
+    """Calibration of a predictive variance: the fraction of the ``nodes``' true coordinates inside μ ± kσ.
+
+    ``Y_true``, ``mean`` and ``var`` are equally shaped [..., 3·n_nodes] node-major arrays (x, y, z per
+    node; ``var`` the predictive variance of each coordinate, negative entries read as 0); ``nodes``
+    indexes the nodes that count (e.g. the free ones: a held node is known exactly). Returns the
+    fraction in [0, 1] of coordinates with |y − μ| ≤ k·σ over every leading index and the selected
+    nodes; a calibrated Gaussian gives erf(k / √2) (0.954 for k = 2).
+    """
+    shape = (*np.shape(Y_true)[:-1], -1, 3)
+    err = np.abs(Y_true - mean).reshape(shape)[..., nodes, :]
+    sigma = np.sqrt(np.maximum(var, 0.0)).reshape(shape)[..., nodes, :]
+    return float((err <= k * sigma).mean())

@@ -92,7 +92,7 @@ def _model_kwargs(args: argparse.Namespace) -> dict:
 
 def case_fit(args: argparse.Namespace, P: int) -> dict:
     from cgpdm import CGPDM, mean_node_distance
-    from cgpdm.benchmarks import open_loop_error
+    from cgpdm.metrics import open_loop_error
 
     data = _load_data(args.workdir)
     Ys, Us = data["Y_train"][:P], data["U_train"][:P]

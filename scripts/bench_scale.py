@@ -72,7 +72,8 @@ def run_case(args: argparse.Namespace) -> dict[str, Any]:
     import torch
 
     from cgpdm import CGPDM, SparseCGPDM
-    from cgpdm.benchmarks import benchmark_sequences, open_loop_error
+    from cgpdm.benchmarks import benchmark_sequences
+    from cgpdm.metrics import open_loop_error
 
     torch.set_num_threads(args.threads)
     kind, P = args.case.split(":")

@@ -68,6 +68,7 @@ from agents.loop.rollouts import MAX_ACTION_NOISE, EpisodeBatch, OpenLoop, colle
 from agents.model.presets import KINDS as MODEL_KINDS
 from agents.model.presets import fit_cloth_model as fit_cloth_model  # re-exported: scripts import it from here
 from agents.model.presets import make_inner_model as make_inner_model
+from cgpdm.metrics import open_loop_error as cgpdm_open_loop_error
 from cloth_gym.envs import ClothDeadlineTransportEnv
 from cloth_gym.sim import ClothConfig
 from cloth_gym.tasks import DeadlineTransportTask, mean_node_distance
@@ -91,8 +92,9 @@ policies trained in d = 3 models fail the far goals on one side that the d = 4-6
 def open_loop_error(model: Any, batch: EpisodeBatch) -> float:
     """Mean node distance (m) between the episodes' meshes and the model's open-loop prediction from their controls.
 
-    The loop's "model error on the new episodes". One of three open-loop errors of the code base,
-    kept apart because their numbers differ (the published logs use this one):
+    The loop's "model error on the new episodes": :func:`cgpdm.metrics.open_loop_error` (the code
+    base's one open-loop error) with this loop's metric. Its three uses differ in the last bit, so each
+    keeps its own (the published logs use this one):
 
     * here: ``model.predict(U)`` from the model's own start (``ClothModel.ee0``, the training
       starts' mean), per episode the mean over steps of the per-step mean node distance
@@ -108,8 +110,8 @@ def open_loop_error(model: Any, batch: EpisodeBatch) -> float:
     """
     if not batch.Us:
         return float("nan")
-    errors = [float(np.mean(mean_node_distance(model.predict(U), Y))) for Y, U in zip(batch.Ys, batch.Us)]
-    return float(np.mean(errors))
+    return cgpdm_open_loop_error(model.predict, batch.Ys, batch.Us,
+                                 lambda Y, Y_hat: float(np.mean(mean_node_distance(Y_hat, Y))))
 
 
 def initial_episodes(env: Any, n: int, seed: int, action_noise: float = 0.02,

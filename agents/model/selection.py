@@ -28,7 +28,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from agents.model.cloth_model import FRAMES, HELD_NODES, ClothModel, check_sequences
-from cgpdm.metrics import mean_node_distance
+from cgpdm.metrics import mean_node_distance, open_loop_error
 from cloth_gym.utils import as_real_array, show_progress
 
 __all__ = ["Candidate", "SelectionResult", "SelectionRow", "select_model", "validation_error"]
@@ -108,20 +108,23 @@ def validation_error(model: ClothModel, Ys: Sequence[np.ndarray], Us: Sequence[n
     """Mean over sequences of the mean node distance (m) between ``Y`` [N_p, D] and the open-loop
     prediction from ``U[:N_p − 1]``, started at the sequence's own initial held edge.
 
-    Differs from :func:`agents.loop.mbrl.open_loop_error` (which predicts from the model's mean
-    start ``ee0``, averages per-step node means, returns NaN for no sequences and checks nothing)
-    and from :func:`agents.paper.experiments.trajectory_errors` (per-trajectory errors of given
-    predictions); see the former's docstring. Kept apart: their numbers are not bit-identical.
+    :func:`cgpdm.metrics.open_loop_error` with ``with_start`` (``ee0=held_edge_of(Y[0])``) and
+    :func:`cgpdm.metrics.mean_node_distance`, after checking the inputs. Differs from
+    :func:`agents.loop.mbrl.open_loop_error` (which predicts from the model's mean start ``ee0``,
+    averages per-step node means, returns NaN for no sequences and checks nothing) and from
+    :func:`agents.paper.experiments.trajectory_errors` (per-trajectory errors of given
+    predictions); see the former's docstring. Their numbers are not bit-identical.
     """
-    errors = []
+    checked_Ys, checked_Us = [], []
     for p, (Y, U) in enumerate(zip(Ys, Us)):
         Y = as_real_array(Y, f"Ys[{p}]", "a mesh array [N_p, D] in m", finite=False)
         U = as_real_array(U, f"Us[{p}]", "a control array [N_p - 1 or N_p, E] in m", finite=False)
         if U.shape[0] < Y.shape[0] - 1:
             raise ValueError(f"Us[{p}] has {U.shape[0]} rows; Ys[{p}] needs {Y.shape[0] - 1}")
-        Y_hat = model.predict(U[: Y.shape[0] - 1], ee0=model.held_edge_of(Y[0]))
-        errors.append(mean_node_distance(Y, Y_hat))
-    return float(np.mean(errors))
+        checked_Ys.append(Y)
+        checked_Us.append(U)
+    return open_loop_error(lambda U, Y0: model.predict(U, ee0=model.held_edge_of(Y0)), checked_Ys, checked_Us,
+                           mean_node_distance, with_start=True)
 
 
 def select_model(
