@@ -34,8 +34,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from agents.studies.balance import (LATENTS, STRUCTURES, BalanceConfig, check_floor_label, report_balance,
-                                    run_balance, write_balance)
+from agents.studies.balance import (
+    LATENTS,
+    STRUCTURES,
+    BalanceConfig,
+    check_floor_label,
+    report_balance,
+    run_balance,
+    write_balance,
+)
 from cloth_gym import cli
 
 MAX_COUNT = 10**9  # largest count a flag takes (cloth_gym.cli.integer)
