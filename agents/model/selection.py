@@ -28,10 +28,10 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from agents.model.cloth_model import FRAMES, HELD_NODES, ClothModel, check_sequences
-from cgpdm.metrics import mean_node_distance, open_loop_error
+from cgpdm.metrics import mean_node_distance, node_coverage, open_loop_error
 from cloth_gym.utils import as_real_array, show_progress
 
-__all__ = ["Candidate", "SelectionResult", "SelectionRow", "select_model", "validation_error"]
+__all__ = ["Candidate", "SelectionResult", "SelectionRow", "predictive_calibration", "select_model", "validation_error"]
 
 
 @dataclass(frozen=True)
@@ -125,6 +125,38 @@ def validation_error(model: ClothModel, Ys: Sequence[np.ndarray], Us: Sequence[n
         checked_Us.append(U)
     return open_loop_error(lambda U, Y0: model.predict(U, ee0=model.held_edge_of(Y0)), checked_Ys, checked_Us,
                            mean_node_distance, with_start=True)
+
+
+def predictive_calibration(model: ClothModel, Ys: Sequence[np.ndarray], Us: Sequence[np.ndarray],
+                           n_samples: int | None = None,
+                           seed: int = 0, k: float = 2.0) -> float:
+    """Calibration of a ClothModel's open-loop predictive variance: the fraction of the free nodes' true
+    coordinates inside μ ± kσ (:func:`cgpdm.metrics.node_coverage`; nominal 0.954 for k = 2).
+
+    Contract: ``Ys`` are meshes [N, D] of one length N, ``Us`` controls with ≥ N − 1 rows (the first
+    N − 1 are used); every sequence is predicted open loop from its own initial held edge
+    (``ee0=held_edge_of(Y[0])``), batched; the held nodes (``model.held_nodes``, known exactly) are
+    left out. ``n_samples=None``: μ is the mean rollout and σ² the decoder variance along the mean
+    latent path (``predict(..., return_var=True)``, per sequence); else μ and σ² come from
+    ``n_samples`` sampled latent trajectories (``rollout(..., n_samples, seed)``): μ their mean and
+    σ² the variance across them plus the mean decoder variance at the sampled latents. A value well
+    below nominal is an overconfident model, well above an underconfident one.
+    """
+    Y = np.stack(Ys)  # [B, N, D]
+    U = np.stack([u[: Y.shape[1] - 1] for u in Us])
+    ee0 = model.held_edge_of(Y[:, 0])
+    free = np.setdiff1d(np.arange(Y.shape[2] // 3), model.held_nodes)
+    if n_samples is None:
+        mean = model.rollout(U, ee0=ee0).Y
+        var = np.stack([model.predict(u, ee0=e, return_var=True)[1] for u, e in zip(U, ee0)])
+        return node_coverage(Y, mean, var, free, k)
+    import torch
+
+    sampled = model.rollout(U, ee0=ee0, n_samples=n_samples, seed=seed)  # Y [B, S, N, D]
+    B, S, N, _ = sampled.Y.shape
+    _, dec_var = model.decode(torch.as_tensor(sampled.X.reshape(B * S * N, -1)), sampled.ee.reshape(-1, 3))
+    total_var = sampled.Y.var(axis=1) + dec_var.numpy().reshape(B, S, N, -1).mean(axis=1)
+    return node_coverage(Y, sampled.Y.mean(axis=1), total_var, free, k)
 
 
 def select_model(
