@@ -28,12 +28,12 @@ import platform
 import resource
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
 from cloth_gym import cli
+from cloth_gym.utils import atomic_open
 
 REPO = Path(__file__).resolve().parents[1]
 TARGET_FIT_50_S = 120.0
@@ -155,18 +155,6 @@ def table(args: argparse.Namespace, results: list[tuple[dict[str, Any] | None, d
     return "\n".join(lines) + "\n"
 
 
-def write_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     if args.case:
@@ -182,7 +170,8 @@ def main(argv: list[str] | None = None) -> int:
     text = table(args, results)
     print(text, end="")
     if args.out is not None:
-        write_atomic(args.out, text)
+        with atomic_open(args.out, "w") as handle:
+            handle.write(text)
     return 0
 
 

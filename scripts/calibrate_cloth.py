@@ -98,7 +98,8 @@ def calibrate(config: ClothConfig, n_trajectories: int, seed: int, workers: int 
     return rows
 
 
-def markdown_table(rows: list[dict[str, float]]) -> str:
+def calibration_table(rows: list[dict[str, float]]) -> str:
+    """The calibration rows beside the authors' response (Markdown), with the worst deviation below."""
     lines = [
         "| R | held-edge travel Y (m) | travel Y ours / authors (ratio) | travel Z ours / authors (ratio) "
         "| max rise ours / authors (ratio) | max edge strain | 99th pct. strain | mean abs strain "
@@ -142,7 +143,7 @@ def main(argv: list[str] | None = None) -> None:
     rows = calibrate(config, args.trajectories, args.seed, args.workers)
     changed = {f.name: getattr(config, f.name) for f in dataclasses.fields(config)}
     text = (f"ClothConfig: {changed}\n\n{args.trajectories} trajectories per range, seed {args.seed}.\n\n"
-            f"{markdown_table(rows)}\n")
+            f"{calibration_table(rows)}\n")
     print(f"\n{text}", end="")
     if args.out is not None:
         with atomic_open(args.out, "w") as handle:

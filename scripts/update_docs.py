@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from cloth_gym import cli
+from cloth_gym.utils import atomic_open
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 START = re.compile(r"^<!-- generated: (?P<spec>.+?) -->$")
@@ -163,12 +164,6 @@ def block_commands(root: Path = REPO_ROOT) -> dict[str, list[str]]:
     return commands
 
 
-def write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    tmp.replace(path)
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--check", action="store_true", help="only list stale blocks; exit 1 if any")
@@ -185,7 +180,8 @@ def main(argv: list[str] | None = None) -> int:
         text, changed = updated_text(page, args.root)
         stale += changed
         if changed and not args.check:
-            write_atomic(page, text)
+            with atomic_open(page, "w") as handle:
+                handle.write(text)
     for block in stale:
         print(("stale: " if args.check else "updated: ") + block.label)
     if not stale:
