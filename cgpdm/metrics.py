@@ -71,7 +71,7 @@ def open_loop_error(
       scored by one ``metric`` call over the whole batch (a vectorised rollout; equal to the
       per-sequence mean only in exact arithmetic).
 
-    Checks nothing itself (``metric`` checks shapes); no sequences give NaN (``numpy``'s empty mean).
+    Checks nothing itself (``metric`` checks shapes); no sequences give NaN.
     """
     if batched:
         Y, U = np.asarray(Ys), np.asarray(Us)
@@ -79,7 +79,7 @@ def open_loop_error(
         return float(metric(Y, predict(U, Y[:, 0]) if with_start else predict(U)))
     errors: list[Any] = [metric(Y, predict(U[: len(Y) - 1], Y[0]) if with_start else predict(U[: len(Y) - 1]))
                          for Y, U in zip(Ys, Us)]
-    return float(np.mean(errors))
+    return float(np.mean(errors)) if errors else float("nan")
 
 
 def node_coverage(Y_true: np.ndarray, mean: np.ndarray, var: np.ndarray, nodes: Sequence[int] | np.ndarray,

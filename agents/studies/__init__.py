@@ -5,7 +5,11 @@ parse flags, build the config and call ``run``/``report``.
 
 - :mod:`agents.studies.cache`: the per-(stage, seed) JSON cache and the local executor every study shares;
 - :mod:`agents.studies.every_seed`: the checked recipe (:func:`agents.run_recipe`) on every training seed,
-  each seed's figure, verdict and real steps (``scripts/policy_study.py --checked``).
+  each seed's figure, verdict and real steps (``scripts/policy_study.py --checked``);
+- :mod:`agents.studies.models_benchmark`: the cloth's learned models per oscillation range (errors, horizons,
+  calibration, fit cost; ``scripts/bench_models.py``);
+- :mod:`agents.studies.balance`: the CGPDM fit defaults (balance λ, noise floor, latents, early stopping)
+  along the L-BFGS iterations (``scripts/study_balance.py``).
 
 Names are imported on first use (see :mod:`agents`).
 """
@@ -18,6 +22,14 @@ _EXPORTS = {
     "EverySeedConfig": "agents.studies.every_seed",
     "run_every_seed": "agents.studies.every_seed",
     "report_every_seed": "agents.studies.every_seed",
+    "ModelsBenchmarkConfig": "agents.studies.models_benchmark",
+    "run_models_benchmark": "agents.studies.models_benchmark",
+    "report_models_benchmark": "agents.studies.models_benchmark",
+    "run_fit_scaling": "agents.studies.models_benchmark",
+    "report_fit_scaling": "agents.studies.models_benchmark",
+    "BalanceConfig": "agents.studies.balance",
+    "run_balance": "agents.studies.balance",
+    "report_balance": "agents.studies.balance",
 }
 
 __all__ = sorted(_EXPORTS)
