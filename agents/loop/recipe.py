@@ -84,7 +84,7 @@ class RecipeConfig:
     episodes: int = 8
     latent_dims: tuple[int, ...] = (POLICY_LATENT_DIM, 4, 5)
     check_episodes: int = 10
-    refits: int = 3
+    refits: int = 2
     max_iter: int = 150
     policy: dict[str, Any] = field(default_factory=lambda: dict(RECIPE_POLICY))
     thresholds: CheckThresholds = field(default_factory=CheckThresholds)

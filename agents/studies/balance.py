@@ -206,7 +206,7 @@ def load_sequences(config: BalanceConfig) -> tuple[Triple, Triple]:
             pool, test = (tuple(list(npz[f"{part}_{key}"]) for key in ("Y", "U", "Y_clean"))
                           for part in ("pool", "test"))
             return pool, test  # type: ignore[return-value]
-    simulator = None
+    simulator: Any = None
     if config.cloth:
         from cloth_gym.data import collect_dataset
 
@@ -214,7 +214,7 @@ def load_sequences(config: BalanceConfig) -> tuple[Triple, Triple]:
     parts = (benchmark_sequences(config.pool, seed=1, simulator=simulator),
              benchmark_sequences(config.n_test, seed=2, simulator=simulator))
     if cache is not None:
-        arrays = {f"{part}_{key}": np.stack(seqs) for part, triple in zip(("pool", "test"), parts)
+        arrays: dict[str, Any] = {f"{part}_{key}": np.stack(seqs) for part, triple in zip(("pool", "test"), parts)
                   for key, seqs in zip(("Y", "U", "Y_clean"), triple)}
         with atomic_open(cache, "wb") as handle:
             np.savez(handle, meta=meta, **arrays)
@@ -277,7 +277,8 @@ def seed_runs(seed: int, context: _SeedContext) -> dict[str, Any]:
     config, test = context.config, context.test
     train, val = split(config, seed, context.pool)
     base = PCALinear(config.latent_dim).fit(*train)
-    baseline = open_loop_error(base.predict, list(test[1]), list(test[0]), mean_node_distance)
+    predict: Any = base.predict  # returns the mean alone unless asked for the variance
+    baseline = open_loop_error(predict, list(test[1]), list(test[0]), mean_node_distance)
     points = config.points()
     runs = [fit_point(point, seed, train, val, test, config)
             for point in tqdm(points, desc=f"balance study, seed {seed}", unit="fit",

@@ -261,7 +261,8 @@ def _select(train: Any, val: Any, config: ModelsBenchmarkConfig, grid_model: lis
             grid_fit: list[dict[str, Any]]) -> Any:
     """select_model over the (model options, fit options) pairs of SELECTION_GRID: one call per pair
     (the grid pairs options, select_model crosses its axes), merged into one table."""
-    results = [select_model(*train, *val, latent_dims=config.dims, structures=config.structures,
+    (Ys, Us), (val_Ys, val_Us) = train, val
+    results = [select_model(Ys, Us, val_Ys, val_Us, latent_dims=config.dims, structures=config.structures,
                             frames=config.select_frames, fit_options=[f], model_options=[m], seed=config.seed,
                             progress=config.progress, keep_models=True) for m, f in zip(grid_model, grid_fit)]
     best = min(results, key=lambda r: r.best_row.val_error)
