@@ -36,11 +36,11 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 _EXPORTS = {
-    "FRAMES": "agents.model.cloth_model",
-    "HELD_NODES": "agents.model.cloth_model",
+    "FRAMES": "agents.model.frames",
+    "HELD_NODES": "agents.model.frames",
     "ClothModel": "agents.model.cloth_model",
     "ClothRollout": "agents.model.cloth_model",
-    "register_inner_model": "agents.model.cloth_model",
+    "register_inner_model": "agents.model.model_file",
     "Candidate": "agents.model.selection",
     "SelectionResult": "agents.model.selection",
     "SelectionRow": "agents.model.selection",

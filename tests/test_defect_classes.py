@@ -296,9 +296,9 @@ def _edited(path, tmp_path, edit):
 
 
 def _redigest(body):
-    from agents.model.cloth_model import _digest
+    from agents.model.model_file import digest
 
-    body["config"]["digest"] = _digest(body["config"], body["tensors"])
+    body["config"]["digest"] = digest(body["config"], body["tensors"])
 
 
 @pytest.mark.parametrize("frame", ["held_edge", "world"])

@@ -18,17 +18,18 @@ latent dimensions then describe the swing, not where the hands are.
 In both frames the held nodes come out exactly on their known path, ``ee_t + offset_k``
 (for the two corners ``ee_t ∓ (side/2, 0, 0)``, ``side`` measured on the training meshes),
 with predictive variance 0.
+
+Rooms: the frame transforms as array functions in :mod:`agents.model.frames` (``FRAMES``,
+``HELD_NODES`` defined there), the file format of :meth:`ClothModel.save`/:meth:`ClothModel.load`
+(digests, the inner-class registry, :func:`register_inner_model`) in :mod:`agents.model.model_file`;
+this module re-exports those names.
 """
 
 from __future__ import annotations
 
 import copy
-import hashlib
-import inspect
-import json
 import math
 import os
-import tempfile
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
@@ -37,25 +38,29 @@ from typing import Any, Literal, NamedTuple, TypeVar, overload
 import numpy as np
 import torch
 
-from cgpdm.serialization import read_payload, write_payload
-from cgpdm.validation import check_device
-from cloth_gym.sim.mesh import held_nodes
-from cloth_gym.utils import as_real_array, check_int
+from agents.model.frames import (
+    FRAMES,
+    HELD_NODES,
+    ArrayLike,
+    check_held_nodes,
+    check_mesh_dim,
+    corner_offsets,
+    finite_array,
+    frame_meshes,
+    held_mean,
+    nodes,
+    pad_deltas,
+    place,
+    zero_held,
+)
+from agents.model.model_file import REQUIRED_METHODS, read_model_file, register_inner_model, write_model_file
+from cloth_gym.utils import check_int
 
 __all__ = ["FRAMES", "HELD_NODES", "ClothModel", "ClothRollout", "check_sequences", "register_inner_model"]
 
-FRAMES = ("held_edge", "world")
-HELD_NODES = held_nodes(8)  # the held corners of the 8×8 cloth (top row, first and last column)
 EE0_TOLERANCE_M = 1e-3  # starts farther than this from their mean: calls that default ee0 to the mean warn
 FRAME_TOLERANCE_M = 1e-6  # a loaded inner model's mean held edge must match the file's frame within this
-_FILE_KIND = "agents.ClothModel"
-_FILE_VERSION = 2  # 2: per-sequence starts, the mean held edge and a digest over every part
-_CONFIG_TYPES = {"kind": str, "kind_version": int, "frame": str, "held_nodes": list, "inner_class": str,
-                 "observation_dim": int, "control_dim": int, "side": float, "ee0_spread": float, "digest": str}
-_REQUIRED_METHODS = ("fit", "predict", "rollout", "decode", "encode", "dynamics", "save", "load")
-_INNER_REGISTRY: dict[str, type[Any]] = {}
 
-ArrayLike = np.ndarray | torch.Tensor | Sequence[float]
 _ArrayT = TypeVar("_ArrayT", np.ndarray, torch.Tensor)
 
 
@@ -67,35 +72,6 @@ class ClothRollout(NamedTuple):
     X: np.ndarray
     Y: np.ndarray
     ee: np.ndarray
-
-
-def register_inner_model(cls: type[Any], name: str | None = None) -> type[Any]:
-    """Make ``cls`` (a class with the CGPDM API and ``save``/classmethod ``load``) loadable as the
-    inner model of a saved :class:`ClothModel`, under ``name`` (default ``cls.__name__``).
-    Returns ``cls`` (usable as a decorator)."""
-    if not isinstance(cls, type):
-        raise TypeError(f"cls must be a class, got {type(cls).__name__}")
-    missing = [m for m in _REQUIRED_METHODS if not callable(getattr(cls, m, None))]
-    if missing:
-        raise TypeError(f"{cls.__name__} lacks the CGPDM API methods {missing}")
-    _INNER_REGISTRY[name or cls.__name__] = cls
-    return cls
-
-
-def _registry() -> dict[str, type[Any]]:
-    """Known inner classes: ``CGPDM``, ``PCALinear`` (when :mod:`cgpdm.baselines` provides it) and
-    any registered with :func:`register_inner_model`."""
-    from cgpdm import CGPDM
-
-    _INNER_REGISTRY.setdefault("CGPDM", CGPDM)
-    if "PCALinear" not in _INNER_REGISTRY:
-        try:
-            from cgpdm.baselines import PCALinear
-        except ImportError:
-            pass
-        else:
-            _INNER_REGISTRY["PCALinear"] = PCALinear
-    return _INNER_REGISTRY
 
 
 class ClothModel:
@@ -125,14 +101,14 @@ class ClothModel:
     """
 
     def __init__(self, model: Any, frame: str = "held_edge", held_nodes: Sequence[int] = HELD_NODES) -> None:
-        missing = [m for m in _REQUIRED_METHODS if not callable(getattr(model, m, None))]
+        missing = [m for m in REQUIRED_METHODS if not callable(getattr(model, m, None))]
         if missing:
             raise TypeError(f"model must have the CGPDM API; {type(model).__name__} lacks {missing}")
         if frame not in FRAMES:
             raise ValueError(f"frame must be one of {FRAMES}, got {frame!r}")
         self._model = model
         self._frame = frame
-        self._held = _check_held_nodes(held_nodes)
+        self._held = check_held_nodes(held_nodes)
         self._fitted = False
 
     # ------------------------------------------------------------------ properties
@@ -214,28 +190,28 @@ class ClothModel:
 
     def held_edge_of(self, Y: ArrayLike) -> np.ndarray:
         """Held-edge positions (mean of the held nodes) of meshes ``Y`` [..., D] -> [..., 3] (numpy)."""
-        Y = _finite_array(Y, "Y")
-        _check_mesh_dim(Y.shape[-1], self._held, "Y")
-        return _held_mean(Y, self._held)
+        Y = finite_array(Y, "Y")
+        check_mesh_dim(Y.shape[-1], self._held, "Y")
+        return held_mean(Y, self._held)
 
     def to_frame(self, Y: ArrayLike, ee: ArrayLike | None = None) -> np.ndarray:
         """World meshes ``Y`` [..., D] -> the inner model's frame [..., D] (numpy). ``ee`` [..., 3]
         defaults to the meshes' own held edge; ignored in the world frame."""
-        Y = _finite_array(Y, "Y")
-        _check_mesh_dim(Y.shape[-1], self._held, "Y")
+        Y = finite_array(Y, "Y")
+        check_mesh_dim(Y.shape[-1], self._held, "Y")
         if self._frame == "world":
             return Y.copy()
-        ee = _held_mean(Y, self._held) if ee is None else _finite_array(ee, "ee")
+        ee = held_mean(Y, self._held) if ee is None else finite_array(ee, "ee")
         if ee.shape != Y.shape[:-1] + (3,):
             raise ValueError(f"ee must have shape {Y.shape[:-1] + (3,)} for Y of shape {Y.shape}, got {ee.shape}")
-        return (_nodes(Y) - ee[..., None, :]).reshape(Y.shape)
+        return frame_meshes(Y, ee, self._frame)
 
     def to_world(self, Y_frame: ArrayLike, ee: ArrayLike) -> np.ndarray:
         """Inner-frame meshes [..., D] and held-edge positions ``ee`` [..., 3] -> world meshes
         [..., D] (numpy), the held nodes placed exactly at ``ee + held_offsets``."""
         self._require_fitted()
-        Y_frame = _finite_array(Y_frame, "Y_frame")
-        ee = _finite_array(ee, "ee")
+        Y_frame = finite_array(Y_frame, "Y_frame")
+        ee = finite_array(ee, "ee")
         if Y_frame.shape[-1] != self._D or ee.shape != Y_frame.shape[:-1] + (3,):
             raise ValueError(f"Y_frame [..., {self._D}] and ee [..., 3] must share leading dimensions, "
                              f"got {Y_frame.shape} and {ee.shape}")
@@ -249,7 +225,7 @@ class ClothModel:
         """
         U = self._check_controls(U, "U", min_ndim=2)
         ee0 = self._initial_edge(ee0, U.shape[:-2])
-        deltas = _pad_deltas(U)
+        deltas = pad_deltas(U)
         steps = np.concatenate([np.zeros(U.shape[:-2] + (1, 3)), np.cumsum(deltas, axis=-2)], axis=-2)
         return ee0[..., None, :] + steps
 
@@ -271,7 +247,7 @@ class ClothModel:
             ``self``.
         """
         Y_list, U_list = check_sequences(Ys, Us, "Ys", "Us", self._held)
-        ee_list = [_held_mean(Y, self._held) for Y in Y_list]
+        ee_list = [held_mean(Y, self._held) for Y in Y_list]
         D, E = Y_list[0].shape[1], U_list[0].shape[1]
         geometry = self._geometry(Y_list, ee_list)
         inner_Ys = [self._frame_meshes(Y, ee) for Y, ee in zip(Y_list, ee_list)]
@@ -280,7 +256,7 @@ class ClothModel:
                 raise ValueError("validation must be a pair (Ys_val, Us_val)")
             val_Y, val_U = check_sequences(validation[0], validation[1], "validation Ys", "validation Us",
                                            self._held, expect=(D, E))
-            fit_kwargs["validation"] = ([self._frame_meshes(Y, _held_mean(Y, self._held)) for Y in val_Y], val_U)
+            fit_kwargs["validation"] = ([self._frame_meshes(Y, held_mean(Y, self._held)) for Y in val_Y], val_U)
         self._fit_inner(inner_Ys, U_list, D, fit_kwargs)
         self._D, self._E = D, E
         self._ee0, self._ee0_spread, self._offsets, self._side, self._starts, self._edge_mean = geometry
@@ -314,7 +290,7 @@ class ClothModel:
         offsets = (held - ee[:, None]).mean(0)
         side = float(np.linalg.norm(held[:, -1] - held[:, 0], axis=1).mean()) if len(self._held) > 1 else 0.0
         if len(self._held) == 2:
-            offsets = _corner_offsets(offsets, side)
+            offsets = corner_offsets(offsets, side)
         return ee0, spread, offsets, side, starts, ee.mean(0)
 
     # ------------------------------------------------------------------ prediction
@@ -389,7 +365,7 @@ class ClothModel:
                        seed: int | None) -> ClothRollout:
         """The B = 0 rollout (empty arrays of the documented shapes), after checking the other arguments."""
         d, T = self.latent_dim, U.shape[1]
-        if x0 is not None and _finite_array(x0, "x0").shape not in ((d,), (0, d)):
+        if x0 is not None and finite_array(x0, "x0").shape not in ((d,), (0, d)):
             raise ValueError(f"x0 must have shape [{d}] or [B=0, {d}], got {np.shape(x0)}")
         lead = (0,) if n_samples is None else (0, check_int(n_samples, "n_samples", minimum=1))
         if seed is not None:
@@ -405,14 +381,14 @@ class ClothModel:
         frame's meshes). ``ee`` [B, 3]: the held edge (default the mean of the held nodes of ``Y``;
         unused in the world frame). Other arguments go to the inner ``encode``."""
         self._require_fitted()
-        Y = _finite_array(Y, "Y")
+        Y = finite_array(Y, "Y")
         if Y.ndim != 2 or Y.shape[1] != self._D:
             raise ValueError(f"Y must have shape [B, {self._D}], got {Y.shape}")
         if ee is not None:
-            ee = _finite_array(ee, "ee")
+            ee = finite_array(ee, "ee")
             if ee.shape != (Y.shape[0], 3):
                 raise ValueError(f"ee must have shape [B={Y.shape[0]}, 3], got {ee.shape}")
-        inner_Y = self._frame_meshes(Y, _held_mean(Y, self._held) if ee is None else ee)
+        inner_Y = self._frame_meshes(Y, held_mean(Y, self._held) if ee is None else ee)
         if Y.shape[0] == 0:  # an empty batch: empty latents (the inner encode is not asked about B = 0)
             return torch.zeros((0, self.latent_dim), dtype=getattr(self._model, "dtype", torch.float64))
         return self._model.encode(inner_Y, x_prior=x_prior, prior_var=prior_var, **kwargs)
@@ -422,7 +398,7 @@ class ClothModel:
         ``(mean [B, D], var [B, D])`` torch tensors; held nodes exactly at ``ee + held_offsets``, var 0."""
         self._require_fitted()
         mean, var = self._model.decode(X)
-        ee_t = torch.as_tensor(_finite_array(ee, "ee"), dtype=mean.dtype, device=mean.device)
+        ee_t = torch.as_tensor(finite_array(ee, "ee"), dtype=mean.dtype, device=mean.device)
         if ee_t.shape != (mean.shape[0], 3):
             raise ValueError(f"ee must have shape [B={mean.shape[0]}, 3], got {tuple(ee_t.shape)}")
         return self._place(mean, ee_t), self._zero_held(var)
@@ -437,28 +413,13 @@ class ClothModel:
     def save(self, path: str | os.PathLike) -> Path:
         """Write frame, held nodes, ``ee0``, the training starts, geometry and the inner model (its own
         file's bytes, with its class name) to one file, atomically, with a SHA-256 digest over every
-        part (:meth:`load` refuses a file whose parts were changed apart). Returns the path."""
+        part (:meth:`load` refuses a file whose parts were changed apart). Returns the path.
+        The format: :mod:`agents.model.model_file`."""
         self._require_fitted()
-        name = next((n for n, cls in _registry().items() if type(self._model) is cls), None)
-        if name is None:
-            raise ValueError(f"the inner model class {type(self._model).__name__} is not registered; "
-                             "call agents.model.cloth_model.register_inner_model(cls) first")
-        with tempfile.TemporaryDirectory() as tmp:
-            inner_path = Path(tmp) / "inner.pt"
-            self._model.save(inner_path)
-            inner_bytes = inner_path.read_bytes()
-        from cgpdm import __version__
-
-        config = {"kind": _FILE_KIND, "kind_version": _FILE_VERSION, "frame": self._frame,
-                  "held_nodes": list(self._held), "inner_class": name, "observation_dim": self._D,
-                  "control_dim": self._E, "side": self._side, "ee0_spread": self._ee0_spread}
-        tensors = {"ee0": torch.from_numpy(self._ee0.copy()), "held_offsets": torch.from_numpy(self._offsets.copy()),
-                   "train_starts": torch.from_numpy(self._starts.copy()),
-                   "edge_mean": torch.from_numpy(self._edge_mean.copy()),
-                   "inner_file": torch.frombuffer(bytearray(inner_bytes), dtype=torch.uint8)}
-        config["digest"] = _digest(config, tensors)
-        return write_payload(path, {"library_version": __version__, "config": config, "tensors": tensors,
-                                    "history": {}})
+        return write_model_file(path, self._model, frame=self._frame, held_nodes=self._held,
+                                observation_dim=self._D, control_dim=self._E, side=self._side,
+                                ee0_spread=self._ee0_spread, ee0=self._ee0, held_offsets=self._offsets,
+                                train_starts=self._starts, edge_mean=self._edge_mean)
 
     @classmethod
     def load(cls, path: str | os.PathLike, device: str | torch.device = "cpu") -> ClothModel:
@@ -467,7 +428,7 @@ class ClothModel:
         Every config field and tensor is checked (type, dtype, shape, range), the parts against
         their digest, and the inner model against the file (its D, E and latent size; its mean
         held edge against the frame: ~0 in the held-edge frame, the training meshes' mean held
-        edge in the world frame).
+        edge in the world frame). The format: :mod:`agents.model.model_file`.
 
         Raises:
             FileNotFoundError: no file at ``path``.
@@ -475,35 +436,18 @@ class ClothModel:
             ValueError: corrupt, foreign (e.g. a bare CGPDM file) or inconsistent file, or an
                 unknown inner class (each message names the file).
         """
-        device = check_device(device)
-        body = read_payload(path)
-        config, tensors = body["config"], body["tensors"]
-        where = f"{str(path)!r}"
-        if not isinstance(config, dict) or config.get("kind") != _FILE_KIND:
-            raise ValueError(f"{where} is not a ClothModel file (a bare inner-model file? load it with its class)")
-        if config.get("kind_version") != _FILE_VERSION:
-            raise ValueError(f"{where} has ClothModel file version {config.get('kind_version')!r}; "
-                             f"this library reads {_FILE_VERSION} (save the model again)")
-        try:
-            _check_file_parts(config, tensors)
-            inner_cls = _registry().get(config["inner_class"])
-            if inner_cls is None:
-                raise ValueError(f"unknown inner model class {config['inner_class']!r}; known: {sorted(_registry())}")
-            with tempfile.TemporaryDirectory() as tmp:
-                inner_path = Path(tmp) / "inner.pt"
-                inner_path.write_bytes(tensors["inner_file"].numpy().tobytes())
-                accepts_device = "device" in inspect.signature(inner_cls.load).parameters
-                inner = inner_cls.load(inner_path, device=device) if accepts_device else inner_cls.load(inner_path)
+
+        def restore(inner: Any, config: dict[str, Any], tensors: dict[str, torch.Tensor]) -> ClothModel:
             model = cls(inner, frame=config["frame"], held_nodes=config["held_nodes"])
             model._restore(config, tensors)
-        except (KeyError, TypeError, ValueError, OSError) as exc:
-            raise ValueError(f"{where} is an inconsistent ClothModel file: {type(exc).__name__}: {exc}") from exc
-        return model
+            return model
+
+        return read_model_file(path, device, restore)
 
     def _restore(self, config: dict[str, Any], tensors: dict[str, torch.Tensor]) -> None:
         """Take the (already type-checked) file parts after checking them against the inner model."""
         D, E = config["observation_dim"], config["control_dim"]
-        _check_mesh_dim(D, self._held, "observation_dim")
+        check_mesh_dim(D, self._held, "observation_dim")
         if E not in (2, 3):
             raise ValueError(f"control_dim must be 2 or 3, got {E}")
         ee0, offsets = tensors["ee0"].numpy().copy(), tensors["held_offsets"].numpy().copy()
@@ -516,7 +460,7 @@ class ClothModel:
         if not np.array_equal(ee0, starts.mean(0)) or \
                 spread != float(np.linalg.norm(starts - ee0, axis=1).max()):
             raise ValueError("ee0 / ee0_spread do not match train_starts")
-        if len(self._held) == 2 and not np.array_equal(offsets, _corner_offsets(offsets, side)):
+        if len(self._held) == 2 and not np.array_equal(offsets, corner_offsets(offsets, side)):
             raise ValueError(f"held_offsets {offsets.tolist()} are not ∓(side/2, 0, 0) with side = {side}")
         for attr, expected in (("observation_dim", D), ("control_dim", E)):
             value = getattr(self._model, attr, expected)
@@ -537,12 +481,12 @@ class ClothModel:
         if Y_mean.shape != (D,):
             raise ValueError(f"the inner model's Y_mean has shape {Y_mean.shape}, expected ({D},)")
         expected = np.zeros(3) if self._frame == "held_edge" else edge_mean
-        found = _held_mean(Y_mean, self._held)
+        found = held_mean(Y_mean, self._held)
         if not np.all(np.abs(found - expected) <= FRAME_TOLERANCE_M):
             raise ValueError(f"the inner model's mean held edge {found.round(4).tolist()} m does not belong to the "
                              f"{self._frame!r} frame of held_nodes {list(self._held)} (expected "
                              f"{expected.round(4).tolist()} m): frame, held_nodes or inner model changed")
-        corners = _nodes(Y_mean)[list(self._held), 0]
+        corners = nodes(Y_mean)[list(self._held), 0]
         if len(self._held) == 2 and np.sign(corners[1] - corners[0]) != np.sign(offsets[1, 0] - offsets[0, 0]):
             raise ValueError(f"held_nodes {list(self._held)} are ordered against the inner model's corners "
                              "(held_nodes reordered, or held_offsets flipped)")
@@ -558,28 +502,15 @@ class ClothModel:
 
     def _frame_meshes(self, Y: np.ndarray, ee: np.ndarray) -> np.ndarray:
         """World meshes [..., D] minus their held edge [..., 3] (held_edge frame), or a copy (world)."""
-        if self._frame == "world":
-            return Y.copy()
-        return (_nodes(Y) - ee[..., None, :]).reshape(Y.shape)
+        return frame_meshes(Y, ee, self._frame)
 
     def _place(self, Y_inner: _ArrayT, ee: _ArrayT) -> _ArrayT:
         """Inner-frame meshes [..., D] + held edge [..., 3] -> world meshes, held nodes on ``ee + offsets``
         (numpy or torch, both the same kind)."""
-        nodes = _nodes(Y_inner)
-        if isinstance(nodes, torch.Tensor):
-            offsets = torch.as_tensor(self._offsets, dtype=nodes.dtype, device=nodes.device)
-            nodes = nodes + ee[..., None, :] if self._frame == "held_edge" else nodes.clone()
-        else:
-            offsets = self._offsets
-            nodes = nodes + ee[..., None, :] if self._frame == "held_edge" else nodes.copy()
-        nodes[..., list(self._held), :] = ee[..., None, :] + offsets
-        return nodes.reshape(Y_inner.shape)
+        return place(Y_inner, ee, self._offsets, self._held, self._frame)
 
     def _zero_held(self, var: _ArrayT) -> _ArrayT:
-        nodes = _nodes(var)
-        nodes = nodes.clone() if isinstance(nodes, torch.Tensor) else nodes.copy()
-        nodes[..., list(self._held), :] = 0.0
-        return nodes.reshape(var.shape)
+        return zero_held(var, self._held)
 
     def _initial_edge(self, ee0: ArrayLike | None, lead: tuple[int, ...]) -> np.ndarray:
         """``ee0`` as [*lead, 3] (default :attr:`ee0`); shape [3] broadcasts."""
@@ -591,7 +522,7 @@ class ClothModel:
                               "from their mean; pass each sequence's own start (e.g. held_edge_of(Y[0]))",
                               stacklevel=4)
             return np.broadcast_to(self._ee0, lead + (3,)).copy()
-        ee0 = _finite_array(ee0, "ee0")
+        ee0 = finite_array(ee0, "ee0")
         if ee0.shape == (3,):
             return np.broadcast_to(ee0, lead + (3,)).copy()
         if ee0.shape != lead + (3,):
@@ -600,7 +531,7 @@ class ClothModel:
 
     def _check_controls(self, U: ArrayLike, name: str, exact_ndim: int | None = None,
                         min_ndim: int = 2) -> np.ndarray:
-        U = _finite_array(U, name)
+        U = finite_array(U, name)
         if (exact_ndim is not None and U.ndim != exact_ndim) or U.ndim < min_ndim:
             shape = "[T, E]" if exact_ndim == 2 else "[B, T, E]" if exact_ndim == 3 else "[..., T, E]"
             raise ValueError(f"{name} must have shape {shape}, got {U.shape}")
@@ -616,7 +547,7 @@ def check_sequences(Ys: Sequence[ArrayLike], Us: Sequence[ArrayLike], y_name: st
                     expect: tuple[int, int] | None = None) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Validate P meshes [N_p, D] and controls [N_p − 1 or N_p, E] (E in {2, 3}, D = 3·n_nodes with
     ``held_nodes`` in range; ``expect``: required (D, E)) -> float64 lists; ValueError names the array."""
-    held = _check_held_nodes(held_nodes)
+    held = check_held_nodes(held_nodes)
     if isinstance(Ys, (np.ndarray, torch.Tensor)) and np.ndim(Ys) == 2:
         raise ValueError(f"{y_name} must be a list of [N_p, D] arrays; got one 2-D array (wrap it in a list)")
     if isinstance(Ys, str) or not hasattr(Ys, "__len__") or len(Ys) == 0:
@@ -626,10 +557,10 @@ def check_sequences(Ys: Sequence[ArrayLike], Us: Sequence[ArrayLike], y_name: st
     D, E = expect if expect is not None else (None, None)
     Y_list, U_list = [], []
     for p, (Y, U) in enumerate(zip(Ys, Us)):
-        Y, U = _finite_array(Y, f"{y_name}[{p}]"), _finite_array(U, f"{u_name}[{p}]")
+        Y, U = finite_array(Y, f"{y_name}[{p}]"), finite_array(U, f"{u_name}[{p}]")
         if Y.ndim != 2 or Y.shape[0] < 2:
             raise ValueError(f"{y_name}[{p}] must be [N_p ≥ 2, D], got shape {Y.shape}")
-        _check_mesh_dim(Y.shape[1], held, f"{y_name}[{p}]")
+        check_mesh_dim(Y.shape[1], held, f"{y_name}[{p}]")
         D = Y.shape[1] if D is None else D
         if Y.shape[1] != D:
             raise ValueError(f"{y_name}[{p}] has D = {Y.shape[1]} columns, expected {D}")
@@ -643,102 +574,3 @@ def check_sequences(Ys: Sequence[ArrayLike], Us: Sequence[ArrayLike], y_name: st
         Y_list.append(Y)
         U_list.append(U)
     return Y_list, U_list
-
-
-def _check_held_nodes(held_nodes: Sequence[int]) -> tuple[int, ...]:
-    if isinstance(held_nodes, (str, bytes)) or not isinstance(held_nodes, Sequence) or not held_nodes or \
-            any(isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 0 for k in held_nodes) or \
-            len(set(held_nodes)) != len(held_nodes):
-        raise ValueError(f"held_nodes must be a non-empty sequence of distinct non-negative int node indices, "
-                         f"got {held_nodes!r}")
-    return tuple(int(k) for k in held_nodes)
-
-
-def _check_mesh_dim(D: int, held: tuple[int, ...], name: str) -> None:
-    if D % 3 != 0 or D == 0:
-        raise ValueError(f"{name} has D = {D} columns; a mesh needs D = 3 × n_nodes (192 for the 8×8 cloth)")
-    if max(held) >= D // 3:
-        raise ValueError(f"{name} has {D // 3} nodes (D = {D}); held_nodes {list(held)} are out of range "
-                         "(the 8×8 cloth has D = 192)")
-
-
-def _digest(config: dict[str, Any], tensors: dict[str, torch.Tensor]) -> str:
-    """SHA-256 over the config (without ``digest``, canonical JSON) and every tensor's name, dtype, shape and bytes."""
-    h = hashlib.sha256(json.dumps({k: v for k, v in config.items() if k != "digest"}, sort_keys=True).encode())
-    for name in sorted(tensors):
-        t = tensors[name].detach().cpu().contiguous()
-        h.update(f"{name}|{t.dtype}|{tuple(t.shape)}|".encode())
-        h.update(t.numpy().tobytes())
-    return h.hexdigest()
-
-
-_TENSOR_DTYPES = {"ee0": torch.float64, "held_offsets": torch.float64, "train_starts": torch.float64,
-                  "edge_mean": torch.float64, "inner_file": torch.uint8}
-
-
-def _check_file_parts(config: dict[str, Any], tensors: Any) -> None:
-    """Every config field and tensor of a ClothModel file has its type, dtype, shape and range, and
-    the digest matches (ValueError naming the field otherwise)."""
-    if set(config) != set(_CONFIG_TYPES):
-        raise ValueError(f"config fields {sorted(config)} differ from {sorted(_CONFIG_TYPES)}")
-    for key, kind in _CONFIG_TYPES.items():
-        if type(config[key]) is not kind:
-            raise ValueError(f"config {key} must be a {kind.__name__}, got {config[key]!r}")
-    if config["frame"] not in FRAMES:
-        raise ValueError(f"config frame must be one of {FRAMES}, got {config['frame']!r}")
-    _check_held_nodes(config["held_nodes"])
-    if not isinstance(tensors, dict) or set(tensors) != set(_TENSOR_DTYPES):
-        raise ValueError(f"tensors must be {sorted(_TENSOR_DTYPES)}")
-    for key, dtype in _TENSOR_DTYPES.items():
-        t = tensors[key]
-        if not isinstance(t, torch.Tensor) or t.dtype != dtype:
-            raise ValueError(f"tensor {key} must be {dtype}")
-        if dtype == torch.float64 and not torch.isfinite(t).all():
-            raise ValueError(f"tensor {key} is not finite")
-    shapes = {"ee0": (3,), "edge_mean": (3,)}
-    for key, shape in shapes.items():
-        if tuple(tensors[key].shape) != shape:
-            raise ValueError(f"tensor {key} has shape {tuple(tensors[key].shape)}, expected {shape}")
-    if tensors["train_starts"].ndim != 2 or tensors["train_starts"].shape[0] < 1 or tensors["train_starts"].shape[1] != 3:
-        raise ValueError(f"tensor train_starts has shape {tuple(tensors['train_starts'].shape)}, expected [P >= 1, 3]")
-    if tensors["inner_file"].ndim != 1:
-        raise ValueError("tensor inner_file must be 1-D bytes")
-    if config["digest"] != _digest(config, tensors):
-        raise ValueError("its parts do not match their digest (a field, tensor or the inner model was changed)")
-
-
-def _finite_array(value: ArrayLike, name: str) -> np.ndarray:
-    """``value`` as a finite float64 array through the shared check (:func:`cloth_gym.utils.as_real_array`:
-    complex, str, bool, None and ragged inputs refused, naming ``name``); NaN/inf: ValueError naming ``name``."""
-    if isinstance(value, torch.Tensor):
-        value = value.detach().cpu()
-    array = as_real_array(value, name, "a real numeric array", finite=False)
-    if not np.isfinite(array).all():
-        raise ValueError(f"{name} contains NaN or inf")
-    return array
-
-
-def _held_mean(Y: np.ndarray, held: tuple[int, ...]) -> np.ndarray:
-    """[..., D] -> mean of the held nodes [..., 3]."""
-    return _nodes(Y)[..., list(held), :].mean(-2)
-
-
-def _nodes(Y: _ArrayT) -> _ArrayT:
-    """[..., D] -> [..., D/3, 3] (a view; explicit node count, so empty batches reshape too)."""
-    return Y.reshape(*Y.shape[:-1], Y.shape[-1] // 3, 3)
-
-
-def _corner_offsets(offsets: np.ndarray, side: float) -> np.ndarray:
-    """Two held corners' offsets from the held edge: ``∓(side/2, 0, 0)``, ordered as the measured ``offsets`` [2, 3]."""
-    sign = np.where(offsets[:, 0] >= offsets[::-1, 0], 1.0, -1.0)
-    sign = np.array([-1.0, 1.0]) if sign[0] == sign[1] else sign
-    corners = np.zeros((2, 3))
-    corners[:, 0] = sign * side / 2
-    return corners
-
-
-def _pad_deltas(U: np.ndarray) -> np.ndarray:
-    """[..., E] -> [..., 3]: E = 2 is (ΔY, ΔZ) with ΔX = 0."""
-    if U.shape[-1] == 3:
-        return U
-    return np.concatenate([np.zeros(U.shape[:-1] + (1,)), U], axis=-1)
