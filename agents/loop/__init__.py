@@ -1,6 +1,7 @@
 """Episodes on an env (:func:`run_episodes`), evaluation on the true simulator
 (:func:`evaluate_on_true_sim`, mean ± CI: :func:`mean_ci`) and the model-based RL loop
-(:func:`run_mbrl` / :class:`MBRLConfig`: collect, fit a :class:`~agents.model.ClothModel`, act) and the
+(:func:`run_mbrl` / :class:`MBRLConfig`: collect, fit a :class:`~agents.model.ClothModel`, act; its
+checkpoint format in :mod:`agents.loop.checkpoint`) and the
 checked recipe (:func:`run_recipe`: self-checks of model and policy, :mod:`agents.loop.checks`, and repair).
 
 May import :mod:`agents.control` and :mod:`agents.model`. Names are imported on first use (see :mod:`agents`).
