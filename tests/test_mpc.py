@@ -262,3 +262,40 @@ def test_linear_rollout_plans_within_bounds_and_refuses_the_variance_penalty(mod
         CEMPlanner(model, TASK, rollout="linear", variance_penalty=1.0)
     with pytest.raises(ValueError, match="rollout"):
         CEMPlanner(model, TASK, rollout="sampled")
+
+
+def test_the_cem_optimizer_minimises_a_cost_callable_and_is_seeded():
+    from agents.control.cem import CEMOptimizer, MPPIOptimizer
+
+    target = torch.tensor([[0.3, -0.2], [0.1, 0.4], [-0.5, 0.0]], dtype=torch.float64)
+
+    def cost(U):
+        return ((U - target) ** 2).sum(dim=(1, 2))
+
+    start = torch.zeros(3, 2, dtype=torch.float64)
+    runs = [CEMOptimizer(n_samples=64, n_iters=20, init_std=0.3, momentum=0.1, bounds=(-0.45, 0.45), seed=3)
+            .optimize(cost, start) for _ in range(2)]
+    assert torch.equal(runs[0], runs[1]) and torch.equal(start, torch.zeros(3, 2, dtype=torch.float64))
+    assert float(cost(runs[0][None])[0]) < 0.01 + 0.05 ** 2  # the bound clips target[2, 0] = -0.5 to -0.45
+    assert float(runs[0].abs().max()) <= 0.45
+    mppi = MPPIOptimizer(temperature=0.01, n_samples=64, n_iters=20, init_std=0.1, seed=3).optimize(cost, start)
+    assert float(cost(mppi[None])[0]) < float(cost(start[None])[0])
+    with pytest.raises(ValueError, match="n_elites"):
+        CEMOptimizer(n_samples=4, n_elites=5)
+    with pytest.raises(ValueError, match="bounds"):
+        CEMOptimizer(n_samples=4, bounds=(1.0, -1.0))
+
+
+def test_the_planner_is_its_optimizer_with_the_task_cost(model):
+    """CEMPlanner.plan == CEMOptimizer.optimize of −score on the same seed, bit for bit."""
+    from agents.control.cem import CEMOptimizer
+
+    planner = _planner(model, n_samples=16, n_iters=2, seed=11)
+    plan = planner.plan(model.x0, model.ee0, [0.2, 0.1], steps_left=5)
+    x0, ee0 = torch.as_tensor(model.x0), torch.as_tensor(model.ee0)
+    goal = TASK.goal_mesh(planner.rest_mesh, torch.tensor([0.2, 0.1], dtype=torch.float64))
+    optimizer = CEMOptimizer(n_samples=16, n_iters=2, init_std=0.01, momentum=0.1, knot_steps=3,
+                             bounds=(-planner.max_delta, planner.max_delta), seed=11)
+    with torch.inference_mode():
+        best = optimizer.optimize(lambda U: -planner.score(x0, ee0, goal, U, True), torch.zeros(5, 2, dtype=torch.float64))
+    assert np.array_equal(plan, best.numpy())

@@ -6,7 +6,8 @@ action wrappers, the reference controllers, MPC, the Stable-Baselines3 glue and 
   (:class:`VecCGPDMSurrogate`), :mod:`~agents.control.wrappers` (:class:`LatentObservationWrapper`,
   :class:`NormalizeAction`);
 - :mod:`~agents.control.baselines` (:class:`MinJerkController`, :class:`RandomPolicy`),
-  :mod:`~agents.control.mpc` (:class:`CEMPlanner`, :class:`MPCPolicy`);
+  :mod:`~agents.control.mpc` (:class:`CEMPlanner`, :class:`MPCPolicy`; the task's cost and rollouts) over
+  the generic optimisers of :mod:`~agents.control.cem` (``CEMOptimizer``, ``MPPIOptimizer``: a cost callable);
 - :mod:`~agents.control.sb3` (:func:`train_in_surrogate`, :func:`train_on_true_sim`,
   :class:`SB3Policy`), :mod:`~agents.control.policy_io` (policy files without pickle);
 - :mod:`~agents.control.latent_policy` (:class:`LatentPolicy`, :func:`train_latent_policy`), trained

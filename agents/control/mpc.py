@@ -29,6 +29,11 @@ samples are scored in float32, the mean's score to float32 rounding).
 :class:`MPPIPlanner` replaces the elite refit by the MPPI update: the new mean is the
 ``softmax(score / temperature)``-weighted mean of the samples (:func:`mppi_weights`).
 
+The search itself (sampling, elites, momentum, bounds, the seeded generator) is a generic optimiser
+of :mod:`agents.control.cem` (:class:`~agents.control.cem.CEMOptimizer`,
+:class:`~agents.control.cem.MPPIOptimizer`) that the planners hand their cost, ``−score``, as a
+callable; the planners own the task's cost and the (exact or linearised) rollouts.
+
 :class:`MPCPolicy` re-plans every step from a latent observation ``[x | ee | goal features]``,
 so it runs on the surrogate and, through :class:`agents.control.wrappers.LatentObservationWrapper`,
 on the true sim (re-planning from the filtered latent every step). Its first plan starts from
@@ -47,6 +52,8 @@ import torch
 
 from agents.common.contracts import ClothModelLike
 from agents.control.baselines import MinJerkController
+from agents.control.cem import CEMOptimizer, MPPIOptimizer, default_elites
+from agents.control.cem import mppi_weights as mppi_weights  # re-exported: it was defined here
 from agents.control.surrogate import LatentLayout, check_task, load_model, pad_actions
 from cloth_gym.envs import DEFAULT_MAX_DELTA
 from cloth_gym.tasks import DeadlineTransportTask, Task, mean_node_distance
@@ -65,17 +72,6 @@ def shift_plan(plan: np.ndarray) -> np.ndarray:
     if plan.ndim != 2 or plan.shape[0] < 1:
         raise ValueError(f"plan must have shape [H >= 1, E], got {plan.shape}")
     return np.concatenate([plan[1:], np.zeros_like(plan[:1])])
-
-
-def mppi_weights(scores: torch.Tensor, temperature: float) -> torch.Tensor:
-    """MPPI weights [N] of ``scores`` [N] (higher is better): ``softmax(scores / temperature)``,
-    computed with the best score subtracted (no overflow); non-finite scores get weight 0.
-    ValueError if no score is finite."""
-    finite = torch.isfinite(scores)
-    if not bool(finite.any()):
-        raise ValueError("every sampled action sequence scored NaN or inf")
-    z = torch.where(finite, scores, torch.full_like(scores, -float("inf")))
-    return torch.softmax((z - z.max()) / temperature, dim=0)
 
 
 class CEMPlanner:
@@ -125,7 +121,7 @@ class CEMPlanner:
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
                 raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
         if n_elites is None:
-            n_elites = max(2, int(n_samples) // 10) if n_samples >= 4 else 1
+            n_elites = default_elites(n_samples)
         if isinstance(n_elites, bool) or not isinstance(n_elites, (int, np.integer)) or not (1 <= n_elites <= n_samples):
             raise ValueError(f"n_elites must be an integer in [1, n_samples={n_samples}], got {n_elites!r}")
         init_std = check_real(init_std, "init_std", "a finite action std > 0 (m per step)", minimum=0, strict=True)
@@ -144,16 +140,54 @@ class CEMPlanner:
         if rollout == "linear" and variance_penalty > 0:
             raise ValueError("rollout='linear' has no predictive variance: use variance_penalty=0")
         self.rollout = rollout
-        self.horizon, self.n_samples, self.n_elites, self.n_iters = int(horizon), int(n_samples), int(n_elites), int(n_iters)
+        self.horizon = int(horizon)
         self.warm_iters, self.warm_std, self.running_cost = int(warm_iters), float(warm_std), running_cost
-        self.init_std, self.momentum, self.max_delta = float(init_std), float(momentum), float(max_delta)
+        self.max_delta = float(max_delta)
         self.terminal_weight, self.variance_penalty = float(terminal_weight), float(variance_penalty)
         self.E = int(self.model.control_dim)
-        self.knot_steps, self.terminal_steps = int(knot_steps), int(terminal_steps)
-        self.generator = torch.Generator().manual_seed(0 if seed is None else int(seed))
+        self.terminal_steps = int(terminal_steps)
+        self.optimizer: CEMOptimizer = CEMOptimizer(
+            n_samples=int(n_samples), n_elites=int(n_elites), n_iters=int(n_iters), init_std=float(init_std),
+            momentum=float(momentum), bounds=(-self.max_delta, self.max_delta), knot_steps=int(knot_steps), seed=seed)
         self.rest_mesh = self.model.decode(torch.as_tensor(self.model.x0)[None],
                                            torch.as_tensor(self.model.ee0)[None])[0][0].double()
         self._G: torch.Tensor | None = None  # ∂y/∂ee [D, 3] (rollout="linear")
+
+    # the search settings, read from the optimiser
+    @property
+    def n_samples(self) -> int:
+        """Population per iteration."""
+        return self.optimizer.n_samples
+
+    @property
+    def n_elites(self) -> int:
+        """Elites of the CEM refit."""
+        return self.optimizer.n_elites
+
+    @property
+    def n_iters(self) -> int:
+        """Iterations of a cold plan."""
+        return self.optimizer.n_iters
+
+    @property
+    def init_std(self) -> float:
+        """Sampling std of a cold plan, m per step."""
+        return self.optimizer.init_std
+
+    @property
+    def momentum(self) -> float:
+        """Weight of the previous Gaussian in a refit."""
+        return self.optimizer.momentum
+
+    @property
+    def knot_steps(self) -> int:
+        """Steps between the knots of the sampled perturbations."""
+        return self.optimizer.knot_steps
+
+    @property
+    def generator(self) -> torch.Generator:
+        """The sampling generator (the optimiser's)."""
+        return self.optimizer.generator
 
     def score(self, x: torch.Tensor, ee: torch.Tensor, goal: torch.Tensor, U: torch.Tensor,
               deadline_in_horizon: bool) -> torch.Tensor:
@@ -323,44 +357,22 @@ class CEMPlanner:
         if init is not None and len(init):
             init_t = torch.as_tensor(as_real_array(init, "init", "a finite action sequence [H, E] (m)"))[:H]
             mu[: init_t.shape[0]] = init_t
-        std = torch.full((H, self.E), self.warm_std if warm else self.init_std, dtype=torch.float64)
-        best_U, best_score = mu.clamp(-self.max_delta, self.max_delta), -float("inf")
-        for _ in range(self.warm_iters if warm else self.n_iters):
-            noise = self._smooth_noise(H)
-            U = (mu + std * noise).clamp(-self.max_delta, self.max_delta)
-            U[0] = mu.clamp(-self.max_delta, self.max_delta)  # always re-score the current mean
+
+        def cost(U: torch.Tensor) -> torch.Tensor:
+            """−score [N] of the population ``U`` [N, H, E] (row 0: the optimiser's current mean)."""
             if self.rollout == "linear":
-                scores = self.score_linear(self.linearize(x_t, ee_t, U[0]), goal, U, deadline)
-            else:
-                scores = self.score(x_t, ee_t, goal, U, deadline)
-            scores = torch.where(torch.isnan(scores), torch.full_like(scores, -float("inf")), scores)
-            top = int(scores.argmax())
-            if float(scores[top]) > best_score:
-                best_score, best_U = float(scores[top]), U[top].clone()
-            mu, std = self._update(U, scores, mu, std)
+                return -self.score_linear(self.linearize(x_t, ee_t, U[0]), goal, U, deadline)
+            return -self.score(x_t, ee_t, goal, U, deadline)
+
+        best_U = self.optimizer.optimize(cost, mu, n_iters=self.warm_iters if warm else self.n_iters,
+                                         init_std=self.warm_std if warm else self.init_std)
         return best_U.numpy()
 
     def _update(self, U: torch.Tensor, scores: torch.Tensor, mu: torch.Tensor, std: torch.Tensor
                 ) -> tuple[torch.Tensor, torch.Tensor]:
-        """CEM refit of the sampling Gaussian (mean [H, E], std [H, E]) to the ``n_elites`` best of
-        ``U`` [N, H, E] by ``scores`` [N] (NaN scores are ranked last)."""
-        scores = torch.where(torch.isnan(scores), torch.full_like(scores, -float("inf")), scores)
-        elites = U[scores.topk(self.n_elites).indices]
-        spread = elites.std(0) if self.n_elites > 1 else torch.zeros_like(std)
-        mu = self.momentum * mu + (1 - self.momentum) * elites.mean(0)
-        std = self.momentum * std + (1 - self.momentum) * spread + 1e-4
-        return mu, std
-
-    def _smooth_noise(self, H: int) -> torch.Tensor:
-        """[n_samples, H, E] standard-normal perturbations, drawn at knots every ``knot_steps`` steps
-        and linearly interpolated (rescaled to unit variance)."""
-        n_knots = H // self.knot_steps + 2
-        knots = torch.randn((self.n_samples, n_knots, self.E), generator=self.generator, dtype=torch.float64)
-        pos = torch.arange(H, dtype=torch.float64) / self.knot_steps
-        lo = pos.floor().long()
-        w = (pos - lo)[None, :, None]
-        noise = knots[:, lo] * (1 - w) + knots[:, lo + 1] * w
-        return noise / torch.sqrt((1 - w) ** 2 + w**2)
+        """The optimiser's refit of the sampling Gaussian (mean [H, E], std [H, E]) to ``U`` [N, H, E]
+        by ``scores`` [N] (higher is better; :meth:`agents.control.cem.CEMOptimizer.update`)."""
+        return self.optimizer.update(U, scores, mu, std)
 
 
 class MPPIPlanner(CEMPlanner):
@@ -378,12 +390,7 @@ class MPPIPlanner(CEMPlanner):
         super().__init__(model, task, **kwargs)
         self.temperature = check_real(temperature, "temperature", "a finite temperature > 0 (score units)",
                                       minimum=0, strict=True)
-
-    def _update(self, U: torch.Tensor, scores: torch.Tensor, mu: torch.Tensor, std: torch.Tensor
-                ) -> tuple[torch.Tensor, torch.Tensor]:
-        w = mppi_weights(scores, self.temperature)
-        mu = self.momentum * mu + (1 - self.momentum) * torch.einsum("n,nhe->he", w, U)
-        return mu, std
+        self.optimizer = MPPIOptimizer(temperature=self.temperature, **self.optimizer.settings())
 
 
 class MPCPolicy:
