@@ -1,5 +1,6 @@
 """The paper's experimental protocol: splits, open-loop errors and a cached, parallel sweep
-(:mod:`~agents.paper.experiments`), its tables and figures (:mod:`~agents.paper.experiment_report`)
+(:mod:`~agents.paper.experiments`; its disk cache :mod:`~agents.paper.cache`, its local and Ray
+backends :mod:`~agents.paper.executors`), its tables and figures (:mod:`~agents.paper.experiment_report`)
 and t-tests with the paper's stars (:mod:`~agents.paper.stats`); ``scripts/reproduce_paper.py`` runs it.
 
 May import :mod:`agents.model`, :mod:`agents.control` and :mod:`agents.loop`; nothing else in

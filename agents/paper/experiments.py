@@ -36,27 +36,31 @@ context, ``threads`` torch threads per fit) or ``"ray"`` (optional extra ``ray``
 ``ray.init(address="auto")`` when ``RAY_ADDRESS`` is set, else a local instance).
 Results are identical across backends: each fit runs the same function with the same seed
 and thread count.
+
+Rooms: the disk cache is :mod:`agents.paper.cache` (:class:`FitCache`), the backends are
+:mod:`agents.paper.executors` (:func:`~agents.paper.executors.local_results`,
+:func:`~agents.paper.executors.ray_results`: any picklable ``run(job, threads)``); this module
+keeps the protocol, the model zoo and :func:`run_fits`, and re-exports ``FitCache`` and ``BACKENDS``.
 """
 
 from __future__ import annotations
 
 import hashlib
-import io
 import json
-import multiprocessing
 import os
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
 from typing import Any, cast
 
 import numpy as np
 from tqdm.auto import tqdm
 
 from agents.common import seeding
-from cloth_gym.utils import as_real_array, atomic_open, read_npz, show_progress
+from agents.paper.cache import FitCache as FitCache  # re-exported: scripts and tests import it from here
+from agents.paper.executors import BACKENDS as BACKENDS
+from agents.paper.executors import local_results, ray_results
+from cloth_gym.utils import as_real_array, show_progress
 
 __all__ = [
     "MODEL_LABELS",
@@ -88,8 +92,7 @@ MODEL_LABELS = {
     "best": "ClothModel (held edge)",
     "pca_linear": "PCA + linear",
 }
-CACHE_FORMAT = 1
-BACKENDS = ("local", "ray")
+CACHE_FORMAT = 1  # part of every FitSpec.key(): a new format misses every old cache file
 
 
 # --------------------------------------------------------------------------- metric
@@ -463,63 +466,6 @@ def loo_jobs(
     return jobs
 
 
-# --------------------------------------------------------------------------- cache
-
-
-class FitCache:
-    """One ``<key>.npz`` per finished fit under ``directory`` (atomic writes; corrupt files are ignored)."""
-
-    _ARRAYS = ("errors", "loss_history", "train_latents", "test_latents", "first_prediction")
-
-    def __init__(self, directory: str | os.PathLike) -> None:
-        self.directory = Path(directory)
-
-    def path(self, spec: FitSpec) -> Path:
-        return self.directory / f"{spec.key()}.npz"
-
-    def load(self, spec: FitSpec) -> FitResult | None:
-        """The cached result of ``spec``, or None (refit) if absent, unreadable (truncated, bit-flipped:
-        :func:`cloth_gym.utils.read_npz` checks every member's CRC), for another spec or model
-        settings, or holding arrays of the wrong dtype or shape for ``spec``."""
-        path = self.path(spec)
-        if not path.is_file():
-            return None
-        try:
-            npz = read_npz(path)
-            if str(npz["spec_json"]) != spec.to_json():
-                return None
-            if "model_fingerprint" in npz and str(npz["model_fingerprint"]) != model_fingerprint(spec):
-                return None  # made under other model settings / library defaults
-            arrays = {name: npz[name] for name in self._ARRAYS}
-            wall = float(npz["wall_s"])
-            cpu = float(npz["cpu_s"]) if "cpu_s" in npz else float("nan")
-        except (ValueError, KeyError, TypeError):
-            return None
-        if not _cached_arrays_fit(spec, arrays):
-            return None
-        return FitResult(wall_s=wall, cached=True, cpu_s=cpu, **arrays)
-
-    def save(self, spec: FitSpec, result: FitResult) -> Path:
-        path = self.path(spec)
-        buffer = io.BytesIO()
-        np.savez_compressed(buffer, spec_json=np.array(spec.to_json()), wall_s=np.float64(result.wall_s),
-                            cpu_s=np.float64(result.cpu_s), model_fingerprint=np.array(model_fingerprint(spec)),
-                            **{name: getattr(result, name) for name in self._ARRAYS})
-        with atomic_open(path, "wb") as handle:
-            handle.write(buffer.getvalue())
-        return path
-
-
-def _cached_arrays_fit(spec: FitSpec, arrays: dict[str, np.ndarray]) -> bool:
-    """Whether cached arrays are real floats of the shapes a fit of ``spec`` produces."""
-    if any(a.dtype.kind != "f" for a in arrays.values()):
-        return False
-    n_test = len(spec.test)
-    return (arrays["errors"].shape == (n_test,) and arrays["loss_history"].ndim == 1
-            and arrays["train_latents"].ndim == 3 and arrays["test_latents"].ndim == 3
-            and arrays["test_latents"].shape[0] == n_test and arrays["first_prediction"].ndim == 2)
-
-
 # --------------------------------------------------------------------------- execution
 
 
@@ -547,51 +493,6 @@ def fit_cost_units(model: str, n_train: int, max_iter: int) -> float:
     """Relative fit cost: n^FIT_COST_EXPONENT × iterations for the GP models, n for PCA + linear
     (closed form). Orders the sweep (largest first) and extrapolates its timing."""
     return float(n_train) if model == "pca_linear" else float(n_train) ** FIT_COST_EXPONENT * max(max_iter, 1)
-
-
-def _run_job_in_worker(job: FitJob, threads: int) -> FitResult:
-    return run_fit(job, threads)
-
-
-def _init_local_worker(threads: int) -> None:
-    os.environ["OMP_NUM_THREADS"] = str(threads)
-    import torch
-
-    torch.set_num_threads(threads)
-
-
-def _local_results(jobs: list[FitJob], workers: int, threads: int) -> Iterator[tuple[int, FitResult]]:
-    if workers == 1:
-        for index, job in enumerate(jobs):
-            yield index, run_fit(job, threads)
-        return
-    context = multiprocessing.get_context("spawn")
-    pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_init_local_worker, initargs=(threads,))
-    try:
-        futures = {pool.submit(_run_job_in_worker, job, threads): index for index, job in enumerate(jobs)}
-        for future in as_completed(futures):
-            yield futures[future], future.result()
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
-
-
-def _ray_results(jobs: list[FitJob], workers: int, threads: int) -> Iterator[tuple[int, FitResult]]:
-    try:
-        import ray
-    except ImportError as error:
-        raise ImportError("backend='ray' needs the optional extra: pip install 'cloth-cgpdm[ray]'") from error
-    if not ray.is_initialized():
-        if os.environ.get("RAY_ADDRESS"):
-            ray.init(address="auto", log_to_driver=False)
-        else:
-            ray.init(num_cpus=workers * threads, include_dashboard=False, log_to_driver=False)
-    remote = ray.remote(num_cpus=threads)(_run_job_in_worker)
-    refs = {remote.remote(job, threads): index for index, job in enumerate(jobs)}
-    pending = list(refs)
-    while pending:
-        done, pending = ray.wait(pending, num_returns=1)
-        for ref in done:
-            yield refs[ref], ray.get(ref)
 
 
 def run_fits(
@@ -639,10 +540,10 @@ def run_fits(
             if result is not None:
                 on_result(job.spec, result)
     todo_jobs = [jobs[i] for i in todo]
-    runner = _local_results if backend == "local" else _ray_results
+    runner = local_results if backend == "local" else ray_results
     with tqdm(total=len(todo), desc=f"fits ({backend}, {n_cached} cached)", unit="fit", disable=not show_progress(progress)) as bar:
         if todo_jobs:
-            for position, result in runner(todo_jobs, min(workers, len(todo_jobs)), threads):
+            for position, result in runner(run_fit, todo_jobs, min(workers, len(todo_jobs)), threads):
                 index = todo[position]
                 if cache is not None:
                     cache.save(jobs[index].spec, result)
