@@ -92,7 +92,8 @@ the variational (DTC) one. Equations: :mod:`cgpdm.variational`. ``CGPDM`` stays 
 Modules (a one-way stack: each layer imports only the layers above it in this list)
 -------
 1. primitives: ``linalg`` (Cholesky only), ``kernels``, ``pca``, ``metrics``, ``serialization``
-   (file format), ``benchmarks`` (the synthetic pendulum systems), ``protocol`` (the model contract);
+   (file format), ``benchmarks`` (the synthetic pendulum systems), ``protocol`` (the model contract),
+   ``presets`` (named fit configurations: ``fit(..., preset="reference")``, the authors' training);
 2. ``validation``: argument checks shared by all models;
 3. ``data``: ``TrainingData`` (prepared once per fit) and the array checks of every model;
 4. ``parameters``: ``GPDMParameters``, the ``nn.Module`` of X, ln w_y, ln w_x and both kernels;
@@ -122,6 +123,7 @@ from cgpdm.linalg import CholeskyError
 from cgpdm.metrics import mean_node_distance, prediction_error, rmse
 from cgpdm.model import CGPDM
 from cgpdm.persistence import load_model
+from cgpdm.presets import PRESETS, Preset
 from cgpdm.protocol import LatentDynamicsModel
 from cgpdm.sparse import SparseCGPDM
 
@@ -132,6 +134,8 @@ __all__ = [
     "LatentDynamicsModel",
     "Linear",
     "PCALinear",
+    "PRESETS",
+    "Preset",
     "Scale",
     "SparseCGPDM",
     "SquaredExponential",

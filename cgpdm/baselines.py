@@ -116,6 +116,8 @@ class PCALinear(RolloutMixin):
             ``self``.
         """
         opts = FitOptions.from_kwargs(options)
+        if opts.preset is not None:
+            raise ValueError(f"PCALinear.fit takes no preset (got {opts.preset!r}): it is fitted in closed form")
         data = self.prepare_training_data(Ys, Us)
         val = self._prepare_validation(opts.validation, data)
         self._fit_closed_form(data)

@@ -22,6 +22,7 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from cgpdm import linalg
+from cgpdm.presets import Preset, resolve_preset
 from cgpdm.validation import VALIDATION_METRICS, check_bool, check_int
 
 __all__ = ["AUTO_OPTIMISE_LATENTS", "EarlyStopping", "FitHistory", "FitOptions", "Problem", "make_cached_closure",
@@ -39,9 +40,11 @@ class FitOptions:
     """The keyword options of every model's ``fit`` (validated on construction).
 
     Attributes:
-        max_iter: L-BFGS iterations (0: initialise only).
-        tol: stop when the relative objective decrease of an iteration is ≤ ``tol``
-            (relative to ``max(|L_before|, |L_after|, 1)``).
+        max_iter: optimiser steps, each of up to ``step_iterations`` L-BFGS iterations (by
+            default one, so ``max_iter`` counts L-BFGS iterations; 0: initialise only).
+        tol: stop when the relative objective decrease of a step is ≤ ``tol``
+            (relative to ``max(|L_before|, |L_after|, 1)``); ``None``: never (run all
+            ``max_iter`` steps, as the reference implementation's training loop does).
         validation: optional ``(Ys_val, Us_val)``; every ``validation_every`` iterations, and
             after the last one, the open-loop prediction error (``validation_metric``, see
             :func:`cgpdm.metrics.prediction_error`) from ``x0`` is recorded in
@@ -54,6 +57,18 @@ class FitOptions:
         callback: ``callback(iteration, model)`` after each iteration (predictions are current).
         progress: show a tqdm bar of the iterations (only when stderr is a terminal).
         history_size: L-BFGS memory (≥ 1).
+        lr: L-BFGS initial step (torch's ``lr``; the strong-Wolfe search may extrapolate from it).
+        step_iterations: L-BFGS iterations per optimiser step (torch's ``max_iter``; the memory
+            carries over between steps).
+        max_eval: objective evaluations allowed per step (torch's ``max_eval``).
+        tolerance_grad, tolerance_change: torch's in-step stopping tests (a step ends early when
+            the largest gradient entry or the change of parameters/objective is below them);
+            they matter only with ``step_iterations > 1``.
+        preset: ``None``, a name of :data:`cgpdm.presets.PRESETS` (``"default"``, ``"reference"``)
+            or a :class:`cgpdm.presets.Preset`: a named fit configuration. Its optimiser options
+            (:attr:`cgpdm.presets.Preset.fit`) are the defaults of this fit (options given
+            alongside it override them, see :meth:`from_kwargs`); its model settings
+            (initialisation, noise floors, balance) are applied by the model's ``fit``.
         optimise_latents: ``True``: minimise over X and all hyperparameters jointly (the paper);
             ``False``: keep X at its PCA initialisation (hyperparameters only, same objective);
             ``"auto"``: :data:`AUTO_OPTIMISE_LATENTS` of the structure (``True`` when
@@ -64,7 +79,7 @@ class FitOptions:
     """
 
     max_iter: int = 200
-    tol: float = 1e-9
+    tol: float | None = 1e-9
     validation: Any = None
     validation_every: int = 10
     validation_metric: str = "auto"
@@ -74,20 +89,47 @@ class FitOptions:
     history_size: int = 100
     optimise_latents: bool | str = "auto"
     latent_warmup: int = 0
+    lr: float = 1.0
+    step_iterations: int = 1
+    max_eval: int = 25
+    tolerance_grad: float = 0.0
+    tolerance_change: float = 0.0
+    preset: Any = None
 
     @classmethod
     def from_kwargs(cls, options: Mapping[str, Any]) -> FitOptions:
-        """``FitOptions(**options)``, with a TypeError naming any unknown option."""
+        """``FitOptions(**options)``, with a TypeError naming any unknown option. With a
+        ``preset``, its :attr:`~cgpdm.presets.Preset.fit` options come first and ``options``
+        override them."""
         unknown = sorted(set(options) - {f.name for f in fields(cls)})
         if unknown:
             raise TypeError(f"fit() got unknown option(s) {unknown}; known: {[f.name for f in fields(cls)]}")
+        if options.get("preset") is not None:
+            options = {**resolve_preset(options["preset"]).fit, **options}
         return cls(**options)
+
+    @property
+    def resolved_preset(self) -> Preset | None:
+        """The :class:`~cgpdm.presets.Preset` of :attr:`preset` (``None`` without one)."""
+        if self.preset is None:
+            return None
+        return resolve_preset(self.preset)
 
     def __post_init__(self) -> None:
         check_int(self.max_iter, "max_iter", minimum=0)
         tol = self.tol
-        if isinstance(tol, bool) or not isinstance(tol, numbers.Real) or not (math.isfinite(tol) and tol >= 0):
-            raise ValueError(f"tol must be a non-negative finite float, got {tol!r}")
+        if tol is not None and (isinstance(tol, bool) or not isinstance(tol, numbers.Real)
+                                or not (math.isfinite(tol) and tol >= 0)):
+            raise ValueError(f"tol must be None or a non-negative finite float, got {tol!r}")
+        for name in ("lr", "tolerance_grad", "tolerance_change"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value) \
+                    or value < 0 or (name == "lr" and value == 0):
+                raise ValueError(f"{name} must be a {'positive' if name == 'lr' else 'non-negative'} finite float, "
+                                 f"got {value!r}")
+        check_int(self.step_iterations, "step_iterations", minimum=1)
+        check_int(self.max_eval, "max_eval", minimum=1)
+        self.resolved_preset  # noqa: B018 - validates the preset (ValueError naming the allowed ones)
         check_int(self.validation_every, "validation_every", minimum=1)
         if not (isinstance(self.optimise_latents, (bool, np.bool_)) or self.optimise_latents == "auto"):
             raise TypeError(f"optimise_latents must be a bool or 'auto', got {self.optimise_latents!r}")
@@ -119,15 +161,18 @@ class FitHistory:
             ``len(loss) = iterations + 1`` (empty without iterations).
         validation: ``(iteration, error)`` per validation check.
         n_evaluations: objective evaluations (with gradient), line-search trials included.
+        lbfgs_iterations: L-BFGS iterations run over all steps (torch's ``n_iter``; equal to
+            :attr:`iterations` with one iteration per step, the default).
     """
 
     loss: list[float] = field(default_factory=list)
     validation: list[tuple[int, float]] = field(default_factory=list)
     n_evaluations: int = 0
+    lbfgs_iterations: int = 0
 
     @property
     def iterations(self) -> int:
-        """L-BFGS iterations run: ``len(loss) − 1`` (0 before any)."""
+        """Optimiser steps run: ``len(loss) − 1`` (0 before any); one L-BFGS iteration each by default."""
         return max(len(self.loss) - 1, 0)
 
 
@@ -181,19 +226,31 @@ class EarlyStopping:
         return self.patience is not None and self.checks_without_gain >= self.patience
 
 
-def converged(previous: float, current: float, tol: float) -> bool:
-    """The relative decrease of one iteration is ≤ ``tol``."""
+def converged(previous: float, current: float, tol: float | None) -> bool:
+    """The relative decrease of one step is ≤ ``tol`` (never with ``tol=None``)."""
+    if tol is None:
+        return False
     return previous - current <= tol * max(abs(previous), abs(current), 1.0)
 
 
-def make_lbfgs(problem: Problem, history: FitHistory, history_size: int,
+def make_lbfgs(problem: Problem, history: FitHistory, options: FitOptions,
                latents: bool) -> tuple[torch.optim.LBFGS, Callable[[], torch.Tensor]]:
-    """A fresh L-BFGS and its objective closure over all parameters (``latents``) or all but X."""
+    """A fresh L-BFGS (strong Wolfe; ``lr``, ``step_iterations``, ``max_eval``, ``history_size``
+    and the tolerances of ``options``) and its objective closure over all parameters
+    (``latents``) or all but X."""
     problem.latents.requires_grad_(latents)  # frozen X: no gradient is computed for it either
     params = [p for p in problem.module.parameters() if p.requires_grad]
-    optimizer = torch.optim.LBFGS(params, lr=1.0, max_iter=1, max_eval=25, history_size=history_size,
-                                  tolerance_grad=0.0, tolerance_change=0.0, line_search_fn="strong_wolfe")
+    optimizer = torch.optim.LBFGS(params, lr=options.lr, max_iter=options.step_iterations,
+                                  max_eval=options.max_eval, history_size=options.history_size,
+                                  tolerance_grad=options.tolerance_grad, tolerance_change=options.tolerance_change,
+                                  line_search_fn="strong_wolfe")
     return optimizer, make_cached_closure(problem.loss, params, history)
+
+
+def _lbfgs_iterations(optimizer: torch.optim.LBFGS) -> int:
+    """torch's cumulative iteration count of ``optimizer`` (0 before its first step)."""
+    params = [p for group in optimizer.param_groups for p in group["params"]]
+    return int(optimizer.state[params[0]].get("n_iter", 0)) if params else 0
 
 
 def _show_progress(progress: bool) -> bool:
@@ -203,12 +260,12 @@ def _show_progress(progress: bool) -> bool:
 
 def optimise(problem: Problem, options: FitOptions, history: FitHistory, frozen_iterations: int = 0,
              desc: str = "fit") -> None:
-    """Run up to ``options.max_iter`` L-BFGS iterations on ``problem`` (the first
+    """Run up to ``options.max_iter`` L-BFGS steps on ``problem`` (the first
     ``frozen_iterations`` with the latents fixed), recording into ``history``: stops when
     :func:`converged` (a converged warm-up goes on with the joint phase) or when
     :class:`EarlyStopping` says so, and restores the best validated parameters."""
     max_iter, check_every = options.max_iter, options.validation_every
-    optimizer, closure = make_lbfgs(problem, history, options.history_size, latents=frozen_iterations == 0)
+    optimizer, closure = make_lbfgs(problem, history, options, latents=frozen_iterations == 0)
     stopping = EarlyStopping(options.patience)
     previous = float(closure())
     history.loss.append(previous)
@@ -216,8 +273,10 @@ def optimise(problem: Problem, options: FitOptions, history: FitHistory, frozen_
     try:
         for iteration in range(1, max_iter + 1):
             if iteration == frozen_iterations + 1 and frozen_iterations > 0:  # warm-up over
-                optimizer, closure = make_lbfgs(problem, history, options.history_size, latents=True)
+                optimizer, closure = make_lbfgs(problem, history, options, latents=True)
+            before = _lbfgs_iterations(optimizer)
             optimizer.step(closure)
+            history.lbfgs_iterations += _lbfgs_iterations(optimizer) - before
             current = float(closure())
             history.loss.append(current)
             bar.update(1)

@@ -49,6 +49,7 @@ from cgpdm.posterior import (
     dynamics,
     dynamics_mean,
 )
+from cgpdm.presets import Preset
 from cgpdm.protocol import LatentDynamicsModel
 from cgpdm.rollout import RolloutMixin
 from cgpdm.validation import (
@@ -137,6 +138,7 @@ class CGPDM(RolloutMixin, nn.Module):
         self.history = FitHistory()
         self._data: TrainingData | None = None
         self._posterior: Posterior | None = None
+        self._preset: Preset | None = None
         self._fitted = False
 
     # ------------------------------------------------------------------ properties
@@ -165,12 +167,25 @@ class CGPDM(RolloutMixin, nn.Module):
 
     @property
     def n_iterations(self) -> int:
-        """L-BFGS iterations of the last fit: ``len(loss_history) − 1`` (0 before any)."""
+        """Optimiser steps of the last fit: ``len(loss_history) − 1`` (0 before any); each step is
+        one L-BFGS iteration unless ``fit(step_iterations=k)`` (then see :attr:`n_lbfgs_iterations`)."""
         return self.history.iterations
 
     @property
+    def n_lbfgs_iterations(self) -> int:
+        """L-BFGS iterations of the last fit over all its steps (torch's ``n_iter``)."""
+        return self.history.lbfgs_iterations
+
+    @property
+    def preset(self) -> Preset | None:
+        """The :class:`cgpdm.presets.Preset` of the last fit (``fit(preset=...)``), ``None`` without one."""
+        return self._preset
+
+    @property
     def balance_value(self) -> float:
-        """The numeric ``λ`` used in ``L_y + λ·L_x``."""
+        """The numeric ``λ`` used in ``L_y + λ·L_x`` (the preset's, if the last fit's preset sets one)."""
+        if self._preset is not None and self._preset.balance is not None:
+            return self._preset.balance
         return balance_value(self.balance, self.data, self.latent_dim)
 
     @property
@@ -208,7 +223,13 @@ class CGPDM(RolloutMixin, nn.Module):
             **options: the keyword options of :class:`cgpdm.fitting.FitOptions` (``max_iter``,
                 ``tol``, ``validation``, ``validation_every``, ``validation_metric``, ``patience``,
                 ``callback``, ``progress``, ``history_size``, ``optimise_latents``,
-                ``latent_warmup``); TypeError for any other.
+                ``latent_warmup``, ``lr``, ``step_iterations``, ``max_eval``, ``tolerance_grad``,
+                ``tolerance_change``, ``preset``); TypeError for any other.
+                ``preset="reference"`` reproduces the authors' public training code
+                (:data:`cgpdm.presets.REFERENCE`: its initialisation, noise floors, ``λ = 1`` and
+                L-BFGS schedule; the options given with it override its optimiser options);
+                ValueError for an unknown name, or a preset that does not fit the model
+                (``"reference"``: advanced structure, no ``dynamics_noise_floor``).
 
         Returns:
             ``self``; :attr:`loss_history` then has :attr:`n_iterations` + 1 entries.
@@ -227,9 +248,29 @@ class CGPDM(RolloutMixin, nn.Module):
             raise
         return self
 
+    def _check_preset(self, preset: Preset | None) -> None:
+        """ValueError if ``preset`` cannot apply to this model."""
+        if preset is None:
+            return
+        if self.structure not in preset.structures:
+            raise ValueError(f"preset {preset.name!r} applies to structure(s) {list(preset.structures)}, "
+                             f"not {self.structure!r}")
+        if preset.noise_std_floors is not None and self.noise_floor is not None:
+            raise ValueError(f"preset {preset.name!r} sets absolute noise floors: construct the model with "
+                             f"dynamics_noise_floor=None (or 'auto'), not {self.dynamics_noise_floor!r}")
+
+    def _make_parameters(self, data: TrainingData, preset: Preset | None) -> GPDMParameters:
+        if preset is None:
+            return GPDMParameters(data, self.latent_dim, self.structure, self.noise_floor)
+        return GPDMParameters(data, self.latent_dim, self.structure, self.noise_floor, init=preset.init,
+                              noise_floors=preset.noise_floors)
+
     def _fit_prepared(self, data: TrainingData, val: ValidationData, opts: FitOptions) -> None:
+        preset = opts.resolved_preset
+        self._check_preset(preset)
         self._data = data
-        self._adopt(GPDMParameters(data, self.latent_dim, self.structure, self.noise_floor))
+        self._preset = preset
+        self._adopt(self._make_parameters(data, preset))
         self.history = FitHistory()
         self._refresh_cache()
         if opts.max_iter > 0:
@@ -396,9 +437,12 @@ class CGPDM(RolloutMixin, nn.Module):
         config = {"model_class": _MODEL_CLASS, "latent_dim": self.latent_dim, "structure": self.structure,
                   "balance": self.balance, "dynamics_noise_floor": self.dynamics_noise_floor,
                   "seed": self.seed, "dtype": str(self.dtype).removeprefix("torch.")}
+        if self._preset is not None:
+            config["preset"] = self._preset.model_config()
         history = {"loss_history": [float(v) for v in self.loss_history],
                    "validation_history": [[int(i), float(e)] for i, e in self.validation_history],
-                   "n_loss_evaluations": int(self.n_loss_evaluations)}
+                   "n_loss_evaluations": int(self.n_loss_evaluations),
+                   "n_lbfgs_iterations": int(self.history.lbfgs_iterations)}
         write_model(path, config, tensors, history)
 
     @classmethod
@@ -427,7 +471,10 @@ class CGPDM(RolloutMixin, nn.Module):
                     dtype=DTYPES[config["dtype"]])
         data = read_training_data(model, tensors)
         model._data = data
-        model._adopt(GPDMParameters(data, model.latent_dim, model.structure, model.noise_floor))
+        preset = config.get("preset")
+        model._preset = None if preset is None else Preset.from_model_config(preset)
+        model._check_preset(model._preset)
+        model._adopt(model._make_parameters(data, model._preset))
         state = {k.removeprefix("param."): v for k, v in tensors.items() if k.startswith("param.")}
         for key, value in state.items():
             check_stored(value, f"parameter {key!r}", model.dtype)
@@ -447,9 +494,10 @@ def _EncodeObjective(model: CGPDM, Y: torch.Tensor, prior: Prior, use_variance: 
 
 def stored_history(history: dict[str, Any]) -> FitHistory:
     """The :class:`~cgpdm.fitting.FitHistory` of a model file's ``history`` part."""
-    return FitHistory(loss=[float(v) for v in history["loss_history"]],
-                      validation=[(int(i), float(e)) for i, e in history["validation_history"]],
-                      n_evaluations=int(history["n_loss_evaluations"]))
+    loss = [float(v) for v in history["loss_history"]]
+    return FitHistory(loss=loss, validation=[(int(i), float(e)) for i, e in history["validation_history"]],
+                      n_evaluations=int(history["n_loss_evaluations"]),
+                      lbfgs_iterations=int(history.get("n_lbfgs_iterations", max(len(loss) - 1, 0))))
 
 
 def stored_cache(tensors: dict[str, torch.Tensor], shapes: dict[str, tuple[int, ...]], device: torch.device,

@@ -24,7 +24,7 @@ from cgpdm.kernels import Kernel, Linear, Scale, SquaredExponential, Sum, WhiteN
 from cgpdm.pca import principal_axes
 
 __all__ = ["STRUCTURES", "GPDMParameters", "ParameterSet", "hyperparameters", "log_w_x", "n_hyperparameters",
-           "pca_init", "update_noise_floor"]
+           "pca_init", "pca_scores", "update_noise_floor"]
 
 STRUCTURES = ("naive", "advanced")
 
@@ -46,6 +46,12 @@ class ParameterSet(Protocol):
         ...
 
 
+def pca_scores(Yc: torch.Tensor, d: int) -> torch.Tensor:
+    """First ``d`` principal-component scores of centred ``Yc`` [N, D], unscaled (what
+    ``sklearn.decomposition.PCA(d).fit_transform`` gives, up to the sign of each axis)."""
+    return (Yc @ principal_axes(Yc, d)).contiguous()
+
+
 def pca_init(Yc: torch.Tensor, d: int) -> torch.Tensor:
     """First ``d`` principal-component scores of centred ``Yc`` [N, D], scaled so the first has
     unit standard deviation (relative PCA geometry kept); each axis' sign makes its largest-
@@ -65,6 +71,12 @@ class GPDMParameters(nn.Module):
             ``"naive"`` (isotropic kernels, ``W_x = I``).
         noise_floor: ``r`` of the dynamics noise floor ``σ_x² ≥ r·s`` (naive ``α₄⁻¹ ≥ r·s``), or
             ``None`` for none; kept as :attr:`noise_floor` for :func:`update_noise_floor`.
+        init: ``"default"`` (below) or ``"reference"`` (advanced only; the authors' code): ``X``
+            the unscaled PCA scores (:func:`pca_scores`), ``w_y = w_x = 1``, ``λ_y = λ_x = 1``,
+            ``φ = 1``, ``σ_y = σ_x = 1`` above their floors.
+        noise_floors: ``(σ_y,min², σ_x,min²)``, absolute lower bounds of the two white-noise
+            variances (``σ² = floor + exp(raw)``; advanced only; 0: none). Not combinable with
+            ``noise_floor``.
 
     Initialisation: ``X`` the PCA scores (:func:`pca_init`); ``w_y = 1 / std`` per varying output
     (1 on constant ones); advanced: lengthscales ``λ = √2·std`` of each input column, ``φ = 0.3 /
@@ -78,15 +90,31 @@ class GPDMParameters(nn.Module):
     kernel_y: Sum
     kernel_x: Sum
 
-    def __init__(self, data: TrainingData, latent_dim: int, structure: str, noise_floor: float | None) -> None:
+    def __init__(self, data: TrainingData, latent_dim: int, structure: str, noise_floor: float | None,
+                 init: str = "default", noise_floors: tuple[float, float] = (0.0, 0.0)) -> None:
         super().__init__()
         if structure not in STRUCTURES:
             raise ValueError(f"structure must be one of {STRUCTURES}, got {structure!r}")
+        if init not in ("default", "reference"):
+            raise ValueError(f"init must be 'default' or 'reference', got {init!r}")
+        if (init == "reference" or any(noise_floors)) and structure != "advanced":
+            raise ValueError("init='reference' and absolute noise floors apply to the advanced structure only")
+        if any(noise_floors) and noise_floor is not None:
+            raise ValueError("absolute noise floors and the relative dynamics noise floor cannot be combined")
         self.structure = structure
         self.latent_dim = d = int(latent_dim)
         self.noise_floor = noise_floor
         dtype, device = data.Y.dtype, data.Y.device
         E = data.U.shape[1]
+        if init == "reference":
+            X = pca_scores(data.Yc, d)
+            self.X = nn.Parameter(X)
+            self.log_w_y = nn.Parameter(torch.zeros_like(data.std))
+            self.kernel_y, self.kernel_x = _reference_kernels(d, E, noise_floors)
+            self.log_w_x = nn.Parameter(torch.zeros(d, dtype=dtype, device=device))
+            self.kernel_y.to(device=device, dtype=dtype)
+            self.kernel_x.to(device=device, dtype=dtype)
+            return
         X = pca_init(data.Yc, d)
         self.X = nn.Parameter(X)
         w_y = torch.where(data.active, 1.0 / data.std.clamp_min(torch.finfo(dtype).tiny), torch.ones_like(data.std))
@@ -97,7 +125,7 @@ class GPDMParameters(nn.Module):
         col_std = torch.where(col_std > 0, col_std, torch.ones_like(col_std))
         floor = noise_floor or 0.0  # × s at initialisation (1 after whitening); updated by the objective
         if structure == "advanced":
-            self.kernel_y, self.kernel_x = _advanced_kernels(d, E, col_std, floor)
+            self.kernel_y, self.kernel_x = _advanced_kernels(d, E, col_std, floor, noise_floors)
             delta_std = Delta.std(0, unbiased=False).clamp_min(1e-12)
             self.log_w_x = nn.Parameter(torch.log(1.0 / delta_std))
         else:
@@ -163,14 +191,26 @@ def _get(kernel: Kernel, name: str) -> torch.Tensor:
     return value
 
 
-def _advanced_kernels(d: int, E: int, col_std: torch.Tensor, floor: float) -> tuple[Sum, Sum]:
+def _advanced_kernels(d: int, E: int, col_std: torch.Tensor, floor: float,
+                      noise_floors: tuple[float, float] = (0.0, 0.0)) -> tuple[Sum, Sum]:
     """ARD ``k_y`` and ``k_x`` (SE + linear with bias + white noise), λ = √2·std of each input
-    column: unit lengthscale in the ½ convention per column."""
+    column: unit lengthscale in the ½ convention per column; ``σ² = floor + 10⁻²``."""
+    floor_y, floor_x = float(noise_floors[0]), float(noise_floors[1]) + floor
     kernel_y = SquaredExponential(d, ard=True, lengthscale=math.sqrt(2.0) * col_std[:d].cpu()) \
-        + WhiteNoise(variance=1e-2)
+        + WhiteNoise(variance=floor_y + 1e-2, floor=floor_y)
     kernel_x = SquaredExponential(d + E, ard=True, lengthscale=math.sqrt(2.0) * col_std.cpu()) \
         + Linear(d + E, ard=True, bias=True, phi=0.3 * torch.cat([1.0 / col_std, col_std.new_ones(1)]).cpu()) \
-        + WhiteNoise(variance=floor + 1e-2, floor=floor)
+        + WhiteNoise(variance=floor_x + 1e-2, floor=floor_x)
+    return kernel_y, kernel_x
+
+
+def _reference_kernels(d: int, E: int, noise_floors: tuple[float, float]) -> tuple[Sum, Sum]:
+    """The advanced kernels with every parameter at 1: ``λ = 1``, ``φ = 1``, ``exp(raw σ²) = 1``
+    above the noise floors (the reference implementation's initialisation)."""
+    floor_y, floor_x = float(noise_floors[0]), float(noise_floors[1])
+    kernel_y = SquaredExponential(d, ard=True, lengthscale=1.0) + WhiteNoise(variance=floor_y + 1.0, floor=floor_y)
+    kernel_x = SquaredExponential(d + E, ard=True, lengthscale=1.0) + Linear(d + E, ard=True, bias=True, phi=1.0) \
+        + WhiteNoise(variance=floor_x + 1.0, floor=floor_x)
     return kernel_y, kernel_x
 
 

@@ -38,6 +38,7 @@ from cgpdm.persistence import (
     write_model,
 )
 from cgpdm.posterior import ENCODER_RCOND, Posterior
+from cgpdm.presets import Preset
 from cgpdm.protocol import LatentDynamicsModel
 from cgpdm.validation import ArrayLike, check_bool, check_device, check_encode_options, check_int
 from cgpdm.variational import (
@@ -120,6 +121,11 @@ class SparseCGPDM(CGPDM):
         """``(M_y, M_x)``: the inducing inputs of the latent map and of the dynamics."""
         self._require_data()
         return int(self.inducing_index_y.numel()), int(self.inducing_index_x.numel())
+
+    def _check_preset(self, preset: Preset | None) -> None:
+        """A SparseCGPDM takes no preset (its file format does not store one)."""
+        if preset is not None:
+            raise ValueError(f"SparseCGPDM.fit takes no preset (got {preset.name!r}); presets apply to CGPDM")
 
     def _adopt(self, params: GPDMParameters) -> None:
         """Register the parameters, then select the inducing rows on their (PCA) latents."""

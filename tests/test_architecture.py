@@ -29,7 +29,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: cgpdm's layers, bottom first: a module may import modules of its own layer or lower ones.
 CGPDM_LAYERS: tuple[frozenset[str], ...] = (
-    frozenset({"_version", "linalg", "kernels", "pca", "metrics", "serialization", "benchmarks", "protocol"}),
+    frozenset({"_version", "linalg", "kernels", "pca", "metrics", "serialization", "benchmarks", "protocol",
+               "presets"}),
     frozenset({"validation"}),  # argument checks
     frozenset({"data"}),  # TrainingData, array checks
     frozenset({"parameters"}),  # GPDMParameters
