@@ -12,6 +12,8 @@ from pathlib import Path
 
 import pytest
 
+from agents.studies import policy_study as ps
+
 SCRIPTS = sorted((Path(__file__).resolve().parents[1] / "scripts").glob("*.py"))
 
 
@@ -83,9 +85,9 @@ def test_policy_study_tiny_run_counts_real_steps_and_reads_its_cache(tmp_path, c
     study.main(argv)
     cached = (tmp_path / "main_seed0.json").read_text()
     rows = {row["controller"]: row for row in __import__("json").loads(cached)["rows"]}
-    assert set(rows) == {study.RECIPE, study._dim_name(3), study._branch_name(study.parse_args(argv)),
+    assert set(rows) == {ps.RECIPE, ps.dim_name(3), ps.branch_name(ps.PolicyStudyConfig(episodes=1)),
                          "CEM MPC in the CGPDM (planning every step)", "scripted min-jerk", "random"}
-    assert rows[study.RECIPE]["real_steps"] == 2 * 20 and rows["scripted min-jerk"]["real_steps"] == 0
+    assert rows[ps.RECIPE]["real_steps"] == 2 * 20 and rows["scripted min-jerk"]["real_steps"] == 0
     sb3 = __import__("json").loads((tmp_path / "sb3_seed0.json").read_text())["rows"]
     assert [row["controller"] for row in sb3] == ["SAC in the CGPDM surrogate (512 steps)",
                                                   "SAC in the PCALinear surrogate (512 steps)"]
@@ -109,7 +111,7 @@ def test_policy_study_tiny_adaptation_from_the_policys_own_episodes(tmp_path):
             "--out-dir", str(tmp_path)]
     study.main(argv)
     variants = __import__("json").loads((tmp_path / "adapt_seed0.json").read_text())["variants"]
-    assert [v["variant"] for v in variants] == [study.VARIANTS["heavier"][0]]
+    assert [v["variant"] for v in variants] == [ps.VARIANTS["heavier"][0]]
     assert variants[0]["K"] == 2 and variants[0]["K_real_steps"] == 2 * 20
     assert 0.0 <= variants[0]["after"] <= 1.0
 
@@ -124,8 +126,8 @@ def test_policy_study_tiny_adaptation_through_the_loop_on_the_new_cloth(tmp_path
             "--adapt-episodes", "1", "--adapt-loop", "2", "--out-dir", str(tmp_path)]
     study.main(argv)
     variant = __import__("json").loads((tmp_path / "adapt_seed0.json").read_text())["variants"][0]
-    assert variant["variant"] == study.VARIANTS["smaller"][0]
-    per_iter, evals = study.MBRLConfig.episodes_per_iter, study.MBRLConfig.eval_goals
+    assert variant["variant"] == ps.VARIANTS["smaller"][0]
+    per_iter, evals = ps.MBRLConfig.episodes_per_iter, ps.MBRLConfig.eval_goals
     assert variant["K"] == 2 + per_iter and variant["K_real_steps"] == 20 * variant["K"]
     assert variant["all_true_steps"] == 20 * (2 + 2 * per_iter + 2 * evals)
     assert len(variant["loop_success"]) == 2  # the loop's own evaluation, per iteration
@@ -134,7 +136,7 @@ def test_policy_study_tiny_adaptation_through_the_loop_on_the_new_cloth(tmp_path
     from agents.loop.mbrl import load_checkpoint
 
     config, _, data, _ = load_checkpoint(tmp_path / "adapt_loop_smaller_seed0")
-    assert config["cloth"] == {"side_length": 0.8} and config["seed"] == study.ADAPT_SEED_OFFSET
+    assert config["cloth"] == {"side_length": 0.8} and config["seed"] == ps.ADAPT_SEED_OFFSET
     corners = data.Ys[0][0].reshape(-1, 3)[[56, 63]]
     assert abs(float(np.linalg.norm(corners[0] - corners[1])) - 0.8) < 0.02
 
@@ -144,9 +146,9 @@ def test_policy_study_on_another_cloth_uses_it_everywhere_and_guards_its_cache(t
     records it and refuses to serve its cached results for another cloth (and a default-cloth cache to it)."""
     study = load_script("policy_study")
     seen = []
-    collect, evaluate = study._collect, study._evaluate
-    monkeypatch.setattr(study, "_collect", lambda *a, **k: seen.append(("collect", a[2])) or collect(*a, **k))
-    monkeypatch.setattr(study, "_evaluate", lambda *a, **k: seen.append(("evaluate", k.get("cloth"))) or evaluate(*a, **k))
+    collect, evaluate = ps._collect, ps._evaluate
+    monkeypatch.setattr(ps, "_collect", lambda *a, **k: seen.append(("collect", a[2])) or collect(*a, **k))
+    monkeypatch.setattr(ps, "_evaluate", lambda *a, **k: seen.append(("evaluate", k.get("cloth"))) or evaluate(*a, **k))
     argv = ["--seeds", "0", "--goals", "1", "--episodes", "1", "--ppo-steps", "0", "--policy-iterations", "1",
             "--no-ablations", "--branch-fraction", "0", "--out-dir", str(tmp_path / "small")]
     study.main(argv + ["--cloth", "side_length=0.8"])

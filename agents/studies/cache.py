@@ -2,19 +2,31 @@
 
 ``cached(folder, stage, seed, compute)`` returns ``compute()`` and writes it to
 ``folder/<stage>_seed<seed>.json`` atomically, or reads that file when it exists (a rerun or a resumed
-study redoes nothing). :func:`map_seeds` runs a picklable per-seed function serially or in worker
-processes (one seed each, one torch thread per process), in the order of the seeds.
+study redoes nothing). :func:`map_seeds` runs a picklable per-seed function serially or through the
+paper sweep's executors (:mod:`agents.paper.executors`: ``"local"`` worker processes, or ``"ray"``
+tasks, one seed each with one torch thread), and returns the results in the order of the seeds.
+
+The backend is where the seeds run, never what they compute: it is no part of any study's cached
+settings, and the same study gives the same results on either. A study whose config has no
+``backend`` field runs on the ambient backend set by :func:`seed_backend` (``"local"`` by default)::
+
+    with seed_backend("ray"):  # RAY_ADDRESS set: an existing cluster (out_dir on storage every node sees)
+        result = run_every_seed(config)
 """
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import json
-from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
+from agents.paper.executors import BACKENDS, local_results, ray_results
 from cloth_gym.utils import atomic_open, check_int
+
+_AMBIENT_BACKEND: contextvars.ContextVar[str] = contextvars.ContextVar("seed_backend", default="local")
 
 
 def distinct_seeds(seeds: Any) -> tuple[int, ...]:
@@ -55,17 +67,47 @@ def cached(folder: str | Path, stage: str, seed: int, compute: Callable[[], dict
     return result
 
 
+def check_backend(backend: Any) -> str:
+    """``backend`` when it is one of :data:`agents.paper.executors.BACKENDS`; ValueError naming ``backend``."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    return str(backend)
+
+
+@contextlib.contextmanager
+def seed_backend(backend: str) -> Iterator[str]:
+    """Within the block, :func:`map_seeds` called without a ``backend`` runs on ``backend``."""
+    token = _AMBIENT_BACKEND.set(check_backend(backend))
+    try:
+        yield backend
+    finally:
+        _AMBIENT_BACKEND.reset(token)
+
+
 def map_seeds(fn: Callable[[int, Any], dict[str, Any]], seeds: Sequence[int], config: Any,
-              workers: int = 1) -> list[dict[str, Any]]:
-    """``[fn(seed, config) for seed in seeds]``, in ``workers`` processes when > 1 (``fn`` picklable)."""
+              workers: int = 1, backend: str | None = None) -> list[dict[str, Any]]:
+    """``[fn(seed, config) for seed in seeds]`` (``fn`` picklable, module level), in that order.
+
+    ``backend`` (default: the ambient one of :func:`seed_backend`, ``"local"``): ``"local"`` runs in
+    this process when ``workers == 1`` or there is one seed, else on a pool of ``workers`` processes;
+    ``"ray"`` runs each seed as a Ray task (:func:`agents.paper.executors.ray_results`; a local Ray
+    instance of ``workers`` CPUs, or the cluster of ``RAY_ADDRESS``). One torch thread per seed."""
     workers = check_int(workers, "workers", minimum=1)
-    if workers == 1 or len(seeds) < 2:
+    backend = check_backend(_AMBIENT_BACKEND.get() if backend is None else backend)
+    seeds = list(seeds)
+    if backend == "local" and (workers == 1 or len(seeds) < 2):
         return [fn(seed, config) for seed in seeds]
-    with ProcessPoolExecutor(min(workers, len(seeds)), initializer=_one_thread) as pool:
-        return list(pool.map(fn, seeds, [config] * len(seeds)))
+    runner = local_results if backend == "local" else ray_results
+    results: list[dict[str, Any] | None] = [None] * len(seeds)
+    for index, result in runner(_run_seed, [(fn, seed, config) for seed in seeds], min(workers, len(seeds)), 1):
+        results[index] = result
+    return cast(list[dict[str, Any]], results)  # every index was yielded once
 
 
-def _one_thread() -> None:
+def _run_seed(job: tuple[Callable[[int, Any], dict[str, Any]], int, Any], threads: int) -> dict[str, Any]:
+    """An executor's ``run(job, threads)``: ``fn(seed, config)`` with ``threads`` torch threads."""
     import torch
 
-    torch.set_num_threads(1)
+    fn, seed, config = job
+    torch.set_num_threads(threads)
+    return fn(seed, config)
