@@ -192,3 +192,51 @@ def test_models_benchmark_files(models_result, tmp_path) -> None:
     selection = (tmp_path / "bench_models_selection.csv").read_text().splitlines()
     assert selection[0].startswith("R_deg,") and len(selection) == 2 and selection[1].startswith("60,")
     assert (tmp_path / "bench_models.png").read_bytes()[:4] == b"\x89PNG"
+
+
+# ---------------------------------------------------------------------------- executors: one interface, local or Ray
+
+
+def _untimed(value: object) -> object:
+    """``value`` without the measured times (keys ending in ``_s``: CPU or wall seconds), at any depth."""
+    if isinstance(value, dict):
+        return {k: _untimed(v) for k, v in value.items() if not str(k).endswith("_s")}
+    return [_untimed(v) for v in value] if isinstance(value, list) else value
+
+
+def test_map_seeds_keeps_the_seed_order_and_refuses_an_unknown_backend() -> None:
+    from agents.studies.cache import map_seeds, seed_backend
+    from agents.studies.loop import LoopStudyConfig
+
+    def row(seed: int, context: str) -> dict[str, object]:
+        return {"seed": seed, "context": context}
+
+    assert map_seeds(row, [3, 1], "c") == [{"seed": 3, "context": "c"}, {"seed": 1, "context": "c"}]
+    with pytest.raises(ValueError, match="backend"):
+        map_seeds(row, [0], "c", backend="dask")
+    with pytest.raises(ValueError, match="backend"), seed_backend("dask"):
+        pass
+    with pytest.raises(ValueError, match="backend"):
+        LoopStudyConfig(backend="threads")
+
+
+def test_a_tiny_every_seed_study_gives_the_same_report_through_the_ray_backend(tmp_path) -> None:
+    """The backend says where the seeds run, not what they compute: the same rows and report on Ray as
+    locally, and the backend is no part of the cached settings (each cache serves the other backend)."""
+    ray = pytest.importorskip("ray")
+    from agents.studies.cache import seed_backend
+    from agents.studies.every_seed import EverySeedConfig, report_every_seed, run_every_seed
+    from tests.test_studies import TINY_RECIPE
+
+    local = EverySeedConfig(seeds=(0, 3), goals=2, recipe=TINY_RECIPE, out_dir=tmp_path / "local")
+    on_ray = EverySeedConfig(seeds=(0, 3), goals=2, recipe=TINY_RECIPE, workers=2, out_dir=tmp_path / "ray")
+    expected = run_every_seed(local)
+    try:
+        with seed_backend("ray"):
+            result = run_every_seed(on_ray)
+            assert report_every_seed(run_every_seed(local)) == report_every_seed(expected)  # the local cache, read
+    finally:
+        ray.shutdown()
+    assert report_every_seed(result) == report_every_seed(expected)
+    assert _untimed(result.rows) == _untimed(expected.rows)  # every value but the measured seconds
+    assert report_every_seed(run_every_seed(on_ray)) == report_every_seed(expected)  # the Ray cache, read locally

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.loop.mbrl import CHECKPOINT, POLICY_LATENT_DIM, MBRLConfig, run_mbrl
-from agents.studies.cache import cached, distinct_seeds, map_seeds
+from agents.studies.cache import cached, check_backend, distinct_seeds, map_seeds
 from cloth_gym.utils import check_int
 
 MAX_DROP = 0.1
@@ -25,16 +25,20 @@ MAX_DROP = 0.1
 
 @dataclass(frozen=True)
 class LoopStudyConfig:
-    """``seeds``; ``loop``: :class:`MBRLConfig` fields (not ``seed``) over the defaults below."""
+    """``seeds``; ``loop``: :class:`MBRLConfig` fields (not ``seed``) over the defaults below; ``workers``
+    and ``backend`` (:func:`agents.studies.cache.map_seeds`: "local" or "ray") say where the seeds run, not
+    what they compute (no part of the cached settings)."""
 
     seeds: tuple[int, ...] = (0, 1, 2)
     loop: dict[str, Any] = field(default_factory=dict)
     workers: int = 1
+    backend: str = "local"
     out_dir: Path = Path("outputs") / "loop_study"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "seeds", distinct_seeds(self.seeds))
         object.__setattr__(self, "workers", check_int(self.workers, "workers", minimum=1))
+        object.__setattr__(self, "backend", check_backend(self.backend))
         if not isinstance(self.loop, dict) or "seed" in self.loop:
             raise ValueError(f"loop must be a dict of MBRLConfig fields without 'seed', got {self.loop!r}")
         object.__setattr__(self, "out_dir", Path(self.out_dir))
@@ -64,7 +68,8 @@ def seed_loop(seed: int, config: LoopStudyConfig) -> dict[str, Any]:
 
 def run_loop_study(config: LoopStudyConfig) -> LoopStudyResult:
     config.out_dir.mkdir(parents=True, exist_ok=True)
-    return LoopStudyResult(config, map_seeds(seed_loop, config.seeds, config, config.workers))
+    return LoopStudyResult(config, map_seeds(seed_loop, config.seeds, config, config.workers,
+                                                    backend=config.backend))
 
 
 def largest_drop(log: list[dict[str, Any]]) -> float:
