@@ -82,7 +82,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="the checked recipe (agents.run_recipe: self-checks, repair) on every seed instead of the "
                              "comparison: one row per seed with its verdict and real steps (agents.studies.every_seed; "
                              "--docs: docs/<docs-name>.md/.csv/.png); only with --seeds/--goals/--episodes/"
-                             "--policy-iterations/--cloth/--workers/--out-dir")
+                             "--policy-iterations/--cloth/--workers/--backend/--out-dir")
     parser.add_argument("--workers", type=cli_int(1), default=1, help="processes (one seed each)")
     parser.add_argument("--backend", choices=BACKENDS, default="local",
                         help="where the seeds run: local processes or Ray tasks (RAY_ADDRESS: an existing cluster); "

@@ -158,7 +158,7 @@ def _task() -> Any:
 
 
 def _collect(seed: int, n_each: int, cloth: dict[str, Any] | None = None, balanced: bool = False) -> Any:
-    from agents import initial_episodes
+    from agents.loop.mbrl import initial_episodes
     from cloth_gym import ClothDeadlineTransportEnv
     from cloth_gym.sim import ClothConfig
 
@@ -197,10 +197,11 @@ def _timed(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> tuple[Any, floa
 def main_stage(seed: int, config: PolicyStudyConfig) -> dict[str, Any]:
     """The table's rows for one training seed (see the module docstring); saves the model and the
     recipe's policy (``seed{s}_model.pt`` / ``seed{s}_policy.pt``) for the adaptation stage."""
-    from agents import SB3Policy, fit_cloth_model, mpc_agent, train_in_surrogate
     from agents.control.latent_policy import train_latent_policy
-    from agents.loop.mbrl import goal_directed_starts
+    from agents.control.sb3 import SB3Policy, train_in_surrogate
+    from agents.loop.mbrl import goal_directed_starts, mpc_agent
     from agents.loop.policy_selection import choose_on_true_episodes
+    from agents.model.presets import fit_cloth_model
 
     task = _task()
     data = _collect(seed, config.episodes, config.cloth, balanced=config.balanced_sides)
@@ -275,8 +276,8 @@ def selected_name(config: PolicyStudyConfig) -> str:
 
 def curve_stage(seed: int, config: PolicyStudyConfig) -> dict[str, Any]:
     """The recipe's true-sim success against the real steps it was given."""
-    from agents import fit_cloth_model
     from agents.control.latent_policy import train_latent_policy
+    from agents.model.presets import fit_cloth_model
 
     points = []
     for n_each in sorted({1, 2, 4, config.episodes}):
@@ -291,9 +292,10 @@ def curve_stage(seed: int, config: PolicyStudyConfig) -> dict[str, Any]:
 
 def adapt_stage(seed: int, config: PolicyStudyConfig) -> dict[str, Any]:
     """The nominal recipe policy on each cloth variant, before and after K true episodes there."""
-    from agents import ClothModel, fit_cloth_model
     from agents.control.latent_policy import LatentPolicy, train_latent_policy
     from agents.loop.mbrl import goal_directed_starts
+    from agents.model.cloth_model import ClothModel
+    from agents.model.presets import fit_cloth_model
 
     task = _task()
     model = ClothModel.load(config.out_dir / f"seed{seed}_model.pt")  # written by main_stage
@@ -377,7 +379,9 @@ def _policy_episodes(policy: Any, model: Any, seed: int, n: int, cloth: dict[str
 def sb3_stage(seed: int, config: PolicyStudyConfig) -> dict[str, Any]:
     """SAC in the seed's CGPDM (saved by main_stage), SAC and PPO in a PCALinear model of the same data,
     each in the batched surrogate with per-step noise, judged like the main rows."""
-    from agents import ClothModel, SB3Policy, fit_cloth_model, train_in_surrogate
+    from agents.control.sb3 import SB3Policy, train_in_surrogate
+    from agents.model.cloth_model import ClothModel
+    from agents.model.presets import fit_cloth_model
 
     task = _task()
     data = _collect(seed, config.episodes, balanced=config.balanced_sides)
@@ -403,8 +407,7 @@ SAC_CURVE_GOALS = 10
 def sac_true_stage(seed: int, config: PolicyStudyConfig) -> dict[str, Any]:
     """Model-free SAC on the true sim (seed ``seed``), its learning curve on the first
     ``SAC_CURVE_GOALS`` evaluation goals (at most ``--goals``) and its row on all of them."""
-    from agents import SB3Policy
-    from agents.control.sb3 import train_on_true_sim
+    from agents.control.sb3 import SB3Policy, train_on_true_sim
     from agents.loop.evaluation import OnRawEnv
 
     points: list[dict[str, Any]] = []
