@@ -26,6 +26,9 @@ each importing only those before it (``tests/test_architecture.py`` checks it):
   :mod:`agents.studies.every_seed` (the checked recipe :func:`run_recipe` on every training seed).
 
 ``import agents`` (or a subpackage) loads no module: each public name below is imported on first use.
+It registers the surrogate's gym id ``cloth_gym/CGPDMSurrogate-v0`` (by entry-point string). The
+names below are what users call; everything else stays importable from its module (e.g.
+:func:`agents.paper.experiments.sim_jobs`, :func:`agents.control.branching.branch_starts`).
 """
 
 from __future__ import annotations
@@ -36,55 +39,32 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 _EXPORTS = {
-    "FRAMES": "agents.model.frames",
-    "HELD_NODES": "agents.model.frames",
     "ClothModel": "agents.model.cloth_model",
     "ClothRollout": "agents.model.cloth_model",
-    "register_inner_model": "agents.model.model_file",
-    "Candidate": "agents.model.selection",
-    "SelectionResult": "agents.model.selection",
-    "SelectionRow": "agents.model.selection",
     "select_model": "agents.model.selection",
-    "validation_error": "agents.model.selection",
     "fit_cloth_model": "agents.model.presets",
-    "make_inner_model": "agents.model.presets",
-    "FitSpec": "agents.paper.experiments",
-    "loo_jobs": "agents.paper.experiments",
-    "run_fits": "agents.paper.experiments",
-    "sim_jobs": "agents.paper.experiments",
-    "trajectory_errors": "agents.paper.experiments",
     "mean_ci": "agents.loop.stats",
-    "significance_stars": "agents.paper.stats",
-    "ttest": "agents.paper.stats",
     "MinJerkController": "agents.control.baselines",
     "RandomPolicy": "agents.control.baselines",
     "evaluate_on_true_sim": "agents.loop.evaluation",
-    "markdown_table": "agents.loop.evaluation",
     "LatentPolicy": "agents.control.latent_policy",
     "LatentPolicyConfig": "agents.control.latent_policy",
     "train_latent_policy": "agents.control.latent_policy",
-    "BranchStarts": "agents.control.branching",
-    "branch_starts": "agents.control.branching",
     "MBRLConfig": "agents.loop.mbrl",
     "initial_episodes": "agents.loop.mbrl",
-    "mpc_agent": "agents.loop.mbrl",
     "run_mbrl": "agents.loop.mbrl",
     "POLICY_LATENT_DIM": "agents.loop.mbrl",
-    "choose_on_true_episodes": "agents.loop.policy_selection",
-    "Check": "agents.loop.checks",
     "CheckThresholds": "agents.loop.checks",
     "RecipeConfig": "agents.loop.recipe",
     "RecipeResult": "agents.loop.recipe",
     "run_recipe": "agents.loop.recipe",
     "CEMPlanner": "agents.control.mpc",
     "MPCPolicy": "agents.control.mpc",
-    "EpisodeBatch": "agents.loop.rollouts",
     "run_episodes": "agents.loop.rollouts",
     "SB3Policy": "agents.control.sb3",
     "train_in_surrogate": "agents.control.sb3",
     "train_on_true_sim": "agents.control.sb3",
     "CGPDMSurrogateEnv": "agents.control.surrogate",
-    "SurrogateBatch": "agents.control.surrogate",
     "VecCGPDMSurrogate": "agents.control.vec_surrogate",
     "LatentObservationWrapper": "agents.control.wrappers",
     "NormalizeAction": "agents.control.wrappers",
@@ -115,3 +95,17 @@ def _lazy_exports(package: str, exports: Mapping[str, str]
 
 
 __getattr__, __dir__ = _lazy_exports(__name__, _EXPORTS)
+
+SURROGATE_ID = "cloth_gym/CGPDMSurrogate-v0"
+
+
+def _register_surrogate() -> None:
+    """Register the learned surrogate's gym id once (re-importing in vector-env workers is a no-op);
+    its spec has no ``max_episode_steps``: the length comes from the ``task`` it is made with."""
+    import gymnasium as gym
+
+    if SURROGATE_ID not in gym.registry:
+        gym.register(id=SURROGATE_ID, entry_point="agents.control.surrogate:CGPDMSurrogateEnv")
+
+
+_register_surrogate()

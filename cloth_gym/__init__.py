@@ -10,9 +10,9 @@ Importing the package registers
 - ``cloth_gym/ClothDeadlineTransport-v0`` -> the same env with :data:`DEADLINE_TRANSPORT_V0`, the first
   parameters (goals anywhere in ±0.5 m × ±0.3 m, distance < 0.04 m), on which a smooth min-jerk
   move did as well as the planner; kept to reproduce results measured on it
-- ``cloth_gym/CGPDMSurrogate-v0`` -> ``agents.control.surrogate:CGPDMSurrogateEnv`` (the learned surrogate;
-  needs ``model=``; registered by entry-point string, so ``import cloth_gym`` imports neither
-  torch models nor ``agents``)
+
+The learned surrogate ``cloth_gym/CGPDMSurrogate-v0`` is registered by ``import agents``, which
+implements it (this package knows nothing of learned models).
 
 The true-sim envs count their own episode length (``episode_steps``, default 100 = 5 s at 20 Hz;
 the deadline envs: ``task.deadline_steps``, 20 = 1 s) and truncate after it. Their specs carry the
@@ -21,43 +21,30 @@ adds a ``TimeLimit`` that ends the episode on the same step as the env does (one
 ``truncated=True``, never two limits disagreeing). For another length pass both, e.g.
 ``gym.make(id, episode_steps=n, max_episode_steps=n)`` (deadline envs: ``task=DeadlineTransportTask(
 deadline_steps=n), max_episode_steps=n``); ``max_episode_steps=-1`` leaves the ``TimeLimit`` out.
-The surrogate's length comes from the ``task`` it is made with, so its spec has none.
+The surrogate's length (``agents``) comes from the ``task`` it is made with, so its spec has none.
 """
 
 from __future__ import annotations
 
 import gymnasium as gym
 
-from cloth_gym.controls import (
-    OscillationParams,
-    OscillationPolicy,
-    oscillation_controls,
-    sample_oscillation_params,
-)
+from cloth_gym.controls import oscillation_controls, sample_oscillation_params
 from cloth_gym.envs import (
     DEFAULT_EPISODE_STEPS,
     ClothDeadlineTransportEnv,
     ClothDynamicsEnv,
-    ClothEnv,
     ClothTransportEnv,
     GoalEnvInterface,
     ResetNeededError,
 )
 from cloth_gym.sim import ClothConfig, ClothSim
-from cloth_gym.tasks import (
-    DeadlineTransportTask,
-    TransportTask,
-    mean_node_distance,
-    mean_node_speed,
-    translate_mesh,
-)
+from cloth_gym.tasks import DeadlineTransportTask, TransportTask
 
-ENV_IDS = {
+_ENV_IDS = {
     "cloth_gym/ClothDynamics-v0": "cloth_gym.envs:ClothDynamicsEnv",
     "cloth_gym/ClothTransport-v0": "cloth_gym.envs:ClothTransportEnv",
     "cloth_gym/ClothDeadlineTransport-v1": "cloth_gym.envs:ClothDeadlineTransportEnv",
     "cloth_gym/ClothDeadlineTransport-v0": "cloth_gym.envs:ClothDeadlineTransportEnv",
-    "cloth_gym/CGPDMSurrogate-v0": "agents.control.surrogate:CGPDMSurrogateEnv",
 }
 
 
@@ -83,7 +70,7 @@ MAX_EPISODE_STEPS = {
 
 def _register_envs() -> None:
     """Register the envs once; re-importing (e.g. in vector-env workers) is a no-op."""
-    for env_id, entry_point in ENV_IDS.items():
+    for env_id, entry_point in _ENV_IDS.items():
         if env_id not in gym.registry:
             gym.register(
                 id=env_id, entry_point=entry_point, additional_wrappers=_ADDITIONAL_WRAPPERS.get(env_id, ()),
@@ -95,23 +82,15 @@ _register_envs()
 
 __all__ = [
     "DEADLINE_TRANSPORT_V0",
-    "ENV_IDS",
     "MAX_EPISODE_STEPS",
     "ClothConfig",
     "ClothDeadlineTransportEnv",
     "ClothDynamicsEnv",
-    "ClothEnv",
     "ClothSim",
     "ClothTransportEnv",
-    "GoalEnvInterface",
-    "OscillationParams",
-    "OscillationPolicy",
     "ResetNeededError",
     "DeadlineTransportTask",
     "TransportTask",
-    "mean_node_distance",
-    "mean_node_speed",
     "oscillation_controls",
     "sample_oscillation_params",
-    "translate_mesh",
 ]

@@ -227,15 +227,26 @@ def test_cloth_gym_imports_no_agents(path: Path) -> None:
         assert imp.module.split(".")[0] not in {"agents", "scripts", "tests"}, f"{_rel(path)}:{imp.line} imports {imp.module}"
 
 
-def test_cloth_gym_entry_points_name_existing_agents_modules() -> None:
-    tree = ast.parse((ROOT / "cloth_gym" / "__init__.py").read_text(encoding="utf-8"))
-    targets = [node.value for node in ast.walk(tree) if isinstance(node, ast.Constant)
-               and isinstance(node.value, str) and node.value.startswith("agents.")]
-    assert targets
-    for target in targets:
-        module, _, name = target.partition(":")
-        assert name and _is_module(module) and _subpackage(module) in AGENTS_ALLOWED, target
-        assert f"class {name}(" in ROOT.joinpath(*module.split(".")).with_suffix(".py").read_text(encoding="utf-8")
+@pytest.mark.parametrize("path", _files("cloth_gym"), ids=_rel)
+def test_cloth_gym_names_no_agents_module_even_as_a_string(path: Path) -> None:
+    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    named = [node.value for node in ast.walk(tree) if isinstance(node, ast.Constant)
+             and isinstance(node.value, str) and node.value.startswith("agents.")]
+    assert not named, f"{_rel(path)} names {named}: agents registers its own envs"
+
+
+def test_agents_registers_the_surrogate_id_at_an_existing_class() -> None:
+    import subprocess
+    import sys
+
+    code = ("import gymnasium as gym, cloth_gym; before = 'cloth_gym/CGPDMSurrogate-v0' in gym.registry; "
+            "import agents; spec = gym.spec('cloth_gym/CGPDMSurrogate-v0'); "
+            "print(before, spec.entry_point, spec.max_episode_steps)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out[0] == "False" and out[2] == "None", out
+    module, _, name = out[1].partition(":")
+    assert _is_module(module) and _subpackage(module) in AGENTS_ALLOWED, out[1]
+    assert f"class {name}(" in ROOT.joinpath(*module.split(".")).with_suffix(".py").read_text(encoding="utf-8")
 
 
 def test_the_import_parser_resolves_submodules_and_guards() -> None:

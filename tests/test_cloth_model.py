@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 import torch
 
-from agents import ClothModel, ClothRollout, select_model, validation_error
+from agents import ClothModel, ClothRollout, select_model
+from agents.model.selection import validation_error
 from cgpdm import CGPDM
 
 FIT = {"max_iter": 8, "progress": False}

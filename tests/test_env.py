@@ -18,8 +18,8 @@ from cloth_gym import (
     ClothTransportEnv,
     ResetNeededError,
     TransportTask,
-    mean_node_distance,
 )
+from cloth_gym.tasks import mean_node_distance
 
 DYNAMICS_ID, TRANSPORT_ID = "cloth_gym/ClothDynamics-v0", "cloth_gym/ClothTransport-v0"
 N_NODES, OBS_DIM = 64, 192

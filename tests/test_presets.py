@@ -12,7 +12,7 @@ from agents.paper.experiments import build_model
 
 def test_the_old_names_are_the_preset_functions() -> None:
     assert agents.fit_cloth_model is mbrl.fit_cloth_model is presets.fit_cloth_model
-    assert agents.make_inner_model is mbrl.make_inner_model is presets.make_inner_model
+    assert mbrl.make_inner_model is presets.make_inner_model
     assert mbrl.POLICY_LATENT_DIM == agents.POLICY_LATENT_DIM == 6
 
 

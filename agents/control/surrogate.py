@@ -1,6 +1,6 @@
 """The learned surrogate of a cloth task: a Gymnasium env whose state is the latent x and the held edge.
 
-``gym.make("cloth_gym/CGPDMSurrogate-v0", model=cloth_model, task=task)`` or
+``gym.make("cloth_gym/CGPDMSurrogate-v0", model=cloth_model, task=task)`` (the id is registered by ``import agents``) or
 ``CGPDMSurrogateEnv(model, task)``.
 
 - **State**: latent x [d] of an :class:`agents.ClothModel` and the held-edge position ee [3] (m).

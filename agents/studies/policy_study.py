@@ -8,7 +8,7 @@ fits ``ClothModel`` s (CGPDM, held-edge frame) and trains in them:
 - ``LatentPolicy`` (:func:`agents.train_latent_policy`, the default recipe: per-step latent noise in
   a model of latent dimension ``agents.loop.mbrl.POLICY_LATENT_DIM``),
 - the recipe in models of the other ``select_dims`` dimensions, and one of those policies chosen
-  on ``select_episodes`` true episodes each (:func:`agents.choose_on_true_episodes`; its row counts
+  on ``select_episodes`` true episodes each (:func:`agents.loop.policy_selection.choose_on_true_episodes`; its row counts
   those real steps),
 - the recipe with MBPO-style branches: ``branch_fraction`` of every training batch starts at the
   real (filtered) latent states of the min-jerk training episodes, with their goals (no extra real steps),
