@@ -7,20 +7,20 @@ argparse's usage line), before any work: argparse's own ``parser.error``. Two st
   :func:`fraction`, :func:`input_file`, :func:`output_dir`, :func:`output_file` refuse a value
   as it is parsed, with the checks of :mod:`cloth_gym.utils` (``check_int``, ``check_real``,
   ``check_seed``), so the command line takes exactly what the library takes;
-* :func:`parse` then runs the script's ``check(args)`` (cross-flag rules, configs built from the
-  flags, files loaded): a ValueError, TypeError or OSError raised there becomes ``parser.error``;
-  inside ``with about("--flag"):`` the message names that flag.
+* after :func:`parse`, the script's checks of the parsed values (cross-flag rules, configs built
+  from the flags, files loaded) run inside ``with checking(parser):``: a ValueError, TypeError or
+  OSError raised there becomes ``parser.error``; inside ``with about("--flag"):`` the message names
+  that flag.
 
     def parse_args(argv=None):
         parser = argparse.ArgumentParser()
         parser.add_argument("--goals", type=cli.integer(1), default=50)
         parser.add_argument("--cloth", nargs="+", default=[])
-        return cli.parse(parser, argv, check)
-
-    def check(args):
-        with cli.about("--cloth"):
+        args = cli.parse(parser, argv)
+        with cli.checking(parser), cli.about("--cloth"):
             args.cloth = field_overrides(ClothConfig, args.cloth, "--cloth")
             ClothConfig(**args.cloth)
+        return args
 """
 
 from __future__ import annotations
@@ -65,17 +65,20 @@ def about(flag: str) -> Iterator[None]:
         raise FlagError(flag, str(error)) from None
 
 
-def parse(parser: argparse.ArgumentParser, argv: list[str] | None = None,
-          check: Callable[[argparse.Namespace], None] | None = None) -> argparse.Namespace:
-    """``parser.parse_args(argv)``, then ``check(args)`` (which may complete ``args`` in place); any
-    bad input found by either ends the program through ``parser.error``: exit 2, one line."""
-    args = parser.parse_args(argv)
-    if check is not None:
-        try:
-            check(args)
-        except INPUT_ERRORS as error:
-            parser.error(one_line(str(error)))
-    return args
+def parse(parser: argparse.ArgumentParser, argv: list[str] | None = None) -> argparse.Namespace:
+    """``parser.parse_args(argv)``: a bad flag value ends the program through ``parser.error`` (exit 2,
+    one line); the script's own checks of the values follow inside :func:`checking`."""
+    return parser.parse_args(argv)
+
+
+@contextmanager
+def checking(parser: argparse.ArgumentParser) -> Iterator[None]:
+    """Bad input (:data:`INPUT_ERRORS`) raised inside ends the program through ``parser.error``: exit 2,
+    one line (a :class:`FlagError`'s names its flag). Wraps a script's checks of its parsed flags."""
+    try:
+        yield
+    except INPUT_ERRORS as error:
+        parser.error(one_line(str(error)))
 
 
 def _typed(name: str, convert: Callable[[str], Any]) -> Callable[[str], Any]:

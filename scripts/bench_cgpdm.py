@@ -83,25 +83,26 @@ def _load_data(workdir: Path) -> dict[str, list[np.ndarray]]:
         return {key: list(npz[key]) for key in npz.files}
 
 
-def _model_kwargs(args: argparse.Namespace) -> dict:
-    kwargs = {"structure": args.structure, "seed": args.seed, "device": args.device}
-    if args.balance is not None:
-        kwargs["balance"] = args.balance if args.balance == "auto" else float(args.balance)
+def _model_kwargs(structure: str, seed: int, device: str, balance: str | None) -> dict:
+    kwargs = {"structure": structure, "seed": seed, "device": device}
+    if balance is not None:
+        kwargs["balance"] = balance if balance == "auto" else float(balance)
     return kwargs
 
 
-def case_fit(args: argparse.Namespace, P: int) -> dict:
+def case_fit(workdir: Path, P: int, *, structure: str, seed: int, device: str, balance: str | None,
+             max_iter: int | None) -> dict:
     from cgpdm import CGPDM, mean_node_distance
     from cgpdm.metrics import open_loop_error
 
-    data = _load_data(args.workdir)
+    data = _load_data(workdir)
     Ys, Us = data["Y_train"][:P], data["U_train"][:P]
-    model = CGPDM(3, **_model_kwargs(args))
-    fit_kwargs = {} if args.max_iter is None else {"max_iter": args.max_iter}
+    model = CGPDM(3, **_model_kwargs(structure, seed, device, balance))
+    fit_kwargs = {} if max_iter is None else {"max_iter": max_iter}
     rss_before = _rss_mb()
     start = time.perf_counter()
     model.fit(Ys, Us, progress=False, **fit_kwargs)
-    _sync(args.device)
+    _sync(device)
     fit_s = time.perf_counter() - start
     rss_peak = _rss_mb()
     per_eval = []
@@ -109,52 +110,52 @@ def case_fit(args: argparse.Namespace, P: int) -> dict:
         model.zero_grad()
         start = time.perf_counter()
         model.loss().backward()
-        _sync(args.device)
+        _sync(device)
         per_eval.append(time.perf_counter() - start)
     error = open_loop_error(model.predict, data["Y_test"], data["U_test"], mean_node_distance)
     if P == ROLLOUT_MODEL_P:
-        model.save(args.workdir / "model.pt")
+        model.save(workdir / "model.pt")
     return {"P": P, "N": int(sum(len(y) for y in Ys)), "fit_s": fit_s, "iterations": len(model.loss_history) - 1,
             "evals": model.n_loss_evaluations, "eval_s": min(per_eval), "final_loss": model.loss_history[-1],
             "test_error": error, "rss_delta_mb": rss_peak - rss_before, "rss_peak_mb": rss_peak}
 
 
-def case_rollout(args: argparse.Namespace, B: int) -> dict:
+def case_rollout(workdir: Path, B: int, *, device: str, seed: int, horizon: int, repeats: int) -> dict:
     from cgpdm import CGPDM
 
-    data = _load_data(args.workdir)
-    model = CGPDM.load(args.workdir / "model.pt", device=args.device)
-    rng = np.random.default_rng(args.seed)
-    pool = np.stack([u[: args.horizon] for u in data["U_test"]])  # [n_test, T, E]
+    data = _load_data(workdir)
+    model = CGPDM.load(workdir / "model.pt", device=device)
+    rng = np.random.default_rng(seed)
+    pool = np.stack([u[:horizon] for u in data["U_test"]])  # [n_test, T, E]
     U = pool[rng.integers(len(pool), size=B)] * rng.uniform(0.8, 1.2, size=(B, 1, 1))
     model.rollout(U[:, :2])  # warm-up (allocator, kernels)
     rss_before = _rss_mb()
-    result = {"B": B, "T": args.horizon}
+    result = {"B": B, "T": horizon}
     for key, return_Y in (("latent_s", False), ("decode_s", True)):
         times = []
-        for _ in range(args.repeats):
+        for _ in range(repeats):
             start = time.perf_counter()
             model.rollout(U, return_Y=return_Y)
-            _sync(args.device)
+            _sync(device)
             times.append(time.perf_counter() - start)
         result[key] = min(times)
     result["rss_delta_mb"] = _rss_mb() - rss_before
     return result
 
 
-def case_encode(args: argparse.Namespace) -> dict:
+def case_encode(workdir: Path, *, device: str, repeats: int) -> dict:
     import torch
 
     from cgpdm import CGPDM, mean_node_distance
 
-    data = _load_data(args.workdir)
-    model = CGPDM.load(args.workdir / "model.pt", device=args.device)
+    data = _load_data(workdir)
+    model = CGPDM.load(workdir / "model.pt", device=device)
     Y = np.concatenate(data["Y_test"])  # held-out meshes [M, D]
     times = []
-    for _ in range(args.repeats):
+    for _ in range(repeats):
         start = time.perf_counter()
         X = model.encode(Y)
-        _sync(args.device)
+        _sync(device)
         times.append(time.perf_counter() - start)
     Y_back = model.decode(X)[0].cpu().numpy()
     # Round trips at held-out latents: encodings of held-out meshes, and the model's own open-loop
@@ -185,32 +186,13 @@ def _pca_reconstruction_error(Y_train: np.ndarray, Y: np.ndarray, d: int) -> flo
     return mean_node_distance(Y, (Y - mean) @ V.T @ V + mean)
 
 
-def run_case(args: argparse.Namespace) -> None:
-    import torch
-
-    torch.set_num_threads(args.threads)
-    kind, _, value = args.case.partition(":")
-    if kind == "fit":
-        result = case_fit(args, int(value))
-    elif kind == "rollout":
-        result = case_rollout(args, int(value))
-    else:
-        result = case_encode(args)
-    print("RESULT " + json.dumps(result))
-
-
 # ---------------------------------------------------------------------------- driver
 
 
-def spawn(args: argparse.Namespace, case: str, workdir: Path) -> dict:
-    """Run one case in a fresh interpreter with the thread limits set before torch loads."""
-    forwarded = ["--threads", str(args.threads), "--structure", args.structure, "--horizon", str(args.horizon),
-                 "--repeats", str(args.repeats), "--device", args.device, "--seed", str(args.seed)]
-    if args.balance is not None:
-        forwarded += ["--balance", args.balance]
-    if args.max_iter is not None:
-        forwarded += ["--max-iter", str(args.max_iter)]
-    env = dict(os.environ, OMP_NUM_THREADS=str(args.threads), MKL_NUM_THREADS=str(args.threads))
+def spawn(case: str, workdir: Path, forwarded: list[str], threads: int) -> dict:
+    """Run one case in a fresh interpreter (with the flags ``forwarded``) with the thread limits set before
+    torch loads."""
+    env = dict(os.environ, OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
     proc = subprocess.run([sys.executable, __file__, "--case", case, "--workdir", str(workdir), *forwarded],
                           capture_output=True, text=True, env=env, cwd=REPO)
     lines = [line for line in proc.stdout.splitlines() if line.startswith("RESULT ")]
@@ -219,16 +201,16 @@ def spawn(args: argparse.Namespace, case: str, workdir: Path) -> dict:
     return json.loads(lines[-1].removeprefix("RESULT "))
 
 
-def write_data(args: argparse.Namespace, workdir: Path) -> str:
+def write_data(workdir: Path, sizes: list[int], n_test: int, seed: int, cloth: bool) -> str:
     from cgpdm.benchmarks import benchmark_sequences
 
-    n_train = max(args.sizes + [ROLLOUT_MODEL_P])
-    simulator = _cloth_simulator() if args.cloth else None
-    Ys, Us, _ = benchmark_sequences(n_train, seed=args.seed, simulator=simulator)
-    Yt, Ut, Yt_clean = benchmark_sequences(args.n_test, seed=args.seed + 1000, simulator=simulator)
+    n_train = max(sizes + [ROLLOUT_MODEL_P])
+    simulator = _cloth_simulator() if cloth else None
+    Ys, Us, _ = benchmark_sequences(n_train, seed=seed, simulator=simulator)
+    Yt, Ut, Yt_clean = benchmark_sequences(n_test, seed=seed + 1000, simulator=simulator)
     np.savez(workdir / "data.npz", Y_train=np.stack(Ys), U_train=np.stack(Us), Y_test=np.stack(Yt_clean),
              U_test=np.stack(Ut))
-    return (f"PyBullet cloth (cloth_gym default config), R = 90°, A = 0.1 m, E = {Us[0].shape[1]}" if args.cloth
+    return (f"PyBullet cloth (cloth_gym default config), R = 90°, A = 0.1 m, E = {Us[0].shape[1]}" if cloth
             else "lifted pendulum (cgpdm.benchmarks.SheetEmbedding, noise 2 mm), E = 1")
 
 
@@ -243,12 +225,13 @@ def _status(ok: bool) -> str:
     return "✅" if ok else "❌"
 
 
-def report(args: argparse.Namespace, source: str, fits: list[dict], rollouts: list[dict], enc: dict | None) -> str:
+def report(source: str, fits: list[dict], rollouts: list[dict], enc: dict | None, *, structure: str,
+           horizon: int, device: str, threads: int) -> str:
     import torch
 
-    lines = [f"## CGPDM benchmark ({args.structure} structure, d = 3, D = 192)", "",
-             f"Data: {source}; N_p = {args.horizon + 1} per sequence. Device: {args.device}, "
-             f"{args.threads} thread(s); torch {torch.__version__}, {platform.processor() or platform.machine()}.", "",
+    lines = [f"## CGPDM benchmark ({structure} structure, d = 3, D = 192)", "",
+             f"Data: {source}; N_p = {horizon + 1} per sequence. Device: {device}, "
+             f"{threads} thread(s); torch {torch.__version__}, {platform.processor() or platform.machine()}.", "",
              "| P | N | fit wall [s] | iterations | loss evals | loss+grad [ms] | final loss | "
              "open-loop test error [m] | peak RSS [MB] (Δ during fit) | target |",
              "|---|---|---|---|---|---|---|---|---|---|"]
@@ -257,7 +240,7 @@ def report(args: argparse.Namespace, source: str, fits: list[dict], rollouts: li
         lines.append(f"| {r['P']} | {r['N']} | {r['fit_s']:.1f} | {r['iterations']} | {r['evals']} | "
                      f"{1e3 * r['eval_s']:.1f} | {r['final_loss']:.6g} | {r['test_error']:.4f} | "
                      f"{r['rss_peak_mb']:.0f} ({r['rss_delta_mb']:+.0f}) | {target} |")
-    lines += ["", f"Open-loop rollouts (model fitted on P = {ROLLOUT_MODEL_P}), T = {args.horizon} steps, mean propagation:", "",
+    lines += ["", f"Open-loop rollouts (model fitted on P = {ROLLOUT_MODEL_P}), T = {horizon} steps, mean propagation:", "",
               "| B | latent only [s] | trajectories/s | with decoding every step [s] | trajectories/s | "
               "peak RSS Δ [MB] | target (B = 1024) |",
               "|---|---|---|---|---|---|---|"]
@@ -284,8 +267,20 @@ def report(args: argparse.Namespace, source: str, fits: list[dict], rollouts: li
 
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
-    if args.case:
-        run_case(args)
+    if args.case:  # one case in this process (spawned by the driver below)
+        import torch
+
+        torch.set_num_threads(args.threads)
+        kind, _, value = args.case.partition(":")
+        if kind == "fit":
+            result = case_fit(args.workdir, int(value), structure=args.structure, seed=args.seed, device=args.device,
+                              balance=args.balance, max_iter=args.max_iter)
+        elif kind == "rollout":
+            result = case_rollout(args.workdir, int(value), device=args.device, seed=args.seed, horizon=args.horizon,
+                                  repeats=args.repeats)
+        else:
+            result = case_encode(args.workdir, device=args.device, repeats=args.repeats)
+        print("RESULT " + json.dumps(result))
         return
     from tqdm.auto import tqdm
 
@@ -295,15 +290,22 @@ def main(argv: list[str] | None = None) -> None:
     if ROLLOUT_MODEL_P not in args.sizes:
         cases.insert(0, f"fit:{ROLLOUT_MODEL_P}")
     cases += [f"rollout:{B}" for B in args.batch_sizes] + ["encode"]
+    forwarded = ["--threads", str(args.threads), "--structure", args.structure, "--horizon", str(args.horizon),
+                 "--repeats", str(args.repeats), "--device", args.device, "--seed", str(args.seed)]
+    if args.balance is not None:
+        forwarded += ["--balance", args.balance]
+    if args.max_iter is not None:
+        forwarded += ["--max-iter", str(args.max_iter)]
     with tempfile.TemporaryDirectory(prefix="bench_cgpdm_") as tmp:
         workdir = Path(tmp)
-        source = write_data(args, workdir)
+        source = write_data(workdir, args.sizes, args.n_test, args.seed, args.cloth)
         results = {}
         for case in tqdm(cases, desc="benchmark cases", unit="case", disable=not show_progress(True)):
-            results[case] = spawn(args, case, workdir)
+            results[case] = spawn(case, workdir, forwarded, args.threads)
     fits = [results[f"fit:{P}"] for P in args.sizes]
     rollouts = [results[f"rollout:{B}"] for B in args.batch_sizes]
-    print(report(args, source, fits, rollouts, results["encode"]))
+    print(report(source, fits, rollouts, results["encode"], structure=args.structure, horizon=args.horizon,
+                 device=args.device, threads=args.threads))
 
 
 if __name__ == "__main__":

@@ -260,23 +260,28 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--ratios-only", action="store_true", help="print only the cloth ratio table")
     parser.add_argument("--out", type=cli.output_file(), default=None, metavar="PATH",
                         help="also write the printed Markdown to PATH (atomically)")
-    return cli.parse(parser, argv, _check)
+    args = cli.parse(parser, argv)
+    with cli.checking(parser):  # before any work
+        args.ratio_steps = args.steps if args.ratio_steps is None else args.ratio_steps
+        for flag, value in (("--steps", args.steps), ("--ratio-steps", args.ratio_steps)):
+            if value % CHUNK_STEPS:
+                raise cli.FlagError(flag, f"must be a multiple of {CHUNK_STEPS} (the rows take turns every "
+                                          f"{CHUNK_STEPS} steps), got {value}")
+        args.cloths = bench_cloths(args.set, args.candidate)
+    return args
 
 
-def _check(args: argparse.Namespace) -> None:
-    """Step counts the turn-taking needs, and the candidate cloths (``args.cloths``), before any work."""
-    args.ratio_steps = args.steps if args.ratio_steps is None else args.ratio_steps
-    for flag, value in (("--steps", args.steps), ("--ratio-steps", args.ratio_steps)):
-        if value % CHUNK_STEPS:
-            raise cli.FlagError(flag, f"must be a multiple of {CHUNK_STEPS} (the rows take turns every "
-                                      f"{CHUNK_STEPS} steps), got {value}")
-    args.cloths = {"raw cloth": ClothConfig(**RAW_CLOTH), "no drag (undamped)": ClothConfig(**UNDAMPED_CLOTH),
-                   "drag (default)": ClothConfig()}
-    specs = [("--set", args.set)] if args.set else []
-    specs += [("--candidate", spec.split()) for spec in args.candidate]
+def bench_cloths(set_pairs: list[str], candidates: list[str]) -> dict[str, ClothConfig]:
+    """The ratio table's cloths: the raw, undamped and default cloth, then the candidates of ``--set``
+    (one) and ``--candidate`` (one each, overrides separated by spaces)."""
+    cloths = {"raw cloth": ClothConfig(**RAW_CLOTH), "no drag (undamped)": ClothConfig(**UNDAMPED_CLOTH),
+              "drag (default)": ClothConfig()}
+    specs = [("--set", set_pairs)] if set_pairs else []
+    specs += [("--candidate", spec.split()) for spec in candidates]
     for i, (flag, pairs) in enumerate(specs, 1):
         with cli.about(flag):
-            args.cloths[f"candidate {i}"] = ClothConfig(**field_overrides(ClothConfig, pairs, flag))
+            cloths[f"candidate {i}"] = ClothConfig(**field_overrides(ClothConfig, pairs, flag))
+    return cloths
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -61,17 +61,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
-def config_of(args: argparse.Namespace) -> ModelsBenchmarkConfig:
-    return ModelsBenchmarkConfig(
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(argv)
+    config = ModelsBenchmarkConfig(
         ranges=tuple(args.ranges), train=args.train, val=args.val, test=args.test, seed=args.seed,
         dims=tuple(args.dims), structures=tuple(args.structures), select_frames=tuple(args.select_frames),
         max_iter=args.max_iter, samples=args.samples, scaling=tuple(args.scaling), scaling_iters=args.scaling_iters,
         n_steps=args.n_steps, workers=args.workers, progress=not args.no_progress)
-
-
-def main(argv: list[str] | None = None) -> None:
-    args = parse_args(argv)
-    config = config_of(args)
     command = "python scripts/bench_models.py " + " ".join(argv if argv is not None else sys.argv[1:])
     if args.scaling_only:
         print(write_fit_scaling(run_fit_scaling(config), args.out, command))

@@ -227,13 +227,13 @@ def bench_filters(model: Any, task: Any, n_episodes: int, rounds: int, seed: int
     return rows
 
 
-def markdown(rows: list[dict[str, Any]], filter_rows: list[dict[str, Any]], model_note: str,
-             args: argparse.Namespace) -> str:
+def markdown(rows: list[dict[str, Any]], filter_rows: list[dict[str, Any]], model_note: str, *, goals: int,
+             seed: int, rounds: int, timing_episodes: int) -> str:
     out = io.StringIO()
-    out.write(f"MPC on the true `ClothDeadlineTransport-v1` sim (20-step deadline), {args.goals} seeded goals "
-              f"(`agents.loop.evaluation.eval_goals`, seed {args.seed}); {model_note}. ms per control step: CPU time of "
-              f"one process on one core (`torch.set_num_threads(1)`), best of {args.rounds} interleaved rounds of "
-              f"{args.timing_episodes} episodes; plan = `policy(obs)`, filter = the wrapper's step minus the "
+    out.write(f"MPC on the true `ClothDeadlineTransport-v1` sim (20-step deadline), {goals} seeded goals "
+              f"(`agents.loop.evaluation.eval_goals`, seed {seed}); {model_note}. ms per control step: CPU time of "
+              f"one process on one core (`torch.set_num_threads(1)`), best of {rounds} interleaved rounds of "
+              f"{timing_episodes} episodes; plan = `policy(obs)`, filter = the wrapper's step minus the "
               "sim's; × old default = total relative to the old default's total in the same run; first plan = the "
               "cold plan of step 0 (in the mean too). Horizon = steps to the deadline (≤ 20), terminal cost over "
               "the last 3 steps. iters cold/warm: CEM/MPPI iterations of the first plan / once warm-started "
@@ -255,7 +255,7 @@ def markdown(rows: list[dict[str, Any]], filter_rows: list[dict[str, Any]], mode
     if filter_rows:
         n = filter_rows[0]["episodes"]
         out.write(f"\nThe filters alone, on the same {n} open-loop min-jerk episodes (action noise 0.01 m): ms per "
-                  f"filter step (dynamics prior + encode + reconstruction), best of {args.rounds} rounds; mean "
+                  f"filter step (dynamics prior + encode + reconstruction), best of {rounds} rounds; mean "
                   "reconstruction error (mean node distance between the observed mesh and the decoded latent).\n\n")
         out.write("| filter | ms per step | recon error (m) | vs bfgs |\n|---|---|---|---|\n")
         for r in filter_rows:
@@ -304,7 +304,8 @@ def main(argv: list[str] | None = None) -> None:
         if args.filter_episodes > 0 else []
     rows = bench_planners(model, task, names, args.goals, args.reference_goals, args.timing_episodes,
                           args.rounds, args.seed)
-    text = markdown(rows, filter_rows, model_note, args)
+    text = markdown(rows, filter_rows, model_note, goals=args.goals, seed=args.seed, rounds=args.rounds,
+                    timing_episodes=args.timing_episodes)
     print(text)
     stem = args.out_stem if args.out_stem is not None else (DOCS / "bench_mpc" if args.docs else None)
     if stem is not None:

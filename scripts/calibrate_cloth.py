@@ -124,11 +124,6 @@ def calibration_table(rows: list[dict[str, float]]) -> str:
     return "\n".join(lines)
 
 
-def _check(args: argparse.Namespace) -> None:
-    with cli.about("--set"):
-        args.config = ClothConfig(**field_overrides(ClothConfig, args.set, "--set"))
-
-
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--trajectories", type=cli.integer(1, MAX_COUNT), default=30, help="trajectories per range (default 30)")
@@ -138,8 +133,9 @@ def main(argv: list[str] | None = None) -> None:
                         help="override a ClothConfig field (repeatable)")
     parser.add_argument("--out", type=cli.output_file(), default=None, metavar="PATH",
                         help="also write the printed Markdown (config line and table) to PATH (atomically)")
-    args = cli.parse(parser, argv, _check)
-    config = args.config
+    args = cli.parse(parser, argv)
+    with cli.checking(parser), cli.about("--set"):
+        config = ClothConfig(**field_overrides(ClothConfig, args.set, "--set"))
     rows = calibrate(config, args.trajectories, args.seed, args.workers)
     changed = {f.name: getattr(config, f.name) for f in dataclasses.fields(config)}
     text = (f"ClothConfig: {changed}\n\n{args.trajectories} trajectories per range, seed {args.seed}.\n\n"

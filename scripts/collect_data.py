@@ -45,19 +45,19 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return cli.parse(parser, argv)
 
 
-def collect_and_save(args: argparse.Namespace) -> tuple[dict, dict[float, float], list[Path]]:
-    """Collect each range, save it; returns ({R: dataset}, {R: wall time s}, written paths)."""
+def collect_and_save(ranges: list[float], n_traj: int, seed: int, out_dir: Path, *, n_steps: int, workers: int | None,
+                     progress: bool, csv: bool) -> tuple[dict, dict[float, float], list[Path]]:
+    """Collect each range, save it (``csv``: also in the authors' layout); returns ({R: dataset},
+    {R: wall time s}, written paths)."""
     datasets, wall_times, written = {}, {}, []
-    for range_deg in args.ranges:
+    for range_deg in ranges:
         start = time.perf_counter()
-        dataset = collect_dataset(
-            range_deg, args.n_traj, args.seed, n_steps=args.n_steps, workers=args.workers, progress=not args.no_progress
-        )
+        dataset = collect_dataset(range_deg, n_traj, seed, n_steps=n_steps, workers=workers, progress=progress)
         wall_times[dataset.range_deg] = time.perf_counter() - start
         datasets[dataset.range_deg] = dataset
-        written.append(save_dataset(dataset, args.out_dir / npz_filename(range_deg, dataset.n_side)))
-        if args.csv:
-            written.append(export_csv(dataset, args.out_dir, overwrite=True))
+        written.append(save_dataset(dataset, out_dir / npz_filename(range_deg, dataset.n_side)))
+        if csv:
+            written.append(export_csv(dataset, out_dir, overwrite=True))
     return datasets, wall_times, written
 
 
@@ -72,7 +72,9 @@ def reference_table(ranges: list[float]) -> str:
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     start = time.perf_counter()
-    datasets, wall_times, written = collect_and_save(args)
+    datasets, wall_times, written = collect_and_save(args.ranges, args.n_traj, args.seed, args.out_dir,
+                                                     n_steps=args.n_steps, workers=args.workers,
+                                                     progress=not args.no_progress, csv=args.csv)
     total = time.perf_counter() - start
     report = "\n\n".join(
         part for part in (

@@ -85,8 +85,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return cli.parse(parser, argv)
 
 
-def sac_curve(task, args) -> tuple[list[dict], object]:
-    seeds, goals = eval_goals(task, args.seed, args.curve_goals)
+def sac_curve(task, *, seed: int, curve_goals: int, total_steps: int, eval_every: int, train_freq: int,
+              batch_size: int | None, out_dir: Path) -> tuple[list[dict], object]:
+    """SAC trained on the true sim for ``total_steps`` steps, judged on ``curve_goals`` goals every ``eval_every``
+    steps; the learning curve's points and the agent (saved as ``out_dir / SAC_POLICY``)."""
+    seeds, goals = eval_goals(task, seed, curve_goals)
     env = ClothDeadlineTransportEnv(task=task)
     points: list[dict] = []
 
@@ -95,13 +98,13 @@ def sac_curve(task, args) -> tuple[list[dict], object]:
         points.append({"real_steps": steps, **{k: v for k, v in batch.summary().items() if k != "steps"}})
         print(f"SAC on the true sim: {steps} steps -> success {points[-1]['success_rate']:.2f}", flush=True)
 
-    overrides = {"train_freq": args.sac_train_freq}
-    if args.sac_batch_size is not None:
-        overrides["batch_size"] = args.sac_batch_size
-    agent = train_on_true_sim(task, "sac", args.sac_steps, seed=args.seed, progress=True,
-                              eval_every=args.sac_eval_every, eval_fn=evaluate, **overrides)
+    overrides = {"train_freq": train_freq}
+    if batch_size is not None:
+        overrides["batch_size"] = batch_size
+    agent = train_on_true_sim(task, "sac", total_steps, seed=seed, progress=True,
+                              eval_every=eval_every, eval_fn=evaluate, **overrides)
     env.close()
-    save_policy(agent, args.out_dir / SAC_POLICY)
+    save_policy(agent, out_dir / SAC_POLICY)
     return points, agent
 
 
@@ -142,7 +145,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
         run_mbrl(config, out / "mbrl", resume=(out / "mbrl" / CHECKPOINT).exists())
         print(f"model-based loop: {time.perf_counter() - start:.0f} s", flush=True)
     if args.stage in ("all", "sac"):
-        sac_points, _ = sac_curve(task, args)
+        sac_points, _ = sac_curve(task, seed=args.seed, curve_goals=args.curve_goals, total_steps=args.sac_steps,
+                                  eval_every=args.sac_eval_every, train_freq=args.sac_train_freq,
+                                  batch_size=args.sac_batch_size, out_dir=args.out_dir)
         with atomic_open(out / "sac_curve.json", "w") as fh:
             json.dump(sac_points, fh, indent=1)
     if args.stage in ("mbrl", "sac"):

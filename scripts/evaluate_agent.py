@@ -38,21 +38,25 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="evaluation-goal seed (agents.loop.evaluation.eval_goals; default: held out from seed-0 training)")
     parser.add_argument("--name", default=None, help="the agent's row name (default: the file name)")
     parser.add_argument("--out-dir", type=cli.output_dir(), default=REPO_ROOT / "outputs" / "evaluate_agent")
-    return cli.parse(parser, argv, _load)
+    args = cli.parse(parser, argv)
+    with cli.checking(parser):
+        args.loaded_model, args.policy = _load(args.model, args.agent)
+    return args
 
 
-def _load(args: argparse.Namespace) -> None:
-    """Read the model and the agent (``args.loaded_model``, ``args.policy``) and check that the agent acts
-    on the model's latent observations, before any episode runs."""
+def _load(model_path: Path, agent_path: Path) -> tuple[ClothModel, Any]:
+    """Read the model and the agent and check that the agent acts on the model's latent observations,
+    before any episode runs."""
     with cli.about("--model"):
-        args.loaded_model = ClothModel.load(args.model)
+        model = ClothModel.load(model_path)
     with cli.about("--agent"):
-        args.policy = load_agent(args.agent)
-        needed = LatentLayout.of(args.loaded_model.latent_dim, DeadlineTransportTask()).size
-        shape = _observation_shape(args.policy)
+        policy = load_agent(agent_path)
+        needed = LatentLayout.of(model.latent_dim, DeadlineTransportTask()).size
+        shape = _observation_shape(policy)
         if shape is not None and shape != (needed,):
-            raise ValueError(f"{str(args.agent)!r} acts on observations of shape {list(shape)}, but --model "
-                             f"{str(args.model)!r} gives latent observations of size {needed}")
+            raise ValueError(f"{str(agent_path)!r} acts on observations of shape {list(shape)}, but --model "
+                             f"{str(model_path)!r} gives latent observations of size {needed}")
+    return model, policy
 
 
 def _observation_shape(policy: Any) -> tuple[int, ...] | None:

@@ -64,7 +64,24 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--seed", type=cli.seed(), default=defaults.seed)
     parser.add_argument("--resume", action="store_true", help="continue from --out-dir's checkpoint")
     parser.add_argument("--out-dir", type=cli.output_dir(), default=REPO_ROOT / "outputs" / "mbrl")
-    return cli.parse(parser, argv, _check)
+    args = cli.parse(parser, argv)
+    with cli.checking(parser):  # the config (args.config) and the run's folder, before anything runs
+        with cli.about("--cloth"):
+            cloth = field_overrides(ClothConfig, args.cloth, "--cloth")
+        with cli.about_fields(FLAGS):
+            args.config = MBRLConfig(
+                iterations=args.iterations, initial_episodes=args.initial_episodes,
+                episodes_per_iter=args.episodes_per_iter, eval_goals=args.eval_goals, action_noise=args.action_noise,
+                model_kind=args.inner, n_samples=args.n_samples,
+                latent_dim=args.latent_dim or (POLICY_LATENT_DIM if args.agent == "policy" else MBRLConfig.latent_dim),
+                variance_penalty=args.variance_penalty, seed=args.seed, agent=args.agent,
+                policy={"iterations": args.policy_iterations, "latent_noise": args.latent_noise,
+                        "branch_fraction": args.branch_fraction},
+                policy_refine_iterations=args.policy_refine_iterations, policy_warm_start=not args.fresh_policy,
+                fit_on_evaluation=args.fit_on_evaluation, cloth=cloth)
+        with cli.about("--out-dir" if not args.resume else "--resume"):
+            check_run_arguments(args.config, args.out_dir, args.resume, True)
+    return args
 
 
 # The flag of each MBRLConfig / LatentPolicyConfig field the command line sets.
@@ -75,28 +92,6 @@ FLAGS = {"iterations": "--iterations", "initial_episodes": "--initial-episodes",
          "latent_noise": "--latent-noise", "branch_fraction": "--branch-fraction",
          "policy_refine_iterations": "--policy-refine-iterations", "cloth": "--cloth"}
 
-
-def _check(args: argparse.Namespace) -> None:
-    """Build the config (``args.config``) and check the run's folder before anything runs."""
-    with cli.about("--cloth"):
-        cloth = field_overrides(ClothConfig, args.cloth, "--cloth")
-    with cli.about_fields(FLAGS):
-        args.config = _config(args, cloth)
-    with cli.about("--out-dir" if not args.resume else "--resume"):
-        check_run_arguments(args.config, args.out_dir, args.resume, True)
-
-
-def _config(args: argparse.Namespace, cloth: dict) -> MBRLConfig:
-    return MBRLConfig(iterations=args.iterations, initial_episodes=args.initial_episodes,
-                        episodes_per_iter=args.episodes_per_iter, eval_goals=args.eval_goals,
-                        action_noise=args.action_noise, model_kind=args.inner, n_samples=args.n_samples,
-                        latent_dim=args.latent_dim or (POLICY_LATENT_DIM if args.agent == "policy" else MBRLConfig.latent_dim),
-                        variance_penalty=args.variance_penalty, seed=args.seed, agent=args.agent,
-                        policy={"iterations": args.policy_iterations, "latent_noise": args.latent_noise,
-                                "branch_fraction": args.branch_fraction},
-                        policy_refine_iterations=args.policy_refine_iterations,
-                        policy_warm_start=not args.fresh_policy, fit_on_evaluation=args.fit_on_evaluation,
-                        cloth=cloth)
 
 
 def main(argv: list[str] | None = None) -> list[dict]:

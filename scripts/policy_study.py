@@ -14,13 +14,17 @@ from __future__ import annotations
 import argparse
 import dataclasses
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from agents.paper.executors import BACKENDS
 from agents.studies import policy_study as study
 from agents.studies.cache import seed_backend
 from cloth_gym import cli
 from cloth_gym.utils import atomic_open, cli_int, field_overrides
+
+if TYPE_CHECKING:
+    from agents.studies.adaptation import AdaptationConfig
+    from agents.studies.every_seed import EverySeedConfig
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
@@ -90,55 +94,47 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--out-dir", type=cli.output_dir(), default=REPO_ROOT / "outputs" / "policy_study")
     parser.add_argument("--docs", action="store_true", help="also write docs/<docs-name>.md/.csv and the curve figure")
     parser.add_argument("--docs-name", default="policy_study", help="file stem of the tables (default policy_study)")
-    return cli.parse(parser, argv, _check)
-
-
-def _check(args: argparse.Namespace) -> None:
-    """Cross-flag rules and the cloth, before any work (``args.cloth`` becomes the ClothConfig fields)."""
+    args = cli.parse(parser, argv)
     from cloth_gym.sim import ClothConfig
 
-    if len(set(args.seeds)) != len(args.seeds):
-        raise cli.FlagError("--seeds", f"each seed at most once, got {args.seeds}")
-    if len(set(args.select_dims)) != len(args.select_dims):
-        raise cli.FlagError("--select-dims", f"each dimension at most once, got {args.select_dims}")
-    with cli.about("--cloth"):
-        args.cloth = field_overrides(ClothConfig, args.cloth, "--cloth")
-        ClothConfig(**args.cloth)  # refuse an invalid cloth before any work
-    clashing = [flag for flag, on in (("--adapt", args.adapt), ("--sb3", args.sb3), ("--sac-true", args.sac_true)) if on]
-    if args.checked and (set(clashing) - {"--adapt"} or args.curve):
-        raise cli.FlagError("--checked", "runs the checked recipe (with --adapt: on the --adapt-variants cloths "
-                            "beside its from-scratch ceiling) only; drop --curve, --sb3 and --sac-true")
-    if args.cloth and clashing:
-        raise cli.FlagError("--cloth", f"applies to the main stage and --curve only; drop {', '.join(clashing)}")
+    with cli.checking(parser):  # cross-flag rules and the cloth, before any work
+        if len(set(args.seeds)) != len(args.seeds):
+            raise cli.FlagError("--seeds", f"each seed at most once, got {args.seeds}")
+        if len(set(args.select_dims)) != len(args.select_dims):
+            raise cli.FlagError("--select-dims", f"each dimension at most once, got {args.select_dims}")
+        with cli.about("--cloth"):
+            args.cloth = field_overrides(ClothConfig, args.cloth, "--cloth")  # the ClothConfig fields
+            ClothConfig(**args.cloth)  # refuse an invalid cloth before any work
+        clashing = [flag for flag, on in (("--adapt", args.adapt), ("--sb3", args.sb3), ("--sac-true", args.sac_true))
+                    if on]
+        if args.checked and (set(clashing) - {"--adapt"} or args.curve):
+            raise cli.FlagError("--checked", "runs the checked recipe (with --adapt: on the --adapt-variants cloths "
+                                "beside its from-scratch ceiling) only; drop --curve, --sb3 and --sac-true")
+        if args.cloth and clashing:
+            raise cli.FlagError("--cloth", f"applies to the main stage and --curve only; drop {', '.join(clashing)}")
+    return args
 
 
-def checked_study(args: argparse.Namespace) -> None:
-    """``--checked``: :mod:`agents.studies.every_seed` with the flags' settings; prints and writes its report."""
-    from agents.studies.every_seed import EverySeedConfig, report_every_seed, run_every_seed, write_every_seed
+def checked_study(config: EverySeedConfig, docs: bool, docs_name: str) -> None:
+    """``--checked``: :mod:`agents.studies.every_seed` with ``config``; prints and writes its report under
+    ``config.out_dir`` (``docs``: also under docs/)."""
+    from agents.studies.every_seed import report_every_seed, run_every_seed, write_every_seed
 
-    if args.adapt:
-        return checked_adaptation(args)
-    recipe: dict[str, Any] = {"episodes": args.episodes, "cloth": args.cloth}
-    if args.policy_iterations is not None:
-        recipe["policy"] = {"iterations": args.policy_iterations}
-    config = EverySeedConfig(seeds=tuple(args.seeds), goals=args.goals, eval_seed=study.EVAL_SEED, recipe=recipe,
-                             workers=args.workers, out_dir=args.out_dir)
     result = run_every_seed(config)
     print(report_every_seed(result))
-    for folder in [args.out_dir] + ([REPO_ROOT / "docs"] if args.docs else []):
-        write_every_seed(result, folder / args.docs_name)
+    for folder in [config.out_dir] + ([REPO_ROOT / "docs"] if docs else []):
+        write_every_seed(result, folder / docs_name)
 
 
-def checked_adaptation(args: argparse.Namespace) -> None:
-    """``--checked --adapt``: :mod:`agents.studies.adaptation` on ``--adapt-variants``; prints and writes its table."""
-    from agents.studies.adaptation import AdaptationConfig, report_adaptation, run_adaptation
+def checked_adaptation(config: AdaptationConfig, docs: bool, docs_name: str) -> None:
+    """``--checked --adapt``: :mod:`agents.studies.adaptation` with ``config``; prints and writes its table
+    under ``config.out_dir`` (``docs``: also under docs/)."""
+    from agents.studies.adaptation import report_adaptation, run_adaptation
 
-    config = AdaptationConfig(seeds=tuple(args.seeds), variants=tuple(args.adapt_variants), goals=args.goals,
-                              eval_seed=study.EVAL_SEED, workers=args.workers, out_dir=args.out_dir)
     text = report_adaptation(run_adaptation(config))
     print(text)
-    for folder in [args.out_dir] + ([REPO_ROOT / "docs"] if args.docs else []):
-        with atomic_open(folder / f"{args.docs_name}.md", "w") as handle:
+    for folder in [config.out_dir] + ([REPO_ROOT / "docs"] if docs else []):
+        with atomic_open(folder / f"{docs_name}.md", "w") as handle:
             handle.write(text)
 
 
@@ -148,7 +144,20 @@ def main(argv: list[str] | None = None) -> None:
     study.check_out_dir_cloth(args.out_dir, args.cloth)
     if args.checked:
         with seed_backend(args.backend):
-            return checked_study(args)
+            from agents.studies.every_seed import EverySeedConfig
+
+            if args.adapt:
+                from agents.studies.adaptation import AdaptationConfig
+
+                return checked_adaptation(AdaptationConfig(
+                    seeds=tuple(args.seeds), variants=tuple(args.adapt_variants), goals=args.goals,
+                    eval_seed=study.EVAL_SEED, workers=args.workers, out_dir=args.out_dir), args.docs, args.docs_name)
+            recipe: dict[str, Any] = {"episodes": args.episodes, "cloth": args.cloth}
+            if args.policy_iterations is not None:
+                recipe["policy"] = {"iterations": args.policy_iterations}
+            return checked_study(EverySeedConfig(seeds=tuple(args.seeds), goals=args.goals, eval_seed=study.EVAL_SEED,
+                                                 recipe=recipe, workers=args.workers, out_dir=args.out_dir),
+                                 args.docs, args.docs_name)
     fields = {f.name for f in dataclasses.fields(study.PolicyStudyConfig)} - {"references"}  # one flag each
     result = study.run_policy_study(study.PolicyStudyConfig(**{name: getattr(args, name) for name in fields},
                                                             references=REPO_ROOT / "docs"))

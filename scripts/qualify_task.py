@@ -69,12 +69,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="DeadlineTransportTask field override (repeatable), e.g. speed_threshold=0.06")
     parser.add_argument("--skip-planner", action="store_true", help="only the scripted and random controllers")
     parser.add_argument("--out-dir", type=cli.output_dir(), default=REPO_ROOT / "outputs" / "qualify_task")
-    return cli.parse(parser, argv, _check)
-
-
-def _check(args: argparse.Namespace) -> None:
-    with cli.about("--task"):
+    args = cli.parse(parser, argv)
+    with cli.checking(parser), cli.about("--task"):
         args.parsed_task = parse_task(args.task)
+    return args
 
 
 def threshold_sweep(batches: dict[str, EpisodeBatch], scripted: list[str]) -> str:

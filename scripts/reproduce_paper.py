@@ -111,65 +111,64 @@ def _current_cloth_json() -> dict:
     return _metadata(ClothConfig(), 0, 1, 1.0, (0.0, 1.0))["cloth"]
 
 
-def sim_datasets(args: argparse.Namespace) -> tuple[dict, str]:
-    """{R: dataset with E = 2 controls} and a description of the source."""
+def sim_datasets(ranges: list[float], n_trajectories: int, seed: int, *, data_dir: Path | None, folder: Path,
+                 report_only: bool, workers: int | None, progress: bool) -> tuple[dict, str]:
+    """{R: dataset with E = 2 controls} and a description of the source: the authors' CSV layout under
+    ``data_dir``, else our datasets in ``folder`` (collected there where missing or stale)."""
     from cloth_gym.data import (check_named_range, collect_datasets, load_csv_ranges, load_dataset, npz_filename,
                                 save_dataset)
 
-    if args.data_dir is not None:
-        loaded = load_csv_ranges(args.data_dir)  # reads only; nothing under --data-dir is written
-        missing = [r for r in args.ranges if r not in loaded]
+    if data_dir is not None:
+        loaded = load_csv_ranges(data_dir)  # reads only; nothing under --data-dir is written
+        missing = [r for r in ranges if r not in loaded]
         if missing:
-            raise SystemExit(f"--data-dir {args.data_dir} has no folder for R = {missing} (has {sorted(loaded)})")
-        return {r: loaded[r].with_yz_controls() for r in args.ranges}, f"authors' CSV layout at {args.data_dir}"
-    folder = args.datasets or args.out / "data"
+            raise SystemExit(f"--data-dir {data_dir} has no folder for R = {missing} (has {sorted(loaded)})")
+        return {r: loaded[r].with_yz_controls() for r in ranges}, f"authors' CSV layout at {data_dir}"
     cloth, datasets, stale = _current_cloth_json(), {}, []
-    for r in args.ranges:
+    for r in ranges:
         path = folder / npz_filename(r)
         if path.is_file():
             ds = check_named_range(load_dataset(path), path)
-            fresh = ds.config.get("cloth") == cloth and ds.seed == args.seed and ds.n_trajectories == args.n_trajectories
+            fresh = ds.config.get("cloth") == cloth and ds.seed == seed and ds.n_trajectories == n_trajectories
             if fresh:
                 datasets[r] = ds
                 continue
         stale.append(r)
-    if stale and args.report_only:
+    if stale and report_only:
         raise SystemExit(f"--report-only fits and writes nothing, but the datasets for R = {stale} in {folder} are "
                          "missing or were made with other settings; run without --report-only (or point --datasets "
                          "at the sweep's data)")
     if stale:
-        print(f"collecting {args.n_trajectories} trajectories for R = {stale} (seed {args.seed}) into {folder}")
-        for r, ds in collect_datasets(stale, args.n_trajectories, args.seed, workers=args.workers,
-                                      progress=not args.no_progress).items():
+        print(f"collecting {n_trajectories} trajectories for R = {stale} (seed {seed}) into {folder}")
+        for r, ds in collect_datasets(stale, n_trajectories, seed, workers=workers, progress=progress).items():
             save_dataset(ds, folder / npz_filename(r))
             datasets[r] = ds
     for r, ds in datasets.items():
         if ds.unstable.any():
             print(f"R = {r:g}: dropping {int(ds.unstable.sum())} trajectories on which the simulator went unstable")
             datasets[r] = ds.stable()
-    return {r: datasets[r] for r in args.ranges}, f"our PyBullet cloth (cloth_gym, default ClothConfig, seed {args.seed}) in {folder}"
+    return {r: datasets[r] for r in ranges}, f"our PyBullet cloth (cloth_gym, default ClothConfig, seed {seed}) in {folder}"
 
 
-def mocap_datasets(args: argparse.Namespace) -> dict:
-    """{R: synthesised, preprocessed noisy mocap dataset with (ΔY, ΔZ) controls}, cached as .npz."""
+def mocap_datasets(sequences: int, seed: int, *, folder: Path, report_only: bool, workers: int | None,
+                   progress: bool) -> dict:
+    """{R: synthesised, preprocessed noisy mocap dataset with (ΔY, ΔZ) controls}, cached as .npz in ``folder``."""
     from cloth_gym.data import check_named_range, load_dataset, save_dataset
     from cloth_gym.data.mocap import PREPROCESSING_VERSION, synthesise_mocap_dataset
 
-    folder = args.datasets or args.out / "data"
     cloth, out = _current_cloth_json(), {}
     for r in MOCAP_RANGES:
         path = folder / f"mocap_8x8_rng_swing_{r:g}_deg.npz"
         ds = check_named_range(load_dataset(path), path) if path.is_file() else None
         sim_cloth = (ds.config.get("simulation", {}).get("cloth", {}) if ds is not None else {})
-        same = ds is not None and ds.seed == args.seed and ds.n_trajectories == args.mocap_sequences and \
+        same = ds is not None and ds.seed == seed and ds.n_trajectories == sequences and \
             ds.config.get("preprocessing_version") == PREPROCESSING_VERSION and \
             {k: v for k, v in sim_cloth.items() if k != "control_hz"} == {k: v for k, v in cloth.items() if k != "control_hz"}
-        if not same and args.report_only:
+        if not same and report_only:
             raise SystemExit(f"--report-only fits and writes nothing, but {path} is missing or was made with other "
                              "settings; run without --report-only (or --no-mocap)")
         if not same:
-            ds = synthesise_mocap_dataset(r, args.mocap_sequences, seed=args.seed, workers=args.workers,
-                                          progress=not args.no_progress)
+            ds = synthesise_mocap_dataset(r, sequences, seed=seed, workers=workers, progress=progress)
             save_dataset(ds, path)
         # the paper's u = (ΔY, ΔZ); ΔX of the smoothed end-effector stream is measurement noise
         out[r] = dataclasses.replace(ds, U=np.ascontiguousarray(ds.U[..., 1:]))
@@ -275,12 +274,13 @@ def full_grid_cpu(pairs: list) -> tuple[dict[str, float], dict[str, int]]:
     return cpu, measured_cells
 
 
-def timing_markdown(run, args, wall_total: float) -> str:
+def timing_markdown(run, workers: int | None, wall_total: float) -> str:
     """Measured fit times (per model and size) and the full simulated grid's CPU time: measured
-    where this run has the full grid's cells, else extrapolated from its fits."""
+    where this run has the full grid's cells, else extrapolated from its fits (``workers``: the
+    parallel fits, None: all CPUs)."""
     from agents.paper.experiments import FIT_COST_EXPONENT, MODEL_LABELS
 
-    workers = args.workers or os.cpu_count() or 1
+    workers = workers or os.cpu_count() or 1
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     lines = [
         f"Run: {run.n_fitted} fits run, {run.n_cached} from the cache; sweep wall {run.wall_s:.0f} s, "
@@ -320,7 +320,9 @@ def main(argv: list[str] | None = None) -> int:
     start = time.perf_counter()
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
-    datasets, source = sim_datasets(args)
+    folder = args.datasets or out / "data"  # our datasets
+    datasets, source = sim_datasets(args.ranges, args.n_trajectories, args.seed, data_dir=args.data_dir, folder=folder,
+                                    report_only=args.report_only, workers=args.workers, progress=not args.no_progress)
     if args.minari_dir is not None:
         from cloth_gym.data.minari_export import to_minari
 
@@ -331,7 +333,8 @@ def main(argv: list[str] | None = None) -> int:
                     args.paper_objective)
     mocap = {}
     if not args.no_mocap:
-        mocap = mocap_datasets(args)
+        mocap = mocap_datasets(args.mocap_sequences, args.seed, folder=folder, report_only=args.report_only,
+                               workers=args.workers, progress=not args.no_progress)
         jobs += loo_jobs(mocap, args.models, args.max_iter, args.seed, args.paper_objective)
     print(f"{len(jobs)} fits ({'quick' if args.quick else 'full'} grid: sizes {args.sizes}, {args.draws} draws, "
           f"{args.max_iter} iterations; models {args.models}); data: {source}")
@@ -356,7 +359,7 @@ def main(argv: list[str] | None = None) -> int:
     markdown = summary_markdown(records, notes=notes)
     written = [markdown_to_file(markdown, out / "table.md"), write_summary_csv(records, out / "table.csv")]
     written += write_figures(run, {**datasets}, out, grouped)
-    timing = timing_markdown(run, args, time.perf_counter() - start)
+    timing = timing_markdown(run, args.workers, time.perf_counter() - start)
     written.append(markdown_to_file(timing, out / "timing.md"))
     print(markdown)
     print(timing)

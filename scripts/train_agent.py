@@ -68,32 +68,31 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--seed", type=cli.seed(HELD_OUT_SEED_OFFSET), default=0,
                         help="seed of every random choice (the evaluation goals use seed + HELD_OUT_SEED_OFFSET)")
     parser.add_argument("--out-dir", type=cli.output_dir(), default=REPO_ROOT / "outputs" / "train_agent")
-    return cli.parse(parser, argv, _check)
+    args = cli.parse(parser, argv)
+    with cli.checking(parser):  # flags that do not go together, the model file and the log's needs, before any work
+        args.loaded_model = None
+        if args.model is not None:
+            for flag, value in (("--latent-dim", args.latent_dim), ("--train-episodes", args.train_episodes)):
+                if value is not None:
+                    raise cli.FlagError(flag, "applies only when a model is fitted; --model gives the model")
+            from agents import ClothModel
 
-
-def _check(args: argparse.Namespace) -> None:
-    """Flags that do not go together, the model file and the log's needs, before any work (``args.loaded_model``)."""
-    args.loaded_model = None
-    if args.model is not None:
-        for flag, value in (("--latent-dim", args.latent_dim), ("--train-episodes", args.train_episodes)):
-            if value is not None:
-                raise cli.FlagError(flag, "applies only when a model is fitted; --model gives the model")
-        from agents import ClothModel
-
-        with cli.about("--model"):
-            args.loaded_model = ClothModel.load(args.model)
-    if args.algo == "latent":
-        for flag, given in (("--steps", args.steps is not None), ("--noise", args.noise is not None),
-                            ("--tensorboard-log", args.tensorboard_log is not None), ("--csv-log", args.csv_log is not None)):
-            if given:
-                raise cli.FlagError(flag, "applies only to --algo ppo/sac")
-    elif args.tensorboard_log is not None:
-        try:
-            import tensorboard  # noqa: F401
-        except ImportError:
-            raise cli.FlagError("--tensorboard-log", "needs the tensorboard package: pip install tensorboard") from None
+            with cli.about("--model"):
+                args.loaded_model = ClothModel.load(args.model)
+        if args.algo == "latent":
+            for flag, given in (("--steps", args.steps is not None), ("--noise", args.noise is not None),
+                                ("--tensorboard-log", args.tensorboard_log is not None),
+                                ("--csv-log", args.csv_log is not None)):
+                if given:
+                    raise cli.FlagError(flag, "applies only to --algo ppo/sac")
+        elif args.tensorboard_log is not None:
+            try:
+                import tensorboard  # noqa: F401
+            except ImportError:
+                raise cli.FlagError("--tensorboard-log", "needs the tensorboard package: pip install tensorboard") from None
     args.steps = 300_000 if args.steps is None else args.steps
     args.train_episodes = 8 if args.train_episodes is None else args.train_episodes
+    return args
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
@@ -125,7 +124,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
         agent = train_in_surrogate(model, task, args.algo, args.steps, n_envs=args.n_envs,
                                    stochastic=not args.deterministic_surrogate, seed=args.seed, progress=True,
                                    noise=args.noise, bootstrap_deadline=not args.no_bootstrap_deadline,
-                                   success_bonus=args.success_bonus, **sb3_logging(args))
+                                   success_bonus=args.success_bonus, **sb3_logging(args.tensorboard_log, args.csv_log))
         print(f"trained {args.algo.upper()} for {args.steps} surrogate steps in {time.perf_counter() - start:.0f} s")
         agent.save(args.out_dir / f"{args.algo}_{args.inner}.zip")  # SB3's own format (pickle: trusted use only)
         save_policy(agent, args.out_dir / "agent.pt")
@@ -137,13 +136,13 @@ def main(argv: list[str] | None = None) -> list[dict]:
     return rows
 
 
-def sb3_logging(args: argparse.Namespace) -> dict:
+def sb3_logging(tensorboard_log: Path | None, csv_log: Path | None) -> dict:
     """SB3 keyword arguments for the requested logs (``tensorboard_log``; CSV through SB3's logger)."""
     kwargs: dict = {}
-    if args.tensorboard_log is not None:
-        kwargs["tensorboard_log"] = str(args.tensorboard_log)
-    if args.csv_log is not None:
-        kwargs["csv_log"] = args.csv_log
+    if tensorboard_log is not None:
+        kwargs["tensorboard_log"] = str(tensorboard_log)
+    if csv_log is not None:
+        kwargs["csv_log"] = csv_log
     return kwargs
 
 
