@@ -14,7 +14,9 @@
   (``_EXPORTS``) of the root and the subpackages point at modules that exist (a subpackage's into
   itself), agreeing with each other;
 * ``agents`` imports no ``scripts`` or ``tests``, ``scripts`` import no ``tests``, ``cloth_gym`` imports
-  no ``agents`` (its gym entry point of the surrogate is a string).
+  no ``agents`` (its gym entry point of the surrogate is a string);
+* scripts are argparse shims: no function of ``scripts/`` but ``main`` takes an ``argparse.Namespace``
+  (a parameter annotated ``Namespace`` or named ``args``); the others take the values they use.
 """
 
 from __future__ import annotations
@@ -161,6 +163,63 @@ def test_cloth_gym_sim_imports_no_gymnasium(path: Path) -> None:
 def test_scripts_import_no_tests(path: Path) -> None:
     for imp in imports_of(path):
         assert imp.module.split(".")[0] != "tests", f"{_rel(path)}:{imp.line} imports {imp.module}"
+
+
+def _names_namespace(annotation: ast.expr | None) -> bool:
+    """Whether an annotation names ``Namespace`` (``argparse.Namespace``, ``Namespace``, ``"argparse.Namespace"``,
+    ``Namespace | None``, ...)."""
+    if annotation is None:
+        return False
+    for node in ast.walk(annotation):
+        if isinstance(node, ast.Constant) and isinstance(node.value, str):
+            try:
+                if _names_namespace(ast.parse(node.value, mode="eval").body):
+                    return True
+            except SyntaxError:
+                continue
+        elif (isinstance(node, ast.Name) and node.id == "Namespace") or (
+                isinstance(node, ast.Attribute) and node.attr == "Namespace"):
+            return True
+    return False
+
+
+def namespace_parameters(path: Path) -> list[str]:
+    """``"line: function(parameter)"`` for each parameter of a function (or lambda) of ``path``, other than
+    ``main``, that is annotated with ``Namespace`` or named ``args``."""
+    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    found: list[tuple[int, str]] = []
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.name != "main":
+            name = node.name
+        elif isinstance(node, ast.Lambda):
+            name = "lambda"
+        else:
+            continue
+        arguments = node.args
+        parameters = [*arguments.posonlyargs, *arguments.args, *arguments.kwonlyargs,
+                      *(a for a in (arguments.vararg, arguments.kwarg) if a is not None)]
+        found += [(node.lineno, f"{name}({a.arg})") for a in parameters
+                  if a.arg == "args" or _names_namespace(a.annotation)]
+    return [f"{line}: {what}" for line, what in sorted(found)]
+
+
+@pytest.mark.parametrize("path", _files("scripts"), ids=_rel)
+def test_scripts_pass_no_namespace_beyond_main(path: Path) -> None:
+    found = namespace_parameters(path)
+    assert not found, (f"{_rel(path)}: {', '.join(found)} take the parsed flags; pass the values they use "
+                       "(or a config) from main instead")
+
+
+def test_the_namespace_finder_sees_annotations_and_names(tmp_path: Path) -> None:
+    source = tmp_path / "script.py"
+    source.write_text("import argparse\nfrom argparse import Namespace\n"
+                      "def main(args: argparse.Namespace) -> None: ...\n"
+                      "def a(ns: argparse.Namespace) -> None: ...\n"
+                      "def b(x: int, *, ns: 'Namespace | None' = None) -> None: ...\n"
+                      "def c(args) -> None: ...\n"
+                      "def parse_args(argv: list[str] | None = None) -> argparse.Namespace: ...\n"
+                      "f = lambda args: args\n", encoding="utf-8")
+    assert namespace_parameters(source) == ["4: a(ns)", "5: b(ns)", "6: c(args)", "8: lambda(args)"]
 
 
 def _subpackage(module: str) -> str | None:
