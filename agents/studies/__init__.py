@@ -9,7 +9,9 @@ parse flags, build the config and call ``run``/``report``.
 - :mod:`agents.studies.models_benchmark`: the cloth's learned models per oscillation range (errors, horizons,
   calibration, fit cost; ``scripts/bench_models.py``);
 - :mod:`agents.studies.balance`: the CGPDM fit defaults (balance λ, noise floor, latents, early stopping)
-  along the L-BFGS iterations (``scripts/study_balance.py``).
+  along the L-BFGS iterations (``scripts/study_balance.py``);
+- :mod:`agents.studies.mpc_benchmark`: MPC planner settings on the true sim, ms per control step and
+  success, and the latent filters alone (``scripts/bench_mpc.py``).
 
 Names are imported on first use (see :mod:`agents`).
 """
@@ -30,6 +32,9 @@ _EXPORTS = {
     "BalanceConfig": "agents.studies.balance",
     "run_balance": "agents.studies.balance",
     "report_balance": "agents.studies.balance",
+    "MPCBenchmarkConfig": "agents.studies.mpc_benchmark",
+    "run_mpc_benchmark": "agents.studies.mpc_benchmark",
+    "report_mpc_benchmark": "agents.studies.mpc_benchmark",
 }
 
 __all__ = sorted(_EXPORTS)
