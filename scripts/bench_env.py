@@ -37,211 +37,18 @@ moves the proxies of ``drag_nodes="alternating"``, so compare that column for it
 from __future__ import annotations
 
 import argparse
-import functools
-import time
-from collections.abc import Callable
 
-import numpy as np
-import pybullet
-from tqdm import tqdm
-
+from agents.studies.env_benchmark import (
+    CHUNK_STEPS,
+    EPISODE_STEPS,
+    EnvBenchmarkConfig,
+    base_cloths,
+    report_env_benchmark,
+    run_env_benchmark,
+)
 from cloth_gym import cli
-from cloth_gym.controls import oscillation_controls, sample_oscillation_params
-from cloth_gym.sim import ClothConfig, ClothSim
-from cloth_gym.utils import atomic_open, field_overrides, show_progress
-
-EPISODE_STEPS = 100
-ENV_ID = "cloth_gym/ClothDynamics-v0"
-RAW_CLOTH = dict(air_drag=0.0, damping_stiffness=0.0)  # the reference of the ratio table
-UNDAMPED_CLOTH = dict(air_drag=0.0, damping_stiffness=0.012)  # the cloth before air drag
-SPEED_HEADING = "Simulator and env speed"  # the two tables' headings in the full output (docs include each)
-RATIO_HEADING = "Each cloth's cost"
-
-
-def episode_controls(seed: int, config: ClothConfig) -> np.ndarray:
-    """(ΔY, ΔZ) [EPISODE_STEPS, 2] of one oscillation-law trajectory."""
-    params = sample_oscillation_params(np.random.default_rng(seed), 90.0)
-    return oscillation_controls(params, EPISODE_STEPS, dt=config.control_dt)
-
-
-CHUNK_STEPS = 20  # control steps one row runs before the next row's turn (divides EPISODE_STEPS)
-
-
-def timed(run: Callable[[], int]) -> tuple[float, float, int]:
-    """(wall s, this process's CPU s, env steps done) of ``run()``."""
-    wall, cpu = time.perf_counter(), time.process_time()
-    n = run()
-    return time.perf_counter() - wall, time.process_time() - cpu, n
-
-
-class SimDriver:
-    """Drives a ``ClothSim(config)`` with the episode ``controls``: raw PyBullet stepping (``raw``:
-    per control step ``substeps`` × (move both hands + stepSimulation) + one getMeshData) or
-    ``ClothSim.step``; a reset every ``EPISODE_STEPS`` steps, inside the timed chunk
-    (``timed_resets``) or before it."""
-
-    def __init__(self, config: ClothConfig, controls: np.ndarray, raw: bool, timed_resets: bool) -> None:
-        self.sim, self.controls, self.raw, self.timed_resets = ClothSim(config), controls, raw, timed_resets
-        self.t = 0
-        self.offsets = (-0.5 * config.side_length, 0.5 * config.side_length)
-        self._at_reset()
-
-    def before_chunk(self) -> None:
-        if not self.timed_resets and self.t % EPISODE_STEPS == 0:
-            self._reset()
-
-    def _reset(self) -> None:
-        self.sim.reset()
-        self._at_reset()
-
-    def _at_reset(self) -> None:
-        self.handles = self.sim.bullet_handles  # the rebuilt world's ids, read once per episode, not per step
-        self.ee = self.sim.ee_position  # where raw stepping has moved the hands
-
-    def chunk(self, n_steps: int) -> int:
-        for _ in range(n_steps):
-            if self.timed_resets and self.t % EPISODE_STEPS == 0:
-                self._reset()
-            delta = np.array([0.0, *self.controls[self.t % EPISODE_STEPS]])
-            if self.raw:
-                self._raw_step(delta)
-            else:
-                self.sim.step(delta)
-            self.t += 1
-        return n_steps
-
-    def _raw_step(self, delta: np.ndarray) -> None:
-        client, cloth_id, bodies = self.handles
-        substeps = self.sim.config.substeps
-        for i in range(1, substeps + 1):
-            point = self.ee + delta * (i / substeps)
-            for body, dx in zip(bodies, self.offsets):
-                client.resetBasePositionAndOrientation(body, (point[0] + dx, point[1], point[2]), (0.0, 0.0, 0.0, 1.0))
-            client.stepSimulation()
-        self.ee = self.ee + delta
-        client.getMeshData(cloth_id, -1, flags=pybullet.MESH_DATA_SIMULATION_MESH)
-
-    def close(self) -> None:
-        self.sim.close()
-
-
-class EnvDriver:
-    """``gym.make(ENV_ID, config=config)`` (one env) or a Sync/Async vector env of ``n_envs`` default
-    envs, stepped with the episode ``controls``; resets (after ``reset(seed=seed)``) happen in its steps."""
-
-    def __init__(self, controls: np.ndarray, seed: int, config: ClothConfig | None = None,
-                 vector: str | None = None, n_envs: int = 1) -> None:
-        import gymnasium as gym
-
-        import cloth_gym  # noqa: F401  (registers the envs)
-
-        self.controls, self.n_envs, self.t = controls, n_envs, 0
-        if vector is None:
-            self.env = gym.make(ENV_ID, config=config)
-        else:
-            vector_class = gym.vector.SyncVectorEnv if vector == "sync" else gym.vector.AsyncVectorEnv
-            self.env = vector_class([lambda: gym.make(ENV_ID) for _ in range(n_envs)])
-        self.vector = vector
-        self.env.reset(seed=seed)
-
-    def before_chunk(self) -> None:
-        pass
-
-    def chunk(self, n_steps: int) -> int:
-        """At least one step; ``n_steps // n_envs`` vector steps of a vector env. Returns env steps done."""
-        n_calls = max(1, n_steps // self.n_envs)
-        for _ in range(n_calls):
-            control = self.controls[self.t % EPISODE_STEPS].astype(np.float32)
-            if self.vector is None:
-                _, _, terminated, truncated, _ = self.env.step(control)
-                if terminated or truncated:
-                    self.env.reset()
-            else:  # autoreset: truncated envs restart on their next step
-                self.env.step(np.repeat(control[None], self.n_envs, axis=0))
-            self.t += 1
-        return n_calls * self.n_envs
-
-    def close(self) -> None:
-        self.env.close()
-
-
-Driver = SimDriver | EnvDriver
-
-
-def interleaved_best(drivers: dict[str, Driver], n_steps: int, repeats: int) -> dict[str, tuple[float, float, int]]:
-    """(least wall s, least CPU s, env steps) per driver of one round of ``n_steps`` control steps,
-    over ``repeats`` rounds after a warm-up round. Within a round the drivers take turns every
-    ``CHUNK_STEPS`` steps, so all of them sample the same moments of a machine whose speed drifts.
-    Every driver is closed at the end."""
-    best: dict[str, tuple[float, float, int]] = {}
-    try:
-        for round_ in tqdm(range(repeats + 1), desc="interleaved rounds", leave=False,
-                           disable=not show_progress(True)):
-            totals = {name: [0.0, 0.0, 0] for name in drivers}
-            for _ in range(max(1, n_steps // CHUNK_STEPS)):
-                for name, driver in drivers.items():
-                    driver.before_chunk()
-                    wall, cpu, n = timed(functools.partial(driver.chunk, CHUNK_STEPS))
-                    total = totals[name]
-                    total[0], total[1], total[2] = total[0] + wall, total[1] + cpu, total[2] + n
-            if round_ == 0:  # warm-up
-                continue
-            for name, (wall, cpu, n) in totals.items():
-                previous = best.get(name, (wall, cpu, n))
-                best[name] = (min(wall, previous[0]), min(cpu, previous[1]), n)
-    finally:
-        for driver in drivers.values():
-            driver.close()
-    return best
-
-
-def cloth_ratios(configs: dict[str, ClothConfig], n_steps: int, controls: np.ndarray,
-                 repeats: int) -> dict[str, dict[str, float]]:
-    """Best (least) CPU seconds of a round of ``n_steps`` control steps per cloth, raw PyBullet
-    stepping (``"raw"``) and ``ClothSim.step`` (``"sim"``, which alone moves ``drag_nodes="alternating"``
-    proxies), all interleaved (:func:`interleaved_best`); resets every episode, not timed."""
-    drivers: dict[str, Driver] = {f"{label}|{kind}": SimDriver(config, controls, raw=kind == "raw", timed_resets=False)
-                                  for label, config in configs.items() for kind in ("raw", "sim")}
-    best = interleaved_best(drivers, n_steps, repeats)
-    return {label: {kind: best[f"{label}|{kind}"][1] for kind in ("raw", "sim")} for label in configs}
-
-
-def ratio_table(configs: dict[str, ClothConfig], best: dict[str, dict[str, float]], n_steps: int) -> str:
-    """Markdown table of ``cloth_ratios``: CPU steps/s and rate ratios to the first cloth's raw stepping."""
-    reference = next(iter(best.values()))["raw"]
-    defaults = ClothConfig()
-    lines = ["| cloth | fields (vs default) | drag proxies | raw steps/s (CPU) | raw rate vs raw cloth "
-             "| ClothSim.step steps/s (CPU) | ClothSim.step rate vs raw cloth's raw rate |",
-             "|---|---|---|---|---|---|---|"]
-    for label, config in configs.items():
-        changed = ", ".join(f"{name}={getattr(config, name)!r}" for name in ClothConfig.field_names()
-                            if getattr(config, name) != getattr(defaults, name)) or "(default)"
-        raw, sim = best[label]["raw"], best[label]["sim"]
-        lines.append(f"| {label} | {changed} | {len(config.drag_node_indices)} | {n_steps / raw:.0f} "
-                     f"| {reference / raw:.2f}× | {n_steps / sim:.0f} | {reference / sim:.2f}× |")
-    return "\n".join(lines)
-
-
-def bench_reset(config: ClothConfig, n_resets: int = 200) -> float:
-    """Mean wall time of ``ClothSim.reset()`` in ms (rest shape already cached)."""
-    with ClothSim(config) as sim:
-        start = time.perf_counter()
-        for _ in range(n_resets):
-            sim.reset()
-        return 1e3 * (time.perf_counter() - start) / n_resets
-
-
-def markdown_row(name: str, n_envs: int, result: tuple[float, float, int], raw: tuple[float, float, int],
-                 cpu_valid: bool = True) -> str:
-    """One table row; ratios are time per control step relative to the raw row."""
-    wall, cpu, n = result
-    rate = n / wall
-    wall_ratio = (wall / n) / (raw[0] / raw[2])
-    if cpu_valid and cpu > 0:
-        cpu_cells = f"{n / cpu:.0f} | {(cpu / n) / (raw[1] / raw[2]):.2f}×"
-    else:
-        cpu_cells = "n/a (workers) | n/a"
-    return f"| {name} | {n_envs} | {rate:.0f} | {rate / n_envs:.0f} | {wall_ratio:.2f}× | {cpu_cells} |"
+from cloth_gym.sim import ClothConfig
+from cloth_gym.utils import atomic_open, field_overrides
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -274,8 +81,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def bench_cloths(set_pairs: list[str], candidates: list[str]) -> dict[str, ClothConfig]:
     """The ratio table's cloths: the raw, undamped and default cloth, then the candidates of ``--set``
     (one) and ``--candidate`` (one each, overrides separated by spaces)."""
-    cloths = {"raw cloth": ClothConfig(**RAW_CLOTH), "no drag (undamped)": ClothConfig(**UNDAMPED_CLOTH),
-              "drag (default)": ClothConfig()}
+    cloths = base_cloths()
     specs = [("--set", set_pairs)] if set_pairs else []
     specs += [("--candidate", spec.split()) for spec in candidates]
     for i, (flag, pairs) in enumerate(specs, 1):
@@ -286,69 +92,13 @@ def bench_cloths(set_pairs: list[str], candidates: list[str]) -> dict[str, Cloth
 
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
-    cloths, ratio_steps = args.cloths, args.ratio_steps
-    controls = episode_controls(args.seed, cloths["drag (default)"])
-    output = []
-    if not args.ratios_only:
-        output.append(f"## {SPEED_HEADING}\n" + speed_tables(args.steps, args.seed, controls, args.repeats) + "\n")
-        output.append(f"## {RATIO_HEADING}")
-    best = cloth_ratios(cloths, ratio_steps, controls, args.repeats)
-    output.append(f"\nRaw PyBullet stepping and ClothSim.step per cloth, CPU time of this process: every row runs "
-                  f"{ratio_steps} control steps per round, taking turns with the others every {CHUNK_STEPS} steps "
-                  f"(resets not timed); best of {args.repeats} rounds after a warm-up round; rate relative to the raw cloth "
-                  f"({', '.join(f'{k}={v!r}' for k, v in RAW_CLOTH.items())}) in the same run.\n")
-    output.append(ratio_table(cloths, best, ratio_steps))
-    text = "\n".join(output)
+    config = EnvBenchmarkConfig(steps=args.steps, seed=args.seed, repeats=args.repeats, ratio_steps=args.ratio_steps,
+                                cloths=args.cloths, ratios_only=args.ratios_only)
+    text = report_env_benchmark(run_env_benchmark(config))
     print(text)
     if args.out is not None:
         with atomic_open(args.out, "w") as handle:
             handle.write(text.lstrip("\n") + "\n")
-
-
-def speed_tables(n_steps: int, seed: int, controls: np.ndarray, repeats: int) -> str:
-    """The raw / ClothSim / env / vector-env and reset tables (Markdown) of the default and undamped
-    cloth, all rows interleaved (:func:`interleaved_best`, resets every episode timed in every row)."""
-    configs = {"drag (default)": ClothConfig(), "no drag": ClothConfig(**UNDAMPED_CLOTH)}
-    notes = []
-    try:
-        import cloth_gym  # noqa: F401
-    except ImportError as error:
-        notes.append(f"Gymnasium rows skipped: `import cloth_gym` failed ({error}).")
-        cloth_gym = None
-    drivers: dict[str, Driver] = {}
-    rows: list[tuple[str, int, str, bool]] = []  # (name, n_envs, name of its raw row, CPU column valid)
-    for label, config in configs.items():
-        raw_name = f"{label}: raw PyBullet (substeps + anchors + getMeshData, + reset every 100)"
-        single: dict[str, Driver] = {
-            raw_name: SimDriver(config, controls, raw=True, timed_resets=True),
-            f"{label}: ClothSim.step (+ reset every 100)": SimDriver(config, controls, raw=False, timed_resets=True)}
-        if cloth_gym is not None:
-            single[f'{label}: gym.make("{ENV_ID}")'] = EnvDriver(controls, seed, config=config)
-        drivers.update(single)
-        rows += [(name, 1, raw_name, True) for name in single]
-        if cloth_gym is not None and label == "drag (default)":
-            for kind, class_name in (("sync", "SyncVectorEnv"), ("async", "AsyncVectorEnv")):
-                for n_envs in (2, 4):
-                    name = f"{label}: {class_name} ×{n_envs}"
-                    drivers[name] = EnvDriver(controls, seed, vector=kind, n_envs=n_envs)
-                    rows.append((name, n_envs, raw_name, kind == "sync"))
-    best = interleaved_best(drivers, n_steps, repeats)
-    resets = {label: bench_reset(config) for label, config in configs.items()}
-
-    default = configs["drag (default)"]
-    lines = [f"\nPhysics {default.physics_hz:g} Hz, control {default.control_hz:g} Hz ({default.substeps} substeps), "
-             f"{default.n_nodes} nodes, {len(default.drag_node_indices)} drag proxies. Every row runs {n_steps} "
-             f"control steps per round, taking turns with the other rows every {CHUNK_STEPS} steps; best of "
-             f"{repeats} rounds after a warm-up round (wall and CPU separately).\n",
-             "| mode | envs | steps/s total (wall) | steps/s per env (wall) | time/step vs raw (wall) "
-             "| steps/s (CPU time) | time/step vs raw (CPU) |",
-             "|---|---|---|---|---|---|---|",
-             *(markdown_row(name, n_envs, best[name], best[raw_name], cpu_valid=cpu_valid)
-               for name, n_envs, raw_name, cpu_valid in rows),
-             "\n| cloth | ClothSim.reset() (ms, mean of 200) |\n|---|---|",
-             *(f"| {label} | {ms:.1f} |" for label, ms in resets.items()),
-             *(f"\n{note}" for note in notes)]
-    return "\n".join(lines)
 
 
 if __name__ == "__main__":

@@ -11,7 +11,9 @@ parse flags, build the config and call ``run``/``report``.
 - :mod:`agents.studies.balance`: the CGPDM fit defaults (balance λ, noise floor, latents, early stopping)
   along the L-BFGS iterations (``scripts/study_balance.py``);
 - :mod:`agents.studies.mpc_benchmark`: MPC planner settings on the true sim, ms per control step and
-  success, and the latent filters alone (``scripts/bench_mpc.py``).
+  success, and the latent filters alone (``scripts/bench_mpc.py``);
+- :mod:`agents.studies.env_benchmark`: control steps per second and reset time of the simulator, the env
+  and vector envs, and each cloth's cost (``scripts/bench_env.py``).
 
 Names are imported on first use (see :mod:`agents`).
 """
@@ -35,6 +37,9 @@ _EXPORTS = {
     "MPCBenchmarkConfig": "agents.studies.mpc_benchmark",
     "run_mpc_benchmark": "agents.studies.mpc_benchmark",
     "report_mpc_benchmark": "agents.studies.mpc_benchmark",
+    "EnvBenchmarkConfig": "agents.studies.env_benchmark",
+    "run_env_benchmark": "agents.studies.env_benchmark",
+    "report_env_benchmark": "agents.studies.env_benchmark",
 }
 
 __all__ = sorted(_EXPORTS)
