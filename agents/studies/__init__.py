@@ -13,7 +13,9 @@ parse flags, build the config and call ``run``/``report``.
 - :mod:`agents.studies.mpc_benchmark`: MPC planner settings on the true sim, ms per control step and
   success, and the latent filters alone (``scripts/bench_mpc.py``);
 - :mod:`agents.studies.env_benchmark`: control steps per second and reset time of the simulator, the env
-  and vector envs, and each cloth's cost (``scripts/bench_env.py``).
+  and vector envs, and each cloth's cost (``scripts/bench_env.py``);
+- :mod:`agents.studies.compare_agents`: model-based vs model-free on the deadline transport, learning
+  curves and a final table on the true sim (``scripts/compare_agents.py``).
 
 Names are imported on first use (see :mod:`agents`).
 """
@@ -40,6 +42,9 @@ _EXPORTS = {
     "EnvBenchmarkConfig": "agents.studies.env_benchmark",
     "run_env_benchmark": "agents.studies.env_benchmark",
     "report_env_benchmark": "agents.studies.env_benchmark",
+    "CompareAgentsConfig": "agents.studies.compare_agents",
+    "run_compare_agents": "agents.studies.compare_agents",
+    "report_compare_agents": "agents.studies.compare_agents",
 }
 
 __all__ = sorted(_EXPORTS)
