@@ -15,7 +15,9 @@ parse flags, build the config and call ``run``/``report``.
 - :mod:`agents.studies.env_benchmark`: control steps per second and reset time of the simulator, the env
   and vector envs, and each cloth's cost (``scripts/bench_env.py``);
 - :mod:`agents.studies.compare_agents`: model-based vs model-free on the deadline transport, learning
-  curves and a final table on the true sim (``scripts/compare_agents.py``).
+  curves and a final table on the true sim (``scripts/compare_agents.py``);
+- :mod:`agents.studies.quickstart`: the whole pipeline at small scale, data to a policy judged on the
+  true sim (``scripts/quickstart.py``; its summary is the README's quickstart block).
 
 Names are imported on first use (see :mod:`agents`).
 """
@@ -45,6 +47,9 @@ _EXPORTS = {
     "CompareAgentsConfig": "agents.studies.compare_agents",
     "run_compare_agents": "agents.studies.compare_agents",
     "report_compare_agents": "agents.studies.compare_agents",
+    "QuickstartConfig": "agents.studies.quickstart",
+    "run_quickstart": "agents.studies.quickstart",
+    "report_quickstart": "agents.studies.quickstart",
 }
 
 __all__ = sorted(_EXPORTS)
