@@ -179,8 +179,8 @@ def test_script_grids_resolve_their_data_sizes_and_overrides_win():
 
 def test_full_grid_cpu_uses_measured_cells_and_extrapolates_the_rest():
     from agents.paper.experiments import FitResult
+    from agents.paper.reproduction import full_grid_cpu, measured_markdown
 
-    script = load_script("reproduce_paper")
     empty = np.zeros(0)
 
     def fit(model, n_train, cpu_s, max_iter=200):
@@ -188,13 +188,13 @@ def test_full_grid_cpu_uses_measured_cells_and_extrapolates_the_rest():
         return spec, FitResult(np.ones(1), 2 * cpu_s, empty, empty, empty, empty, cpu_s=cpu_s)
 
     pairs = [fit("naive", 5, 10.0), fit("naive", 5, 30.0), fit("naive", 10, 100.0, max_iter=100)]
-    cpu, measured = script.full_grid_cpu(pairs)
+    cpu, measured = full_grid_cpu(pairs)
     n_cell = 5 * 4  # draws × ranges of the full grid
     c = np.median([10.0 / (5 ** 2.3 * 200), 30.0 / (5 ** 2.3 * 200), 100.0 / (10 ** 2.3 * 100)])
     expected = 20.0 * n_cell + sum(c * n ** 2.3 * 200 * n_cell for n in (10, 15, 20))  # size 10 ran 100 its
     assert measured == {"naive": 1}
     assert cpu["naive"] == pytest.approx(expected)
-    table = "\n".join(script.measured_markdown(pairs))
+    table = "\n".join(measured_markdown(pairs))
     assert "| sim | naive | 5 | 2 | 40.0 | 20.0 | 40 |" in table and "140 CPU-s" in table
 
 

@@ -1,7 +1,8 @@
 """The paper's experimental protocol: splits, open-loop errors and a cached, parallel sweep
 (:mod:`~agents.paper.experiments`; its disk cache :mod:`~agents.paper.cache`, its local and Ray
 backends :mod:`~agents.paper.executors`), its tables and figures (:mod:`~agents.paper.experiment_report`)
-and t-tests with the paper's stars (:mod:`~agents.paper.stats`); ``scripts/reproduce_paper.py`` runs it.
+and t-tests with the paper's stars (:mod:`~agents.paper.stats`); the whole reproduction, datasets to tables,
+figures and timing (:mod:`~agents.paper.reproduction`), is what ``scripts/reproduce_paper.py`` runs.
 
 May import :mod:`agents.model`, :mod:`agents.control` and :mod:`agents.loop`; nothing else in
 ``agents`` imports it. Names are imported on first use (see :mod:`agents`).
@@ -17,6 +18,9 @@ _EXPORTS = {
     "run_fits": "agents.paper.experiments",
     "sim_jobs": "agents.paper.experiments",
     "trajectory_errors": "agents.paper.experiments",
+    "ReproductionConfig": "agents.paper.reproduction",
+    "run_reproduction": "agents.paper.reproduction",
+    "write_reproduction": "agents.paper.reproduction",
     "significance_stars": "agents.paper.stats",
     "ttest": "agents.paper.stats",
 }
