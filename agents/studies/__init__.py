@@ -9,7 +9,15 @@ parse flags, build the config and call ``run``/``report``.
 - :mod:`agents.studies.models_benchmark`: the cloth's learned models per oscillation range (errors, horizons,
   calibration, fit cost; ``scripts/bench_models.py``);
 - :mod:`agents.studies.balance`: the CGPDM fit defaults (balance λ, noise floor, latents, early stopping)
-  along the L-BFGS iterations (``scripts/study_balance.py``).
+  along the L-BFGS iterations (``scripts/study_balance.py``);
+- :mod:`agents.studies.mpc_benchmark`: MPC planner settings on the true sim, ms per control step and
+  success, and the latent filters alone (``scripts/bench_mpc.py``);
+- :mod:`agents.studies.env_benchmark`: control steps per second and reset time of the simulator, the env
+  and vector envs, and each cloth's cost (``scripts/bench_env.py``);
+- :mod:`agents.studies.compare_agents`: model-based vs model-free on the deadline transport, learning
+  curves and a final table on the true sim (``scripts/compare_agents.py``);
+- :mod:`agents.studies.quickstart`: the whole pipeline at small scale, data to a policy judged on the
+  true sim (``scripts/quickstart.py``; its summary is the README's quickstart block).
 
 Names are imported on first use (see :mod:`agents`).
 """
@@ -30,6 +38,18 @@ _EXPORTS = {
     "BalanceConfig": "agents.studies.balance",
     "run_balance": "agents.studies.balance",
     "report_balance": "agents.studies.balance",
+    "MPCBenchmarkConfig": "agents.studies.mpc_benchmark",
+    "run_mpc_benchmark": "agents.studies.mpc_benchmark",
+    "report_mpc_benchmark": "agents.studies.mpc_benchmark",
+    "EnvBenchmarkConfig": "agents.studies.env_benchmark",
+    "run_env_benchmark": "agents.studies.env_benchmark",
+    "report_env_benchmark": "agents.studies.env_benchmark",
+    "CompareAgentsConfig": "agents.studies.compare_agents",
+    "run_compare_agents": "agents.studies.compare_agents",
+    "report_compare_agents": "agents.studies.compare_agents",
+    "QuickstartConfig": "agents.studies.quickstart",
+    "run_quickstart": "agents.studies.quickstart",
+    "report_quickstart": "agents.studies.quickstart",
 }
 
 __all__ = sorted(_EXPORTS)
