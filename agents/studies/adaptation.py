@@ -123,7 +123,9 @@ def _budget(settings: dict[str, Any]) -> str:
     defaults = RecipeConfig()
     episodes = settings.get("episodes", defaults.episodes)
     checks = settings.get("check_episodes", defaults.check_episodes)
+    refits = settings.get("refits", defaults.refits)
     steps = DeadlineTransportTask().episode_steps
-    return (f"{episodes} + {episodes} true episodes ({2 * episodes * steps} real steps) and {checks} check episodes "
-            f"per candidate that reaches them ({checks * steps} steps each)")
+    return (f"{episodes} + {episodes} true episodes ({2 * episodes * steps} real steps), {checks} check episodes "
+            f"per candidate that reaches them ({checks * steps} steps each) and at most {refits} "
+            f"refit{'s' if refits != 1 else ''} on them after a failed check on the cloth")
 
