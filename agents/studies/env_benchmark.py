@@ -4,17 +4,8 @@ vs vector envs, and each cloth's cost relative to the raw cloth (``scripts/bench
     result = run_env_benchmark(EnvBenchmarkConfig(steps=400, repeats=3))
     print(report_env_benchmark(result))
 
-Every row drives the same cloth with the paper's oscillation law (R = 90°, A = 0.1 m per step), once
-with the default drag-damped cloth and once with air drag off (``air_drag=0, damping_stiffness=0.012``,
-the earlier undamped cloth), side by side:
-
-- raw PyBullet: per control step ``substeps`` × (move both anchor bodies +
-  stepSimulation) and one getMeshData — the floor any wrapper must pay;
-- ClothSim.step, with a reset every 100 steps (one episode);
-- ``gym.make("cloth_gym/ClothDynamics-v0")`` (episodes of 100 steps, resets included);
-- SyncVectorEnv / AsyncVectorEnv with 2 and 4 envs (total and per-env rates; default cloth only);
-- ``ClothSim.reset()``: mean wall time over 200 resets (the rest shape is cached, so a reset
-  rebuilds the world: cloth, hands, anchors and, with drag, the proxies).
+The rows (raw PyBullet, ``ClothSim.step``, the gym env, Sync/AsyncVectorEnv, ``ClothSim.reset``), each
+for the default drag-damped cloth and with air drag off, are listed in ``scripts/bench_env.py --help``.
 
 Each round every row runs ``steps`` control steps, the rows taking turns every :data:`CHUNK_STEPS`
 steps, and each row keeps its best of ``repeats`` rounds after a warm-up round, so a machine whose
