@@ -119,10 +119,10 @@ class ReproductionConfig:
 
 
 def _current_cloth_json() -> dict[str, Any]:
-    from cloth_gym.data.collection import _metadata
+    from cloth_gym.data import cloth_json
     from cloth_gym.sim import ClothConfig
 
-    return _metadata(ClothConfig(), 0, 1, 1.0, (0.0, 1.0))["cloth"]
+    return cloth_json(ClothConfig())
 
 
 def sim_datasets(ranges: Sequence[float], n_trajectories: int, seed: int, *, data_dir: Path | None, folder: Path,
@@ -219,7 +219,7 @@ def write_figures(run: SweepRun, datasets: dict[float, Any], out: Path,
     from cloth_gym.plotting import plot_mesh_frames
 
     written = []
-    present = tuple(m for m in ("advanced", "naive", "best", "pca_linear") if any(k[3] == m for k in grouped))
+    present = tuple(m for m in MODELS if any(k[3] == m for k in grouped))
     structures = tuple(m for m in ("advanced", "naive") if m in present) or present  # e.g. --models pca_linear
     if any(k[0] == "sim" for k in grouped):
         written.append(plot_boxplots(grouped, "sim", out / "boxplot_sim.png", structures,
@@ -427,7 +427,7 @@ def write_reproduction(result: ReproductionResult, command: str) -> Reproduction
     wall = time.perf_counter() - result.started
     markdown = summary_markdown(records, notes=report_notes(result, command))
     written = [markdown_to_file(markdown, out / "table.md"), write_summary_csv(records, out / "table.csv")]
-    written += write_figures(run, {**result.datasets}, out, grouped)
+    written += write_figures(run, result.datasets, out, grouped)
     timing = timing_markdown(run, result.config.workers, time.perf_counter() - result.started)
     written.append(markdown_to_file(timing, out / "timing.md"))
     return ReproductionReport(markdown, timing, written, wall)

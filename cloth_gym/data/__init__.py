@@ -4,6 +4,7 @@ from cloth_gym.data.collection import (
     PAPER_N_STEPS,
     PAPER_N_TRAJECTORIES,
     PAPER_RANGES_DEG,
+    cloth_json,
     collect_dataset,
     collect_datasets,
     rollout_oscillation,
@@ -36,6 +37,7 @@ from cloth_gym.data.mocap import (
 )
 
 __all__ = [
+    "cloth_json",
     "DX_ABS_TOL_M",
     "DX_REL_TOL",
     "FORMAT_VERSION",

@@ -204,8 +204,13 @@ def _metadata(config: ClothConfig, seed: int, n_steps: int, amplitude: float,
         "seed": seed,
         "trajectory_seed": "numpy SeedSequence(seed, spawn_key=(round(1000 * range_deg), index))",
     }
-    cloth = json.loads(json.dumps(dataclasses.asdict(config), default=_jsonable))
-    return {"source": "cloth_gym.sim", "cloth": cloth, "collection": collection}
+    return {"source": "cloth_gym.sim", "cloth": cloth_json(config), "collection": collection}
+
+
+def cloth_json(config: ClothConfig) -> dict[str, Any]:
+    """``config``'s fields as JSON-ready values: the ``"cloth"`` entry a collected dataset's
+    ``config`` carries, so that a cached dataset can be compared with the cloth it should have."""
+    return json.loads(json.dumps(dataclasses.asdict(config), default=_jsonable))
 
 
 def _jsonable(value: Any) -> Any:
