@@ -226,8 +226,6 @@ def markdown_row(name: str, n_envs: int, result: tuple[float, float, int], raw: 
     return f"| {name} | {n_envs} | {rate:.0f} | {rate / n_envs:.0f} | {wall_ratio:.2f}× | {cpu_cells} |"
 
 
-
-
 def base_cloths() -> dict[str, ClothConfig]:
     """The ratio table's first cloths: the raw cloth (the reference), the undamped one and the default."""
     return {"raw cloth": ClothConfig(**RAW_CLOTH), "no drag (undamped)": ClothConfig(**UNDAMPED_CLOTH),
@@ -279,26 +277,18 @@ class EnvBenchmarkConfig:
 @dataclass
 class SpeedResult:
     """The speed table's measurements: per row (name, envs, name of its raw row, CPU column valid), the
-    best (wall s, CPU s, env steps) per row, the mean reset ms per cloth and notes (skipped rows)."""
+    best (wall s, CPU s, env steps) per row and the mean reset ms per cloth."""
 
     default: ClothConfig
     rows: list[tuple[str, int, str, bool]] = field(default_factory=list)
     best: dict[str, tuple[float, float, int]] = field(default_factory=dict)
     resets: dict[str, float] = field(default_factory=dict)
-    notes: list[str] = field(default_factory=list)
 
 
 def measure_speed(n_steps: int, seed: int, controls: np.ndarray, repeats: int) -> SpeedResult:
     """The raw / ClothSim / env / vector-env rows and the resets of the default and undamped cloth, all
     rows interleaved (:func:`interleaved_best`, resets every episode timed in every row)."""
     configs = {"drag (default)": ClothConfig(), "no drag": ClothConfig(**UNDAMPED_CLOTH)}
-    notes = []
-    try:
-        import cloth_gym  # noqa: F401
-        gym_rows = True
-    except ImportError as error:
-        notes.append(f"Gymnasium rows skipped: `import cloth_gym` failed ({error}).")
-        gym_rows = False
     drivers: dict[str, Driver] = {}
     rows: list[tuple[str, int, str, bool]] = []  # (name, n_envs, name of its raw row, CPU column valid)
     for label, config in configs.items():
@@ -306,11 +296,10 @@ def measure_speed(n_steps: int, seed: int, controls: np.ndarray, repeats: int) -
         single: dict[str, Driver] = {
             raw_name: SimDriver(config, controls, raw=True, timed_resets=True),
             f"{label}: ClothSim.step (+ reset every 100)": SimDriver(config, controls, raw=False, timed_resets=True)}
-        if gym_rows:
-            single[f'{label}: gym.make("{ENV_ID}")'] = EnvDriver(controls, seed, config=config)
+        single[f'{label}: gym.make("{ENV_ID}")'] = EnvDriver(controls, seed, config=config)
         drivers.update(single)
         rows += [(name, 1, raw_name, True) for name in single]
-        if gym_rows and label == "drag (default)":
+        if label == "drag (default)":
             for kind, class_name in (("sync", "SyncVectorEnv"), ("async", "AsyncVectorEnv")):
                 for n_envs in (2, 4):
                     name = f"{label}: {class_name} ×{n_envs}"
@@ -318,7 +307,7 @@ def measure_speed(n_steps: int, seed: int, controls: np.ndarray, repeats: int) -
                     rows.append((name, n_envs, raw_name, kind == "sync"))
     best = interleaved_best(drivers, n_steps, repeats)
     resets = {label: bench_reset(config) for label, config in configs.items()}
-    return SpeedResult(configs["drag (default)"], rows, best, resets, notes)
+    return SpeedResult(configs["drag (default)"], rows, best, resets)
 
 
 def speed_tables(speed: SpeedResult, n_steps: int, repeats: int) -> str:
@@ -334,8 +323,7 @@ def speed_tables(speed: SpeedResult, n_steps: int, repeats: int) -> str:
              *(markdown_row(name, n_envs, best[name], best[raw_name], cpu_valid=cpu_valid)
                for name, n_envs, raw_name, cpu_valid in speed.rows),
              "\n| cloth | ClothSim.reset() (ms, mean of 200) |\n|---|---|",
-             *(f"| {label} | {ms:.1f} |" for label, ms in speed.resets.items()),
-             *(f"\n{note}" for note in speed.notes)]
+             *(f"| {label} | {ms:.1f} |" for label, ms in speed.resets.items())]
     return "\n".join(lines)
 
 

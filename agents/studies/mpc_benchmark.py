@@ -215,10 +215,10 @@ def bench_planners(model: Any, task: Any, names: list[str], n_goals: int, refere
         run = run_setting(model, task, name, seeds[:n], goals[:n], policy_file)
         batch = run["batch"]
         success = mean_ci(np.asarray(batch.success, dtype=float))
-        wrapper_kwargs = make_policy(model, task, name, policy_file=policy_file)[1]
+        policy, wrapper_kwargs = make_policy(model, task, name, policy_file=policy_file)
         total = best[name]["plan_ms"] + best[name]["filter_ms"]
         rows.append({
-            "setting": name, **planner_columns(make_policy(model, task, name, policy_file=policy_file)[0]),
+            "setting": name, **planner_columns(policy),
             "filter": wrapper_kwargs.get("filter", "gauss_newton"),
             "plan_ms": best[name]["plan_ms"], "filter_ms": best[name]["filter_ms"], "total_ms": total,
             "vs_old_default": total / reference_ms, "first_plan_ms": best[name]["first_plan_ms"],

@@ -122,15 +122,15 @@ def fit_and_predict(dataset: ClothDataset, out_dir: Path, seed: int, report: Rep
            f"{model.loss_history[-1]:.1f} (the negative log-likelihood in nats, up to a constant; lower is better)")
     report("\nOpen-loop prediction of the held-out trajectories from their controls alone:\n\n"
            "| held-out trajectory | mean node distance (m) |\n|---|---|")
-    for index in range(N_TRAIN, dataset.n_trajectories):
-        Y_hat = cast(np.ndarray, model.predict(dataset.U[index, :-1]))  # the mean alone (no return_var)
+    predicted = {index: cast(np.ndarray, model.predict(dataset.U[index, :-1]))  # the mean alone (no return_var)
+                 for index in range(N_TRAIN, dataset.n_trajectories)}
+    for index, Y_hat in predicted.items():
         report(f"| {index} | {mean_node_distance(dataset.Y[index], Y_hat):.3f} |")
     model_path = out_dir / "cgpdm_r30.pt"
     model.save(model_path)
     times = np.linspace(0, dataset.n_states - 1, N_FRAMES).round().astype(int)
-    predicted = cast(np.ndarray, model.predict(dataset.U[N_TRAIN, :-1]))
     frames_path = plot_mesh_frames(
-        dataset.Y[N_TRAIN], times, out_dir / "cgpdm_prediction.png", predicted=predicted,
+        dataset.Y[N_TRAIN], times, out_dir / "cgpdm_prediction.png", predicted=predicted[N_TRAIN],
         title=f"Held-out trajectory {N_TRAIN} (R = {dataset.range_deg:g}°): true (top) vs CGPDM open-loop prediction (bottom)",
     )
     return [model_path, frames_path]
