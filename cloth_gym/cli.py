@@ -7,7 +7,7 @@ argparse's usage line), before any work: argparse's own ``parser.error``. Two st
   :func:`fraction`, :func:`input_file`, :func:`output_dir`, :func:`output_file` refuse a value
   as it is parsed, with the checks of :mod:`cloth_gym.utils` (``check_int``, ``check_real``,
   ``check_seed``), so the command line takes exactly what the library takes;
-* after :func:`parse`, the script's checks of the parsed values (cross-flag rules, configs built
+* after ``parser.parse_args(argv)``, the script's checks of the parsed values (cross-flag rules, configs built
   from the flags, files loaded) run inside ``with checking(parser):``: a ValueError, TypeError or
   OSError raised there becomes ``parser.error``; inside ``with about("--flag"):`` the message names
   that flag.
@@ -16,7 +16,7 @@ argparse's usage line), before any work: argparse's own ``parser.error``. Two st
         parser = argparse.ArgumentParser()
         parser.add_argument("--goals", type=cli.integer(1), default=50)
         parser.add_argument("--cloth", nargs="+", default=[])
-        args = cli.parse(parser, argv)
+        args = parser.parse_args(argv)
         with cli.checking(parser), cli.about("--cloth"):
             args.cloth = field_overrides(ClothConfig, args.cloth, "--cloth")
             ClothConfig(**args.cloth)
@@ -33,7 +33,7 @@ from typing import Any
 
 from cloth_gym.utils import MAX_SEED, check_int, check_real, check_seed
 
-#: What :func:`parse` and :func:`about` turn into a flag error (anything else is a bug, not bad input).
+#: What :func:`checking` and :func:`about` turn into a flag error (anything else is a bug, not bad input).
 INPUT_ERRORS = (ValueError, TypeError, OSError)
 
 
@@ -63,12 +63,6 @@ def about(flag: str) -> Iterator[None]:
         raise
     except INPUT_ERRORS as error:
         raise FlagError(flag, str(error)) from None
-
-
-def parse(parser: argparse.ArgumentParser, argv: list[str] | None = None) -> argparse.Namespace:
-    """``parser.parse_args(argv)``: a bad flag value ends the program through ``parser.error`` (exit 2,
-    one line); the script's own checks of the values follow inside :func:`checking`."""
-    return parser.parse_args(argv)
 
 
 @contextmanager

@@ -59,7 +59,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--seed", type=cli.seed(1000), default=0)
     parser.add_argument("--case", help=argparse.SUPPRESS)  # internal: run one case in this process
     parser.add_argument("--workdir", type=cli.output_dir(), help=argparse.SUPPRESS)
-    return cli.parse(parser, argv)
+    return parser.parse_args(argv)
 
 
 # ---------------------------------------------------------------------------- cases (subprocess side)

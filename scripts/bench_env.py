@@ -67,7 +67,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--ratios-only", action="store_true", help="print only the cloth ratio table")
     parser.add_argument("--out", type=cli.output_file(), default=None, metavar="PATH",
                         help="also write the printed Markdown to PATH (atomically)")
-    args = cli.parse(parser, argv)
+    args = parser.parse_args(argv)
     with cli.checking(parser):  # before any work
         args.ratio_steps = args.steps if args.ratio_steps is None else args.ratio_steps
         for flag, value in (("--steps", args.steps), ("--ratio-steps", args.ratio_steps)):

@@ -51,7 +51,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--n-steps", type=cli.integer(1, MAX_COUNT), default=100, help="control steps per trajectory (20 Hz)")
     parser.add_argument("--workers", type=cli.integer(1, MAX_COUNT), default=1, help="simulation processes for data collection")
     parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
-    args = cli.parse(parser, argv)
+    args = parser.parse_args(argv)
     if args.quick:
         for name, value in QUICK.items():
             setattr(args, name, list(value) if isinstance(value, tuple) else value)

@@ -52,7 +52,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--docs", action="store_true", help="write docs/bench_mpc.md and docs/bench_mpc.csv")
     parser.add_argument("--out-stem", type=cli.output_file(), default=None, help="write STEM.md / STEM.csv (instead of docs/)")
     parser.add_argument("--policy", type=cli.input_file(), default=None, help="a LatentPolicy file acting on --model: one more row")
-    args = cli.parse(parser, argv)
+    args = parser.parse_args(argv)
     settings = None if args.settings is None else tuple(n.strip() for n in args.settings.split(";"))
     unknown = unknown_settings(settings or ())
     if unknown:

@@ -58,7 +58,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--threads", type=cli.integer(1, MAX_COUNT), default=1, help="torch / OpenMP threads per fit")
     parser.add_argument("--out", type=cli.output_file(), default=None, help="write the Markdown table here (atomically)")
     parser.add_argument("--case", help=argparse.SUPPRESS)  # internal: "exact:P" or "sparse:P", one fit
-    return cli.parse(parser, argv)
+    return parser.parse_args(argv)
 
 
 def _rss_mb() -> float:

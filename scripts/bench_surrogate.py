@@ -37,7 +37,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--model", type=cli.input_file(), default=None, help="a saved ClothModel instead of fitting one")
     parser.add_argument("--seed", type=cli.seed(), default=0)
     parser.add_argument("--threads", type=cli.integer(1, MAX_COUNT), default=1, help="torch threads")
-    return cli.parse(parser, argv)
+    return parser.parse_args(argv)
 
 
 def time_env(env: gym.Env, seconds: float, seed: int) -> float:

@@ -133,7 +133,7 @@ def main(argv: list[str] | None = None) -> None:
                         help="override a ClothConfig field (repeatable)")
     parser.add_argument("--out", type=cli.output_file(), default=None, metavar="PATH",
                         help="also write the printed Markdown (config line and table) to PATH (atomically)")
-    args = cli.parse(parser, argv)
+    args = parser.parse_args(argv)
     with cli.checking(parser), cli.about("--set"):
         config = ClothConfig(**field_overrides(ClothConfig, args.set, "--set"))
     rows = calibrate(config, args.trajectories, args.seed, args.workers)

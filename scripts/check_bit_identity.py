@@ -190,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
     mode = parser.add_mutually_exclusive_group(required=True)
     mode.add_argument("--record", type=cli.output_file(), help="write the results of this code to this .npz")
     mode.add_argument("--compare", type=cli.input_file(), help="check this code's results against this .npz")
-    args = cli.parse(parser, argv)
+    args = parser.parse_args(argv)
     results = run_all()
     if args.record is not None:
         args.record.parent.mkdir(parents=True, exist_ok=True)

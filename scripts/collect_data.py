@@ -42,7 +42,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--workers", type=cli.integer(1, MAX_COUNT), default=None, help="processes (default: all CPUs)")
     parser.add_argument("--csv", action="store_true", help="also export the authors' CSV layout")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    return cli.parse(parser, argv)
+    return parser.parse_args(argv)
 
 
 def collect_and_save(ranges: list[float], n_traj: int, seed: int, out_dir: Path, *, n_steps: int, workers: int | None,

@@ -48,7 +48,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--docs", action="store_true",
                         help="the table stage also writes docs/compare_agents.md/.csv, docs/curves.json and "
                              "docs/mbrl_log.json (the loop's log)")
-    return cli.parse(parser, argv)
+    return parser.parse_args(argv)
 
 
 def main(argv: list[str] | None = None) -> list[dict]:

@@ -36,7 +36,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--goals", type=cli.integer(1, MAX_COUNT), default=50, help="held-out evaluation goals")
     parser.add_argument("--policy-iterations", type=cli.integer(1, MAX_COUNT), default=200, help="recipe training iterations")
     parser.add_argument("--out", type=cli.output_file(), default=None, help="also write the Markdown table here")
-    return cli.parse(parser, argv)
+    return parser.parse_args(argv)
 
 
 def main(argv: list[str] | None = None) -> str:

@@ -38,7 +38,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="evaluation-goal seed (agents.loop.evaluation.eval_goals; default: held out from seed-0 training)")
     parser.add_argument("--name", default=None, help="the agent's row name (default: the file name)")
     parser.add_argument("--out-dir", type=cli.output_dir(), default=REPO_ROOT / "outputs" / "evaluate_agent")
-    args = cli.parse(parser, argv)
+    args = parser.parse_args(argv)
     with cli.checking(parser):
         args.loaded_model, args.policy = _load(args.model, args.agent)
     return args

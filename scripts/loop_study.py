@@ -28,7 +28,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="where the seeds run: local processes or Ray tasks (RAY_ADDRESS: an existing cluster)")
     parser.add_argument("--out-dir", type=cli.output_dir(), default=REPO_ROOT / "outputs" / "loop_study")
     parser.add_argument("--docs", action="store_true", help="also write docs/loop_study.md")
-    args = cli.parse(parser, argv)
+    args = parser.parse_args(argv)
     with cli.checking(parser):
         if len(set(args.seeds)) != len(args.seeds):
             raise cli.FlagError("--seeds", f"each seed at most once, got {args.seeds}")

@@ -64,7 +64,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--seed", type=cli.seed(), default=defaults.seed)
     parser.add_argument("--resume", action="store_true", help="continue from --out-dir's checkpoint")
     parser.add_argument("--out-dir", type=cli.output_dir(), default=REPO_ROOT / "outputs" / "mbrl")
-    args = cli.parse(parser, argv)
+    args = parser.parse_args(argv)
     with cli.checking(parser):  # the config (args.config) and the run's folder, before anything runs
         with cli.about("--cloth"):
             cloth = field_overrides(ClothConfig, args.cloth, "--cloth")

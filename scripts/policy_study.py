@@ -94,7 +94,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--out-dir", type=cli.output_dir(), default=REPO_ROOT / "outputs" / "policy_study")
     parser.add_argument("--docs", action="store_true", help="also write docs/<docs-name>.md/.csv and the curve figure")
     parser.add_argument("--docs-name", default="policy_study", help="file stem of the tables (default policy_study)")
-    args = cli.parse(parser, argv)
+    args = parser.parse_args(argv)
     from cloth_gym.sim import ClothConfig
 
     with cli.checking(parser):  # cross-flag rules and the cloth, before any work

@@ -69,7 +69,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="DeadlineTransportTask field override (repeatable), e.g. speed_threshold=0.06")
     parser.add_argument("--skip-planner", action="store_true", help="only the scripted and random controllers")
     parser.add_argument("--out-dir", type=cli.output_dir(), default=REPO_ROOT / "outputs" / "qualify_task")
-    args = cli.parse(parser, argv)
+    args = parser.parse_args(argv)
     with cli.checking(parser), cli.about("--task"):
         args.parsed_task = parse_task(args.task)
     return args

@@ -41,7 +41,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--agent-steps", type=cli.integer(0, 10**9), default=300_000,
                         help="PPO steps in the surrogate with --agent ppo (0 skips the agent part; default 300000)")
     parser.add_argument("--goals", type=cli.integer(1, 100_000), default=20, help="seeded true-sim evaluation goals (default 20)")
-    return cli.parse(parser, argv)
+    return parser.parse_args(argv)
 
 
 def write_summary(text: str, path: Path) -> Path:

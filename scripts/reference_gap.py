@@ -44,7 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = cli.parse(parser, argv)
+    args = parser.parse_args(argv)
     try:
         config = GapConfig(ranges=tuple(args.ranges), seeds=tuple(args.seeds), n_train=args.n_train,
                            n_test=args.n_test, n_trajectories=args.n_trajectories, n_steps=args.n_steps,

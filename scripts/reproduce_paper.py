@@ -89,7 +89,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--minari-dir", type=cli.output_dir(), default=None,
                         help="also export the simulated datasets to Minari under this folder (extra 'minari')")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
-    args = cli.parse(parser, argv)
+    args = parser.parse_args(argv)
     grid = QUICK if args.quick else FULL
     for name in ("sizes", "draws", "max_iter", "n_trajectories", "mocap_sequences"):  # None: the grid's value
         if getattr(args, name) is None:

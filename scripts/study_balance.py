@@ -79,7 +79,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--out-dir", type=cli.output_dir(), default=Path(__file__).resolve().parents[1] / "docs")
     parser.add_argument("--stem", default="balance_study", help="output file stem in --out-dir")
     parser.add_argument("--data-cache", type=cli.output_file(), help="reuse (or create) this .npz of pool and test sequences")
-    return cli.parse(parser, argv)
+    return parser.parse_args(argv)
 
 
 def main(argv: list[str] | None = None) -> None:

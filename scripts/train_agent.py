@@ -68,7 +68,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--seed", type=cli.seed(HELD_OUT_SEED_OFFSET), default=0,
                         help="seed of every random choice (the evaluation goals use seed + HELD_OUT_SEED_OFFSET)")
     parser.add_argument("--out-dir", type=cli.output_dir(), default=REPO_ROOT / "outputs" / "train_agent")
-    args = cli.parse(parser, argv)
+    args = parser.parse_args(argv)
     with cli.checking(parser):  # flags that do not go together, the model file and the log's needs, before any work
         args.loaded_model = None
         if args.model is not None:

@@ -27,7 +27,6 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from cloth_gym import cli
 from cloth_gym.utils import atomic_open
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -170,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--root", type=Path, default=REPO_ROOT, help="repository root (default: this checkout)")
     parser.add_argument("--commands", action="store_true",
                         help="print each command that writes a block's source, once, with the blocks it fills")
-    args = cli.parse(parser, argv)
+    args = parser.parse_args(argv)
     if args.commands:
         for command, labels in block_commands(args.root).items():
             print(f"{command}\n    fills: {'; '.join(labels)}")
