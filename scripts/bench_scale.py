@@ -29,6 +29,7 @@ import resource
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -66,8 +67,21 @@ def _rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * scale
 
 
-def run_case(case: str, *, latent_dim: int, structure: str, inducing: int, learn_inducing: bool, max_iter: int,
-             n_test: int, seed: int, threads: int) -> dict[str, Any]:
+@dataclass(frozen=True)
+class FitSettings:
+    """Every fit's settings: the flags the parent forwards to each ``--case`` subprocess."""
+
+    latent_dim: int
+    structure: str
+    inducing: int
+    learn_inducing: bool
+    max_iter: int
+    n_test: int
+    seed: int
+    threads: int
+
+
+def run_case(case: str, fit: FitSettings) -> dict[str, Any]:
     """One fit (``case``: "exact:P" or "sparse:P") in this process (called in a subprocess): the measured
     numbers as a dict."""
     import numpy as np
@@ -77,20 +91,20 @@ def run_case(case: str, *, latent_dim: int, structure: str, inducing: int, learn
     from cgpdm.benchmarks import benchmark_sequences
     from cgpdm.metrics import open_loop_error
 
-    torch.set_num_threads(threads)
+    torch.set_num_threads(fit.threads)
     kind, P = case.split(":")
     P = int(P)
-    Ys, Us, _ = benchmark_sequences(P, seed=seed)
-    Ys_test, Us_test, Ys_test_clean = benchmark_sequences(n_test, seed=seed + 10_000)
+    Ys, Us, _ = benchmark_sequences(P, seed=fit.seed)
+    Ys_test, Us_test, Ys_test_clean = benchmark_sequences(fit.n_test, seed=fit.seed + 10_000)
     del Ys_test
     if kind == "exact":
-        model: Any = CGPDM(latent_dim=latent_dim, structure=structure, seed=seed)
+        model: Any = CGPDM(latent_dim=fit.latent_dim, structure=fit.structure, seed=fit.seed)
     else:
-        model = SparseCGPDM(latent_dim=latent_dim, structure=structure, seed=seed,
-                            inducing=inducing, learn_inducing=learn_inducing)
+        model = SparseCGPDM(latent_dim=fit.latent_dim, structure=fit.structure, seed=fit.seed,
+                            inducing=fit.inducing, learn_inducing=fit.learn_inducing)
     rss_before = _rss_mb()
     start = time.process_time()
-    model.fit(Ys, Us, max_iter=max_iter, progress=False)
+    model.fit(Ys, Us, max_iter=fit.max_iter, progress=False)
     cpu = time.process_time() - start
     rss_peak = _rss_mb() - rss_before
     error = open_loop_error(model.predict, Ys_test_clean, Us_test)
@@ -103,14 +117,13 @@ def run_case(case: str, *, latent_dim: int, structure: str, inducing: int, learn
     return out
 
 
-def _subprocess_case(case: str, *, latent_dim: int, structure: str, inducing: int, learn_inducing: bool,
-                     max_iter: int, n_test: int, seed: int, threads: int) -> dict[str, Any]:
-    argv = [sys.executable, str(Path(__file__).resolve()), "--case", case, "--inducing", str(inducing),
-            "--max-iter", str(max_iter), "--latent-dim", str(latent_dim), "--structure", structure,
-            "--n-test", str(n_test), "--seed", str(seed), "--threads", str(threads)]
-    if learn_inducing:
+def _subprocess_case(case: str, fit: FitSettings) -> dict[str, Any]:
+    argv = [sys.executable, str(Path(__file__).resolve()), "--case", case, "--inducing", str(fit.inducing),
+            "--max-iter", str(fit.max_iter), "--latent-dim", str(fit.latent_dim), "--structure", fit.structure,
+            "--n-test", str(fit.n_test), "--seed", str(fit.seed), "--threads", str(fit.threads)]
+    if fit.learn_inducing:
         argv.append("--learn-inducing")
-    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads),
+    env = {**os.environ, "OMP_NUM_THREADS": str(fit.threads), "MKL_NUM_THREADS": str(fit.threads),
            "PYTHONPATH": str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")}
     result = subprocess.run(argv, env=env, capture_output=True, text=True, check=False)
     if result.returncode != 0:
@@ -122,13 +135,12 @@ def _fmt(value: float | None, spec: str) -> str:
     return "—" if value is None else format(value, spec)
 
 
-def table(results: list[tuple[dict[str, Any] | None, dict[str, Any]]], *, latent_dim: int, structure: str,
-          inducing: int, learn_inducing: bool, max_iter: int, n_test: int, seed: int, threads: int) -> str:
+def table(results: list[tuple[dict[str, Any] | None, dict[str, Any]]], fit: FitSettings) -> str:
     lines = [
-        f"# Exact CGPDM vs SparseCGPDM (inducing = {inducing}{', learned' if learn_inducing else ''})",
+        f"# Exact CGPDM vs SparseCGPDM (inducing = {fit.inducing}{', learned' if fit.learn_inducing else ''})",
         "",
-        f"Lifted pendulum (D = 192, E = 1, 101 rows per trajectory), d = {latent_dim}, {structure}, "
-        f"max_iter = {max_iter}, {threads} thread(s), seed {seed}; open-loop RMSE on {n_test} "
+        f"Lifted pendulum (D = 192, E = 1, 101 rows per trajectory), d = {fit.latent_dim}, {fit.structure}, "
+        f"max_iter = {fit.max_iter}, {fit.threads} thread(s), seed {fit.seed}; open-loop RMSE on {fit.n_test} "
         f"held-out trajectories (noise-free targets); fit CPU = time.process_time of fit; peak RSS Δ = growth of "
         f"ru_maxrss during the fit. {platform.processor() or platform.machine()}, Python "
         f"{platform.python_version()}.",
@@ -161,20 +173,20 @@ def table(results: list[tuple[dict[str, Any] | None, dict[str, Any]]], *, latent
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    fit: dict[str, Any] = {"latent_dim": args.latent_dim, "structure": args.structure, "inducing": args.inducing,
-                           "learn_inducing": args.learn_inducing, "max_iter": args.max_iter, "n_test": args.n_test,
-                           "seed": args.seed, "threads": args.threads}  # every fit's settings (the forwarded flags)
+    fit = FitSettings(latent_dim=args.latent_dim, structure=args.structure, inducing=args.inducing,
+                      learn_inducing=args.learn_inducing, max_iter=args.max_iter, n_test=args.n_test, seed=args.seed,
+                      threads=args.threads)
     if args.case:
-        print(json.dumps(run_case(args.case, **fit)))
+        print(json.dumps(run_case(args.case, fit)))
         return 0
     results = []
     for P in args.trajectories:
-        exact = _subprocess_case(f"exact:{P}", **fit) if P <= args.max_exact else None
-        sparse = _subprocess_case(f"sparse:{P}", **fit)
+        exact = _subprocess_case(f"exact:{P}", fit) if P <= args.max_exact else None
+        sparse = _subprocess_case(f"sparse:{P}", fit)
         results.append((exact, sparse))
         print(f"P = {P}: exact {exact and round(exact['cpu_s'], 1)} s, sparse {sparse['cpu_s']:.1f} s",
               file=sys.stderr, flush=True)
-    text = table(results, **fit)
+    text = table(results, fit)
     print(text, end="")
     if args.out is not None:
         with atomic_open(args.out, "w") as handle:

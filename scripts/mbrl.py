@@ -93,7 +93,6 @@ FLAGS = {"iterations": "--iterations", "initial_episodes": "--initial-episodes",
          "policy_refine_iterations": "--policy-refine-iterations", "cloth": "--cloth"}
 
 
-
 def main(argv: list[str] | None = None) -> list[dict]:
     args = parse_args(argv)
     torch.set_num_threads(1)
