@@ -15,152 +15,19 @@ copies those files into the pages, so a page never holds a number typed by hand.
     python scripts/update_docs.py            # rewrite every stale block (atomic per file)
     python scripts/update_docs.py --check    # list stale blocks, exit 1 if any (tests/test_docs.py)
     python scripts/update_docs.py --commands # every command behind a block, once, with what it fills
+
+The blocks are read and filled by :mod:`agents.studies.docs_blocks`.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
-import io
-import re
 import sys
-from dataclasses import dataclass
 from pathlib import Path
 
-from cloth_gym.utils import atomic_open
+from agents.studies.docs_blocks import block_commands, refresh_pages, stale_blocks
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
-START = re.compile(r"^<!-- generated: (?P<spec>.+?) -->$")
-END = "<!-- end generated -->"
-HEADING = re.compile(r"^(?P<level>#{1,6})\s+(?P<text>.+?)\s*#*\s*$")
-
-
-@dataclass(frozen=True)
-class Block:
-    """One generated block of a page: lines ``start`` (the start marker) to ``end`` (the end marker), 0-based."""
-
-    page: Path
-    start: int
-    end: int
-    source: str  # repository-relative path
-    section: str | None
-    command: str | None
-
-    @property
-    def label(self) -> str:
-        return f"{self.page.name}:{self.start + 1} <- {self.source}" + (f"#{self.section}" if self.section else "")
-
-
-def pages(root: Path = REPO_ROOT) -> list[Path]:
-    """README.md and every docs/*.md that exists."""
-    return [p for p in [root / "README.md", *sorted((root / "docs").glob("*.md"))] if p.is_file()]
-
-
-def parse_spec(spec: str, where: str) -> tuple[str, str | None, str | None]:
-    """``path[#section][; by: command]`` -> (path, section, command)."""
-    command = None
-    if "; by:" in spec:
-        spec, command = (part.strip() for part in spec.split("; by:", 1))
-        if not command:
-            raise ValueError(f"{where}: empty command after 'by:'")
-    path, _, section = spec.partition("#")
-    path, section = path.strip(), section.strip() or None
-    if not path or Path(path).is_absolute() or ".." in Path(path).parts:
-        raise ValueError(f"{where}: the source must be a path inside the repository, got {path!r}")
-    if Path(path).suffix not in (".md", ".csv"):
-        raise ValueError(f"{where}: the source must be a .md or .csv file, got {path!r}")
-    return path, section, command
-
-
-def find_blocks(page: Path, text: str | None = None) -> list[Block]:
-    """The generated blocks of ``page``; ValueError for an unclosed, nested or stray marker."""
-    lines = (page.read_text(encoding="utf-8") if text is None else text).split("\n")
-    blocks, open_at, spec = [], None, None
-    for number, line in enumerate(lines):
-        match = START.match(line.strip())
-        where = f"{page.name}:{number + 1}"
-        if match:
-            if open_at is not None:
-                raise ValueError(f"{where}: a generated block starts inside the one opened at line {open_at + 1}")
-            open_at, spec = number, parse_spec(match["spec"], where)
-        elif line.strip() == END:
-            if open_at is None:
-                raise ValueError(f"{where}: '{END}' without a start marker")
-            blocks.append(Block(page, open_at, number, *spec))
-            open_at = None
-        elif line.strip().startswith("<!-- generated"):
-            raise ValueError(f"{where}: malformed marker {line.strip()!r} (expected '<!-- generated: PATH -->')")
-    if open_at is not None:
-        raise ValueError(f"{page.name}:{open_at + 1}: generated block not closed with '{END}'")
-    return blocks
-
-
-def section_of(text: str, heading: str, where: str) -> str:
-    """The lines under the markdown heading ``heading`` (exact text) up to the next heading of its level or higher."""
-    lines = text.split("\n")
-    for index, line in enumerate(lines):
-        match = HEADING.match(line)
-        if match and match["text"] == heading:
-            level = len(match["level"])
-            end = next((j for j in range(index + 1, len(lines))
-                        if (m := HEADING.match(lines[j])) and len(m["level"]) <= level), len(lines))
-            return "\n".join(lines[index + 1:end])
-    raise ValueError(f"{where}: no heading {heading!r} in the source")
-
-
-def csv_table(text: str) -> str:
-    """A CSV file as a markdown table (cells as written; '|' escaped)."""
-    rows = [row for row in csv.reader(io.StringIO(text)) if row]
-    if not rows:
-        raise ValueError("empty CSV")
-    cell = [[value.replace("|", "\\|") for value in row] for row in rows]
-    lines = ["| " + " | ".join(cell[0]) + " |", "|" + "---|" * len(cell[0])]
-    return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in cell[1:]])
-
-
-def render(block: Block, root: Path = REPO_ROOT) -> list[str]:
-    """The lines that belong between the markers of ``block``."""
-    source = root / block.source
-    if not source.is_file():
-        raise FileNotFoundError(f"{block.label}: source {block.source} does not exist (run the script that writes it)")
-    if source.resolve() == block.page.resolve():
-        raise ValueError(f"{block.label}: a page cannot include itself")
-    text = source.read_text(encoding="utf-8")
-    if block.section:
-        text = section_of(text, block.section, block.label)
-    body = csv_table(text) if source.suffix == ".csv" else text
-    lines = body.strip("\n").split("\n") + [""]  # the blank line ends a table before the end marker
-    if block.command:
-        lines.append(f"<sub>Written by `{block.command}` into `{block.source}`.</sub>")
-    return lines
-
-
-def updated_text(page: Path, root: Path = REPO_ROOT) -> tuple[str, list[Block]]:
-    """(the page with every block refreshed, the blocks that changed)."""
-    text = page.read_text(encoding="utf-8")
-    lines = text.split("\n")
-    changed = []
-    for block in reversed(find_blocks(page, text)):
-        new = render(block, root)
-        if lines[block.start + 1:block.end] != new:
-            changed.append(block)
-            lines[block.start + 1:block.end] = new
-    return "\n".join(lines), changed[::-1]
-
-
-def stale_blocks(root: Path = REPO_ROOT) -> list[Block]:
-    """Every block (of every page) whose content differs from its source."""
-    return [block for page in pages(root) for block in updated_text(page, root)[1]]
-
-
-def block_commands(root: Path = REPO_ROOT) -> dict[str, list[str]]:
-    """Each distinct ``by:`` command of every page, in page order -> the blocks it fills (labels)."""
-    commands: dict[str, list[str]] = {}
-    for page in pages(root):
-        for block in find_blocks(page):
-            if block.command:
-                commands.setdefault(block.command, []).append(block.label)
-    return commands
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -174,13 +41,7 @@ def main(argv: list[str] | None = None) -> int:
         for command, labels in block_commands(args.root).items():
             print(f"{command}\n    fills: {'; '.join(labels)}")
         return 0
-    stale = []
-    for page in pages(args.root):
-        text, changed = updated_text(page, args.root)
-        stale += changed
-        if changed and not args.check:
-            with atomic_open(page, "w") as handle:
-                handle.write(text)
+    stale = stale_blocks(args.root) if args.check else refresh_pages(args.root)
     for block in stale:
         print(("stale: " if args.check else "updated: ") + block.label)
     if not stale:

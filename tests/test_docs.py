@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from agents.studies import docs_blocks
 from tests.test_scripts import load_script
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -26,7 +27,7 @@ update_docs = load_script("update_docs")
 
 # ----------------------------------------------------------------------------- the pages of this checkout
 def test_every_generated_block_equals_its_source():
-    stale = update_docs.stale_blocks(ROOT)
+    stale = docs_blocks.stale_blocks(ROOT)
     assert not stale, "stale generated blocks (run python scripts/update_docs.py): " + ", ".join(
         block.label for block in stale)
 
@@ -37,12 +38,12 @@ def test_readme_is_a_front_door_with_the_two_commands_verbatim():
     blocks = re.findall(r"```bash\n(.*?)```", text, re.S)
     for command in QUICKSTART_COMMANDS:
         assert command + "\n" in blocks, command
-    names = [b.source for b in update_docs.find_blocks(README)]
+    names = [b.source for b in docs_blocks.find_blocks(README)]
     assert "docs/quickstart_output.md" in names
 
 
 def _pages() -> list[Path]:
-    return update_docs.pages(ROOT)
+    return docs_blocks.pages(ROOT)
 
 
 @pytest.mark.parametrize("page", _pages(), ids=lambda p: p.name)
@@ -108,7 +109,7 @@ def test_the_whole_quickstart_output_matches_the_committed_block(tmp_path):
     assert _without_wall_columns(fresh) == _without_wall_columns(committed)
 
 
-# ----------------------------------------------------------------------------- update_docs itself
+# ----------------------------------------------------------------------------- update_docs and docs_blocks
 def _repo(tmp_path: Path, page: str, files: dict[str, str]) -> Path:
     (tmp_path / "docs").mkdir()
     (tmp_path / "README.md").write_text(page, encoding="utf-8")
@@ -132,7 +133,7 @@ def test_update_docs_fills_md_sections_and_csv_tables_and_check_reports_stale(tm
                     "<!-- end generated -->\nend\n")
     assert update_docs.main(["--check", "--root", str(root)]) == 0
     (root / "docs" / "t.csv").write_text("name,value (m)\na,0.6\n", encoding="utf-8")
-    assert [b.source for b in update_docs.stale_blocks(root)] == ["docs/t.csv"]
+    assert [b.source for b in docs_blocks.stale_blocks(root)] == ["docs/t.csv"]
 
 
 def test_update_docs_commands_lists_each_command_once_with_every_block_it_fills(tmp_path, capsys):
@@ -156,18 +157,18 @@ def test_update_docs_commands_lists_each_command_once_with_every_block_it_fills(
 def test_update_docs_refuses_broken_markers(tmp_path, page, message):
     root = _repo(tmp_path, page, {"docs/a.md": "a\n"})
     with pytest.raises(ValueError, match=message):
-        update_docs.stale_blocks(root)
+        docs_blocks.stale_blocks(root)
 
 
 def test_update_docs_names_a_missing_source_or_heading(tmp_path):
     root = _repo(tmp_path, "<!-- generated: docs/none.md -->\n<!-- end generated -->\n", {})
     with pytest.raises(FileNotFoundError, match="docs/none.md does not exist"):
-        update_docs.stale_blocks(root)
+        docs_blocks.stale_blocks(root)
     root2 = tmp_path / "second"
     root2.mkdir()
     _repo(root2, "<!-- generated: docs/a.md#Missing -->\n<!-- end generated -->\n", {"docs/a.md": "## Other\n"})
     with pytest.raises(ValueError, match="no heading 'Missing'"):
-        update_docs.stale_blocks(root2)
+        docs_blocks.stale_blocks(root2)
 
 
 def test_wall_columns_are_masked_only_in_their_table():
