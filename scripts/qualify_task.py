@@ -20,30 +20,25 @@ behaviour was optimised for the configured thresholds, so its column is indicati
 
 Writes ``qualify_task.md`` / ``.csv``, ``qualify_task_goals.csv`` and ``qualify_task_sweep.md`` under
 ``--out-dir`` and prints the tables.
+
+The study is :mod:`agents.studies.task_qualification`.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
-import time
 from pathlib import Path
 
-import numpy as np
-
-from agents.control.baselines import RandomPolicy
-from agents.control.surrogate import CGPDMSurrogateEnv
-from agents.control.wrappers import LatentObservationWrapper
-from agents.loop.evaluation import ScriptedMinJerk, markdown_table, summarize, write_tables
-from agents.loop.mbrl import eval_seeds, fit_cloth_model, initial_episodes, mpc_agent
-from agents.loop.rollouts import EpisodeBatch, run_episodes
-from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask, cli
-from cloth_gym.utils import atomic_open, field_overrides
+from agents.studies.task_qualification import (
+    TaskQualificationConfig,
+    report_task_qualification,
+    run_task_qualification,
+    write_task_qualification,
+)
+from cloth_gym import DeadlineTransportTask, cli
+from cloth_gym.utils import field_overrides
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
-SWEEP_DISTANCES = (0.03, 0.04, 0.05, 0.06)  # m
-SWEEP_SPEEDS = (0.04, 0.06, 0.08, 0.10, 0.12)  # m/s
-TRUE_SIM_PLANNER = "CEM MPC on the true sim"
 
 
 MAX_COUNT = 10**9  # largest count a flag takes (cloth_gym.cli.integer)
@@ -75,82 +70,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
-def threshold_sweep(batches: dict[str, EpisodeBatch], scripted: list[str]) -> str:
-    """Markdown: success of the best scripted controller and of the true-sim planner under other thresholds."""
-    lines = ["Success rates re-scored from the recorded final distance and speed under other thresholds "
-             "(best min-jerk duration | CEM MPC on the true sim; ✓ = qualifies: < 0.50 and > 0.80)", "",
-             "| distance < (m) | " + " | ".join(f"speed < {s:g} m/s" for s in SWEEP_SPEEDS) + " |",
-             "|---|" + "---|" * len(SWEEP_SPEEDS)]
-    planner = batches.get(TRUE_SIM_PLANNER)
-
-    def rate(batch: EpisodeBatch, dist: float, speed: float) -> float:
-        return float(np.mean((np.asarray(batch.final_distance) < dist) & (np.asarray(batch.final_speed) < speed)))
-
-    for dist in SWEEP_DISTANCES:
-        cells = []
-        for speed in SWEEP_SPEEDS:
-            best = max(rate(batches[name], dist, speed) for name in scripted)
-            if planner is None:
-                cells.append(f"{best:.2f} \\| –")
-                continue
-            mpc = rate(planner, dist, speed)
-            cells.append(f"{best:.2f} \\| {mpc:.2f}{' ✓' if best < 0.5 and mpc > 0.8 else ''}")
-        lines.append(f"| {dist:g} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
-
-
-def write_goal_csv(batches: dict[str, EpisodeBatch], path: Path) -> None:
-    with atomic_open(path, "w") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(["controller", "goal_dy_m", "goal_dz_m", "final_distance_m", "final_speed_mps", "success"])
-        for name, batch in batches.items():
-            for goal, dist, speed, ok in zip(batch.goals, batch.final_distance, batch.final_speed, batch.success):
-                writer.writerow([name, f"{goal[0]:.4f}", f"{goal[1]:.4f}", f"{dist:.5f}", f"{speed:.5f}", int(ok)])
-
-
 def main(argv: list[str] | None = None) -> list[dict]:
     args = parse_args(argv)
-    task = args.parsed_task
-    env = ClothDeadlineTransportEnv(task=task)
-    seeds = eval_seeds(args.seed, args.goals)
-    goals = [task.sample_goal_offset(np.random.default_rng(s)) for s in seeds]
-    rows, batches, scripted = [], {}, []
-
-    def record(name: str, batch: EpisodeBatch, start: float) -> None:
-        batches[name] = batch
-        rows.append(summarize(name, batch, time.perf_counter() - start))
-        print(rows[-1], flush=True)
-
-    for fraction in args.fractions:
-        start, name = time.perf_counter(), f"min-jerk, move = {fraction:g} × deadline"
-        scripted.append(name)
-        record(name, run_episodes(env, ScriptedMinJerk(goals, task.episode_steps, fraction), seeds,
-                                  goal_offsets=goals, progress=f"min-jerk {fraction:g}"), start)
-    start = time.perf_counter()
-    record("random", run_episodes(env, RandomPolicy(seed=args.seed), seeds, goal_offsets=goals, progress="random"), start)
-    if not args.skip_planner:
-        start = time.perf_counter()
-        data = initial_episodes(env, args.train_episodes, args.seed)
-        model = fit_cloth_model(data.Ys, data.Us, seed=args.seed)
-        print(f"model fitted on {len(data.Us)} true episodes ({data.n_steps} steps) in "
-              f"{time.perf_counter() - start:.0f} s", flush=True)
-        agent = mpc_agent(model, task, args.n_samples, args.n_iters, seed=args.seed, terminal_steps=args.terminal_steps)
-        start = time.perf_counter()
-        record(TRUE_SIM_PLANNER, run_episodes(LatentObservationWrapper(env, model), agent, seeds, goal_offsets=goals,
-                                              progress="MPC on the true sim"), start)
-        rows[-1]["controller"] = f"{TRUE_SIM_PLANNER} (CGPDM, {data.n_steps} true steps)"
-        start = time.perf_counter()
-        record("CEM MPC inside the surrogate (not the true sim)",
-               run_episodes(CGPDMSurrogateEnv(model, task=task), agent, seeds, goal_offsets=goals,
-                            progress="MPC in the surrogate"), start)
-    sweep = threshold_sweep(batches, scripted)
-    print("\n" + markdown_table(rows, task) + "\n" + sweep)
-    args.out_dir.mkdir(parents=True, exist_ok=True)
-    write_tables(rows, task, args.out_dir / "qualify_task")
-    write_goal_csv(batches, args.out_dir / "qualify_task_goals.csv")
-    with atomic_open(args.out_dir / "qualify_task_sweep.md", "w") as fh:
-        fh.write(sweep)
-    return rows
+    config = TaskQualificationConfig(
+        goals=args.goals, seed=args.seed, fractions=tuple(args.fractions), train_episodes=args.train_episodes,
+        n_samples=args.n_samples, n_iters=args.n_iters, terminal_steps=args.terminal_steps, task=args.parsed_task,
+        skip_planner=args.skip_planner)
+    result = run_task_qualification(config)
+    print("\n" + report_task_qualification(result))
+    write_task_qualification(result, args.out_dir)
+    return result.rows
 
 
 if __name__ == "__main__":

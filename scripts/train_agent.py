@@ -15,23 +15,29 @@
 
     OMP_NUM_THREADS=1 python scripts/train_agent.py --goals 50                     # LatentPolicy
     OMP_NUM_THREADS=1 python scripts/train_agent.py --algo ppo --steps 300000 --csv-log outputs/ppo_logs
+
+The study is :mod:`agents.studies.train_agent`.
 """
 
 from __future__ import annotations
 
 import argparse
-import time
 from pathlib import Path
 
-import torch
-
-from agents.control.latent_policy import LatentPolicyConfig, train_latent_policy
-from agents.control.policy_io import save_policy
-from agents.control.sb3 import SB3Policy, train_in_surrogate
+from agents.control.latent_policy import LatentPolicyConfig
 from agents.control.surrogate import NOISE_MODES
-from agents.loop.evaluation import HELD_OUT_SEED_OFFSET, SCRIPTED, evaluate_on_true_sim, markdown_table, write_tables
-from agents.loop.mbrl import POLICY_LATENT_DIM, fit_cloth_model, initial_episodes
-from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask, cli
+from agents.loop.evaluation import HELD_OUT_SEED_OFFSET
+from agents.loop.mbrl import POLICY_LATENT_DIM
+from agents.model.cloth_model import ClothModel
+from agents.studies.train_agent import (
+    ALGOS,
+    INNERS,
+    TrainAgentConfig,
+    report_train_agent,
+    run_train_agent,
+    write_train_agent,
+)
+from cloth_gym import cli
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 MAX_COUNT = 1_000_000
@@ -39,7 +45,7 @@ MAX_COUNT = 1_000_000
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--algo", choices=["latent", "ppo", "sac"], default="latent",
+    parser.add_argument("--algo", choices=list(ALGOS), default="latent",
                         help="latent: LatentPolicy trained through the model (default); ppo/sac: SB3 in the surrogate")
     parser.add_argument("--iterations", type=cli.integer(0, MAX_COUNT), default=LatentPolicyConfig.iterations,
                         help="LatentPolicy training iterations (--algo latent)")
@@ -58,7 +64,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="seeded true-sim evaluation goals (>= 1; checked before training)")
     parser.add_argument("--train-episodes", type=cli.integer(1, MAX_COUNT), default=None,
                         help="true episodes of each kind to fit on (default 8)")
-    parser.add_argument("--inner", choices=["cgpdm", "pca"], default="cgpdm", help="inner latent model")
+    parser.add_argument("--inner", choices=list(INNERS), default="cgpdm", help="inner latent model")
     parser.add_argument("--latent-dim", type=cli.integer(1, 64), default=None,
                         help=f"latent dimension d of the fitted model (default {POLICY_LATENT_DIM} with --algo latent, "
                              "else the paper's 3)")
@@ -75,8 +81,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
             for flag, value in (("--latent-dim", args.latent_dim), ("--train-episodes", args.train_episodes)):
                 if value is not None:
                     raise cli.FlagError(flag, "applies only when a model is fitted; --model gives the model")
-            from agents import ClothModel
-
             with cli.about("--model"):
                 args.loaded_model = ClothModel.load(args.model)
         if args.algo == "latent":
@@ -90,76 +94,23 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                 import tensorboard  # noqa: F401
             except ImportError:
                 raise cli.FlagError("--tensorboard-log", "needs the tensorboard package: pip install tensorboard") from None
-    args.steps = 300_000 if args.steps is None else args.steps
-    args.train_episodes = 8 if args.train_episodes is None else args.train_episodes
+    args.steps = TrainAgentConfig.steps if args.steps is None else args.steps
+    args.train_episodes = TrainAgentConfig.train_episodes if args.train_episodes is None else args.train_episodes
     return args
 
 
 def main(argv: list[str] | None = None) -> list[dict]:
     args = parse_args(argv)
-    torch.set_num_threads(1)
-    task = DeadlineTransportTask()
-    start = time.perf_counter()
-    if args.loaded_model is not None:
-        model = args.loaded_model
-    else:
-        env = ClothDeadlineTransportEnv(task=task)
-        data = initial_episodes(env, args.train_episodes, args.seed)
-        env.close()
-        latent_dim = args.latent_dim or (POLICY_LATENT_DIM if args.algo == "latent" else 3)
-        model = fit_cloth_model(data.Ys, data.Us, kind=args.inner, latent_dim=latent_dim, seed=args.seed)
-        model.save(args.out_dir / f"model_{args.inner}.pt")
-        print(f"fitted a {args.inner} ClothModel (d = {latent_dim}) on {len(data.Us)} true episodes ({data.n_steps} steps) "
-              f"in {time.perf_counter() - start:.0f} s")
-    start = time.perf_counter()
-    if args.algo == "latent":
-        policy, history = train_latent_policy(model, task, LatentPolicyConfig(iterations=args.iterations,
-                                                                              seed=args.seed), progress=True)
-        print(f"trained a LatentPolicy for {args.iterations} iterations in {time.perf_counter() - start:.0f} s "
-              f"(best validation success in the model {max(history.eval_success):.2f})")
-        policy.save(args.out_dir / "agent.pt")
-        write_history(history, args.out_dir / "training_history.csv")
-        name = f"LatentPolicy in the {args.inner} model"
-    else:
-        agent = train_in_surrogate(model, task, args.algo, args.steps, n_envs=args.n_envs,
-                                   stochastic=not args.deterministic_surrogate, seed=args.seed, progress=True,
-                                   noise=args.noise, bootstrap_deadline=not args.no_bootstrap_deadline,
-                                   success_bonus=args.success_bonus, **sb3_logging(args.tensorboard_log, args.csv_log))
-        print(f"trained {args.algo.upper()} for {args.steps} surrogate steps in {time.perf_counter() - start:.0f} s")
-        agent.save(args.out_dir / f"{args.algo}_{args.inner}.zip")  # SB3's own format (pickle: trusted use only)
-        save_policy(agent, args.out_dir / "agent.pt")
-        policy, name = SB3Policy(agent), f"{args.algo.upper()} in the {args.inner} surrogate"
-    rows = evaluate_on_true_sim({name: policy, "scripted min-jerk": SCRIPTED, "random": "random"},
-                                model, task, n_goals=args.goals, seed=args.seed + HELD_OUT_SEED_OFFSET, in_surrogate=True)
-    print("\n" + markdown_table(rows, task))
-    write_tables(rows, task, args.out_dir / f"train_agent_{args.algo}_{args.inner}")
-    return rows
-
-
-def sb3_logging(tensorboard_log: Path | None, csv_log: Path | None) -> dict:
-    """SB3 keyword arguments for the requested logs (``tensorboard_log``; CSV through SB3's logger)."""
-    kwargs: dict = {}
-    if tensorboard_log is not None:
-        kwargs["tensorboard_log"] = str(tensorboard_log)
-    if csv_log is not None:
-        kwargs["csv_log"] = csv_log
-    return kwargs
-
-
-def write_history(history, path: Path) -> Path:
-    """The LatentPolicy's training loss per iteration and its validation points, as CSV (atomic)."""
-    import csv
-
-    from cloth_gym.utils import atomic_open
-
-    validation = dict(zip(history.eval_iteration, zip(history.eval_success, history.eval_cost)))
-    with atomic_open(path, "w") as handle:
-        writer = csv.writer(handle)
-        writer.writerow(["iteration", "training_loss", "validation_success_in_model", "validation_cost_in_model"])
-        for i in range(len(history.loss) + 1):
-            success, cost = validation.get(i, ("", ""))
-            writer.writerow([i, history.loss[i - 1] if i else "", success, cost])
-    return path
+    config = TrainAgentConfig(
+        algo=args.algo, iterations=args.iterations, steps=args.steps, noise=args.noise,
+        bootstrap_deadline=not args.no_bootstrap_deadline, success_bonus=args.success_bonus,
+        tensorboard_log=args.tensorboard_log, csv_log=args.csv_log, n_envs=args.n_envs, goals=args.goals,
+        train_episodes=args.train_episodes, inner=args.inner, latent_dim=args.latent_dim, deterministic_surrogate=args.deterministic_surrogate,
+        seed=args.seed, out_dir=args.out_dir)
+    result = run_train_agent(config, model=args.loaded_model)
+    print("\n" + report_train_agent(result))
+    write_train_agent(result)
+    return result.rows
 
 
 if __name__ == "__main__":

@@ -41,24 +41,12 @@ def load_script(name: str):
     return module
 
 
-def test_qualify_task_overrides_and_threshold_sweep():
-    from agents.loop.rollouts import EpisodeBatch
-
+def test_qualify_task_overrides():
     qualify = load_script("qualify_task")
     task = qualify.parse_task(["goal_range=0.3,0.15", "min_offset_y=0.1", "deadline_steps=12"])
     assert task.goal_range == (0.3, 0.15) and task.min_offset_y == 0.1 and task.deadline_steps == 12
     with pytest.raises(ValueError, match="DeadlineTransportTask field"):
-        qualify.parse_task(["speed=0.1"])
-    # scripted: settled but far; planner: near and slow on 9 of 10 goals -> qualifies at (0.04 m, 0.08 m/s)
-    scripted = EpisodeBatch(final_distance=[0.05] * 10, final_speed=[0.01] * 10)
-    planner = EpisodeBatch(final_distance=[0.02] * 10, final_speed=[0.05] * 9 + [0.2])
-    sweep = qualify.threshold_sweep({"mj": scripted, qualify.TRUE_SIM_PLANNER: planner}, ["mj"])
-    row_004 = next(line for line in sweep.splitlines() if line.startswith("| 0.04 |"))
-    cells = row_004.split(" | ")[1:]
-    assert cells[qualify.SWEEP_SPEEDS.index(0.08)].startswith("0.00 \\| 0.90 ✓")
-    assert "✓" not in cells[qualify.SWEEP_SPEEDS.index(0.04)]  # 0.05 m/s is not below 0.04
-    row_006 = next(line for line in sweep.splitlines() if line.startswith("| 0.06 |"))
-    assert "✓" not in row_006  # the scripted controller succeeds there
+        qualify.parse_task(["speed=0.1"])  # the threshold sweep: tests/test_study_modules.py
 
 
 def test_calibrate_overrides_are_typed_like_the_config_defaults():
