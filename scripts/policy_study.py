@@ -14,17 +14,16 @@ from __future__ import annotations
 import argparse
 import dataclasses
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from agents.paper.executors import BACKENDS
 from agents.studies import policy_study as study
+from agents.studies.adaptation import AdaptationConfig, report_adaptation, run_adaptation, write_adaptation
 from agents.studies.cache import seed_backend
+from agents.studies.every_seed import EverySeedConfig, report_every_seed, run_every_seed, write_every_seed
 from cloth_gym import cli
-from cloth_gym.utils import atomic_open, cli_int, field_overrides
-
-if TYPE_CHECKING:
-    from agents.studies.adaptation import AdaptationConfig
-    from agents.studies.every_seed import EverySeedConfig
+from cloth_gym.sim import ClothConfig
+from cloth_gym.utils import cli_int, field_overrides
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
@@ -95,8 +94,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--docs", action="store_true", help="also write docs/<docs-name>.md/.csv and the curve figure")
     parser.add_argument("--docs-name", default="policy_study", help="file stem of the tables (default policy_study)")
     args = parser.parse_args(argv)
-    from cloth_gym.sim import ClothConfig
-
     with cli.checking(parser):  # cross-flag rules and the cloth, before any work
         if len(set(args.seeds)) != len(args.seeds):
             raise cli.FlagError("--seeds", f"each seed at most once, got {args.seeds}")
@@ -115,56 +112,37 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
-def checked_study(config: EverySeedConfig, docs: bool, docs_name: str) -> None:
-    """``--checked``: :mod:`agents.studies.every_seed` with ``config``; prints and writes its report under
-    ``config.out_dir`` (``docs``: also under docs/)."""
-    from agents.studies.every_seed import report_every_seed, run_every_seed, write_every_seed
-
-    result = run_every_seed(config)
-    print(report_every_seed(result))
-    for folder in [config.out_dir] + ([REPO_ROOT / "docs"] if docs else []):
-        write_every_seed(result, folder / docs_name)
-
-
-def checked_adaptation(config: AdaptationConfig, docs: bool, docs_name: str) -> None:
-    """``--checked --adapt``: :mod:`agents.studies.adaptation` with ``config``; prints and writes its table
-    under ``config.out_dir`` (``docs``: also under docs/)."""
-    from agents.studies.adaptation import report_adaptation, run_adaptation
-
-    text = report_adaptation(run_adaptation(config))
-    print(text)
-    for folder in [config.out_dir] + ([REPO_ROOT / "docs"] if docs else []):
-        with atomic_open(folder / f"{docs_name}.md", "w") as handle:
-            handle.write(text)
-
-
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     args.out_dir.mkdir(parents=True, exist_ok=True)
     study.check_out_dir_cloth(args.out_dir, args.cloth)
-    if args.checked:
+    folders = [args.out_dir] + ([REPO_ROOT / "docs"] if args.docs else [])  # the tables go into each
+    if args.checked and args.adapt:
         with seed_backend(args.backend):
-            from agents.studies.every_seed import EverySeedConfig
-
-            if args.adapt:
-                from agents.studies.adaptation import AdaptationConfig
-
-                return checked_adaptation(AdaptationConfig(
-                    seeds=tuple(args.seeds), variants=tuple(args.adapt_variants), goals=args.goals,
-                    eval_seed=study.EVAL_SEED, workers=args.workers, out_dir=args.out_dir), args.docs, args.docs_name)
-            recipe: dict[str, Any] = {"episodes": args.episodes, "cloth": args.cloth}
-            if args.policy_iterations is not None:
-                recipe["policy"] = {"iterations": args.policy_iterations}
-            return checked_study(EverySeedConfig(seeds=tuple(args.seeds), goals=args.goals, eval_seed=study.EVAL_SEED,
-                                                 recipe=recipe, workers=args.workers, out_dir=args.out_dir),
-                                 args.docs, args.docs_name)
-    fields = {f.name for f in dataclasses.fields(study.PolicyStudyConfig)} - {"references"}  # one flag each
-    result = study.run_policy_study(study.PolicyStudyConfig(**{name: getattr(args, name) for name in fields},
-                                                            references=REPO_ROOT / "docs"))
-    text = study.report_policy_study(result)
-    print(text)
-    for folder in [args.out_dir] + ([REPO_ROOT / "docs"] if args.docs else []):
-        study.write_policy_study(result, folder / args.docs_name, text)
+            adaptation = run_adaptation(AdaptationConfig(
+                seeds=tuple(args.seeds), variants=tuple(args.adapt_variants), goals=args.goals,
+                eval_seed=study.EVAL_SEED, workers=args.workers, out_dir=args.out_dir))
+        print(report_adaptation(adaptation))
+        for folder in folders:
+            write_adaptation(adaptation, folder / args.docs_name)
+    elif args.checked:
+        recipe: dict[str, Any] = {"episodes": args.episodes, "cloth": args.cloth}
+        if args.policy_iterations is not None:
+            recipe["policy"] = {"iterations": args.policy_iterations}
+        with seed_backend(args.backend):
+            every = run_every_seed(EverySeedConfig(seeds=tuple(args.seeds), goals=args.goals, eval_seed=study.EVAL_SEED,
+                                                   recipe=recipe, workers=args.workers, out_dir=args.out_dir))
+        print(report_every_seed(every))
+        for folder in folders:
+            write_every_seed(every, folder / args.docs_name)
+    else:
+        fields = {f.name for f in dataclasses.fields(study.PolicyStudyConfig)} - {"references"}  # one flag each
+        result = study.run_policy_study(study.PolicyStudyConfig(**{name: getattr(args, name) for name in fields},
+                                                                references=REPO_ROOT / "docs"))
+        text = study.report_policy_study(result)
+        print(text)
+        for folder in folders:
+            study.write_policy_study(result, folder / args.docs_name, text)
 
 
 if __name__ == "__main__":

@@ -47,7 +47,13 @@ def test_every_seed_config_refuses_bad_settings_naming_them(tmp_path):
 
 
 def test_adaptation_puts_each_cloth_beside_its_from_scratch_ceiling(tmp_path):
-    from agents.studies.adaptation import ADAPT_SEED_OFFSET, AdaptationConfig, report_adaptation, run_adaptation
+    from agents.studies.adaptation import (
+        ADAPT_SEED_OFFSET,
+        AdaptationConfig,
+        report_adaptation,
+        run_adaptation,
+        write_adaptation,
+    )
 
     tiny = {key: value for key, value in TINY_RECIPE.items() if key != "episodes"}
     config = AdaptationConfig(seeds=(0,), variants=("smaller",), goals=1, out_dir=tmp_path,
@@ -62,6 +68,8 @@ def test_adaptation_puts_each_cloth_beside_its_from_scratch_ceiling(tmp_path):
     row = next(line for line in text.splitlines() if line.startswith("| smaller"))
     cells = [cell.strip() for cell in row.strip("|").split("|")]
     assert cells[2] == str(ceiling.rows[0]["real_steps"]) and cells[4].startswith(str(adapted.rows[0]["real_steps"]))
+    written = write_adaptation(result, tmp_path / "docs" / "adapt.v2")  # ".md" appended to the name
+    assert written == tmp_path / "docs" / "adapt.v2.md" and written.read_text(encoding="utf-8") == text
     with pytest.raises(ValueError, match="variants"):
         AdaptationConfig(variants=("nosuch",), out_dir=tmp_path)
 

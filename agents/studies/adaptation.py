@@ -14,6 +14,12 @@ on that cloth; a ratio well below 1 is a failed adaptation. The nominal policy i
 cloth its model was not fitted on, the recipe refits and retrains, and its self-checks catch and
 repair a bad refit as on the default cloth. Each (variant, budget) is an :mod:`agents.studies.every_seed`
 study cached under ``out_dir/<variant>/<budget>``.
+
+    result = run_adaptation(AdaptationConfig(seeds=(0, 1, 2), variants=("half-drag",)))
+    print(report_adaptation(result))
+    write_adaptation(result, Path("docs/adaptation"))  # docs/adaptation.md
+
+The command line is ``scripts/policy_study.py --checked --adapt``.
 """
 
 from __future__ import annotations
@@ -26,7 +32,7 @@ from agents.common.seeding import HELD_OUT_SEED_OFFSET
 from agents.loop.recipe import RecipeConfig
 from agents.studies.every_seed import EverySeedConfig, EverySeedResult, run_every_seed, summary
 from cloth_gym.tasks import DeadlineTransportTask
-from cloth_gym.utils import check_int
+from cloth_gym.utils import atomic_open, check_int
 
 CLOTH_VARIANTS: dict[str, tuple[str, dict[str, float]]] = {
     "heavier": ("heavier (mass 0.45 kg, +50 %)", {"mass": 0.45}),
@@ -129,3 +135,12 @@ def _budget(settings: dict[str, Any]) -> str:
             f"per candidate that reaches them ({checks * steps} steps each) and at most {refits} "
             f"refit{'s' if refits != 1 else ''} on them after a failed check on the cloth")
 
+
+def write_adaptation(result: AdaptationResult, stem: str | Path) -> Path:
+    """``STEM.md`` (``.md`` appended to the name): the table of :func:`report_adaptation`, written atomically;
+    its path."""
+    stem = Path(stem)
+    path = stem.with_name(stem.name + ".md")
+    with atomic_open(path, "w") as handle:
+        handle.write(report_adaptation(result))
+    return path
