@@ -149,6 +149,20 @@ def input_file() -> Callable[[str], Path]:
     return _typed("file", _input_file)
 
 
+_STEM_CHARACTERS = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_-.")
+
+
+def _file_stem(text: str) -> str:
+    if not text or not set(text) <= _STEM_CHARACTERS or text.strip(".") == "":
+        raise ValueError(f"{text!r} is not a file-name stem (letters, digits, '_', '-', '.'; no folders)")
+    return text
+
+
+def file_stem() -> Callable[[str], str]:
+    """Type of a file-name stem or prefix written inside a fixed folder (no separators, not '.' or '..')."""
+    return _typed("file-name stem", _file_stem)
+
+
 def _output(text: str, folder: bool) -> Path:
     path = Path(text)
     if text == "":

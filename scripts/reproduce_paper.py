@@ -82,7 +82,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--paper-objective", action="store_true",
                         help="fit CGPDMs with the paper's exact objective (balance 1, no noise floor, joint latents)")
     parser.add_argument("--datasets", type=cli.output_dir(), default=None, help="where our datasets live (default OUT/data)")
-    parser.add_argument("--docs", action="store_true", help="also copy the table and figures to docs/paper_*")
+    parser.add_argument("--docs", action="store_true", help="also copy the table and figures to docs/PREFIX*")
+    parser.add_argument("--docs-prefix", type=cli.file_stem(), default="paper_",
+                        help="file-name prefix under docs/ (default paper_: paper_results.md, paper_table.csv, ...)")
     parser.add_argument("--report-only", action="store_true",
                         help="fit nothing: tables and figures from the cached fits (e.g. of a sweep still running); "
                              "cells with uncached fits are left out")
@@ -125,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
         docs = REPO_ROOT / "docs"
         docs.mkdir(exist_ok=True)
         for path in report.written:
-            target = docs / ("paper_results.md" if path.name == "table.md" else f"paper_{path.name}")
+            target = docs / (f"{args.docs_prefix}{'results.md' if path.name == 'table.md' else path.name}")
             shutil.copyfile(path, target)
             print(f"copied {path} -> {target}")
     print(json.dumps({"out": str(args.out), "files": [p.name for p in report.written], "wall_s": round(report.wall_s, 1)}))

@@ -109,6 +109,13 @@ def test_output_and_input_types_refuse_the_wrong_kind_of_path(tmp_path):
     assert cli.output_dir()(str(tmp_path / "new")) == tmp_path / "new" and cli.input_file()(str(a_file)) == a_file
 
 
+
+def test_file_stems_stay_inside_their_folder():
+    for text in ("", ".", "..", "../paper_", "a/b", "a\\b", "x y"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            cli.file_stem()(text)
+    assert cli.file_stem()("paper_release_") == "paper_release_" and cli.file_stem()("v1.2-x") == "v1.2-x"
+
 # ----------------------------------------------------------------------------- the cases, per script
 
 
