@@ -18,6 +18,19 @@ parse flags, build the config and call ``run``/``report``.
   curves and a final table on the true sim (``scripts/compare_agents.py``);
 - :mod:`agents.studies.quickstart`: the whole pipeline at small scale, data to a policy judged on the
   true sim (``scripts/quickstart.py``; its summary is the README's quickstart block).
+- :mod:`agents.studies.adaptation`: the checked recipe on other cloths beside its from-scratch ceiling
+  (``scripts/policy_study.py --checked --adapt``);
+- :mod:`agents.studies.cgpdm_benchmark` and :mod:`agents.studies.scale_benchmark`: the CGPDM's fit, rollout and
+  encode costs, and exact vs sparse fits past 20 trajectories (``scripts/bench_cgpdm.py``,
+  ``scripts/bench_scale.py``), each case in its own interpreter (:mod:`agents.studies.isolated`);
+- :mod:`agents.studies.task_qualification`: scripted min-jerk vs a model-based planner on the deadline
+  transport (``scripts/qualify_task.py``);
+- :mod:`agents.studies.train_agent`: one agent trained in a cloth model, judged on the true sim
+  (``scripts/train_agent.py``);
+- :mod:`agents.studies.bit_identity`: fixed-seed records of the cgpdm models and tiny studies, compared bit for
+  bit across a refactoring (``scripts/check_bit_identity.py``);
+- :mod:`agents.studies.docs_blocks`: the generated blocks of README.md and docs/*.md, filled from the files the
+  studies write (``scripts/update_docs.py``).
 
 Names are imported on first use (see :mod:`agents`).
 """
