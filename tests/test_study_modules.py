@@ -145,6 +145,8 @@ def test_bit_identity_record_round_trip_and_comparison(tmp_path) -> None:
     assert "NO  coef.A" in report_comparison(bad)
     everything = compare({**stored, "gone/x": np.zeros(1)}, type(result)(BitIdentityConfig(), result.arrays))
     assert not everything.ok and everything.rows[-1] == ("gone", 0, False, ["case missing from this run"])
+    newer = compare({}, result)
+    assert newer.rows == [("pca_linear.no_controls", result.n_arrays, False, ["case missing from the record"])]
     with pytest.raises(ValueError, match="unknown cases"):
         BitIdentityConfig(cases=("nosuch",))
 

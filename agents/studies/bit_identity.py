@@ -408,12 +408,15 @@ def identical(a: np.ndarray, b: np.ndarray) -> bool:
 
 def compare(stored: Arrays, result: BitIdentityResult) -> Comparison:
     """Each case's arrays against the record ``stored``: an array differs when it is missing on either side or
-    not :func:`identical`; a stored case this run lacks is a difference (only when every case ran)."""
+    not :func:`identical`; a case the record lacks, and a stored case this run lacks (only when every case ran),
+    are differences."""
     rows = []
     new = flatten(result.arrays)
     for case in result.arrays:
         keys = sorted({k for k in stored if k.startswith(case + "/")} | {k for k in new if k.startswith(case + "/")})
         bad = [k.split("/", 1)[1] for k in keys if k not in stored or k not in new or not identical(stored[k], new[k])]
+        if not any(k in stored for k in keys):
+            bad = ["case missing from the record"]  # a case newer than the record: record again
         rows.append((case, len(keys), not bad, bad))
     if result.config.cases is None:
         for case in sorted({k.split("/", 1)[0] for k in stored} - set(result.arrays)):
