@@ -10,12 +10,15 @@ Importing the package registers
 - ``cloth_gym/ClothDeadlineTransport-v0`` -> the same env with :data:`DEADLINE_TRANSPORT_V0`, the first
   parameters (goals anywhere in ±0.5 m × ±0.3 m, distance < 0.04 m), on which a smooth min-jerk
   move did as well as the planner; kept to reproduce results measured on it
+- ``cloth_gym/ClothLayFlat-v0`` -> :class:`ClothLayFlatEnv` (lay the cloth flat on a table at a goal,
+  at rest at a 1.75 s deadline, the hands still holding its edge: contact decides; :class:`LayFlatTask`,
+  docs/lay_flat.md)
 
 The learned surrogate ``cloth_gym/CGPDMSurrogate-v0`` is registered by ``import agents``, which
 implements it (this package knows nothing of learned models).
 
 The true-sim envs count their own episode length (``episode_steps``, default 100 = 5 s at 20 Hz;
-the deadline envs: ``task.deadline_steps``, 20 = 1 s) and truncate after it. Their specs carry the
+the deadline envs: ``task.deadline_steps``, 20 = 1 s; lay flat: 35) and truncate after it. Their specs carry the
 same number as ``max_episode_steps`` (:data:`MAX_EPISODE_STEPS`), the RL convention: ``gym.make``
 adds a ``TimeLimit`` that ends the episode on the same step as the env does (one
 ``truncated=True``, never two limits disagreeing). For another length pass both, e.g.
@@ -33,18 +36,20 @@ from cloth_gym.envs import (
     DEFAULT_EPISODE_STEPS,
     ClothDeadlineTransportEnv,
     ClothDynamicsEnv,
+    ClothLayFlatEnv,
     ClothTransportEnv,
     GoalEnvInterface,
     ResetNeededError,
 )
 from cloth_gym.sim import ClothConfig, ClothSim
-from cloth_gym.tasks import DeadlineTransportTask, TransportTask
+from cloth_gym.tasks import DeadlineTransportTask, LayFlatTask, TransportTask
 
 _ENV_IDS = {
     "cloth_gym/ClothDynamics-v0": "cloth_gym.envs:ClothDynamicsEnv",
     "cloth_gym/ClothTransport-v0": "cloth_gym.envs:ClothTransportEnv",
     "cloth_gym/ClothDeadlineTransport-v1": "cloth_gym.envs:ClothDeadlineTransportEnv",
     "cloth_gym/ClothDeadlineTransport-v0": "cloth_gym.envs:ClothDeadlineTransportEnv",
+    "cloth_gym/ClothLayFlat-v0": "cloth_gym.envs:ClothLayFlatEnv",
 }
 
 
@@ -65,6 +70,7 @@ MAX_EPISODE_STEPS = {
     "cloth_gym/ClothTransport-v0": DEFAULT_EPISODE_STEPS,
     "cloth_gym/ClothDeadlineTransport-v1": DeadlineTransportTask().deadline_steps,
     "cloth_gym/ClothDeadlineTransport-v0": DEADLINE_TRANSPORT_V0.deadline_steps,
+    "cloth_gym/ClothLayFlat-v0": LayFlatTask().deadline_steps,
 }
 
 
@@ -86,10 +92,12 @@ __all__ = [
     "ClothConfig",
     "ClothDeadlineTransportEnv",
     "ClothDynamicsEnv",
+    "ClothLayFlatEnv",
     "ClothSim",
     "ClothTransportEnv",
     "ResetNeededError",
     "DeadlineTransportTask",
+    "LayFlatTask",
     "TransportTask",
     "oscillation_controls",
     "sample_oscillation_params",

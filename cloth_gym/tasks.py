@@ -320,3 +320,221 @@ def _check_goal_range(goal_range: Any) -> tuple[float, float]:
 Task = TransportTask | DeadlineTransportTask
 """Any task of the common protocol (episode_steps, goal_dim, goal offsets and meshes,
 goal_features, step_reward, step_success, terminated)."""
+
+
+# ----------------------------------------------------------------------------- lay flat on a table
+def _grid_quads(n_side: int) -> np.ndarray:
+    """Triangles [2 (n_side−1)², 3] (node indices, documented order) of the cloth grid, two per quad
+    (the diagonal choice does not matter for the area a mesh covers)."""
+    rows, cols = np.divmod(np.arange((n_side - 1) ** 2), n_side - 1)
+    a = rows * n_side + cols
+    b, d = a + 1, a + n_side
+    return np.concatenate([np.stack([a, b, d + 1], axis=1), np.stack([a, d + 1, d], axis=1)])
+
+
+def coverage(achieved: ArrayT, desired: ArrayT, n_side: int, resolution: int = 24) -> ArrayT:
+    """Share [...] in [0, 1] of the goal area covered by the cloth, seen from above (SoftGym style).
+
+    The goal area is the axis-aligned X–Y rectangle spanned by the ``desired`` mesh (a flat goal
+    cloth); it is sampled at the ``resolution``² cell centres of a regular grid, and a sample counts
+    as covered when it lies in the vertical projection of one of the ``achieved`` mesh's grid
+    triangles (``n_side`` nodes per side, documented node order). Heights are ignored: a cloth held
+    flat above the goal covers it too; the success test is the node distance, this is a figure.
+    Meshes [..., 3 · n_nodes] or [..., n_nodes, 3], numpy or torch (not differentiable: the
+    result of a torch input is a float tensor without gradient).
+    """
+    use_torch = _check_same_kind(achieved, desired, ("achieved", "desired"))
+    n_side = check_int(n_side, "n_side", minimum=2)
+    resolution = check_int(resolution, "resolution", minimum=1)
+    a: Any = as_nodes(achieved, "achieved")
+    g: Any = as_nodes(desired, "desired")
+    if a.shape[-2] != n_side * n_side or g.shape[-2] != n_side * n_side:
+        raise ValueError(f"coverage needs meshes of n_side² = {n_side * n_side} nodes, "
+                         f"got {a.shape[-2]} and {g.shape[-2]}")
+    tri = _grid_quads(n_side)
+    cells = (np.arange(resolution) + 0.5) / resolution  # [R] fractions of the rectangle
+    frac: Any
+    if use_torch:
+        a, g = a.detach(), g.detach()
+        low, high = g[..., :2].amin(dim=-2), g[..., :2].amax(dim=-2)  # [..., 2]
+        frac = torch.as_tensor(np.stack(np.meshgrid(cells, cells, indexing="ij"), -1).reshape(-1, 2),
+                               dtype=g.dtype, device=g.device)
+        points = low[..., None, :] + frac * (high - low)[..., None, :]  # [..., P, 2]
+        corners = a[..., torch.as_tensor(tri, device=a.device), :2]  # [..., T, 3, 2]
+    else:
+        a, g = np.asarray(a, dtype=np.float64), np.asarray(g, dtype=np.float64)
+        low, high = g[..., :2].min(axis=-2), g[..., :2].max(axis=-2)
+        frac = np.stack(np.meshgrid(cells, cells, indexing="ij"), -1).reshape(-1, 2)
+        points = low[..., None, :] + frac * (high - low)[..., None, :]
+        corners = a[..., tri, :2]
+    p = points[..., :, None, :]  # [..., P, 1, 2]
+    v = [corners[..., None, :, k, :] for k in range(3)]  # each [..., 1, T, 2]
+
+    def cross(o: Any, s: Any, t: Any) -> Any:  # z of (s − o) × (t − o)
+        return (s[..., 0] - o[..., 0]) * (t[..., 1] - o[..., 1]) - (s[..., 1] - o[..., 1]) * (t[..., 0] - o[..., 0])
+
+    c0, c1, c2 = cross(v[0], v[1], p), cross(v[1], v[2], p), cross(v[2], v[0], p)  # [..., P, T]
+    inside = ((c0 >= 0) & (c1 >= 0) & (c2 >= 0)) | ((c0 <= 0) & (c1 <= 0) & (c2 <= 0))
+    if use_torch:
+        return inside.any(dim=-1).to(g.dtype).mean(dim=-1)
+    return inside.any(axis=-1).mean(axis=-1)
+
+
+@dataclass(frozen=True)
+class LayFlatTask(_GoalOffsets):
+    """Lay the cloth flat on a table at a goal, at rest, by a deadline, the hands still holding its edge.
+
+    The scene (world frame, m; Z up, the cloth hangs in the X–Z plane from its held edge at
+    ``ClothConfig.initial_ee_position``, (0, 0, 1.5) by default): a rigid table, a box spanning
+    X ∈ ±``table_half_width``, Y ∈ [``table_near_y``, ``table_far_y``] and Z ∈ [0, ``table_top``], in
+    front of (+Y) the hanging cloth, whose free edge hangs below the top. Cloth nodes lying on the
+    table rest ``rest_height`` above its top (PyBullet keeps them one collision margin,
+    ``ClothConfig.collision_margin``, away from it).
+
+    The goal is the cloth lying flat and straight on the table, its held edge towards the robot
+    (−Y) and its free edge at Y = ``nominal_far_y`` + ΔY: the flat grid of ``n_side`` × ``n_side``
+    nodes spaced ``side_length / (n_side − 1)``, at Z = ``table_top + rest_height``
+    (:meth:`flat_mesh`, :meth:`goal_mesh`). Like the transport tasks a goal is an offset (ΔY, ΔZ)
+    (m) of that mesh, drawn uniformly in ±``goal_range``; the table top is fixed, so
+    ``goal_range[1]`` is 0 by default and ΔZ = 0. The hands end where the goal's held edge is
+    (:meth:`final_hand_position`), holding it: no release (see docs/lay_flat.md).
+
+    Success is decided on the last of ``deadline_steps`` control steps (``dt`` s each) and needs
+    mean node distance to the goal mesh < ``success_threshold`` (m) and mean node speed
+    (consecutive meshes) < ``speed_threshold`` (m/s). Reward per step = − distance −
+    ``speed_weight`` · speed, as :class:`DeadlineTransportTask`; :func:`coverage` is reported
+    beside it. ``goal_features`` = (ΔY, ΔZ, steps left / deadline_steps), as the deadline task's.
+    """
+
+    goal_range: tuple[float, float] = (0.2, 0.0)
+    nominal_far_y: float = 1.5
+    table_top: float = 0.9
+    table_near_y: float = 0.2
+    table_far_y: float = 2.2
+    table_half_width: float = 0.75
+    rest_height: float = 0.02
+    n_side: int = 8
+    side_length: float = 1.0
+    success_threshold: float = 0.04
+    speed_threshold: float = 0.05
+    deadline_steps: int = 35
+    speed_weight: float = 0.1
+    dt: float = DEFAULT_CONTROL_DT
+    coverage_resolution: int = 24
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "goal_range", _check_goal_range(self.goal_range))
+        for name in ("success_threshold", "speed_threshold", "dt", "table_top", "table_half_width", "side_length"):
+            object.__setattr__(self, name, check_real(getattr(self, name), name, "a finite number > 0",
+                                                      minimum=0.0, strict=True))
+        for name in ("nominal_far_y", "table_near_y", "table_far_y"):
+            object.__setattr__(self, name, check_real(getattr(self, name), name, "a finite coordinate (m)"))
+        object.__setattr__(self, "speed_weight", check_real(self.speed_weight, "speed_weight",
+                                                            "a finite number >= 0 s", minimum=0.0))
+        object.__setattr__(self, "rest_height", check_real(self.rest_height, "rest_height",
+                                                           "a finite height >= 0 m", minimum=0.0))
+        check_int(self.deadline_steps, "deadline_steps", minimum=1, expected="an integer >= 1 (control steps)")
+        check_int(self.n_side, "n_side", minimum=2, expected="an integer >= 2 (nodes per side)")
+        check_int(self.coverage_resolution, "coverage_resolution", minimum=1, expected="an integer >= 1")
+        if self.table_far_y <= self.table_near_y:
+            raise ValueError(f"table_far_y ({self.table_far_y}) must be > table_near_y ({self.table_near_y})")
+        near = self.nominal_far_y - self.goal_range[0] - self.side_length
+        far = self.nominal_far_y + self.goal_range[0]
+        if near < self.table_near_y or far > self.table_far_y or self.side_length / 2 > self.table_half_width:
+            raise ValueError(
+                f"every goal cloth must lie on the table: goals span Y ∈ [{near:g}, {far:g}] m, X ∈ "
+                f"±{self.side_length / 2:g} m, the table Y ∈ [{self.table_near_y:g}, {self.table_far_y:g}] m, "
+                f"X ∈ ±{self.table_half_width:g} m (change nominal_far_y, goal_range or the table)")
+
+    # ---- the common task protocol (the same names as DeadlineTransportTask's)
+    @property
+    def episode_steps(self) -> int:
+        """Control steps of an episode = ``deadline_steps``."""
+        return int(self.deadline_steps)
+
+    @property
+    def goal_dim(self) -> int:
+        """k = 3: (ΔY, ΔZ) goal offset (m) and the fraction of the episode left."""
+        return 3
+
+    @property
+    def hand_floor(self) -> float:
+        """Lowest Z (m) of the held edge: the height of cloth resting on the table top. The env
+        clips actions so that the hands never go lower (they could not enter the table)."""
+        return self.table_top + self.rest_height
+
+    def sample_goal_offset(self, rng: np.random.Generator) -> np.ndarray:
+        """Draw a goal offset (ΔY, ΔZ) [2] float64, m, uniformly in ±goal_range (ΔZ = 0 by default)."""
+        return self._box_goal_offset(rng)
+
+    def check_goal_offset(self, offset: Any) -> np.ndarray:
+        """Validate a user goal offset; returns [2] float64 or raises ValueError naming it."""
+        form = "two finite numbers (ΔY, ΔZ) in meters"
+        arr = as_real_array(offset, "goal_offset", form)
+        if arr.shape != (2,):
+            raise ValueError(f"goal_offset must be {form}, got shape {arr.shape}")
+        if np.any(np.abs(arr) > np.asarray(self.goal_range) + 1e-12):
+            raise ValueError(
+                f"goal_offset {arr.tolist()} lies outside ±goal_range {list(self.goal_range)} m (ΔY moves the "
+                "goal along the table, ΔZ must stay within goal_range[1], 0 by default: the table top is fixed); "
+                "widen LayFlatTask.goal_range to use it")
+        return arr
+
+    def flat_mesh(self) -> np.ndarray:
+        """The nominal goal [n_nodes, 3] float64, m: the flat grid on the table, free edge (row 0)
+        at Y = ``nominal_far_y``, held edge (last row) ``side_length`` nearer, columns along +X."""
+        spacing = self.side_length / (self.n_side - 1)
+        rows, cols = np.divmod(np.arange(self.n_side * self.n_side), self.n_side)
+        x = -self.side_length / 2 + cols * spacing
+        y = self.nominal_far_y - rows * spacing
+        return np.stack([x, y, np.full_like(x, self.hand_floor)], axis=1)
+
+    def goal_mesh(self, rest_mesh: ArrayT, offset: ArrayT) -> ArrayT:
+        """Goal mesh [..., N, 3] or [..., 3N] (the layout of ``rest_mesh``): :meth:`flat_mesh`
+        shifted by ``offset`` [..., 2] (ΔY, ΔZ). ``rest_mesh`` gives the layout, the array kind,
+        dtype and device and the node count (it must have n_side² nodes); its values are unused."""
+        _check_same_kind(rest_mesh, offset, ("rest_mesh", "offset"))
+        nodes = as_nodes(rest_mesh, "rest_mesh")
+        if nodes.shape[-2] != self.n_side * self.n_side:
+            raise ValueError(f"rest_mesh has {nodes.shape[-2]} nodes, the task's cloth {self.n_side ** 2}")
+        flat: Any = self.flat_mesh()
+        if _is_torch(rest_mesh):
+            flat = torch.as_tensor(flat, dtype=rest_mesh.dtype, device=rest_mesh.device)
+        flat = flat.reshape(-1) if nodes is not rest_mesh else flat
+        return translate_mesh(flat, offset)
+
+    def final_hand_position(self, offset: Any) -> np.ndarray:
+        """(Y, Z) [2] float64, m, of the held-edge midpoint in the goal mesh of ``offset`` [2]."""
+        dy, dz = self.check_goal_offset(offset)
+        return np.array([self.nominal_far_y + dy - self.side_length, self.hand_floor + dz])
+
+    def goal_features(self, offset: ArrayT, steps_left: ArrayT | float) -> ArrayT:
+        """[..., 3] = (ΔY, ΔZ, steps_left / deadline_steps) for offsets [..., 2] and step counts [...]."""
+        frac = steps_left / float(self.deadline_steps)
+        if _is_torch(offset):
+            frac = torch.as_tensor(frac, dtype=offset.dtype, device=offset.device)
+            return torch.cat([offset, frac.expand(offset.shape[:-1])[..., None]], dim=-1)
+        frac = np.broadcast_to(np.asarray(frac, dtype=np.float64), np.shape(offset)[:-1])
+        return np.concatenate([np.asarray(offset, dtype=np.float64), frac[..., None]], axis=-1)
+
+    def speed(self, achieved: ArrayT, previous: ArrayT) -> ArrayT:
+        """Mean node speed [...] (m/s) between ``previous`` and ``achieved`` meshes ``dt`` apart."""
+        return mean_node_speed(achieved, previous, self.dt)
+
+    def coverage(self, achieved: ArrayT, desired: ArrayT) -> ArrayT:
+        """Share [...] of the goal area covered by the cloth seen from above (:func:`coverage`)."""
+        return coverage(achieved, desired, self.n_side, self.coverage_resolution)
+
+    def step_reward(self, achieved: ArrayT, desired: ArrayT, previous: ArrayT) -> ArrayT:
+        """Reward [...] = − distance(achieved, desired) − speed_weight · speed(achieved, previous); torch differentiable."""
+        return -(mean_node_distance(achieved, desired) + self.speed_weight * self.speed(achieved, previous))
+
+    def step_success(self, achieved: ArrayT, desired: ArrayT, previous: ArrayT) -> ArrayT:
+        """Boolean [...]: flat at the goal (distance < success_threshold) and at rest (speed < speed_threshold)."""
+        return (mean_node_distance(achieved, desired) < self.success_threshold) & (
+            self.speed(achieved, previous) < self.speed_threshold
+        )
+
+    def terminated(self, achieved: ArrayT, desired: ArrayT, previous: ArrayT | None = None) -> ArrayT:
+        """Early termination [...]: never (all False); the episode ends at the deadline."""
+        return _all_false(mean_node_distance(achieved, desired))

@@ -10,6 +10,7 @@ from cloth_gym.envs.cloth_env import (
     ResetNeededError,
 )
 from cloth_gym.envs.deadline_env import ClothDeadlineTransportEnv
+from cloth_gym.envs.lay_flat_env import ClothLayFlatEnv
 from cloth_gym.envs.transport_env import ClothTransportEnv, GoalEnvInterface
 
 __all__ = [
@@ -18,6 +19,7 @@ __all__ = [
     "ClothDeadlineTransportEnv",
     "ClothDynamicsEnv",
     "ClothEnv",
+    "ClothLayFlatEnv",
     "ClothTransportEnv",
     "GoalEnvInterface",
     "ResetNeededError",
