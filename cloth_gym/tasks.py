@@ -440,7 +440,8 @@ class LayFlatTask(_GoalOffsets):
             raise ValueError(f"table_far_y ({self.table_far_y}) must be > table_near_y ({self.table_near_y})")
         near = self.nominal_far_y - self.goal_range[0] - self.side_length
         far = self.nominal_far_y + self.goal_range[0]
-        if near < self.table_near_y or far > self.table_far_y or self.side_length / 2 > self.table_half_width:
+        tol = 1e-9  # m: goals exactly at the table edge are allowed (rounding of the sums above)
+        if near < self.table_near_y - tol or far > self.table_far_y + tol or self.side_length / 2 > self.table_half_width:
             raise ValueError(
                 f"every goal cloth must lie on the table: goals span Y ∈ [{near:g}, {far:g}] m, X ∈ "
                 f"±{self.side_length / 2:g} m, the table Y ∈ [{self.table_near_y:g}, {self.table_far_y:g}] m, "

@@ -35,8 +35,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--seed", type=cli.seed(), default=0, help="base seed of every random choice")
     parser.add_argument("--fractions", type=cli.real(0.0, 1.0, strict=True), nargs="+", default=[0.3, 0.5, 0.7],
                         help="min-jerk move durations as fractions of the deadline")
-    parser.add_argument("--tuning-goals", type=cli.integer(1, MAX_COUNT), default=3,
-                        help="goals (apart from the judged ones) the two-phase script is tuned on")
+    parser.add_argument("--tuning-goals", type=cli.integer(1, MAX_COUNT), default=6,
+                        help="goals spread over the goal range that the two-phase script is tuned on")
     parser.add_argument("--oracle-samples", type=cli.integer(1, MAX_COUNT), default=16, help="CEM candidates per iteration")
     parser.add_argument("--oracle-iters", type=cli.integer(1, MAX_COUNT), default=6, help="most CEM iterations per goal")
     parser.add_argument("--task", action="append", default=[], metavar="NAME=VALUE",

@@ -267,6 +267,7 @@ def test_qualification_study_at_toy_size(tmp_path, monkeypatch):
                                               "lay_steps": (6.0,)})
     config = q.LayFlatQualificationConfig(goals=2, oracle_goals=1, fractions=(0.5,), tuning_goals=1,
                                           oracle_samples=2, oracle_iters=1, oracle_elites=1, oracle_library=1)
+    assert q.tuning_goals(config)[1][0].tolist() == [0.0, 0.0]  # one tuning goal: the middle of the range
     result = q.run(config)
     names = [b.name for b in result.batches]
     assert names[0].startswith("min-jerk") and names[1].startswith("two-phase") and names[2].startswith("dynamics")

@@ -15,12 +15,13 @@ position to the path's next point (:func:`rollout`):
 (b) a hand-written two-phase script, "swing over, then lay back": the hands go up and forward to
     ``(Y_final + reach, height)`` in ``swing_steps``, then down and back to the final position in
     ``lay_steps`` and hold. Its four numbers are chosen by a grid search (:data:`TWO_PHASE_GRID`) on
-    ``tuning_goals`` goals drawn apart from the judged ones, then fixed for every goal: the best a
-    single hand-tuned script does;
+    ``tuning_goals`` goals spread over the goal range (not the judged ones), then fixed for every goal:
+    the best a single hand-tuned script does;
 (c) the "dynamics oracle" (SoftGym's name): CEM on the true simulator. It plans, per goal, the seven
     numbers of a three-leg knot path (:data:`ORACLE_LOW` … :data:`ORACLE_HIGH`: swing point, a
     lay-back via point, the three leg durations), scoring every candidate by a full true-sim episode
-    from the reset state; it starts from the best ``oracle_library`` grid points of (b) and stops at
+    from the reset state; its first population is ``oracle_library`` grid points of (b), the best ones
+    of each tuning goal (:meth:`Tuning.library`), and it stops at
     the first iteration whose best candidate beats :attr:`LayFlatQualificationConfig.oracle_stop_cost`.
     Its cost is reported in true steps per episode (all candidate episodes plus the executed one).
 
@@ -77,7 +78,7 @@ class LayFlatQualificationConfig:
     ``goals``: seeded goals judged for (a) and (b); ``oracle_goals``: how many of them (the first ones)
     the oracle plans for; ``seed``: base seed of every random choice; ``fractions``: min-jerk move
     durations as fractions of the deadline, in (0, 1]; ``tuning_goals``: goals the two-phase grid is
-    tuned on (seeds apart from the judged ones); ``oracle_samples`` / ``oracle_iters`` / ``oracle_elites``:
+    tuned on (spread over the goal range, :func:`tuning_goals`); ``oracle_samples`` / ``oracle_iters`` / ``oracle_elites``:
     CEM candidates per iteration, most iterations, elites; ``oracle_library``: the best two-phase grid
     points the first population holds; ``oracle_stop_cost``: stop once the best candidate's cost (see
     :func:`episode_cost`) is below it (< 1 is a success); ``task``: the task judged."""
@@ -86,11 +87,11 @@ class LayFlatQualificationConfig:
     oracle_goals: int = 50
     seed: int = 0
     fractions: tuple[float, ...] = (0.3, 0.5, 0.7)
-    tuning_goals: int = 3
+    tuning_goals: int = 6
     oracle_samples: int = 16
     oracle_iters: int = 6
     oracle_elites: int = 4
-    oracle_library: int = 8
+    oracle_library: int = 12
     oracle_stop_cost: float = 0.5
     task: LayFlatTask = field(default_factory=LayFlatTask)
 
@@ -231,19 +232,42 @@ def judge(env: ClothLayFlatEnv, name: str, goals: Sequence[np.ndarray], seeds: S
     return batch
 
 
-def tune_two_phase(env: ClothLayFlatEnv, goals: Sequence[np.ndarray], seeds: Sequence[int]
-                   ) -> list[tuple[float, tuple[float, ...]]]:
-    """Every :data:`TWO_PHASE_GRID` point on the tuning goals, best first: [(score, (reach, height, swing, lay))],
-    score = − successes + mean cost / 1000 (most successes, then lowest mean cost)."""
-    scored = []
-    for params in itertools.product(*TWO_PHASE_GRID.values()):
-        costs, wins = [], 0
-        for goal, seed in zip(goals, seeds):
-            outcome = rollout(env, goal, knot_path(two_phase_knots(env, goal, *params), env.task.deadline_steps), seed)
-            costs.append(episode_cost(outcome, env.task))
-            wins += int(outcome.success)
-        scored.append((-wins + float(np.mean(costs)) / 1000.0, tuple(params)))
-    return sorted(scored)
+@dataclass(frozen=True)
+class Tuning:
+    """The two-phase grid on the tuning goals: ``params`` [P] grid points (reach, height, swing, lay) and
+    ``costs`` [P, G] (:func:`episode_cost`, < 1 = success) per point and tuning goal."""
+
+    params: list[tuple[float, ...]]
+    costs: np.ndarray
+
+    @property
+    def best(self) -> tuple[float, ...]:
+        """The script judged as (b): most tuning goals solved, then the lowest mean cost."""
+        wins = (self.costs < 1).sum(axis=1)
+        order = np.lexsort((self.costs.mean(axis=1), -wins))
+        return self.params[int(order[0])]
+
+    def library(self, size: int) -> list[tuple[float, ...]]:
+        """Up to ``size`` distinct grid points for the oracle's first population: each tuning goal's best,
+        then each one's second best, … (so the scripts that suit different goals are all there)."""
+        ranks = np.argsort(self.costs, axis=0, kind="stable")  # [P, G]
+        chosen: list[int] = []
+        for rank in ranks:
+            for point in rank:
+                if int(point) not in chosen and len(chosen) < size:
+                    chosen.append(int(point))
+        return [self.params[i] for i in chosen]
+
+
+def tune_two_phase(env: ClothLayFlatEnv, goals: Sequence[np.ndarray], seeds: Sequence[int]) -> Tuning:
+    """Every :data:`TWO_PHASE_GRID` point on the tuning goals (one true episode each)."""
+    params = [tuple(p) for p in itertools.product(*TWO_PHASE_GRID.values())]
+    costs = np.empty((len(params), len(goals)))
+    for i, point in enumerate(params):
+        for j, (goal, seed) in enumerate(zip(goals, seeds)):
+            outcome = rollout(env, goal, knot_path(two_phase_knots(env, goal, *point), env.task.deadline_steps), seed)
+            costs[i, j] = episode_cost(outcome, env.task)
+    return Tuning(params, costs)
 
 
 @dataclass(frozen=True)
@@ -337,11 +361,13 @@ def goal_seeds(config: LayFlatQualificationConfig) -> tuple[list[int], list[np.n
 
 
 def tuning_goals(config: LayFlatQualificationConfig) -> tuple[list[int], list[np.ndarray]]:
-    """The two-phase tuning goals: seeds base + :data:`TUNING_SEED_OFFSET` + i, none of them judged."""
-    judged = set(goal_seeds(config)[0])
-    seeds = [s for s in range(config.seed + TUNING_SEED_OFFSET, config.seed + TUNING_SEED_OFFSET + 10 * config.goals)
-             if s not in judged][: config.tuning_goals]
-    return seeds, [config.task.sample_goal_offset(np.random.default_rng([s, 1])) for s in seeds]
+    """The two-phase tuning goals: ΔY at the ``tuning_goals`` mid-quantiles of the goal range,
+    (i + ½) / n of the way from −goal_range[0] to +goal_range[0] (ΔZ = 0), so that the script is tuned
+    over the whole range; env seeds base + :data:`TUNING_SEED_OFFSET` + i (the seed does not change
+    the episode: the reset state is fixed and the goal is given)."""
+    n, half = config.tuning_goals, config.task.goal_range[0]
+    seeds = [config.seed + TUNING_SEED_OFFSET + i for i in range(n)]
+    return seeds, [np.array([-half + 2 * half * (i + 0.5) / n, 0.0]) for i in range(n)]
 
 
 def run(config: LayFlatQualificationConfig, progress: Callable[[str], None] | None = None) -> LayFlatQualificationResult:
@@ -358,17 +384,18 @@ def run(config: LayFlatQualificationConfig, progress: Callable[[str], None] | No
             say(summary_line(batches[-1]))
         tune_seeds, tune_offsets = tuning_goals(config)
         tick = time.perf_counter()
-        ranking = tune_two_phase(env, tune_offsets, tune_seeds)
-        params = ranking[0][1]
-        say(f"two-phase grid ({len(ranking)} points × {len(tune_offsets)} tuning goals) in "
-            f"{time.perf_counter() - tick:.0f} s: best {dict(zip(TWO_PHASE_GRID, params))}")
+        tuning = tune_two_phase(env, tune_offsets, tune_seeds)
+        params = tuning.best
+        say(f"two-phase grid ({len(tuning.params)} points × {len(tune_offsets)} tuning goals) in "
+            f"{time.perf_counter() - tick:.0f} s: best {dict(zip(TWO_PHASE_GRID, params))}, solving "
+            f"{int((tuning.costs[tuning.params.index(params)] < 1).sum())} of them")
         batch = judge(env, "two-phase script (swing over, lay back)", goals, seeds,
                       lambda g: two_phase_knots(env, g, *params))
-        batch.notes["tuning_episodes"] = len(ranking) * len(tune_offsets)
+        batch.notes["tuning_episodes"] = tuning.costs.size
         batches.append(batch)
         say(summary_line(batch))
         if config.oracle_goals:
-            library = [two_phase_as_theta(p, config.task.hand_floor) for _, p in ranking[: config.oracle_library]]
+            library = [two_phase_as_theta(p, config.task.hand_floor) for p in tuning.library(config.oracle_library)]
             oracle = Batch("dynamics oracle: CEM on the true sim")
             tick = time.perf_counter()
             matches = []
@@ -473,7 +500,7 @@ def report(result: LayFlatQualificationResult, command: str | None = None) -> st
     if oracle is not None:
         lines.append(
             f"- oracle: CEM over 7 knot parameters, ≤ {config.oracle_iters} iterations × {config.oracle_samples} "
-            f"candidates (the first population: the {config.oracle_library} best two-phase grid points), stopping at "
+            f"candidates (the first population: {config.oracle_library} two-phase grid points, the best of each tuning goal in turn), stopping at "
             f"cost < {config.oracle_stop_cost:g}; every candidate a full episode from reset; its replayed plan gave "
             f"the planned outcome on {oracle.notes['replay_matches']} of {len(oracle.outcomes)} goals")
     lines.append(f"- PyBullet saveState/restoreState on the cloth: largest node error after a restore "
