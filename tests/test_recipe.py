@@ -14,12 +14,14 @@ from agents.control.latent_policy import LatentPolicyConfig, train_latent_policy
 from agents.loop import checks as checks_module
 from agents.loop.checks import Check, CheckThresholds, fit_check, in_model_check, true_checks, verdict
 from agents.loop.recipe import Attempt, RecipeConfig, _best, run_recipe
+from agents.loop.rollouts import EpisodeBatch
 from agents.model.presets import fit_cloth_model
 from cloth_gym import ClothDeadlineTransportEnv
 from tests.agents_models import TASK, training_episodes
 
 TINY_POLICY = {"iterations": 6, "batch_size": 8, "eval_goals": 8, "eval_every": 3}
-LOOSE = {"min_model_success": 0.0, "min_true_success": 0.0, "max_filter_error_m": 1.0, "max_new_data_error_m": 1.0}
+LOOSE = {"min_model_success": 0.0, "min_true_success": 0.0, "min_margin_success": 0.0, "max_filter_error_m": 1.0,
+         "max_new_data_error_m": 1.0}
 
 
 @pytest.fixture(scope="module")
@@ -38,9 +40,19 @@ def test_check_sentences_say_pass_or_fail_in_words():
 
 
 def test_thresholds_refuse_values_outside_their_range_naming_them():
-    for field, value in (("min_true_success", 1.5), ("max_filter_error_m", 0.0), ("min_model_success", float("nan"))):
+    for field, value in (("min_true_success", 1.5), ("max_filter_error_m", 0.0), ("min_model_success", float("nan")),
+                         ("true_margin", 0.0), ("true_margin", 1.2)):
         with pytest.raises(ValueError, match=field):
             CheckThresholds(**{field: value})
+
+
+def test_a_margin_counts_only_the_check_episodes_that_succeed_clear_of_the_task_thresholds():
+    """The task: distance < 0.03 m and speed < 0.08 m/s. Margin 0.8: distance < 0.024 m and speed < 0.064 m/s."""
+    batch = EpisodeBatch(final_distance=[0.010, 0.026, 0.010, 0.010, 0.020],
+                         final_speed=[0.030, 0.030, 0.070, 0.030, 0.060],
+                         success=[True, True, True, False, True])  # the 4th: an unstable episode
+    assert checks_module.success_with_margin(batch, TASK, 1.0) == pytest.approx(np.mean(batch.success))
+    assert checks_module.success_with_margin(batch, TASK, 0.8) == pytest.approx(2 / 5)  # the 1st and the 5th
 
 
 def test_a_model_fitted_on_one_kind_of_episode_is_flagged_on_new_true_episodes(data):
@@ -135,21 +147,26 @@ def test_a_model_that_mispredicts_where_the_policy_goes_is_repaired_by_a_refit_o
     assert counter.steps == result.real_steps - oscillation.n_steps == 2 * 4 * TASK.episode_steps
 
 
-@pytest.mark.parametrize("order", [0, 1, 2, 3])
+@pytest.mark.parametrize("order", [0, 1, 2, 3, 4, 5])
 def test_keep_best_never_returns_a_policy_scoring_lower_on_its_checks(order):
     """Among candidates that all failed, the chosen one has the highest true-check success; ties go to the
-    higher in-model success, then the earlier candidate; a candidate without a policy is never chosen."""
+    higher success with a margin, then to the one fitted on more episodes, then to the higher in-model
+    success; a candidate without a policy is never chosen."""
     rng = np.random.default_rng(order)
+    candidates = [(0.6, 0.5, 16, 1.0), (0.4, 0.4, 26, 1.0), (0.6, 0.3, 36, 1.0), (0.6, 0.5, 26, 1.0),
+                  (0.6, 0.5, 26, 0.9), (-1, -1, 36, -1)]
     attempts = []
-    for i, (true, in_model) in enumerate(rng.permutation([(0.6, 1.0), (0.4, 1.0), (0.6, 0.9), (-1, -1)])):
+    for i, (true, margin, episodes, in_model) in enumerate(rng.permutation(candidates)):
         checks = [Check("model fits its data", 0.01, 0.04, False, "m")]
         if in_model >= 0:
             checks.append(Check("policy succeeds in model", in_model, 0.5, True))
         if true >= 0:
-            checks.append(Check("policy succeeds on cloth", true, 0.7, True, real_steps=10))
-        attempts.append(Attempt(i, None, None if true < 0 else object(), checks, 0.0))
+            checks += [Check("policy succeeds on cloth", true, 0.7, True, real_steps=10),
+                       Check("success has a margin", margin, 0.9, True)]
+        attempts.append(Attempt(i, None, None if true < 0 else object(), checks, 0.0, fit_episodes=int(episodes)))
     best = attempts[_best(attempts)]
-    assert (best.true_success, best.checks[1].value) == (0.6, 1.0)
+    assert (best.true_success, best.value("success has a margin"), best.fit_episodes,
+            best.value("policy succeeds in model")) == (0.6, 0.5, 26, 1.0)
 
 
 def test_a_passing_first_candidate_is_the_plain_recipe(data):

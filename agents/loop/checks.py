@@ -14,6 +14,9 @@ check                         evidence                                          
                               model (mean dynamics, :class:`TrainingHistory`)
 ``policy succeeds on cloth``  success on ``n`` true episodes to goals no training  ``n · T``
                               or final evaluation uses (the recipe: every one)
+``success has a margin``      the share of those episodes that succeed with       (same episodes)
+                              their final distance and speed below a fraction
+                              of the task's thresholds (``true_margin``)
 ``filter follows the cloth``  the latent filter's mean reconstruction error (m)    (same episodes)
                               on those episodes
 ``model predicts new data``   the model's open-loop error (m) on those episodes,   (same episodes)
@@ -41,7 +44,7 @@ from cloth_gym.sim import ClothConfig
 from cloth_gym.utils import check_int, check_real
 
 CHECK_NAMES = ("model fits its data", "policy succeeds in model", "policy succeeds on cloth",
-               "filter follows the cloth", "model predicts new data")
+               "success has a margin", "filter follows the cloth", "model predicts new data")
 """Every self-check's name, in the order the recipe runs them."""
 
 
@@ -78,21 +81,31 @@ class Check:
 
 @dataclass(frozen=True)
 class CheckThresholds:
-    """Limits of the self-checks (m, success rates in [0, 1])."""
+    """Limits of the self-checks (m, success rates in [0, 1]).
+
+    ``true_margin``: a check episode counts for ``success has a margin`` when its final distance
+    and speed are below this fraction of the task's thresholds; ``min_margin_success``: the share of
+    check episodes that must. The policies that passed every plain check episode and then missed on
+    the final goals end just above the speed threshold: the margin asks the check episodes for room
+    to spare (chosen on training seeds 0–19, docs/agents.md "Every seed")."""
 
     max_fit_error_m: float = 0.04
     min_model_success: float = 0.9
     min_true_success: float = 1.0
     max_filter_error_m: float = 0.008
     max_new_data_error_m: float = 0.04
+    true_margin: float = 0.85
+    min_margin_success: float = 0.9
 
     def __post_init__(self) -> None:
         for name in ("max_fit_error_m", "max_filter_error_m", "max_new_data_error_m"):
             object.__setattr__(self, name, check_real(getattr(self, name), name, "a finite length > 0 (m)",
                                                       minimum=0.0, strict=True))
-        for name in ("min_model_success", "min_true_success"):
+        for name in ("min_model_success", "min_true_success", "min_margin_success"):
             object.__setattr__(self, name, check_real(getattr(self, name), name, "a success rate in [0, 1]",
                                                       minimum=0.0, maximum=1.0))
+        object.__setattr__(self, "true_margin", check_real(self.true_margin, "true_margin", "a fraction in (0, 1]",
+                                                           minimum=0.0, strict=True, maximum=1.0))
 
 
 def fit_check(model: Any, Ys: Sequence[np.ndarray], Us: Sequence[np.ndarray],
@@ -126,11 +139,21 @@ def true_checks(policy: Any, model: Any, task: Any, n_episodes: int, seed: int, 
         env.close()
     checks = [Check("policy succeeds on cloth", float(np.mean(batch.success)), thresholds.min_true_success, True,
                     real_steps=batch.n_steps),
+              Check("success has a margin", success_with_margin(batch, task, thresholds.true_margin),
+                    thresholds.min_margin_success, True),
               Check("filter follows the cloth", float(np.nanmean(batch.reconstruction_error)),
                     thresholds.max_filter_error_m, False, "m"),
               Check("model predicts new data", validation_error(model, batch.Ys, batch.Us),
                     thresholds.max_new_data_error_m, False, "m")]
     return checks, batch
+
+
+def success_with_margin(batch: EpisodeBatch, task: Any, margin: float) -> float:
+    """Share of ``batch``'s episodes that succeeded with their final distance below ``margin`` ·
+    ``task.success_threshold`` and final speed below ``margin`` · ``task.speed_threshold``."""
+    wins = [bool(ok) and d < margin * task.success_threshold and v < margin * task.speed_threshold
+            for ok, d, v in zip(batch.success, batch.final_distance, batch.final_speed)]
+    return float(np.mean(wins))
 
 
 def passed(checks: Sequence[Check]) -> bool:

@@ -7,9 +7,10 @@ self-checks of :mod:`agents.loop.checks` after every step, and a repair when one
 1. fit the candidate model; ``model fits its data`` (free);
 2. train the policy inside it; ``policy succeeds in model`` (free);
 3. run it on ``check_episodes`` true episodes (real steps, counted): ``policy succeeds on cloth``
-   (every check episode must succeed), ``filter follows the cloth``, ``model predicts new data``.
+   (every check episode must succeed), ``success has a margin`` (nine in ten with room to spare:
+   :class:`agents.loop.checks.CheckThresholds`), ``filter follows the cloth``, ``model predicts new data``.
 
-The first candidate that passes all five is returned. Two repairs, chosen by which check failed:
+The first candidate that passes all six is returned. Two repairs, chosen by which check failed:
 
 - **a free check failed** (the model or the policy inside it): the next latent dimension of
   ``latent_dims`` is fitted on the same data. On training seeds 0–19 the policies that never
@@ -25,8 +26,8 @@ The first candidate that passes all five is returned. Two repairs, chosen by whi
   policy trained on in it for 100 iterations succeeded in only 27 % of its goals on seed 19.
   Real steps go only where the model was wrong.
 
-When none passes, the candidate with the highest true-check success is returned (keep-best; when no
-candidate got as far as the cloth, the one with the highest in-model success is checked there first)
+When none passes, the candidate with the highest true-check success is returned (keep-best, ties: the
+higher success with a margin, then the one fitted on more true episodes; when no candidate got as far as the cloth, the one with the highest in-model success is checked there first)
 and the result says ``failed`` in words.
 
 Every true step counts in :attr:`RecipeResult.real_steps`: the first fitted episodes and every check episode.
@@ -311,10 +312,12 @@ def _checks_done(attempts: list[Attempt]) -> int:
 
 
 def _best(attempts: list[Attempt]) -> int:
-    """The passing attempt, else the one with a policy and the highest true-check success (then the
-    highest in-model success, then the first)."""
+    """The passing attempt, else the one with a policy and the highest true-check success, then the
+    highest success with a margin, then the most true episodes fitted (a later refit: more of the
+    policy's own episodes), then the highest in-model success, then the first."""
     for i, attempt in enumerate(attempts):
         if attempt.passed:
             return i
     with_policy = [i for i, a in enumerate(attempts) if a.policy is not None]
-    return max(with_policy, key=lambda i: (attempts[i].true_success, attempts[i].value("policy succeeds in model"), -i))
+    return max(with_policy, key=lambda i: (attempts[i].true_success, attempts[i].value("success has a margin"),
+                                           attempts[i].fit_episodes, attempts[i].value("policy succeeds in model"), -i))

@@ -143,7 +143,7 @@ def report_every_seed(result: EverySeedResult) -> str:
              f"{_seed_list(config.seeds)}: {recipe.episodes} oscillation + {recipe.episodes} noisy min-jerk true "
              f"episodes, candidate latent dimensions {', '.join(map(str, recipe.latent_dims))} (the first is the "
              f"recipe, the others its repairs after a failed free check), {recipe.check_episodes} true check "
-             f"episodes to fresh goals per candidate that reaches them, and after a failed check on the cloth up to "
+             f"episodes to fresh goals per candidate that reaches them{_margin_words(recipe.thresholds)}, and after a failed check on the cloth up to "
              f"{recipe.refits} refits on the check episodes so far. Success on {config.goals} seeded goals never used in training or checking (evaluation "
              f"seed {config.eval_seed}), true sim; \"first candidate\": the policy the recipe would have shipped "
              "without its checks (– where its model failed the free fit check and no policy was trained). Real "
@@ -169,6 +169,11 @@ def report_every_seed(result: EverySeedResult) -> str:
               + (f" — {flagged_words}" if s["untrusted"] else "") + f". Real steps per seed: mean "
               f"{s['mean_real_steps']:.0f}, most {s['max_real_steps']}.", ""]
     return "\n".join(lines + candidate_table(rows))
+
+
+def _margin_words(thresholds: Any) -> str:
+    return (f" (all must succeed, and {thresholds.min_margin_success:g} of them with final distance and speed below "
+            f"{thresholds.true_margin:g} × the task's thresholds: the margin check)")
 
 
 def headline(result: EverySeedResult) -> list[str]:
