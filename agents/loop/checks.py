@@ -162,7 +162,7 @@ def passed(checks: Sequence[Check]) -> bool:
 
 
 def verdict(checks: Sequence[Check]) -> str:
-    """One sentence: ``"passed (5 checks)"`` or ``"FAILED: policy succeeds in model 0.00 (needs >= 0.5); …"``."""
+    """One sentence: ``"passed (6 checks)"`` or ``"FAILED: policy succeeds in model 0.00 (needs >= 0.5); …"``."""
     failed = [check for check in checks if not check.passed]
     if not checks:
         return "not checked"
