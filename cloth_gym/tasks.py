@@ -221,8 +221,57 @@ def mean_node_speed(mesh: ArrayT, previous: ArrayT, dt: float) -> ArrayT:
     return mean_node_distance(mesh, previous) / dt
 
 
+class _SettleByDeadline(_GoalOffsets):
+    """The deadline protocol shared by :class:`DeadlineTransportTask` and :class:`LayFlatTask` (frozen
+    dataclasses with ``deadline_steps``, ``dt``, ``speed_weight``, ``success_threshold`` and
+    ``speed_threshold`` fields): at the goal and at rest on the last of ``deadline_steps`` steps."""
+
+    deadline_steps: int
+    dt: float
+    speed_weight: float
+    success_threshold: float
+    speed_threshold: float
+
+    @property
+    def episode_steps(self) -> int:
+        """Control steps of an episode = ``deadline_steps``."""
+        return int(self.deadline_steps)
+
+    @property
+    def goal_dim(self) -> int:
+        """k = 3: (ΔY, ΔZ) goal offset (m) and the fraction of the episode left."""
+        return 3
+
+    def goal_features(self, offset: ArrayT, steps_left: ArrayT | float) -> ArrayT:
+        """[..., 3] = (ΔY, ΔZ, steps_left / deadline_steps) for offsets [..., 2] and step counts [...]."""
+        frac = steps_left / float(self.deadline_steps)
+        if _is_torch(offset):
+            frac = torch.as_tensor(frac, dtype=offset.dtype, device=offset.device)
+            return torch.cat([offset, frac.expand(offset.shape[:-1])[..., None]], dim=-1)
+        frac = np.broadcast_to(np.asarray(frac, dtype=np.float64), np.shape(offset)[:-1])
+        return np.concatenate([np.asarray(offset, dtype=np.float64), frac[..., None]], axis=-1)
+
+    def speed(self, achieved: ArrayT, previous: ArrayT) -> ArrayT:
+        """Mean node speed [...] (m/s) between ``previous`` and ``achieved`` meshes ``dt`` apart."""
+        return mean_node_speed(achieved, previous, self.dt)
+
+    def step_reward(self, achieved: ArrayT, desired: ArrayT, previous: ArrayT) -> ArrayT:
+        """Reward [...] = − distance(achieved, desired) − speed_weight · speed(achieved, previous); torch differentiable."""
+        return -(mean_node_distance(achieved, desired) + self.speed_weight * self.speed(achieved, previous))
+
+    def step_success(self, achieved: ArrayT, desired: ArrayT, previous: ArrayT) -> ArrayT:
+        """Boolean [...]: at the goal (distance < success_threshold) and settled (speed < speed_threshold)."""
+        return (mean_node_distance(achieved, desired) < self.success_threshold) & (
+            self.speed(achieved, previous) < self.speed_threshold
+        )
+
+    def terminated(self, achieved: ArrayT, desired: ArrayT, previous: ArrayT | None = None) -> ArrayT:
+        """Early termination [...]: never (all False); the episode ends at the deadline."""
+        return _all_false(mean_node_distance(achieved, desired))
+
+
 @dataclass(frozen=True)
-class DeadlineTransportTask(_GoalOffsets):
+class DeadlineTransportTask(_SettleByDeadline):
     """Deadline transport: move the cloth by a large offset and have it *settled there* at the deadline.
 
     The goal is the same as :class:`TransportTask`'s (the rest mesh translated by an offset
@@ -260,16 +309,6 @@ class DeadlineTransportTask(_GoalOffsets):
                    minimum=0.0, maximum=self.goal_range[0])
         check_int(self.deadline_steps, "deadline_steps", minimum=1, expected="an integer >= 1 (control steps)")
 
-    @property
-    def episode_steps(self) -> int:
-        """Control steps of an episode = ``deadline_steps``."""
-        return int(self.deadline_steps)
-
-    @property
-    def goal_dim(self) -> int:
-        """k = 3: (ΔY, ΔZ) goal offset (m) and the fraction of the episode left."""
-        return 3
-
     def sample_goal_offset(self, rng: np.random.Generator) -> np.ndarray:
         """Draw a goal offset (ΔY, ΔZ) [2] float64, m: |ΔY| uniform in [``min_offset_y``, goal_range[0]]
         with a random sign, ΔZ uniform in ±goal_range[1] (``min_offset_y = 0``: uniform in the box
@@ -280,33 +319,6 @@ class DeadlineTransportTask(_GoalOffsets):
             raise TypeError(f"rng must be a np.random.Generator, got {type(rng).__name__}")
         dy = rng.uniform(self.min_offset_y, self.goal_range[0]) * rng.choice((-1.0, 1.0))
         return np.array([dy, rng.uniform(-self.goal_range[1], self.goal_range[1])])
-
-    def goal_features(self, offset: ArrayT, steps_left: ArrayT | float) -> ArrayT:
-        """[..., 3] = (ΔY, ΔZ, steps_left / deadline_steps) for offsets [..., 2] and step counts [...]."""
-        frac = steps_left / float(self.deadline_steps)
-        if _is_torch(offset):
-            frac = torch.as_tensor(frac, dtype=offset.dtype, device=offset.device)
-            return torch.cat([offset, frac.expand(offset.shape[:-1])[..., None]], dim=-1)
-        frac = np.broadcast_to(np.asarray(frac, dtype=np.float64), np.shape(offset)[:-1])
-        return np.concatenate([np.asarray(offset, dtype=np.float64), frac[..., None]], axis=-1)
-
-    def speed(self, achieved: ArrayT, previous: ArrayT) -> ArrayT:
-        """Mean node speed [...] (m/s) between ``previous`` and ``achieved`` meshes ``dt`` apart."""
-        return mean_node_speed(achieved, previous, self.dt)
-
-    def step_reward(self, achieved: ArrayT, desired: ArrayT, previous: ArrayT) -> ArrayT:
-        """Reward [...] = − distance(achieved, desired) − speed_weight · speed(achieved, previous); torch differentiable."""
-        return -(mean_node_distance(achieved, desired) + self.speed_weight * self.speed(achieved, previous))
-
-    def step_success(self, achieved: ArrayT, desired: ArrayT, previous: ArrayT) -> ArrayT:
-        """Boolean [...]: at the goal (distance < success_threshold) and settled (speed < speed_threshold)."""
-        return (mean_node_distance(achieved, desired) < self.success_threshold) & (
-            self.speed(achieved, previous) < self.speed_threshold
-        )
-
-    def terminated(self, achieved: ArrayT, desired: ArrayT, previous: ArrayT | None = None) -> ArrayT:
-        """Early termination [...]: never (all False); the episode ends at the deadline."""
-        return _all_false(mean_node_distance(achieved, desired))
 
 
 def _check_goal_range(goal_range: Any) -> tuple[float, float]:
@@ -381,7 +393,7 @@ def coverage(achieved: ArrayT, desired: ArrayT, n_side: int, resolution: int = 2
 
 
 @dataclass(frozen=True)
-class LayFlatTask(_GoalOffsets):
+class LayFlatTask(_SettleByDeadline):
     """Lay the cloth flat on a table at a goal, at rest, by a deadline, the hands still holding its edge.
 
     The scene (world frame, m; Z up, the cloth hangs in the X–Z plane from its held edge at
@@ -447,17 +459,6 @@ class LayFlatTask(_GoalOffsets):
                 f"±{self.side_length / 2:g} m, the table Y ∈ [{self.table_near_y:g}, {self.table_far_y:g}] m, "
                 f"X ∈ ±{self.table_half_width:g} m (change nominal_far_y, goal_range or the table)")
 
-    # ---- the common task protocol (the same names as DeadlineTransportTask's)
-    @property
-    def episode_steps(self) -> int:
-        """Control steps of an episode = ``deadline_steps``."""
-        return int(self.deadline_steps)
-
-    @property
-    def goal_dim(self) -> int:
-        """k = 3: (ΔY, ΔZ) goal offset (m) and the fraction of the episode left."""
-        return 3
-
     @property
     def hand_floor(self) -> float:
         """Lowest Z (m) of the held edge: the height of cloth resting on the table top. The env
@@ -509,33 +510,6 @@ class LayFlatTask(_GoalOffsets):
         dy, dz = self.check_goal_offset(offset)
         return np.array([self.nominal_far_y + dy - self.side_length, self.hand_floor + dz])
 
-    def goal_features(self, offset: ArrayT, steps_left: ArrayT | float) -> ArrayT:
-        """[..., 3] = (ΔY, ΔZ, steps_left / deadline_steps) for offsets [..., 2] and step counts [...]."""
-        frac = steps_left / float(self.deadline_steps)
-        if _is_torch(offset):
-            frac = torch.as_tensor(frac, dtype=offset.dtype, device=offset.device)
-            return torch.cat([offset, frac.expand(offset.shape[:-1])[..., None]], dim=-1)
-        frac = np.broadcast_to(np.asarray(frac, dtype=np.float64), np.shape(offset)[:-1])
-        return np.concatenate([np.asarray(offset, dtype=np.float64), frac[..., None]], axis=-1)
-
-    def speed(self, achieved: ArrayT, previous: ArrayT) -> ArrayT:
-        """Mean node speed [...] (m/s) between ``previous`` and ``achieved`` meshes ``dt`` apart."""
-        return mean_node_speed(achieved, previous, self.dt)
-
     def coverage(self, achieved: ArrayT, desired: ArrayT) -> ArrayT:
         """Share [...] of the goal area covered by the cloth seen from above (:func:`coverage`)."""
         return coverage(achieved, desired, self.n_side, self.coverage_resolution)
-
-    def step_reward(self, achieved: ArrayT, desired: ArrayT, previous: ArrayT) -> ArrayT:
-        """Reward [...] = − distance(achieved, desired) − speed_weight · speed(achieved, previous); torch differentiable."""
-        return -(mean_node_distance(achieved, desired) + self.speed_weight * self.speed(achieved, previous))
-
-    def step_success(self, achieved: ArrayT, desired: ArrayT, previous: ArrayT) -> ArrayT:
-        """Boolean [...]: flat at the goal (distance < success_threshold) and at rest (speed < speed_threshold)."""
-        return (mean_node_distance(achieved, desired) < self.success_threshold) & (
-            self.speed(achieved, previous) < self.speed_threshold
-        )
-
-    def terminated(self, achieved: ArrayT, desired: ArrayT, previous: ArrayT | None = None) -> ArrayT:
-        """Early termination [...]: never (all False); the episode ends at the deadline."""
-        return _all_false(mean_node_distance(achieved, desired))
