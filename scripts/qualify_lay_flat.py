@@ -7,6 +7,10 @@ on the true sim (the dynamics oracle, with its cost in true steps); the task qua
 
     OMP_NUM_THREADS=1 python scripts/qualify_lay_flat.py --goals 50 --out-dir docs
     OMP_NUM_THREADS=1 python scripts/qualify_lay_flat.py --goals 5 --oracle-goals 2 --task deadline_steps=40
+    OMP_NUM_THREADS=1 python scripts/qualify_lay_flat.py --deadlines 38 41 44 --oracle-goals 10
+
+``--deadlines`` runs the qualification once per deadline and writes ``lay_flat_deadline_sweep.md``
+beside each deadline's own files (``lay_flat_qualification_d<N>.*``).
 
 Writes ``lay_flat_qualification.md`` (with this command in it) / ``.csv`` and
 ``lay_flat_qualification_goals.csv`` under ``--out-dir`` and prints the table.
@@ -19,7 +23,15 @@ import shlex
 import sys
 from pathlib import Path
 
-from agents.studies.lay_flat_qualification import LayFlatQualificationConfig, report, run, write
+from agents.studies.lay_flat_qualification import (
+    LayFlatQualificationConfig,
+    report,
+    run,
+    sweep,
+    sweep_report,
+    write,
+    write_sweep,
+)
 from cloth_gym import LayFlatTask, cli
 from cloth_gym.utils import field_overrides
 
@@ -41,6 +53,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--oracle-iters", type=cli.integer(1, MAX_COUNT), default=6, help="most CEM iterations per goal")
     parser.add_argument("--task", action="append", default=[], metavar="NAME=VALUE",
                         help="LayFlatTask field override (repeatable), e.g. deadline_steps=40")
+    parser.add_argument("--deadlines", type=cli.integer(1, MAX_COUNT), nargs="+", default=None, metavar="N",
+                        help="run once per deadline (control steps; overrides --task deadline_steps) and write the sweep table")
     parser.add_argument("--out-dir", type=cli.output_dir(), default=REPO_ROOT / "outputs" / "qualify_lay_flat")
     args = parser.parse_args(argv)
     with cli.checking(parser), cli.about("--task"):
@@ -57,9 +71,14 @@ def main(argv: list[str] | None = None) -> list[Path]:
     args = parse_args(argv)
     words = sys.argv[1:] if argv is None else argv
     command = "OMP_NUM_THREADS=1 python scripts/qualify_lay_flat.py " + " ".join(shlex.quote(w) for w in words)
-    result = run(args.config, progress=lambda line: print(line, flush=True))
-    print("\n" + report(result, command.strip()))
-    return write(result, args.out_dir, command.strip())
+    say = lambda line: print(line, flush=True)  # noqa: E731
+    if args.deadlines is None:
+        result = run(args.config, progress=say)
+        print("\n" + report(result, command.strip()))
+        return write(result, args.out_dir, command.strip())
+    results = sweep(args.config, args.deadlines, progress=say)
+    print("\n" + sweep_report(results, command.strip()))
+    return write_sweep(results, args.out_dir, command.strip())
 
 
 if __name__ == "__main__":

@@ -4,6 +4,7 @@ checks, and the qualification study at toy size."""
 from __future__ import annotations
 
 import copy
+import dataclasses
 import warnings
 
 import gymnasium as gym
@@ -271,8 +272,10 @@ def test_qualification_study_at_toy_size(tmp_path, monkeypatch):
     result = q.run(config)
     names = [b.name for b in result.batches]
     assert names[0].startswith("min-jerk") and names[1].startswith("two-phase") and names[2].startswith("dynamics")
-    oracle = result.batches[2]
+    oracle, two_phase = result.batches[2], result.batches[1]
     assert oracle.notes["replay_matches"] == 1 and oracle.true_steps == [2 * TASK.deadline_steps]
+    # the oracle's family holds the tuned script, which seeds its first population: never worse on a goal
+    assert q.episode_cost(oracle.outcomes[0], TASK) <= q.episode_cost(two_phase.outcomes[0], TASK)
     assert result.save_restore_error > 0.01  # PyBullet does not restore the cloth's nodes
     paths = q.write(result, tmp_path, command="python scripts/qualify_lay_flat.py --goals 2")
     assert [p.name for p in paths] == ["lay_flat_qualification.md", "lay_flat_qualification.csv",
@@ -281,6 +284,23 @@ def test_qualification_study_at_toy_size(tmp_path, monkeypatch):
     assert "python scripts/qualify_lay_flat.py --goals 2" in text and "| controller |" in text
     with pytest.raises(ValueError, match="oracle_goals"):
         q.LayFlatQualificationConfig(goals=2, oracle_goals=3)
+
+
+def test_deadline_sweep_replaces_only_the_deadline(tmp_path, monkeypatch):
+    from agents.studies import lay_flat_qualification as q
+
+    monkeypatch.setattr(q, "TWO_PHASE_GRID", {"reach": (0.55,), "height": (1.5,), "swing_steps": (8.0,),
+                                              "lay_steps": (4.0,)})
+    config = q.LayFlatQualificationConfig(goals=1, oracle_goals=0, fractions=(0.5,), tuning_goals=1)
+    results = q.sweep(config, [12, 14])
+    assert [r.config.task.deadline_steps for r in results] == [12, 14]
+    assert results[1].config.task == dataclasses.replace(config.task, deadline_steps=14)
+    assert [o.steps for r in results for o in r.batches[0].outcomes] == [12, 14]
+    paths = q.write_sweep(results, tmp_path, command="python scripts/qualify_lay_flat.py --deadlines 12 14")
+    assert paths[-1].name == "lay_flat_deadline_sweep.md" and paths[0].name == "lay_flat_qualification_d12.md"
+    rows = [line for line in paths[-1].read_text().splitlines() if line.startswith("| 1")]
+    assert [row.split(" | ")[0] for row in rows] == ["| 12", "| 14"]
+    assert all(row.endswith("| – | – | no |") for row in rows)  # no oracle ran: the task cannot qualify
 
 
 def test_knot_path_is_min_jerk_between_knots():

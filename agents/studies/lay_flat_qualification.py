@@ -17,11 +17,12 @@ position to the path's next point (:func:`rollout`):
     ``lay_steps`` and hold. Its four numbers are chosen by a grid search (:data:`TWO_PHASE_GRID`) on
     ``tuning_goals`` goals spread over the goal range (not the judged ones), then fixed for every goal:
     the best a single hand-tuned script does;
-(c) the "dynamics oracle" (SoftGym's name): CEM on the true simulator. It plans, per goal, the seven
-    numbers of a three-leg knot path (:data:`ORACLE_LOW` … :data:`ORACLE_HIGH`: swing point, a
-    lay-back via point, the three leg durations), scoring every candidate by a full true-sim episode
-    from the reset state; its first population is ``oracle_library`` grid points of (b), the best ones
-    of each tuning goal (:meth:`Tuning.library`), and it stops at
+(c) the "dynamics oracle" (SoftGym's name): CEM on the true simulator. It plans, per goal, the four
+    numbers of (b)'s family, within bounds wider than its grid (:data:`ORACLE_LOW` … :data:`ORACLE_HIGH`),
+    scoring every candidate by a full true-sim episode from the reset state; its first population is
+    ``oracle_library`` grid points of (b), the best ones of each tuning goal (:meth:`Tuning.library`),
+    so the family holds the judged script (b) exactly and what the oracle adds is the per-goal plan on
+    the true dynamics; it stops at
     the first iteration whose best candidate beats :attr:`LayFlatQualificationConfig.oracle_stop_cost`.
     Its cost is reported in true steps per episode (all candidate episodes plus the executed one).
 
@@ -41,6 +42,7 @@ A task qualifies when (a) succeeds on < ``MINJERK_MAX`` of the goals (best durat
 from __future__ import annotations
 
 import csv
+import dataclasses
 import functools
 import itertools
 import time
@@ -62,11 +64,10 @@ QUALIFY = {"min-jerk": ("<", MINJERK_MAX), "two-phase": ("<", TWO_PHASE_MAX), "o
 #: The two-phase script's grid: reach (m ahead of the final hand Y), swing height (Z, m), swing and lay steps.
 TWO_PHASE_GRID: dict[str, tuple[float, ...]] = {
     "reach": (0.4, 0.55, 0.7), "height": (1.3, 1.5, 1.7), "swing_steps": (8.0, 11.0, 14.0), "lay_steps": (4.0, 6.0, 8.0)}
-#: The oracle's knot parameters θ = (swing reach m, swing Z m, swing steps, via reach m, via height above
-#: the floor m, via steps, final steps) and their bounds.
-ORACLE_NAMES = ("reach", "height", "swing_steps", "via_reach", "via_height", "via_steps", "final_steps")
-ORACLE_LOW = np.array([0.0, 1.2, 4.0, -0.3, 0.0, 2.0, 2.0])
-ORACLE_HIGH = np.array([1.0, 2.4, 15.0, 0.8, 0.8, 10.0, 10.0])
+#: The oracle's θ: the two-phase script's four numbers (:data:`TWO_PHASE_GRID`), planned per goal within these bounds.
+ORACLE_NAMES = tuple(TWO_PHASE_GRID)
+ORACLE_LOW = np.array([0.0, 1.1, 3.0, 2.0])
+ORACLE_HIGH = np.array([1.0, 2.4, 25.0, 15.0])
 UNSTABLE_COST = 100.0  # added to the cost of an episode the simulator flags unstable
 TUNING_SEED_OFFSET = 7_919  # the tuning goals' seeds: base seed + this (never among the judged goals' seeds)
 
@@ -191,19 +192,8 @@ def two_phase_knots(env: ClothLayFlatEnv, offset: np.ndarray, reach: float, heig
 
 
 def oracle_knots(env: ClothLayFlatEnv, offset: np.ndarray, theta: np.ndarray) -> Knots:
-    """(c)'s family: swing point, via point, final position (θ as :data:`ORACLE_NAMES`)."""
-    reach, height, t1, via_reach, via_height, t2, t3 = (float(v) for v in theta)
-    final = env.task.final_hand_position(offset)
-    return [(0.0, start_position(env)), (t1, (final[0] + reach, height)),
-            (t1 + t2, (final[0] + via_reach, final[1] + via_height)), (t1 + t2 + t3, final)]
-
-
-def two_phase_as_theta(params: Sequence[float], floor: float) -> np.ndarray:
-    """A two-phase script (reach, height, swing steps, lay steps) in the oracle's family (the via point
-    halfway down the lay-back line; ``floor``: the hands' final Z, m)."""
-    reach, height, swing_steps, lay_steps = (float(v) for v in params)
-    theta = np.array([reach, height, swing_steps, reach / 2, (height - floor) / 2, lay_steps / 2, lay_steps / 2])
-    return np.clip(theta, ORACLE_LOW, ORACLE_HIGH)
+    """(c)'s family: :func:`two_phase_knots` of θ (:data:`ORACLE_NAMES`)."""
+    return two_phase_knots(env, offset, *(float(v) for v in theta))
 
 
 # ----------------------------------------------------------------------------- the controllers
@@ -319,7 +309,8 @@ def save_restore_error(config: LayFlatQualificationConfig | None = None, steps: 
     """Largest node error (m) after PyBullet's ``restoreState`` of a state saved mid-episode: swing the
     cloth for ``steps``, save, take five more steps, restore, compare with the saved mesh (0 would mean
     the deformable's state is restored)."""
-    env = ClothLayFlatEnv(task=(config or LayFlatQualificationConfig()).task)
+    task = (config or LayFlatQualificationConfig()).task
+    env = ClothLayFlatEnv(task=dataclasses.replace(task, deadline_steps=max(task.deadline_steps, steps + 5)))
     try:
         env.reset(seed=0, options={"goal_offset": np.zeros(2)})
         for _ in range(steps):
@@ -395,7 +386,7 @@ def run(config: LayFlatQualificationConfig, progress: Callable[[str], None] | No
         batches.append(batch)
         say(summary_line(batch))
         if config.oracle_goals:
-            library = [two_phase_as_theta(p, config.task.hand_floor) for p in tuning.library(config.oracle_library)]
+            library = [np.array(p, dtype=np.float64) for p in tuning.library(config.oracle_library)]
             oracle = Batch("dynamics oracle: CEM on the true sim")
             tick = time.perf_counter()
             matches = []
@@ -417,6 +408,19 @@ def run(config: LayFlatQualificationConfig, progress: Callable[[str], None] | No
         env.close()
     error = save_restore_error(config)
     return LayFlatQualificationResult(config, batches, params, error, time.perf_counter() - start)
+
+
+def sweep(config: LayFlatQualificationConfig, deadlines: Sequence[int],
+          progress: Callable[[str], None] | None = None) -> list[LayFlatQualificationResult]:
+    """:func:`run` once per deadline (``config.task`` with ``deadline_steps`` replaced): how the deadline
+    moves each controller, to choose the task's deadline by the criteria instead of by hand."""
+    say = progress or (lambda _: None)
+    results = []
+    for steps in deadlines:
+        task = dataclasses.replace(config.task, deadline_steps=check_int(steps, "deadlines", minimum=1))
+        say(f"--- deadline {task.deadline_steps} steps")
+        results.append(run(dataclasses.replace(config, task=task), progress))
+    return results
 
 
 # ----------------------------------------------------------------------------- report
@@ -499,13 +503,41 @@ def report(result: LayFlatQualificationResult, command: str | None = None) -> st
     oracle = next((b for b in result.batches if b.name.startswith("dynamics oracle")), None)
     if oracle is not None:
         lines.append(
-            f"- oracle: CEM over 7 knot parameters, ≤ {config.oracle_iters} iterations × {config.oracle_samples} "
+            f"- oracle: CEM over the two-phase script's 4 numbers per goal (bounds {_bounds()}), ≤ {config.oracle_iters} iterations × {config.oracle_samples} "
             f"candidates (the first population: {config.oracle_library} two-phase grid points, the best of each tuning goal in turn), stopping at "
             f"cost < {config.oracle_stop_cost:g}; every candidate a full episode from reset; its replayed plan gave "
             f"the planned outcome on {oracle.notes['replay_matches']} of {len(oracle.outcomes)} goals")
     lines.append(f"- PyBullet saveState/restoreState on the cloth: largest node error after a restore "
                  f"{result.save_restore_error:.3f} m (the deformable's nodes are not restored)")
     return "\n".join(lines) + "\n"
+
+
+def sweep_report(results: Sequence[LayFlatQualificationResult], command: str | None = None) -> str:
+    """Markdown: one row per deadline, each criterion's rate and whether it is met."""
+    lines = []
+    if command:
+        wall = sum(r.wall for r in results)
+        lines += [f"Produced by `{command}` ({wall / 60:.0f} min on one core).", ""]
+    first = results[0].config
+    lines += [f"Lay-flat qualification per deadline: min-jerk (best of {len(first.fractions)} durations) and the "
+              f"two-phase script on {first.goals} goals, the oracle on the first {first.oracle_goals}; ✓ = the "
+              "criterion is met", "",
+              "| deadline (steps) | deadline (s) | min-jerk (< 0.2) | two-phase (< 0.5) | oracle (≥ 0.8) | oracle true "
+              "steps per episode | qualifies |", "|---|---|---|---|---|---|---|"]
+    for result in results:
+        task, marks = result.config.task, verdicts(result)
+        cells = [f"{marks[k][0]:.2f} {'✓' if marks[k][1] else '✗'}" if k in marks else "–"
+                 for k in ("min-jerk", "two-phase", "oracle")]
+        oracle = next((b for b in result.batches if b.name.startswith("dynamics oracle")), None)
+        steps = f"{np.mean(oracle.true_steps):.0f}" if oracle is not None else "–"
+        ok = len(marks) == 3 and all(m[1] for m in marks.values())
+        lines.append(f"| {task.deadline_steps} | {task.deadline_steps * task.dt:g} | {' | '.join(cells)} | {steps} | "
+                     f"{'yes' if ok else 'no'} |")
+    return "\n".join(lines) + "\n"
+
+
+def _bounds() -> str:
+    return ", ".join(f"{name} ∈ [{lo:g}, {hi:g}]" for name, lo, hi in zip(ORACLE_NAMES, ORACLE_LOW, ORACLE_HIGH))
 
 
 def write(result: LayFlatQualificationResult, out_dir: Path, command: str | None = None,
@@ -528,4 +560,15 @@ def write(result: LayFlatQualificationResult, out_dir: Path, command: str | None
             for goal, o, steps in zip(batch.goals, batch.outcomes, batch.true_steps):
                 out.writerow([batch.name, f"{goal[0]:.4f}", f"{o.distance:.5f}", f"{o.speed:.5f}", f"{o.coverage:.3f}",
                               int(o.success), steps])
+    return paths
+
+
+def write_sweep(results: Sequence[LayFlatQualificationResult], out_dir: Path, command: str | None = None) -> list[Path]:
+    """Each deadline's files (:func:`write`, named ``lay_flat_qualification_d<N>``) and
+    ``lay_flat_deadline_sweep.md`` (:func:`sweep_report`), atomically."""
+    paths = [path for r in results for path in write(r, out_dir, command,
+                                                     name=f"lay_flat_qualification_d{r.config.task.deadline_steps}")]
+    paths.append(Path(out_dir) / "lay_flat_deadline_sweep.md")
+    with atomic_open(paths[-1], "w") as fh:
+        fh.write(sweep_report(results, command))
     return paths
