@@ -421,6 +421,7 @@ def test_unknown_reset_options_are_named(dynamics_env, transport_env):
         ({"action_dims": "xy"}, "action_dims", ValueError),
         ({"max_delta": -0.1}, "max_delta", ValueError),
         ({"max_delta": float("nan")}, "max_delta", ValueError),
+        ({"max_delta": 3.4e38}, "max_delta", ValueError),  # the float32 action and mesh boxes would overflow
         ({"render_mode": "rgb"}, "render_mode", ValueError),
         ({"render_size": (0, 10)}, "render_size", ValueError),
         ({"config": {"mass": 1.0}}, "config", TypeError),

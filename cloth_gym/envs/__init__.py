@@ -5,6 +5,7 @@ from __future__ import annotations
 from cloth_gym.envs.cloth_env import (
     DEFAULT_EPISODE_STEPS,
     DEFAULT_MAX_DELTA,
+    MAX_ACTION_BOUND,
     ClothDynamicsEnv,
     ClothEnv,
     ResetNeededError,
@@ -16,6 +17,7 @@ from cloth_gym.envs.transport_env import ClothTransportEnv, GoalEnvInterface
 __all__ = [
     "DEFAULT_EPISODE_STEPS",
     "DEFAULT_MAX_DELTA",
+    "MAX_ACTION_BOUND",
     "ClothDeadlineTransportEnv",
     "ClothDynamicsEnv",
     "ClothEnv",

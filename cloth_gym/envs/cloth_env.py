@@ -44,6 +44,9 @@ from cloth_gym.utils import as_real_array, check_int, check_real
 
 DEFAULT_EPISODE_STEPS = 100  # control steps: 5 s at 20 Hz, the paper's trajectory length
 DEFAULT_MAX_DELTA = 0.1  # m per control step, the released data's scale
+MAX_ACTION_BOUND = 100.0
+"""Largest ``max_delta`` (m per control step): far beyond any robot (a tenth of it already tears the
+cloth from the hands), small enough that the float32 spaces built from it stay finite."""
 ACTION_DIMS = {"yz": (1, 2), "xyz": (0, 1, 2)}  # which of (X, Y, Z) an action moves
 
 
@@ -91,7 +94,7 @@ class ClothEnv(gym.Env):
         self.max_delta = float(max_delta)
         self.render_mode = render_mode
         self.render_size = (int(render_size[0]), int(render_size[1]))
-        self.sim = ClothSim(config)
+        self.sim = self._make_sim(config)
         self.config = self.sim.config
         self.metadata = {**type(self).metadata, "render_fps": self.config.control_hz}
         self._moved_axes = ACTION_DIMS[action_dims]
@@ -105,6 +108,10 @@ class ClothEnv(gym.Env):
         self._steps = 0
         self._episode_over = True
         self._sim_deltas: list[np.ndarray] = []  # (ΔX, ΔY, ΔZ) applied to the sim since its reset
+
+    def _make_sim(self, config: ClothConfig | None) -> ClothSim:
+        """The simulator this env drives (a subclass's world, e.g. with a table, is built here, once)."""
+        return ClothSim(config)
 
     # ----------------------------------------------------------------- Gym API
     def reset(
@@ -350,7 +357,8 @@ def _check_init_args(
         raise ValueError(f"episode_steps must be <= {MAX_EPISODE_STEPS} control steps, got {episode_steps}")
     if not isinstance(action_dims, str) or action_dims not in ACTION_DIMS:
         raise ValueError(f"action_dims must be one of {sorted(ACTION_DIMS)}, got {action_dims!r}")
-    check_real(max_delta, "max_delta", "a finite distance > 0 m per control step", minimum=0.0, strict=True)
+    check_real(max_delta, "max_delta", f"a finite distance in (0, {MAX_ACTION_BOUND:g}] m per control step", minimum=0.0,
+               strict=True, maximum=MAX_ACTION_BOUND)
     if render_mode is not None and (
         not isinstance(render_mode, str) or render_mode not in ClothEnv.metadata["render_modes"]
     ):

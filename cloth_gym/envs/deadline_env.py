@@ -18,45 +18,59 @@ stable simulation).
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from gymnasium import spaces
 
 from cloth_gym.envs.cloth_env import ClothEnv, GoalOffsetMixin
-from cloth_gym.tasks import DeadlineTransportTask
+from cloth_gym.tasks import DeadlineTransportTask, LayFlatTask
+
+MIN_GOAL_BOUND = 0.01  # m, the smallest half-width of a goal feature's observation bound
 
 
-class ClothDeadlineTransportEnv(GoalOffsetMixin, ClothEnv):
-    """Registered as ``cloth_gym/ClothDeadlineTransport-v1`` (the default task) and ``-v0``
-    (``cloth_gym.DEADLINE_TRANSPORT_V0``, the first, non-qualifying parameters).
+class SettleByDeadlineEnv(GoalOffsetMixin, ClothEnv):
+    """Shared by the envs whose task is settled by a deadline (:class:`ClothDeadlineTransportEnv`,
+    :class:`cloth_gym.envs.ClothLayFlatEnv`): the task (of :attr:`task_type`) sets the episode length;
+    the observation is [mesh, node velocities, goal features]; the reward is the task's.
 
     Args:
-        task: a :class:`DeadlineTransportTask` (None: the defaults); its ``deadline_steps``
-            is the episode length and its ``dt`` must equal the control period.
+        task: a :attr:`task_type` (None: the defaults); its ``deadline_steps`` is the episode length
+            and its ``dt`` must equal the control period.
         **kwargs: those of :class:`ClothEnv` except ``episode_steps`` (set by the task).
     """
 
     supported_options = frozenset({"goal_offset"})
-    task: DeadlineTransportTask
+    task_type: ClassVar[type[DeadlineTransportTask] | type[LayFlatTask]]
+    task: Any
 
-    def __init__(self, task: DeadlineTransportTask | None = None, **kwargs: Any) -> None:
-        if task is not None and not isinstance(task, DeadlineTransportTask):
-            raise TypeError(f"task must be a DeadlineTransportTask or None, got {type(task).__name__}")
+    def __init__(self, task: Any = None, **kwargs: Any) -> None:
+        name = self.task_type.__name__
+        if task is not None and not isinstance(task, self.task_type):
+            raise TypeError(f"task must be a {name} or None, got {type(task).__name__}")
         if "episode_steps" in kwargs:
-            raise ValueError("episode_steps is set by task.deadline_steps; pass a DeadlineTransportTask instead")
-        self.task = task if task is not None else DeadlineTransportTask()
+            raise ValueError(f"episode_steps is set by task.deadline_steps; pass a {name} instead")
+        self.task = task if task is not None else self.task_type()
         super().__init__(episode_steps=self.task.deadline_steps, **kwargs)
-        if abs(self.task.dt - self.dt) > 1e-12:
-            raise ValueError(f"task.dt ({self.task.dt} s) must equal the control period 1/control_hz ({self.dt} s)")
+        try:
+            if abs(self.task.dt - self.dt) > 1e-12:
+                raise ValueError(f"task.dt ({self.task.dt} s) must equal the control period 1/control_hz ({self.dt} s)")
+            self._check_task()
+        except ValueError:
+            self.sim.close()  # a refused env leaves no PyBullet client behind
+            raise
         span = (self._mesh_high - self._mesh_low) / self.dt
-        goal_half = np.array([*self.task.goal_range, 1.0])
+        # ±goal_range, at least ±MIN_GOAL_BOUND (a Box with equal bounds draws a warning)
+        goal_half = np.maximum(np.array([*self.task.goal_range, 1.0]), MIN_GOAL_BOUND)
         low = np.concatenate([self._mesh_low, -span, -goal_half]).astype(np.float32)
         high = np.concatenate([self._mesh_high, span, goal_half]).astype(np.float32)
         self.observation_space: spaces.Box = spaces.Box(low, high, dtype=np.float32)
         self.goal_offset = np.zeros(2)
         self.goal = self._goal_for(self.goal_offset)
         self._previous = self.goal.copy()
+
+    def _check_task(self) -> None:
+        """Raise ValueError when the task does not fit the built env (a subclass's own checks)."""
 
     def _task_reset(self, options: dict[str, Any]) -> None:
         self._reset_goal(options)
@@ -88,3 +102,17 @@ class ClothDeadlineTransportEnv(GoalOffsetMixin, ClothEnv):
             "goal_offset": self.goal_offset.astype(np.float32),
             "is_success": bool(final and not unstable and success),
         }
+
+
+class ClothDeadlineTransportEnv(SettleByDeadlineEnv):
+    """Registered as ``cloth_gym/ClothDeadlineTransport-v1`` (the default task) and ``-v0``
+    (``cloth_gym.DEADLINE_TRANSPORT_V0``, the first, non-qualifying parameters).
+
+    Args:
+        task: a :class:`DeadlineTransportTask` (None: the defaults); its ``deadline_steps``
+            is the episode length and its ``dt`` must equal the control period.
+        **kwargs: those of :class:`ClothEnv` except ``episode_steps`` (set by the task).
+    """
+
+    task_type = DeadlineTransportTask
+    task: DeadlineTransportTask
