@@ -312,3 +312,27 @@ def test_knot_path_is_min_jerk_between_knots():
     np.testing.assert_allclose(path[5:], [[0.4, 1.0]] * 3)
     with pytest.raises(ValueError, match="increase"):
         knot_path([(0.0, (0, 0)), (0.0, (1, 1))], 3)
+
+
+# ----------------------------------------------------------------------------- the model study
+def test_lay_flat_model_study_at_toy_size(tmp_path):
+    from agents.studies import lay_flat_model as m
+
+    config = m.LayFlatModelConfig(train_episodes=2, test_episodes=1, max_iter=3,
+                                  candidates=(("pca", "held_edge", 2), ("cgpdm", "world", 2)))
+    data = m.collect(config.task, 2, seed=0, action_noise=0.0)
+    assert [Y.shape for Y in data.Ys] == [(TASK.deadline_steps + 1, 192)] * 2
+    # the controls are the held edge's applied moves: they replay the hands' path exactly
+    ee = np.array(ClothLayFlatEnv().config.initial_ee_position)[1:]
+    held = data.Ys[0].reshape(-1, 64, 3)[:, [56, 63], 1:].mean(axis=1)
+    np.testing.assert_allclose(ee + np.cumsum(data.Us[0], axis=0), held[1:], atol=1e-6)
+    again = m.collect(config.task, 1, seed=0, action_noise=0.0, first=1)
+    np.testing.assert_array_equal(again.Ys[0], data.Ys[1])  # episode i depends only on (seed, i)
+    result = m.run(config)
+    assert [(s.kind, s.frame) for s in result.scores] == [("pca", "held_edge"), ("cgpdm", "world")]
+    assert all(len(s.final_errors) == 1 and s.final_errors[0] >= 0 for s in result.scores)
+    paths = m.write(result, tmp_path, command="python scripts/lay_flat_model_study.py --train-episodes 2")
+    text = paths[0].read_text()
+    assert "--train-episodes 2" in text and "| pca | held_edge | 2 |" in text and "70 real steps" in text
+    with pytest.raises(ValueError, match="frame"):
+        m.LayFlatModelConfig(candidates=(("cgpdm", "sideways", 3),))
