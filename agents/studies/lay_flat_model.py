@@ -69,11 +69,12 @@ class LayFlatModelConfig:
                                                             "a finite std in [0, 0.1] m", minimum=0.0, maximum=0.1))
         if not isinstance(self.task, LayFlatTask):
             raise TypeError(f"task must be a LayFlatTask, got {type(self.task).__name__}")
-        candidates = tuple(tuple(c) for c in self.candidates)
+        candidates = tuple((str(kind), str(frame), check_int(d, "candidates latent_dim", minimum=1))
+                           for kind, frame, d in self.candidates)
         if not candidates:
             raise ValueError("candidates must hold at least one (kind, frame, latent_dim)")
         for kind, frame, d in candidates:
-            ClothModel(make_inner_model(kind, check_int(d, "candidates latent_dim", minimum=1)), frame=frame)
+            ClothModel(make_inner_model(kind, d), frame=frame)  # refuse an unknown kind or frame now
         object.__setattr__(self, "candidates", candidates)
 
     @property
