@@ -79,13 +79,14 @@ class RecipeConfig:
     in order (one entry: checked, never repaired); ``check_episodes``: true episodes per check of a
     policy on the cloth; ``policy``: :class:`LatentPolicyConfig` fields (not ``seed``; default
     :data:`RECIPE_POLICY`);
-    ``refits``: at most this many on-policy refits after a failed check on the cloth;
+    ``refits``: at most this many on-policy refits after a failed check on the cloth (3: on training
+    seed 17 the third refit repaired what two had not, 0.82 -> 1.00, for 200 more real steps);
     ``cloth``: :class:`cloth_gym.sim.ClothConfig` fields of the true cloth."""
 
     episodes: int = 8
     latent_dims: tuple[int, ...] = (POLICY_LATENT_DIM, 4, 5)
     check_episodes: int = 10
-    refits: int = 2
+    refits: int = 3
     max_iter: int = 150
     policy: dict[str, Any] = field(default_factory=lambda: dict(RECIPE_POLICY))
     thresholds: CheckThresholds = field(default_factory=CheckThresholds)
