@@ -79,6 +79,15 @@ def test_atomic_open_keeps_the_old_file_when_the_rename_fails(tmp_path, monkeypa
     assert snapshot(tmp_path) == {"f.bin": b"old"}
 
 
+def test_atomic_write_csv_writes_the_rows_and_keeps_the_old_file_on_bad_rows(tmp_path):
+    target = tmp_path / "t.csv"
+    assert utils.atomic_write_csv(target, [{"a": 1, "b": 0.5}, {"a": 2, "b": 1.5}]) == target
+    assert target.read_bytes() == b"a,b\r\n1,0.5\r\n2,1.5\r\n"  # csv's own line ends, as before
+    with pytest.raises(ValueError, match="not in fieldnames"):
+        utils.atomic_write_csv(target, [{"a": 1}, {"c": 3}])
+    assert snapshot(tmp_path) == {"t.csv": b"a,b\r\n1,0.5\r\n2,1.5\r\n"}
+
+
 # ----------------------------------------------------------------------------- .npz datasets
 @pytest.mark.parametrize("fault", FAULTS, ids=FAULT_IDS)
 def test_save_dataset_fault_in_the_writer_keeps_the_previous_file(tmp_path, monkeypatch, fault):

@@ -10,7 +10,6 @@ raw env (:func:`scripted_policy`), so it needs no model.
 
 from __future__ import annotations
 
-import csv
 import time
 from pathlib import Path
 from typing import Any
@@ -28,7 +27,7 @@ from agents.loop.stats import mean_ci
 from cloth_gym.envs import ClothDeadlineTransportEnv
 from cloth_gym.sim import ClothConfig
 from cloth_gym.tasks import DeadlineTransportTask
-from cloth_gym.utils import atomic_open, check_bool, check_int, check_seed
+from cloth_gym.utils import atomic_open, atomic_write_csv, check_bool, check_int, check_seed
 
 SCRIPTED = "scripted"  # marker: run open loop on the raw env (policy needs no latent)
 
@@ -204,10 +203,7 @@ def write_tables(rows: list[dict[str, Any]], task: DeadlineTransportTask, stem: 
     md, csv_path = stem.with_suffix(".md"), stem.with_suffix(".csv")
     with atomic_open(md, "w") as fh:
         fh.write(markdown_table(rows, task))
-    with atomic_open(csv_path, "w") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    atomic_write_csv(csv_path, rows)
     return md, csv_path
 
 

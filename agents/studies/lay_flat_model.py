@@ -20,7 +20,6 @@ fit's CPU time. Every random choice derives from ``seed`` (one ``SeedSequence`` 
 
 from __future__ import annotations
 
-import csv
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -36,7 +35,7 @@ from agents.studies.lay_flat_qualification import knot_path, two_phase_knots
 from cgpdm.metrics import mean_node_distance
 from cloth_gym.envs import ClothLayFlatEnv
 from cloth_gym.tasks import LayFlatTask
-from cloth_gym.utils import atomic_open, check_int, check_real, check_seed
+from cloth_gym.utils import atomic_open, atomic_write_csv, check_int, check_real, check_seed
 
 #: The scripts' (reach m, swing height m, swing steps, lay steps) are drawn uniformly in this box.
 SCRIPT_LOW = np.array([0.3, 1.3, 8.0, 3.0])
@@ -206,10 +205,6 @@ def write(result: LayFlatModelResult, out_dir: Path, command: str | None = None,
     paths = [Path(out_dir) / f"{name}.md", Path(out_dir) / f"{name}.csv"]
     with atomic_open(paths[0], "w") as fh:
         fh.write(report(result, command))
-    rows = [row(s) for s in result.scores]
-    with atomic_open(paths[1], "w") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    atomic_write_csv(paths[1], [row(s) for s in result.scores])
     return paths
 

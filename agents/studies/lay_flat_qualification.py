@@ -57,7 +57,7 @@ from agents.common import seeding
 from agents.loop.stats import mean_ci
 from cloth_gym.envs import ClothLayFlatEnv
 from cloth_gym.tasks import LayFlatTask
-from cloth_gym.utils import atomic_open, check_int, check_real, check_seed
+from cloth_gym.utils import atomic_open, atomic_write_csv, check_int, check_real, check_seed
 
 MINJERK_MAX, TWO_PHASE_MAX, ORACLE_MIN = 0.2, 0.5, 0.8
 QUALIFY = {"min-jerk": ("<", MINJERK_MAX), "two-phase": ("<", TWO_PHASE_MAX), "oracle": (">=", ORACLE_MIN)}
@@ -281,7 +281,6 @@ def plan_oracle(env: ClothLayFlatEnv, goal: np.ndarray, seed: int, library: Sequ
         return episode_cost(outcome, task), outcome
 
     population = np.array(library[: config.oracle_samples], dtype=np.float64)
-    std = (ORACLE_HIGH - ORACLE_LOW) / 8
     best: tuple[float, np.ndarray, Outcome] | None = None
     candidates, iterations = 0, 0
     for _ in range(config.oracle_iters):
@@ -547,11 +546,7 @@ def write(result: LayFlatQualificationResult, out_dir: Path, command: str | None
     paths = [out_dir / f"{name}.md", out_dir / f"{name}.csv", out_dir / f"{name}_goals.csv"]
     with atomic_open(paths[0], "w") as fh:
         fh.write(report(result, command))
-    rows = [row(b) for b in result.batches]
-    with atomic_open(paths[1], "w") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    atomic_write_csv(paths[1], [row(b) for b in result.batches])
     with atomic_open(paths[2], "w") as fh:
         out = csv.writer(fh)
         out.writerow(["controller", "goal_dy_m", "final_distance_m", "final_speed_mps", "coverage", "success",

@@ -29,7 +29,6 @@ the "plan" time is its MLP call), timed the same way. The script is ``scripts/be
 
 from __future__ import annotations
 
-import csv
 import io
 import sys
 import time
@@ -50,7 +49,7 @@ from agents.loop.rollouts import EpisodeBatch, OpenLoop, Resettable, run_episode
 from agents.loop.stats import mean_ci
 from agents.model.cloth_model import ClothModel
 from cloth_gym import ClothDeadlineTransportEnv, DeadlineTransportTask
-from cloth_gym.utils import atomic_open, check_int, check_seed
+from cloth_gym.utils import atomic_open, atomic_write_csv, check_int, check_seed
 
 # name -> (planner class, planner kwargs, wrapper kwargs); horizon = the deadline (20 steps), terminal
 # cost over the last 3 steps (as agents.loop.mbrl.mpc_agent). "mpc_agent()" is agents.loop.mbrl.mpc_agent's default.
@@ -358,7 +357,4 @@ def write_mpc_benchmark(result: MPCBenchmarkResult, stem: Path, command: str) ->
     """``STEM.md`` (:func:`report_mpc_benchmark`) and ``STEM.csv`` (the planner rows), atomically."""
     with atomic_open(stem.with_suffix(".md"), "w") as fh:
         fh.write(report_mpc_benchmark(result, command))
-    with atomic_open(stem.with_suffix(".csv"), "w") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(result.rows[0]))
-        writer.writeheader()
-        writer.writerows(result.rows)
+    atomic_write_csv(stem.with_suffix(".csv"), result.rows)

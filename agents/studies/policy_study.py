@@ -53,7 +53,7 @@ from agents.loop.evaluation import HELD_OUT_SEED_OFFSET
 from agents.loop.mbrl import POLICY_LATENT_DIM, MBRLConfig
 from agents.studies.adaptation import ADAPT_SEED_OFFSET, CLOTH_VARIANTS
 from agents.studies.cache import cached, check_backend, distinct_seeds, map_seeds
-from cloth_gym.utils import atomic_open, check_int
+from cloth_gym.utils import atomic_open, atomic_write_csv, check_int
 
 EVAL_SEED = HELD_OUT_SEED_OFFSET  # the goals of seed 0 + offset: every training seed here is evaluated on them
 VARIANTS = CLOTH_VARIANTS  # the cloths of adapt: key -> (name in the tables, ClothConfig fields)
@@ -672,10 +672,7 @@ def write_policy_study(result: PolicyStudyResult, stem: str | Path, text: str | 
     rows = policy_study_rows(result)
     with atomic_open(md, "w") as handle:
         handle.write(report_policy_study(result) if text is None else text)
-    with atomic_open(csv_path, "w") as handle:
-        writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    atomic_write_csv(csv_path, rows)
     written = [md, csv_path]
     if "curve" in result.by_stage:
         references = None if result.config.cloth else result.config.references
