@@ -96,7 +96,7 @@ def test_a_forced_failure_is_repaired_and_every_real_step_is_counted(data, monke
     """d = 3 fits these data to 0.025 m open loop, d = 2 to 0.016 m: with a 0.02 m limit the first
     candidate fails its free check (no policy, no real step), the repair with d = 2 passes."""
     counter = StepCounter(monkeypatch)
-    config = RecipeConfig(latent_dims=(3, 2), check_episodes=3, max_iter=25, policy=TINY_POLICY,
+    config = RecipeConfig(latent_dims=(3, 2), check_episodes=3, confirm_episodes=0, max_iter=25, policy=TINY_POLICY,
                           thresholds=CheckThresholds(max_fit_error_m=0.02, **LOOSE))
     result = run_recipe(config, data=data, task=TASK)
     assert result.status == "repaired" and result.flagged and result.chosen == 1
@@ -136,7 +136,7 @@ def test_a_model_that_mispredicts_where_the_policy_goes_is_repaired_by_a_refit_o
     the next 4 (on fresh goals) within the limit, and the recipe says it repaired by a refit."""
     counter = StepCounter(monkeypatch)
     oscillation = type(data)(Ys=data.Ys[:2], Us=data.Us[:2])
-    config = RecipeConfig(latent_dims=(3,), check_episodes=4, refits=2, max_iter=25,
+    config = RecipeConfig(latent_dims=(3,), check_episodes=4, confirm_episodes=0, refits=2, max_iter=25,
                           policy=TINY_POLICY, thresholds=CheckThresholds(**{**LOOSE, "max_new_data_error_m": 0.04}))
     result = run_recipe(config, data=oscillation, task=TASK)
     first, refit = result.attempts
@@ -145,6 +145,37 @@ def test_a_model_that_mispredicts_where_the_policy_goes_is_repaired_by_a_refit_o
     assert result.status == "repaired" and result.chosen == 1 and result.model is refit.model
     assert "refitted on 6 true episodes" in result.verdict()
     assert counter.steps == result.real_steps - oscillation.n_steps == 2 * 4 * TASK.episode_steps
+
+
+def test_a_thin_margin_is_one_that_passed_with_an_episode_short_of_it():
+    def cloth(margin: float, success: float = 1.0) -> list[Check]:
+        return [Check("policy succeeds on cloth", success, 1.0, True), Check("success has a margin", margin, 0.9, True)]
+
+    assert checks_module.thin_margin(cloth(0.9)) and not checks_module.thin_margin(cloth(1.0))
+    assert not checks_module.thin_margin(cloth(0.8))  # failed: a refit, not a confirmation
+    assert not checks_module.thin_margin(cloth(0.9, success=0.9))
+    assert not checks_module.thin_margin([Check("model fits its data", 0.01, 0.04, False, "m")])
+
+
+def test_a_check_passed_with_a_thin_margin_is_confirmed_on_fresh_goals_and_judged_on_all_episodes(data, monkeypatch):
+    """The tiny policy passes the loose checks with a margin share below 1 (it rarely succeeds at all):
+    the recipe runs the confirmation episodes on the confirmation goals, counts their steps, and the
+    checks are those of all check episodes together."""
+    from agents.common.seeding import CONFIRMATION_SEED_OFFSET
+    from agents.loop.evaluation import eval_goals
+
+    counter = StepCounter(monkeypatch)
+    config = RecipeConfig(latent_dims=(3,), check_episodes=3, confirm_episodes=2, max_iter=25, policy=TINY_POLICY,
+                          thresholds=CheckThresholds(**{**LOOSE, "min_margin_success": 0.0}), seed=1)
+    result = run_recipe(config, data=data, task=TASK)
+    attempt = result.attempts[0]
+    assert attempt.confirmed and len(attempt.check_data.Us) == 5
+    assert counter.steps == attempt.real_steps == 5 * TASK.episode_steps == result.real_steps - data.n_steps
+    _, confirmation_goals = eval_goals(TASK, 1 + CONFIRMATION_SEED_OFFSET, 2)
+    np.testing.assert_allclose(np.array(attempt.check_data.goals[3:]), np.array(confirmation_goals))
+    judged = checks_module.cloth_checks(attempt.check_data, attempt.model, TASK, config.thresholds)
+    assert [c.value for c in attempt.checks[2:]] == [c.value for c in judged]
+    assert result.summary()["attempts"][0]["check_episodes"] == 5
 
 
 @pytest.mark.parametrize("order", [0, 1, 2, 3, 4, 5])
@@ -171,7 +202,7 @@ def test_keep_best_never_returns_a_policy_scoring_lower_on_its_checks(order):
 
 def test_a_passing_first_candidate_is_the_plain_recipe(data):
     """No repair: the returned policy is the one train_latent_policy gives in fit_cloth_model's model."""
-    config = RecipeConfig(latent_dims=(3,), check_episodes=2, max_iter=25, policy=TINY_POLICY,
+    config = RecipeConfig(latent_dims=(3,), check_episodes=2, confirm_episodes=0, max_iter=25, policy=TINY_POLICY,
                           thresholds=CheckThresholds(**LOOSE))
     result = run_recipe(config, data=data, task=TASK)
     assert result.status == "passed" and not result.flagged
@@ -186,7 +217,8 @@ def test_recipe_config_refuses_bad_settings_before_any_real_step(monkeypatch):
     for kwargs, field in (({"latent_dims": ()}, "latent_dims"), ({"latent_dims": (6, 6)}, "latent_dims"),
                           ({"check_episodes": 0}, "check_episodes"), ({"policy": {"seed": 1}}, "policy"),
                           ({"refits": -1}, "refits"),
-                          ({"check_episodes": 20}, "check goals"),
+                          ({"check_episodes": 20}, "check goals"), ({"confirm_episodes": 20}, "confirm_episodes"),
+                          ({"confirm_episodes": -1}, "confirm_episodes"),
                           ({"policy": {"iterations": -1}}, "iterations"), ({"cloth": {"nosuch": 1}}, "cloth"),
                           ({"seed": True}, "seed")):
         with pytest.raises(ValueError, match=field):

@@ -25,6 +25,7 @@ def test_integer_streams_are_the_historical_formulas() -> None:
     assert seeding.evaluation_env_seeds(3, 3) == [10_291, 10_292, 10_293]
     assert seeding.collection_episode_seeds(2, 1, 2) == [22_050, 22_051]
     assert seeding.HELD_OUT_SEED_OFFSET == 1_000 and seeding.SELECTION_SEED_OFFSET == 2_000
+    assert seeding.CONFIRMATION_SEED_OFFSET == 3_000
 
 
 def test_policy_seed_is_the_first_word_of_the_seed_sequence() -> None:
@@ -52,6 +53,9 @@ def test_generator_streams_reproduce_their_first_draws() -> None:
     assert seeding.vec_env_goal_rng(None, 0).random() >= 0.0  # unseeded: draws, no error
 
 
+OFFSETS = (0, seeding.HELD_OUT_SEED_OFFSET, seeding.SELECTION_SEED_OFFSET, seeding.CONFIRMATION_SEED_OFFSET)
+
+
 def _training_env_seeds(seed: int) -> set[int]:
     initial = {seeding.oscillation_episode_seed(seed, i) for i in range(N_INITIAL)}
     initial |= {seeding.min_jerk_episode_seed(seed, i) for i in range(N_INITIAL)}
@@ -62,14 +66,13 @@ def _training_env_seeds(seed: int) -> set[int]:
 def test_evaluation_seeds_never_overlap_training_episode_seeds() -> None:
     training = set().union(*(_training_env_seeds(seed) for seed in SEEDS))
     for seed in SEEDS:
-        for offset in (0, seeding.HELD_OUT_SEED_OFFSET, seeding.SELECTION_SEED_OFFSET):
+        for offset in OFFSETS:
             evaluation = set(seeding.evaluation_env_seeds(seed + offset, N_EVAL))
             assert not evaluation & training, (seed, offset, sorted(evaluation & training)[:5])
-    held_out = {s for seed in SEEDS for s in seeding.evaluation_env_seeds(seed + seeding.HELD_OUT_SEED_OFFSET, N_EVAL)}
-    selection = {s for seed in SEEDS
-                 for s in seeding.evaluation_env_seeds(seed + seeding.SELECTION_SEED_OFFSET, N_EVAL)}
-    own = {s for seed in SEEDS for s in seeding.evaluation_env_seeds(seed, N_EVAL)}
-    assert not held_out & selection and not held_out & own and not selection & own
+    streams = [{s for seed in SEEDS for s in seeding.evaluation_env_seeds(seed + offset, N_EVAL)} for offset in OFFSETS]
+    for i, first in enumerate(streams):
+        for second in streams[i + 1:]:
+            assert not first & second
 
 
 def test_the_initial_episode_seeds_of_one_run_are_distinct() -> None:

@@ -28,13 +28,14 @@ Streams (function: value, what for):
 Offsets of the evaluation seed: scripts evaluate a run of seed ``s`` on the evaluation goals of
 ``s + HELD_OUT_SEED_OFFSET`` (:data:`HELD_OUT_SEED_OFFSET`, 1000), and pick among trained policies on
 those of ``s + SELECTION_SEED_OFFSET`` (:data:`SELECTION_SEED_OFFSET`, 2000,
-:mod:`agents.loop.policy_selection`).
+:mod:`agents.loop.policy_selection` and the recipe's checks on the cloth); the recipe confirms a thin
+margin on those of ``s + CONFIRMATION_SEED_OFFSET`` (:data:`CONFIRMATION_SEED_OFFSET`, 3000).
 
 Why they do not overlap (checked for seeds 0..9 by ``tests/test_seeding.py``): with fewer than
 500 initial episodes, training env seeds of seed ``s`` lie in ``[1000·s, 1000·s + 1000)`` ⊂
 ``[0, 10000)`` (oscillation in the lower, min-jerk in the upper half), the loop's collected
 episodes (< 50 per iteration, < 20 iterations) in ``[20000, 30000)``, evaluation env seeds in
-``[10000, 10873 + n)``, held-out evaluation in ``[107000, ...)`` and selection in ``[204000, ...)``.
+``[10000, 10873 + n)``, held-out evaluation in ``[107000, ...)``, selection in ``[204000, ...)`` and confirmation in ``[301000, ...)``.
 This holds for the published seeds, not for every seed: from seed 10 on, training env seeds reach
 the evaluation range of seed 0 (and within seed 11 itself, 1000·11 + 67 = 10000 + 97·11).
 
@@ -70,6 +71,10 @@ HELD_OUT_SEED_OFFSET = 1_000
 
 SELECTION_SEED_OFFSET = 2 * HELD_OUT_SEED_OFFSET
 """The selection goals of a run of seed ``s`` are the evaluation goals of seed ``s + SELECTION_SEED_OFFSET``."""
+
+CONFIRMATION_SEED_OFFSET = 3 * HELD_OUT_SEED_OFFSET
+"""The goals on which :func:`agents.run_recipe` confirms a check with a thin margin: the evaluation goals
+of seed ``s + CONFIRMATION_SEED_OFFSET`` (env seeds from 301000, above every selection goal of seeds < 1000)."""
 
 FIRST_NEW_STREAM_ID = 1_000_001
 """The smallest ``STREAM_ID`` a new ``SeedSequence([seed, STREAM_ID, ...])`` stream may take (see the module docstring)."""

@@ -16,7 +16,9 @@ check                         evidence                                          
                               or final evaluation uses (the recipe: every one)
 ``success has a margin``      the share of those episodes that succeed with       (same episodes)
                               their final distance and speed below a fraction
-                              of the task's thresholds (``true_margin``)
+                              of the task's thresholds (``true_margin``); when
+                              it passes short of 1 (:func:`thin_margin`), the
+                              recipe confirms on more episodes
 ``filter follows the cloth``  the latent filter's mean reconstruction error (m)    (same episodes)
                               on those episodes
 ``model predicts new data``   the model's open-loop error (m) on those episodes,   (same episodes)
@@ -122,11 +124,16 @@ def in_model_check(eval_success: Sequence[float], thresholds: CheckThresholds) -
 
 def true_checks(policy: Any, model: Any, task: Any, n_episodes: int, seed: int, thresholds: CheckThresholds,
                 cloth: Any = None, first: int = 0) -> tuple[list[Check], EpisodeBatch]:
-    """The three checks on ``n_episodes`` true episodes of ``policy`` (through ``model``'s filter) to the
-    evaluation goals ``first, …, first + n_episodes − 1`` of ``seed`` (:func:`agents.loop.evaluation.eval_goals`;
-    a later check takes the goals after an earlier one's); returns them and the episodes.
+    """The checks on the cloth (:func:`cloth_checks`) of :func:`check_rollouts`' episodes; returns them and the episodes."""
+    batch = check_rollouts(policy, model, task, n_episodes, seed, cloth, first)
+    return cloth_checks(batch, model, task, thresholds), batch
 
-    Every step is a real step; the first check carries them all (``n_episodes · task.episode_steps``)."""
+
+def check_rollouts(policy: Any, model: Any, task: Any, n_episodes: int, seed: int, cloth: Any = None,
+                   first: int = 0) -> EpisodeBatch:
+    """``n_episodes`` true episodes of ``policy`` (through ``model``'s filter) to the evaluation goals
+    ``first, …, first + n_episodes − 1`` of ``seed`` (:func:`agents.loop.evaluation.eval_goals`; a later
+    check takes the goals after an earlier one's), on the cloth ``cloth`` (:class:`ClothConfig` or its fields)."""
     n_episodes = check_int(n_episodes, "n_episodes", minimum=1)
     first = check_int(first, "first", minimum=0)
     seeds, goals = eval_goals(task, seed, first + n_episodes)
@@ -134,18 +141,29 @@ def true_checks(policy: Any, model: Any, task: Any, n_episodes: int, seed: int, 
     config = ClothConfig(**cloth) if isinstance(cloth, dict) else cloth
     env = LatentObservationWrapper(ClothDeadlineTransportEnv(task=task, config=config), model)
     try:
-        batch = run_episodes(env, policy, seeds, goal_offsets=goals)
+        return run_episodes(env, policy, seeds, goal_offsets=goals)
     finally:
         env.close()
-    checks = [Check("policy succeeds on cloth", float(np.mean(batch.success)), thresholds.min_true_success, True,
-                    real_steps=batch.n_steps),
-              Check("success has a margin", success_with_margin(batch, task, thresholds.true_margin),
-                    thresholds.min_margin_success, True),
-              Check("filter follows the cloth", float(np.nanmean(batch.reconstruction_error)),
-                    thresholds.max_filter_error_m, False, "m"),
-              Check("model predicts new data", validation_error(model, batch.Ys, batch.Us),
-                    thresholds.max_new_data_error_m, False, "m")]
-    return checks, batch
+
+
+def cloth_checks(batch: EpisodeBatch, model: Any, task: Any, thresholds: CheckThresholds) -> list[Check]:
+    """The four checks on true check episodes ``batch``; every step of them is a real step, and the
+    first check carries them all (``batch.n_steps``)."""
+    return [Check("policy succeeds on cloth", float(np.mean(batch.success)), thresholds.min_true_success, True,
+                  real_steps=batch.n_steps),
+            Check("success has a margin", success_with_margin(batch, task, thresholds.true_margin),
+                  thresholds.min_margin_success, True),
+            Check("filter follows the cloth", float(np.nanmean(batch.reconstruction_error)),
+                  thresholds.max_filter_error_m, False, "m"),
+            Check("model predicts new data", validation_error(model, batch.Ys, batch.Us),
+                  thresholds.max_new_data_error_m, False, "m")]
+
+
+def thin_margin(checks: Sequence[Check]) -> bool:
+    """Whether ``checks`` on the cloth all passed but not every check episode had the margin: the
+    evidence is too little to tell a policy that never misses from one that misses one goal in five."""
+    margin = next((c for c in checks if c.name == "success has a margin"), None)
+    return margin is not None and passed(checks) and margin.value < 1.0
 
 
 def success_with_margin(batch: EpisodeBatch, task: Any, margin: float) -> float:

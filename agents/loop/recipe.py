@@ -8,7 +8,10 @@ self-checks of :mod:`agents.loop.checks` after every step, and a repair when one
 2. train the policy inside it; ``policy succeeds in model`` (free);
 3. run it on ``check_episodes`` true episodes (real steps, counted): ``policy succeeds on cloth``
    (every check episode must succeed), ``success has a margin`` (nine in ten with room to spare:
-   :class:`agents.loop.checks.CheckThresholds`), ``filter follows the cloth``, ``model predicts new data``.
+   :class:`agents.loop.checks.CheckThresholds`), ``filter follows the cloth``, ``model predicts new data``;
+   when they pass but some episode lacked the margin, on ``confirm_episodes`` more (counted), and the
+   four checks judge all of them: ten episodes cannot tell a policy that never misses from one that
+   misses one goal in five (it passes ten with probability 0.8^10 ≈ 0.11, twenty with 0.01).
 
 The first candidate that passes all six is returned. Two repairs, chosen by which check failed:
 
@@ -40,16 +43,18 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-from agents.common.seeding import SELECTION_SEED_OFFSET, policy_seed
+from agents.common.seeding import CONFIRMATION_SEED_OFFSET, SELECTION_SEED_OFFSET, policy_seed
 from agents.control.latent_policy import LatentPolicy, LatentPolicyConfig, train_latent_policy
 from agents.loop.checks import (
     CHECK_NAMES,
     Check,
     CheckThresholds,
+    check_rollouts,
+    cloth_checks,
     fit_check,
     in_model_check,
     passed,
-    true_checks,
+    thin_margin,
     verdict,
 )
 from agents.loop.mbrl import POLICY_LATENT_DIM, check_settings, initial_episodes
@@ -77,7 +82,9 @@ class RecipeConfig:
     ``episodes``: true episodes of each kind to fit on (oscillation law and noisy min-jerk);
     ``latent_dims``: the candidate models' latent dimensions, the recipe's first, then the repairs
     in order (one entry: checked, never repaired); ``check_episodes``: true episodes per check of a
-    policy on the cloth; ``policy``: :class:`LatentPolicyConfig` fields (not ``seed``; default
+    policy on the cloth; ``confirm_episodes``: more true episodes when a check passed with a thin
+    margin (:func:`agents.loop.checks.thin_margin`), judged with the first ones (0: never; 10: on
+    training seed 409 a policy passed ten check episodes, one without the margin, and scored 0.80); ``policy``: :class:`LatentPolicyConfig` fields (not ``seed``; default
     :data:`RECIPE_POLICY`);
     ``refits``: at most this many on-policy refits after a failed check on the cloth (3: on training
     seed 17 the third refit repaired what two had not, 0.82 -> 1.00, for 200 more real steps);
@@ -86,6 +93,7 @@ class RecipeConfig:
     episodes: int = 8
     latent_dims: tuple[int, ...] = (POLICY_LATENT_DIM, 4, 5)
     check_episodes: int = 10
+    confirm_episodes: int = 10
     refits: int = 3
     max_iter: int = 150
     policy: dict[str, Any] = field(default_factory=lambda: dict(RECIPE_POLICY))
@@ -94,7 +102,7 @@ class RecipeConfig:
     cloth: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        for name, low in (("episodes", 1), ("check_episodes", 1), ("refits", 0),
+        for name, low in (("episodes", 1), ("check_episodes", 1), ("confirm_episodes", 0), ("refits", 0),
                           ("max_iter", 1), ("seed", 0)):
             object.__setattr__(self, name, check_int(getattr(self, name), name, minimum=low))
         dims = self.latent_dims
@@ -104,10 +112,11 @@ class RecipeConfig:
         if len(set(dims)) != len(dims):
             raise ValueError(f"latent_dims must not repeat a dimension (the fit is deterministic), got {dims}")
         object.__setattr__(self, "latent_dims", dims)
-        most = self.check_episodes * self.max_true_checks
-        if most > CHECK_GOALS_PER_SEED:
-            raise ValueError(f"check_episodes · (len(latent_dims) + refits) = {most} check goals; at most "
-                             f"{CHECK_GOALS_PER_SEED} (the goal streams of neighbouring seeds start there)")
+        for name in ("check_episodes", "confirm_episodes"):
+            most = getattr(self, name) * self.max_true_checks
+            if most > CHECK_GOALS_PER_SEED:
+                raise ValueError(f"{name} · (len(latent_dims) + refits) = {most} check goals; at most "
+                                 f"{CHECK_GOALS_PER_SEED} (the goal streams of neighbouring seeds start there)")
         check_settings(self.policy, "policy", LatentPolicyConfig, owner="RecipeConfig")
         check_settings(self.cloth, "cloth", ClothConfig, owner="RecipeConfig")
         if not isinstance(self.thresholds, CheckThresholds):
@@ -124,7 +133,8 @@ class Attempt:
     """One candidate: its model (latent dimension ``latent_dim``, fitted on ``fit_episodes`` true
     episodes), policy (None when the model failed its free check and no policy was trained), the
     checks run on it, the CPU seconds of its fit and training, ``refit``: how many on-policy refits
-    its episodes include (0: the first data), and ``check_data``: its true check episodes (None before they ran)."""
+    its episodes include (0: the first data), ``check_data``: its true check episodes (None before they ran)
+    and ``confirmed``: whether a thin margin made the recipe run ``confirm_episodes`` more of them."""
 
     latent_dim: int
     model: Any
@@ -134,6 +144,7 @@ class Attempt:
     fit_episodes: int = 0
     refit: int = 0
     check_data: EpisodeBatch | None = None
+    confirmed: bool = False
 
     @property
     def passed(self) -> bool:
@@ -162,6 +173,8 @@ class Attempt:
     def summary(self) -> dict[str, Any]:
         return {"latent_dim": self.latent_dim, "passed": self.passed, "verdict": verdict(self.checks),
                 "fit_iterations": self.fit_iterations, "fit_episodes": self.fit_episodes, "refit": self.refit,
+                "check_episodes": len(self.check_data.Us) if self.check_data is not None else 0,
+                "confirmed": self.confirmed,
                 "real_steps": self.real_steps, "cpu_s": self.cpu_s, "checks": [c.as_dict() for c in self.checks]}
 
 
@@ -244,7 +257,7 @@ def run_recipe(config: RecipeConfig | None = None, data: EpisodeBatch | None = N
     d, refit = config.latent_dims[0], 0
     while True:
         last = len(tried) == len(config.latent_dims) - 1
-        attempt = _attempt(config, episodes, task, d, refit, _checks_done(attempts), progress,
+        attempt = _attempt(config, episodes, task, d, refit, attempts, progress,
                            train_anyway=last and refit == 0 and not any(a.policy for a in attempts))
         attempts.append(attempt)
         tried.append(d)
@@ -265,7 +278,7 @@ def run_recipe(config: RecipeConfig | None = None, data: EpisodeBatch | None = N
         LOGGER.warning("seed %d, d = %d: %s; repairing: %s", config.seed, attempt.latent_dim,
                        verdict(attempt.checks), repair)
     if not any(a.check_data is not None for a in attempts) and any(a.policy is not None for a in attempts):
-        _true_check(config, task, attempts[_best(attempts)], 0)  # nothing reached the cloth: check the best in the model
+        _true_check(config, task, attempts[_best(attempts)], attempts)  # nothing reached the cloth: check the best in the model
     chosen = _best(attempts)
     status = "failed" if not attempts[chosen].passed else ("passed" if chosen == 0 else "repaired")
     if status == "failed":
@@ -276,12 +289,12 @@ def run_recipe(config: RecipeConfig | None = None, data: EpisodeBatch | None = N
     return RecipeResult(policy, attempts[chosen].model, data, attempts, chosen, status)
 
 
-def _attempt(config: RecipeConfig, episodes: EpisodeBatch, task: Any, d: int, refit: int, checks_done: int,
+def _attempt(config: RecipeConfig, episodes: EpisodeBatch, task: Any, d: int, refit: int, earlier: list[Attempt],
              progress: bool, train_anyway: bool) -> Attempt:
     """Fit, train and check one candidate of latent dimension ``d`` on ``episodes`` (the policy's seed:
     ``config.seed`` on the first episodes, ``policy_seed(seed, refit)`` after refit ``refit``); stops at
     the first failed free check (a model that fails ``model fits its data`` gets no policy unless
-    ``train_anyway``). Its check on the cloth takes the goals after those of ``checks_done`` earlier checks."""
+    ``train_anyway``). Its check on the cloth takes the goals after those of the ``earlier`` attempts' checks."""
     start = time.process_time()
     model = fit_cloth_model(episodes.Ys, episodes.Us, latent_dim=d, max_iter=config.max_iter, seed=config.seed)
     checks = [fit_check(model, episodes.Ys, episodes.Us, config.thresholds)]
@@ -294,22 +307,27 @@ def _attempt(config: RecipeConfig, episodes: EpisodeBatch, task: Any, d: int, re
     checks.append(in_model_check(history.eval_success, config.thresholds))
     attempt = Attempt(d, model, policy, checks, time.process_time() - start, n, refit)
     if passed(checks) or train_anyway:
-        _true_check(config, task, attempt, checks_done)
+        _true_check(config, task, attempt, earlier)
     return attempt
 
 
-def _true_check(config: RecipeConfig, task: Any, attempt: Attempt, checks_done: int) -> None:
-    """Run the three checks on the cloth for ``attempt``: its policy on ``check_episodes`` true episodes to
-    the check goals after those of the ``checks_done`` earlier checks."""
-    on_cloth, batch = true_checks(attempt.policy, attempt.model, task, config.check_episodes,
-                                  config.seed + SELECTION_SEED_OFFSET, config.thresholds, config.cloth,
-                                  first=checks_done * config.check_episodes)
-    attempt.checks.extend(on_cloth)
+def _true_check(config: RecipeConfig, task: Any, attempt: Attempt, earlier: list[Attempt]) -> None:
+    """Run the checks on the cloth for ``attempt``: its policy on ``check_episodes`` true episodes to the
+    check goals after those of the ``earlier`` attempts; when they pass with a thin margin, on
+    ``confirm_episodes`` more to the confirmation goals after theirs, and the checks judge all of them."""
+    checked = sum(a.check_data is not None for a in earlier if a is not attempt)
+    batch = check_rollouts(attempt.policy, attempt.model, task, config.check_episodes,
+                           config.seed + SELECTION_SEED_OFFSET, config.cloth, first=checked * config.check_episodes)
+    checks = cloth_checks(batch, attempt.model, task, config.thresholds)
+    if config.confirm_episodes and thin_margin(checks):
+        confirmed = sum(a.confirmed for a in earlier if a is not attempt)
+        batch.extend(check_rollouts(attempt.policy, attempt.model, task, config.confirm_episodes,
+                                    config.seed + CONFIRMATION_SEED_OFFSET, config.cloth,
+                                    first=confirmed * config.confirm_episodes))
+        checks = cloth_checks(batch, attempt.model, task, config.thresholds)
+        attempt.confirmed = True
+    attempt.checks.extend(checks)
     attempt.check_data = batch
-
-
-def _checks_done(attempts: list[Attempt]) -> int:
-    return sum(a.check_data is not None for a in attempts)
 
 
 def _best(attempts: list[Attempt]) -> int:

@@ -60,7 +60,8 @@ class AdaptationConfig:
     variants: tuple[str, ...] = ("half-drag", "smaller", "less-drag")
     goals: int = 50
     eval_seed: int = HELD_OUT_SEED_OFFSET
-    adapted: dict[str, Any] = field(default_factory=lambda: {"episodes": 8, "check_episodes": 4, "refits": 1})
+    adapted: dict[str, Any] = field(default_factory=lambda: {"episodes": 8, "check_episodes": 4, "confirm_episodes": 0,
+                                                                         "refits": 1})
     ceiling: dict[str, Any] = field(default_factory=lambda: {"episodes": 16, "check_episodes": 10})
     workers: int = 1
     out_dir: Path = Path("outputs") / "adaptation"
@@ -129,10 +130,12 @@ def _budget(settings: dict[str, Any]) -> str:
     defaults = RecipeConfig()
     episodes = settings.get("episodes", defaults.episodes)
     checks = settings.get("check_episodes", defaults.check_episodes)
+    confirm = settings.get("confirm_episodes", defaults.confirm_episodes)
     refits = settings.get("refits", defaults.refits)
     steps = DeadlineTransportTask().episode_steps
+    confirmation = f" ({confirm} more where they pass with a thin margin)" if confirm else ""
     return (f"{episodes} + {episodes} true episodes ({2 * episodes * steps} real steps), {checks} check episodes "
-            f"per candidate that reaches them ({checks * steps} steps each) and at most {refits} "
+            f"per candidate that reaches them{confirmation} ({checks * steps} steps each) and at most {refits} "
             f"refit{'s' if refits != 1 else ''} on them after a failed check on the cloth")
 
 

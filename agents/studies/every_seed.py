@@ -143,7 +143,8 @@ def report_every_seed(result: EverySeedResult) -> str:
              f"{_seed_list(config.seeds)}: {recipe.episodes} oscillation + {recipe.episodes} noisy min-jerk true "
              f"episodes, candidate latent dimensions {', '.join(map(str, recipe.latent_dims))} (the first is the "
              f"recipe, the others its repairs after a failed free check), {recipe.check_episodes} true check "
-             f"episodes to fresh goals per candidate that reaches them{_margin_words(recipe.thresholds)}, and after a failed check on the cloth up to "
+             f"episodes to fresh goals per candidate that reaches them{_margin_words(recipe.thresholds)}"
+             f"{_confirm_words(recipe.confirm_episodes)}, and after a failed check on the cloth up to "
              f"{recipe.refits} refits on the check episodes so far. Success on {config.goals} seeded goals never used in training or checking (evaluation "
              f"seed {config.eval_seed}), true sim; \"first candidate\": the policy the recipe would have shipped "
              "without its checks (– where its model failed the free fit check and no policy was trained). Real "
@@ -169,6 +170,13 @@ def report_every_seed(result: EverySeedResult) -> str:
               + (f" — {flagged_words}" if s["untrusted"] else "") + f". Real steps per seed: mean "
               f"{s['mean_real_steps']:.0f}, most {s['max_real_steps']}.", ""]
     return "\n".join(lines + candidate_table(rows))
+
+
+def _confirm_words(confirm_episodes: int) -> str:
+    if not confirm_episodes:
+        return ""
+    return (f", {confirm_episodes} more where they all pass but one lacks the margin (a thin margin: the checks "
+            "then judge all of them)")
 
 
 def _margin_words(thresholds: Any) -> str:
@@ -197,16 +205,25 @@ def candidate_table(rows: list[dict[str, Any]]) -> list[str]:
              "Each candidate model the recipe fitted, in order, with the L-BFGS iterations its fit ran before "
              "stopping and the value of each self-check (bold: failed; –: not reached, the recipe moved on at the "
              "first failed check). Thresholds: " + "; ".join(_thresholds(rows)) + ".", "",
-             "| seed | candidate | fitted on (episodes) | fit iterations | " + " | ".join(CHECK_NAMES) + " | verdict |",
-             "|---|---|---|---|" + "---|" * len(CHECK_NAMES) + "---|"]
+             "| seed | candidate | fitted on (episodes) | fit iterations | check episodes | " + " | ".join(CHECK_NAMES)
+             + " | verdict |",
+             "|---|---|---|---|---|" + "---|" * len(CHECK_NAMES) + "---|"]
     for row in rows:
         for i, attempt in enumerate(row["attempts"]):
             values = {c["name"]: c for c in attempt["checks"]}
             cells = [_cell(values.get(name)) for name in CHECK_NAMES]
             lines.append(f"| {row['seed']} | {_candidate(row['attempts'], i)} | {attempt.get('fit_episodes', '–')} | "
-                         f"{attempt['fit_iterations']} | " + " | ".join(cells)
+                         f"{attempt['fit_iterations']} | {_check_episodes(attempt)} | " + " | ".join(cells)
                          + f" | {'passed' if attempt['passed'] else 'failed'} |")
     return lines + [""]
+
+
+def _check_episodes(attempt: dict[str, Any]) -> str:
+    """How many true check episodes the candidate ran (``"20 (confirmed)"`` after a thin margin; – before any)."""
+    n = attempt.get("check_episodes")
+    if not n:
+        return "–"
+    return f"{n} (confirmed)" if attempt.get("confirmed") else str(n)
 
 
 def _cell(check: dict[str, Any] | None) -> str:
