@@ -328,11 +328,18 @@ def test_lay_flat_model_study_at_toy_size(tmp_path):
     np.testing.assert_allclose(ee + np.cumsum(data.Us[0], axis=0), held[1:], atol=1e-6)
     again = m.collect(config.task, 1, seed=0, action_noise=0.0, first=1)
     np.testing.assert_array_equal(again.Ys[0], data.Ys[1])  # episode i depends only on (seed, i)
+    quiet = m.collect(config.task, 1, seed=0, action_noise=0.0, first=1, redraw=True)
+    assert m.spread(again, quiet) == [0.0]  # without noise the re-drawn twin is the same episode
+    noisy, twin = (m.collect(config.task, 1, seed=0, action_noise=0.02, redraw=r) for r in (False, True))
+    np.testing.assert_array_equal(noisy.Ys[0][0], twin.Ys[0][0])  # same start, other noise
+    assert m.spread(noisy, twin)[0] > 0.0 and not np.allclose(noisy.Us[0], twin.Us[0])
     result = m.run(config)
+    assert len(result.spread) == 1 and result.spread[0] >= 0.0
     assert [(s.kind, s.frame) for s in result.scores] == [("pca", "held_edge"), ("cgpdm", "world")]
     assert all(len(s.final_errors) == 1 and s.final_errors[0] >= 0 for s in result.scores)
     paths = m.write(result, tmp_path, command="python scripts/lay_flat_model_study.py --train-episodes 2")
     text = paths[0].read_text()
     assert "--train-episodes 2" in text and "| pca | held_edge | 2 |" in text and "70 real steps" in text
+    assert "re-drawing the 0.01 m action noise moves the laid cloth" in text and "steady episodes" in text
     with pytest.raises(ValueError, match="frame"):
         m.LayFlatModelConfig(candidates=(("cgpdm", "sideways", 3),))

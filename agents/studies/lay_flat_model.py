@@ -16,6 +16,13 @@ first ``train_episodes`` and predicts each of the ``test_episodes`` held-out one
 its controls and initial held edge; the table gives the mean node distance (m) over the episode
 and at its last step (the laid cloth), each a mean ± 95 % CI over the held-out episodes, and the
 fit's CPU time. Every random choice derives from ``seed`` (one ``SeedSequence`` per episode).
+
+The true cloth's own sensitivity bounds what any model can do: each held-out episode is run again
+with its action noise re-drawn (same goal, script and initial state; :data:`REDRAW_STREAM`), and its
+**spread** is the mean node distance (m) between the two laid cloths. An episode that spreads more
+than the target is at a tipping point (a few millimetres of hand motion decide whether the cloth
+lands on the table or slides off it); the table also gives every model's final error on the
+episodes that do not (the steady ones).
 """
 
 from __future__ import annotations
@@ -44,6 +51,8 @@ SCRIPT_HIGH = np.array([0.8, 1.8, 16.0, 10.0])
 CANDIDATES: tuple[tuple[str, str, int], ...] = (
     ("pca", "held_edge", 6), ("cgpdm", "held_edge", 6), ("cgpdm", "held_edge", 10),
     ("cgpdm", "world", 6), ("cgpdm", "world", 10))
+#: The third word of the ``SeedSequence`` of an episode's re-drawn action noise (``[seed, i, REDRAW_STREAM]``).
+REDRAW_STREAM = 1
 
 
 @dataclass(frozen=True)
@@ -90,8 +99,10 @@ class Episodes:
     Us: list[np.ndarray]
 
 
-def collect(task: LayFlatTask, n: int, seed: int, action_noise: float, first: int = 0) -> Episodes:
-    """``n`` scripted episodes (see the module docstring), episode ``i`` seeded by ``SeedSequence([seed, first + i])``."""
+def collect(task: LayFlatTask, n: int, seed: int, action_noise: float, first: int = 0,
+            redraw: bool = False) -> Episodes:
+    """``n`` scripted episodes (see the module docstring), episode ``i`` seeded by ``SeedSequence([seed, first + i])``;
+    ``redraw``: the same episodes with their action noise drawn from ``SeedSequence([seed, i, REDRAW_STREAM])``."""
     env = ClothLayFlatEnv(task=task)
     Ys, Us = [], []
     try:
@@ -101,9 +112,10 @@ def collect(task: LayFlatTask, n: int, seed: int, action_noise: float, first: in
             params = rng.uniform(SCRIPT_LOW, SCRIPT_HIGH)
             targets = knot_path(two_phase_knots(env, offset, *params), task.deadline_steps)
             env.reset(seed=int(rng.integers(2**31)), options={"goal_offset": offset})
+            noise = np.random.default_rng(np.random.SeedSequence([seed, i, REDRAW_STREAM])) if redraw else rng
             meshes, ees = [env.sim.mesh.reshape(-1).copy()], [env.sim.ee_position.copy()]
             for target in targets:
-                action = target - ees[-1][1:] + rng.normal(0.0, action_noise, size=2)
+                action = target - ees[-1][1:] + noise.normal(0.0, action_noise, size=2)
                 env.step(action.astype(np.float32))
                 meshes.append(env.sim.mesh.reshape(-1).copy())
                 ees.append(env.sim.ee_position.copy())
@@ -143,9 +155,21 @@ def score(candidate: tuple[str, str, int], train: Episodes, test: Episodes, conf
 
 @dataclass
 class LayFlatModelResult:
+    """The candidates' scores and ``spread`` (m): each held-out episode's laid-cloth shift under re-drawn noise."""
+
     config: LayFlatModelConfig
     scores: list[Score]
     wall: float
+    spread: list[float] = field(default_factory=list)
+
+    def steady(self, target: float) -> np.ndarray:
+        """Indices of the held-out episodes whose spread is at most ``target`` (m)."""
+        return np.flatnonzero(np.asarray(self.spread) <= target)
+
+
+def spread(test: Episodes, redrawn: Episodes) -> list[float]:
+    """Mean node distance (m) between each episode's last mesh and its re-drawn twin's."""
+    return [float(mean_node_distance(a[-1:], b[-1:])) for a, b in zip(test.Ys, redrawn.Ys)]
 
 
 def run(config: LayFlatModelConfig, progress: Callable[[str], None] | None = None) -> LayFlatModelResult:
@@ -154,19 +178,26 @@ def run(config: LayFlatModelConfig, progress: Callable[[str], None] | None = Non
     start = time.perf_counter()
     train = collect(config.task, config.train_episodes, config.seed, config.action_noise)
     test = collect(config.task, config.test_episodes, config.seed, config.action_noise, first=config.train_episodes)
-    say(f"{config.train_episodes} + {config.test_episodes} episodes collected ({config.real_steps} real steps fitted)")
+    redrawn = collect(config.task, config.test_episodes, config.seed, config.action_noise, first=config.train_episodes,
+                      redraw=True)
+    say(f"{config.train_episodes} + {config.test_episodes} (+ {config.test_episodes} re-drawn) episodes collected "
+        f"({config.real_steps} real steps fitted)")
     scores = []
     for candidate in config.candidates:
         scores.append(score(candidate, train, test, config))
         say(line(scores[-1]))
-    return LayFlatModelResult(config, scores, time.perf_counter() - start)
+    return LayFlatModelResult(config, scores, time.perf_counter() - start, spread(test, redrawn))
 
 
-def row(s: Score) -> dict[str, Any]:
+def row(s: Score, steady: np.ndarray | None = None) -> dict[str, Any]:
+    """One candidate's figures; ``steady``: indices of the held-out episodes its steady-episode error averages."""
     episode, final = mean_ci(np.asarray(s.episode_errors)), mean_ci(np.asarray(s.final_errors))
-    return {"kind": s.kind, "frame": s.frame, "latent_dim": s.latent_dim, "episode_error_m": episode.mean,
-            "episode_error_ci_m": episode.half_width, "final_error_m": final.mean, "final_error_ci_m": final.half_width,
-            "worst_final_error_m": float(np.max(s.final_errors)), "fit_cpu_s": round(s.fit_cpu_s, 1)}
+    out = {"kind": s.kind, "frame": s.frame, "latent_dim": s.latent_dim, "episode_error_m": episode.mean,
+           "episode_error_ci_m": episode.half_width, "final_error_m": final.mean, "final_error_ci_m": final.half_width,
+           "worst_final_error_m": float(np.max(s.final_errors)), "fit_cpu_s": round(s.fit_cpu_s, 1)}
+    if steady is not None:
+        out["steady_final_error_m"] = float(np.mean(np.asarray(s.final_errors)[steady])) if len(steady) else float("nan")
+    return out
 
 
 def line(s: Score) -> str:
@@ -176,26 +207,36 @@ def line(s: Score) -> str:
 
 
 def report(result: LayFlatModelResult, command: str | None = None, target: float = 0.03) -> str:
-    """Markdown: caption, one row per candidate, the best one against the ``target`` final error (m)."""
+    """Markdown: caption, one row per candidate, the true cloth's spread, the best one against the ``target``
+    final error (m)."""
     config, task = result.config, result.config.task
+    steady = result.steady(target)
     lines = [f"Produced by `{command}` ({result.wall / 60:.0f} min on one core).", ""] if command else []
     lines += [
         f"Open-loop error of cloth models on held-out lay-flat episodes: fitted on {config.train_episodes} true "
         f"episodes ({config.real_steps} real steps), tested on {config.test_episodes} others ({task.deadline_steps} "
         f"steps each; scripted swing-and-lay moves with {config.action_noise:g} m action noise, seed {config.seed}); mean "
-        "node distance (m), mean ± 95 % CI over the held-out episodes", "",
-        "| model | frame | d | over the episode | at the last step (laid) | worst last step | fit (CPU s) |",
-        "|---|---|---|---|---|---|---|"]
+        f"node distance (m), mean ± 95 % CI over the held-out episodes; steady: the {len(steady)} held-out episodes "
+        f"whose laid cloth moves ≤ {target:g} m when their action noise is re-drawn", "",
+        "| model | frame | d | over the episode | at the last step (laid) | worst last step | last step, steady episodes "
+        "| fit (CPU s) |",
+        "|---|---|---|---|---|---|---|---|"]
     for s in result.scores:
-        r = row(s)
+        r = row(s, steady)
         lines.append(f"| {r['kind']} | {r['frame']} | {r['latent_dim']} | {r['episode_error_m']:.4f} ± "
                      f"{r['episode_error_ci_m']:.4f} | {r['final_error_m']:.4f} ± {r['final_error_ci_m']:.4f} | "
-                     f"{r['worst_final_error_m']:.4f} | {r['fit_cpu_s']:.0f} |")
+                     f"{r['worst_final_error_m']:.4f} | {r['steady_final_error_m']:.4f} | {r['fit_cpu_s']:.0f} |")
     best = min(result.scores, key=lambda s: float(np.mean(s.final_errors)))
-    b = row(best)
+    b = row(best, steady)
     verdict = "met" if b["final_error_m"] <= target else "NOT met"
-    lines += ["", f"- best at the last step: {b['kind']} {b['frame']} d = {b['latent_dim']}, {b['final_error_m']:.4f} m "
-              f"(target ≤ {target:g} m from ≤ 1,000 real steps, {config.real_steps} used): {verdict}"]
+    spreads = np.asarray(result.spread)
+    lines += ["", f"- the true cloth itself: re-drawing the {config.action_noise:g} m action noise moves the laid cloth by "
+              f"{np.median(spreads):.4f} m (median over the held-out episodes; most {spreads.max():.4f} m); "
+              f"{len(spreads) - len(steady)} of {len(spreads)} episodes move more than {target:g} m (a tipping point: "
+              "the noise decides where the cloth lands)",
+              f"- best at the last step: {b['kind']} {b['frame']} d = {b['latent_dim']}, {b['final_error_m']:.4f} m "
+              f"(target ≤ {target:g} m from ≤ 1,000 real steps, {config.real_steps} used): {verdict}; on the steady "
+              f"episodes {b['steady_final_error_m']:.4f} m"]
     return "\n".join(lines) + "\n"
 
 
@@ -205,6 +246,6 @@ def write(result: LayFlatModelResult, out_dir: Path, command: str | None = None,
     paths = [Path(out_dir) / f"{name}.md", Path(out_dir) / f"{name}.csv"]
     with atomic_open(paths[0], "w") as fh:
         fh.write(report(result, command))
-    atomic_write_csv(paths[1], [row(s) for s in result.scores])
+    atomic_write_csv(paths[1], [row(s, result.steady(0.03)) for s in result.scores])
     return paths
 
