@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from agents import ClothModel, ClothRollout, select_model
+from agents.model.frames import FRAMES
 from agents.model.selection import validation_error
 from cgpdm import CGPDM
 
@@ -31,7 +32,7 @@ def cloth():
 def fitted(cloth):
     Ys, Us = cloth
     return {frame: ClothModel(CGPDM(3, seed=0), frame=frame).fit(Ys[:5], Us[:5], **FIT)
-            for frame in ("held_edge", "world")}
+            for frame in FRAMES}
 
 
 def _true_edge(Y: np.ndarray) -> np.ndarray:
@@ -46,6 +47,11 @@ def test_frame_round_trip_is_exact(fitted, cloth):
     assert np.abs(Y_frame.reshape(3, 31, 64, 3)[:, :, [56, 63]].mean(2)).max() < 1e-15  # held edge at 0
     np.testing.assert_allclose(model.to_world(Y_frame, model.held_edge_of(Y)), Y, rtol=0, atol=1e-15)
     np.testing.assert_array_equal(fitted["world"].to_frame(Y), Y)
+    level = fitted["held_edge_xy"]
+    edge = level.to_frame(Y).reshape(3, 31, 64, 3)[:, :, [56, 63]].mean(2)
+    assert np.abs(edge[..., :2]).max() < 1e-15  # horizontally at the held edge ...
+    np.testing.assert_allclose(edge[..., 2], _true_edge(Y)[..., 2], rtol=0, atol=1e-15)  # ... at world height
+    np.testing.assert_allclose(level.to_world(level.to_frame(Y), level.held_edge_of(Y)), Y, rtol=0, atol=1e-15)
 
 
 def test_geometry_from_training_meshes(fitted):
@@ -66,7 +72,7 @@ def test_held_edge_path_pads_and_accumulates(fitted):
     np.testing.assert_allclose(batch[1], -(path - [1, 2, 3]), atol=1e-15)
 
 
-@pytest.mark.parametrize("frame", ["held_edge", "world"])
+@pytest.mark.parametrize("frame", FRAMES)
 def test_held_corners_exact_on_their_path(fitted, cloth, frame):
     model = fitted[frame]
     Ys, Us = cloth
@@ -113,7 +119,7 @@ def test_world_model_equals_bare_cgpdm_off_the_corners(fitted, cloth):
     np.testing.assert_allclose(got, inner.predict(U).reshape(-1, 64, 3)[:, free], rtol=0, atol=1e-12)
 
 
-@pytest.mark.parametrize("frame", ["held_edge", "world"])
+@pytest.mark.parametrize("frame", FRAMES)
 def test_rollout_batched_equals_predict_per_sequence(fitted, cloth, frame):
     model = fitted[frame]
     Ys, Us = cloth
@@ -127,7 +133,7 @@ def test_rollout_batched_equals_predict_per_sequence(fitted, cloth, frame):
         np.testing.assert_array_equal(roll.ee[b], model.held_edge_path(U[b], ee0[b]))
 
 
-@pytest.mark.parametrize("frame", ["held_edge", "world"])
+@pytest.mark.parametrize("frame", FRAMES)
 def test_encode_decode_through_the_frame(fitted, cloth, frame):
     model = fitted[frame]
     Y = cloth[0][0][::6]  # training meshes [6, 192]
@@ -138,11 +144,11 @@ def test_encode_decode_through_the_frame(fitted, cloth, frame):
     err = np.linalg.norm((mean.numpy() - Y).reshape(6, 64, 3), axis=2).mean()
     assert err < 0.1
     shifted = model.encode(Y + np.tile([0.0, 0.3, 0.0], 64), ee=model.held_edge_of(Y) + [0.0, 0.3, 0.0])
-    if frame == "held_edge":  # a rigid shift of cloth and hands is the same shape in the frame
+    if frame != "world":  # a rigid horizontal shift of cloth and hands is the same shape in these frames
         torch.testing.assert_close(shifted, X, rtol=0, atol=1e-6)  # same optimum, BFGS rounding
 
 
-@pytest.mark.parametrize("frame", ["held_edge", "world"])
+@pytest.mark.parametrize("frame", FRAMES)
 def test_save_load_bit_identical(fitted, cloth, tmp_path, frame):
     model = fitted[frame]
     Ys, Us = cloth

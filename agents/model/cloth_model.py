@@ -14,8 +14,11 @@ Frames
 its held nodes) subtracted from every node; the inner model learns the cloth's shape relative
 to the hands, and predictions add the held edge back along its path from the controls. The
 latent dimensions then describe the swing, not where the hands are.
+``"held_edge_xy"``: as ``"held_edge"`` but only the held edge's horizontal position (x, y) is
+subtracted; heights stay as in the world, so a surface at a fixed height (the lay-flat task's
+table top) is at one height for the inner model.
 
-In both frames the held nodes come out exactly on their known path, ``ee_t + offset_k``
+In every frame the held nodes come out exactly on their known path, ``ee_t + offset_k``
 (for the two corners ``ee_t ∓ (side/2, 0, 0)``, ``side`` measured on the training meshes),
 with predictive variance 0.
 
@@ -47,6 +50,7 @@ from agents.model.frames import (
     corner_offsets,
     finite_array,
     frame_meshes,
+    frame_shift,
     held_mean,
     nodes,
     pad_deltas,
@@ -81,8 +85,10 @@ class ClothModel:
         model: the inner model, any object with the CGPDM API (``fit``, ``predict``,
             ``rollout``, ``dynamics``, ``decode``, ``encode``, ``save``/``load``, ``x0``,
             ``latent_dim``), e.g. ``cgpdm.CGPDM(3, "advanced")`` or ``cgpdm.baselines.PCALinear(10)``.
-        frame: ``"held_edge"`` (the inner model sees meshes relative to the held edge) or
-            ``"world"`` (the paper's setting). See the module docstring.
+        frame: ``"held_edge"`` (the inner model sees meshes relative to the held edge),
+            ``"held_edge_xy"`` (relative to its horizontal position only, heights as in the world:
+            for a cloth that meets a surface at a fixed height) or ``"world"`` (the paper's
+            setting). See the module docstring and :mod:`agents.model.frames`.
         held_nodes: indices of the held mesh nodes (default the corners 56 and 63).
 
     After :meth:`fit`: :attr:`train_starts` [P, 3] are the training sequences' own initial held-edge
@@ -480,7 +486,7 @@ class ClothModel:
             return
         if Y_mean.shape != (D,):
             raise ValueError(f"the inner model's Y_mean has shape {Y_mean.shape}, expected ({D},)")
-        expected = np.zeros(3) if self._frame == "held_edge" else edge_mean
+        expected = edge_mean - frame_shift(edge_mean, self._frame)
         found = held_mean(Y_mean, self._held)
         if not np.all(np.abs(found - expected) <= FRAME_TOLERANCE_M):
             raise ValueError(f"the inner model's mean held edge {found.round(4).tolist()} m does not belong to the "

@@ -5,7 +5,9 @@ node-major ``(x, y, z)`` per node, meters, world frame. The *held edge* ``ee`` [
 mean of the held nodes (default the corners 56 and 63, which the robot holds).
 
 ``"world"``: meshes as they are. ``"held_edge"``: every node minus the held edge, so that the
-held nodes sit at their offsets from it. :class:`agents.model.cloth_model.ClothModel` applies these
+held nodes sit at their offsets from it. ``"held_edge_xy"``: every node minus the held edge's
+horizontal position (x, y) only, heights as in the world: a surface at a fixed world height (a
+table top) stays at one height in this frame, while the hands' horizontal moves are removed. :class:`agents.model.cloth_model.ClothModel` applies these
 transforms with its fitted held nodes and offsets.
 """
 
@@ -21,9 +23,9 @@ from cloth_gym.sim.mesh import held_nodes
 from cloth_gym.utils import as_real_array
 
 __all__ = ["FRAMES", "HELD_NODES", "ArrayLike", "check_held_nodes", "check_mesh_dim", "corner_offsets",
-           "finite_array", "frame_meshes", "held_mean", "nodes", "pad_deltas", "place", "zero_held"]
+           "finite_array", "frame_meshes", "frame_shift", "held_mean", "nodes", "pad_deltas", "place", "zero_held"]
 
-FRAMES = ("held_edge", "world")
+FRAMES = ("held_edge", "world", "held_edge_xy")
 HELD_NODES = held_nodes(8)  # the held corners of the 8×8 cloth (top row, first and last column)
 
 ArrayLike = np.ndarray | torch.Tensor | Sequence[float]
@@ -86,11 +88,22 @@ def pad_deltas(U: np.ndarray) -> np.ndarray:
     return np.concatenate([np.zeros(U.shape[:-1] + (1,)), U], axis=-1)
 
 
+def frame_shift(ee: _ArrayT, frame: str) -> _ArrayT:
+    """What ``frame`` subtracts from every node of a mesh whose held edge is ``ee`` [..., 3]: ``ee``
+    (``"held_edge"``), its horizontal part ``(x, y, 0)`` (``"held_edge_xy"``) or zeros (``"world"``)."""
+    if frame == "held_edge":
+        return ee
+    shift = ee * 0.0
+    if frame == "held_edge_xy":
+        shift[..., :2] = ee[..., :2]
+    return shift
+
+
 def frame_meshes(Y: np.ndarray, ee: np.ndarray, frame: str) -> np.ndarray:
-    """World meshes [..., D] minus their held edge [..., 3] (``"held_edge"`` frame), or a copy (``"world"``)."""
+    """World meshes [..., D] -> ``frame``'s meshes: every node minus :func:`frame_shift` of the held edge ``ee`` [..., 3]."""
     if frame == "world":
         return Y.copy()
-    return (nodes(Y) - ee[..., None, :]).reshape(Y.shape)
+    return (nodes(Y) - frame_shift(ee, frame)[..., None, :]).reshape(Y.shape)
 
 
 def place(Y_inner: _ArrayT, ee: _ArrayT, offsets: np.ndarray, held: tuple[int, ...], frame: str) -> _ArrayT:
@@ -99,10 +112,10 @@ def place(Y_inner: _ArrayT, ee: _ArrayT, offsets: np.ndarray, held: tuple[int, .
     mesh = nodes(Y_inner)
     if isinstance(mesh, torch.Tensor):
         held_offsets = torch.as_tensor(offsets, dtype=mesh.dtype, device=mesh.device)
-        mesh = mesh + ee[..., None, :] if frame == "held_edge" else mesh.clone()
+        mesh = mesh.clone() if frame == "world" else mesh + frame_shift(ee, frame)[..., None, :]
     else:
         held_offsets = offsets
-        mesh = mesh + ee[..., None, :] if frame == "held_edge" else mesh.copy()
+        mesh = mesh.copy() if frame == "world" else mesh + frame_shift(ee, frame)[..., None, :]
     mesh[..., list(held), :] = ee[..., None, :] + held_offsets
     return mesh.reshape(Y_inner.shape)
 

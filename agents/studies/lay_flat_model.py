@@ -50,7 +50,7 @@ SCRIPT_HIGH = np.array([0.8, 1.8, 16.0, 10.0])
 #: (kind, frame, latent dimension) of each candidate model.
 CANDIDATES: tuple[tuple[str, str, int], ...] = (
     ("pca", "held_edge", 6), ("cgpdm", "held_edge", 6), ("cgpdm", "held_edge", 10),
-    ("cgpdm", "world", 6), ("cgpdm", "world", 10))
+    ("cgpdm", "world", 6), ("cgpdm", "world", 10), ("cgpdm", "held_edge_xy", 6), ("cgpdm", "held_edge_xy", 10))
 #: The third word of the ``SeedSequence`` of an episode's re-drawn action noise (``[seed, i, REDRAW_STREAM]``).
 REDRAW_STREAM = 1
 
