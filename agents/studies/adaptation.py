@@ -133,9 +133,9 @@ def _budget(settings: dict[str, Any]) -> str:
     confirm = settings.get("confirm_episodes", defaults.confirm_episodes)
     refits = settings.get("refits", defaults.refits)
     steps = DeadlineTransportTask().episode_steps
-    confirmation = f" ({confirm} more where they pass with a thin margin)" if confirm else ""
+    confirmation = f", {confirm} more where they pass with a thin margin" if confirm else ""
     return (f"{episodes} + {episodes} true episodes ({2 * episodes * steps} real steps), {checks} check episodes "
-            f"per candidate that reaches them{confirmation} ({checks * steps} steps each) and at most {refits} "
+            f"per candidate that reaches them ({checks * steps} steps each){confirmation} and at most {refits} "
             f"refit{'s' if refits != 1 else ''} on them after a failed check on the cloth")
 
 
