@@ -315,12 +315,12 @@ def _true_check(config: RecipeConfig, task: Any, attempt: Attempt, earlier: list
     """Run the checks on the cloth for ``attempt``: its policy on ``check_episodes`` true episodes to the
     check goals after those of the ``earlier`` attempts; when they pass with a thin margin, on
     ``confirm_episodes`` more to the confirmation goals after theirs, and the checks judge all of them."""
-    checked = sum(a.check_data is not None for a in earlier if a is not attempt)
+    checked = sum(a.check_data is not None for a in earlier)
     batch = check_rollouts(attempt.policy, attempt.model, task, config.check_episodes,
                            config.seed + SELECTION_SEED_OFFSET, config.cloth, first=checked * config.check_episodes)
     checks = cloth_checks(batch, attempt.model, task, config.thresholds)
     if config.confirm_episodes and thin_margin(checks):
-        confirmed = sum(a.confirmed for a in earlier if a is not attempt)
+        confirmed = sum(a.confirmed for a in earlier)
         batch.extend(check_rollouts(attempt.policy, attempt.model, task, config.confirm_episodes,
                                     config.seed + CONFIRMATION_SEED_OFFSET, config.cloth,
                                     first=confirmed * config.confirm_episodes))

@@ -507,7 +507,7 @@ class ClothModel:
             raise RuntimeError("the ClothModel is not fitted yet: call fit(Ys, Us) first")
 
     def _frame_meshes(self, Y: np.ndarray, ee: np.ndarray) -> np.ndarray:
-        """World meshes [..., D] minus their held edge [..., 3] (held_edge frame), or a copy (world)."""
+        """World meshes [..., D] and their held edge [..., 3] -> the frame's meshes (:func:`frame_meshes`)."""
         return frame_meshes(Y, ee, self._frame)
 
     def _place(self, Y_inner: _ArrayT, ee: _ArrayT) -> _ArrayT:

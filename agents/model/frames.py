@@ -100,9 +100,8 @@ def frame_shift(ee: _ArrayT, frame: str) -> _ArrayT:
 
 
 def frame_meshes(Y: np.ndarray, ee: np.ndarray, frame: str) -> np.ndarray:
-    """World meshes [..., D] -> ``frame``'s meshes: every node minus :func:`frame_shift` of the held edge ``ee`` [..., 3]."""
-    if frame == "world":
-        return Y.copy()
+    """World meshes [..., D] -> ``frame``'s meshes (a new array): every node minus :func:`frame_shift` of
+    the held edge ``ee`` [..., 3]."""
     return (nodes(Y) - frame_shift(ee, frame)[..., None, :]).reshape(Y.shape)
 
 
@@ -110,12 +109,9 @@ def place(Y_inner: _ArrayT, ee: _ArrayT, offsets: np.ndarray, held: tuple[int, .
     """Inner-frame meshes [..., D] + held edge [..., 3] -> world meshes, held nodes on ``ee + offsets``
     (numpy or torch, both the same kind)."""
     mesh = nodes(Y_inner)
-    if isinstance(mesh, torch.Tensor):
-        held_offsets = torch.as_tensor(offsets, dtype=mesh.dtype, device=mesh.device)
-        mesh = mesh.clone() if frame == "world" else mesh + frame_shift(ee, frame)[..., None, :]
-    else:
-        held_offsets = offsets
-        mesh = mesh.copy() if frame == "world" else mesh + frame_shift(ee, frame)[..., None, :]
+    held_offsets = (torch.as_tensor(offsets, dtype=mesh.dtype, device=mesh.device)
+                    if isinstance(mesh, torch.Tensor) else offsets)
+    mesh = mesh + frame_shift(ee, frame)[..., None, :]  # a new array: the held nodes are set in place below
     mesh[..., list(held), :] = ee[..., None, :] + held_offsets
     return mesh.reshape(Y_inner.shape)
 

@@ -51,6 +51,8 @@ SCRIPT_HIGH = np.array([0.8, 1.8, 16.0, 10.0])
 CANDIDATES: tuple[tuple[str, str, int], ...] = (
     ("pca", "held_edge", 6), ("cgpdm", "held_edge", 6), ("cgpdm", "held_edge", 10),
     ("cgpdm", "world", 6), ("cgpdm", "world", 10), ("cgpdm", "held_edge_xy", 6), ("cgpdm", "held_edge_xy", 10))
+#: The target open-loop error (m) of the laid cloth, and the spread below which a held-out episode is steady.
+TARGET_M = 0.03
 #: The third word of the ``SeedSequence`` of an episode's re-drawn action noise (``[seed, i, REDRAW_STREAM]``).
 REDRAW_STREAM = 1
 
@@ -206,7 +208,7 @@ def line(s: Score) -> str:
             f"{r['final_error_m']:.4f} m at the end (worst {r['worst_final_error_m']:.4f}), fit {r['fit_cpu_s']:.0f} CPU s")
 
 
-def report(result: LayFlatModelResult, command: str | None = None, target: float = 0.03) -> str:
+def report(result: LayFlatModelResult, command: str | None = None, target: float = TARGET_M) -> str:
     """Markdown: caption, one row per candidate, the true cloth's spread, the best one against the ``target``
     final error (m)."""
     config, task = result.config, result.config.task
@@ -246,6 +248,6 @@ def write(result: LayFlatModelResult, out_dir: Path, command: str | None = None,
     paths = [Path(out_dir) / f"{name}.md", Path(out_dir) / f"{name}.csv"]
     with atomic_open(paths[0], "w") as fh:
         fh.write(report(result, command))
-    atomic_write_csv(paths[1], [row(s, result.steady(0.03)) for s in result.scores])
+    atomic_write_csv(paths[1], [row(s, result.steady(TARGET_M)) for s in result.scores])
     return paths
 
